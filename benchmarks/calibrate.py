@@ -7,7 +7,7 @@ full-frame float64 FFT convolution plus Gaussian noise from a merged-HDR noise m
 (valid-pixel mask, stratified sampling and the least-squares fit) for one camera
 (``ids_ui3860cp``, model ``exp``) and the joint ``exp`` fit of all 5 cameras (each camera fitted
 alone is not included). Baseline measured in the same run: one full-frame FFT convolution
-(``simgen.convolve``, kernel spectrum cached) of each camera's frame; the ratio is fit seconds /
+(``simgen.camera.convolve``, kernel spectrum cached) of each camera's frame; the ratio is fit seconds /
 convolution seconds (sum over the cameras for the joint fit). Target: joint fit <= 60 s on 2
 cores.
 
@@ -28,7 +28,7 @@ CAMERAS = ["ids_ui3860cp", "ids_ui3140cp", "gopro_hero5", "canon_eos2000d", "son
 def make_pair(prof, rng, want_radii=False):
     from simgen.calibrate import rig
     from simgen.calibrate.fit import CalibrationPair, to_channel
-    from simgen.convolve import Convolver
+    from simgen.camera.convolve import Convolver
 
     l_in, _ = rig.render_rig(prof, (0.0, 0.0), spp=64)
     lin = to_channel(l_in)
@@ -63,7 +63,7 @@ def main(argv=None) -> int:
     ap.add_argument("--cameras", nargs="+", default=CAMERAS)
     args = ap.parse_args(argv)
     from simgen.calibrate.fit import fit_samples, sample_pairs
-    from simgen.profile import load_profile
+    from simgen.camera.profile import load_profile
 
     rng = np.random.default_rng(0)
     pairs, convs, sizes = [], {}, {}

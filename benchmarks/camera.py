@@ -6,7 +6,7 @@ Reports, measured in the same run with the same FFT workers:
 * ``ms_per_frame``: one warm capture (kernel spectrum cached, as in an exposure sweep) of the
   pipeline "full-size GSF, noise and a TF" with the profile's Bayer mosaic;
 * ``ratio_to_fft_floor``: ``ms_per_frame`` over the FFT floor, one forward and one inverse float64
-  real FFT per channel of the padded frame (``simgen.convolve.padded_shape``, at least
+  real FFT per channel of the padded frame (``simgen.camera.convolve.padded_shape``, at least
   (2H-1) x (2W-1));
 * ``speedup_vs_fftconvolve``: ``scipy.signal.fftconvolve(mode="full")`` per channel, same data,
   same (2H-1) x (2W-1) kernel, over ``ms_per_frame`` (the whole frame, not only its convolution);
@@ -35,9 +35,9 @@ import tracemalloc
 import numpy as np
 import scipy.fft as sfft
 
-from simgen.camera import Camera
-from simgen.convolve import WORKERS, padded_shape
-from simgen.profile import load_profile
+from simgen.camera.convolve import WORKERS, padded_shape
+from simgen.camera.model import Camera
+from simgen.camera.profile import load_profile
 
 TARGETS = {"ratio_to_fft_floor": 1.5, "speedup_vs_fftconvolve": 3.0, "peak_mb": 1536.0}
 

@@ -3,7 +3,7 @@ ratio ``spa_over_wiener`` (spa against plain Wiener deconvolution measured in th
 target <= 5).
 
 The frame is synthetic: a blocky night scene (0-5 cd/m^2, dark blocks) with 8 disk sources
-(3e3-1e5), convolved with a realistic exp GSF (p1 0.95, 4 % glare) by :mod:`simgen.convolve`
+(3e3-1e5), convolved with a realistic exp GSF (p1 0.95, 4 % glare) by :mod:`simgen.camera.convolve`
 and clipped at 40: about 0.2 % of the pixels saturate. Linear-stage methods get the clipped linear
 frame, encoded-stage ones its gamma encoding. Kernel spectra are computed once before timing (they
 are cached across frames of a sweep). Peak memory: the process's peak resident set size while
@@ -32,8 +32,8 @@ import numpy as np  # noqa: E402
 
 
 def make_frame(H: int, W: int, seed: int = 0):
-    from simgen.convolve import convolve
-    from simgen.gsf import ParametricGSF
+    from simgen.camera.convolve import convolve
+    from simgen.camera.gsf import ParametricGSF
 
     rng = np.random.default_rng(seed)
     gsf = ParametricGSF.exp(0.95, 3e-4, 0.5, 0.6)
@@ -94,8 +94,8 @@ def main(argv=None) -> int:
 
     from deglare.methods import METHODS
     from deglare.methods.common import wiener_filter
-    from simgen.convolve import kernel_spectrum
-    from simgen.transfer import encode
+    from simgen.camera.convolve import kernel_spectrum
+    from simgen.camera.transfer import encode
 
     names = list(METHODS) if args.methods == "all" else args.methods.split(",")
     Y, gsf, sat = make_frame(H, W)

@@ -31,9 +31,9 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from simgen.camera import Camera  # noqa: E402
-from simgen.profile import load_profile  # noqa: E402
-from simgen.render import render_frame, select_variant  # noqa: E402
+from simgen.camera.model import Camera  # noqa: E402
+from simgen.camera.profile import load_profile  # noqa: E402
+from simgen.render.renderer import render_frame, select_variant  # noqa: E402
 
 N_SWEEP = 20
 

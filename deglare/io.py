@@ -1,12 +1,12 @@
 """Image I/O for ``deglare apply``: linear EXR/NPY and encoded PNG/JPEG, with saturation detection.
 
 * Linear inputs (``.exr``, ``.npy``) hold radiance-proportional data (e.g. DN after black-level
-  subtraction, as :attr:`simgen.camera.Capture.linear`). Saturation is detected per channel as
+  subtraction, as :attr:`simgen.camera.model.Capture.linear`). Saturation is detected per channel as
   the most frequent value among the bright samples (clipped samples share the full-well value
   times the white-balance gain; demosaicking may overshoot above it), held by at least
   ``max(4, 1e-5 N)`` pixels; otherwise the channel never clipped (``inf``).
 * Encoded inputs (``.png`` 8/16 bit, ``.jpg``/``.jpeg`` 8 bit) are linearised with a transfer
-  function of :mod:`simgen.transfer` (``--tf``, default ``srgb`` for photos): the linear values are
+  function of :mod:`simgen.camera.transfer` (``--tf``, default ``srgb`` for photos): the linear values are
   normalised to [0, 1] by the clip level (DESIGN.md: ``V = DN / saturation_dn``), so the top code
   decodes to 1. A pixel at the top code (JPEG: within 3 codes of it, for compression ringing) is
   clipped; saturation is reported as detected when at least ``max(4, 1e-5 N)`` pixels are.
@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
-from simgen.atomic import atomic_path
 from simgen.errors import InputError
-from simgen.png import read_png
+from simgen.io.atomic import atomic_path
+from simgen.io.png import read_png
 
 LINEAR_SUFFIXES = (".exr", ".npy")
 ENCODED_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -102,7 +102,7 @@ def read_image(path, tf: str | None = None, saturation=None) -> tuple[np.ndarray
 
     ``saturation``: given clip level(s) in the linear units of the result (None: detected).
     """
-    from simgen.exr import read_image_linear
+    from simgen.io.exr import read_image_linear
 
     path = Path(path)
     kind = image_kind(path)
@@ -115,7 +115,7 @@ def read_image(path, tf: str | None = None, saturation=None) -> tuple[np.ndarray
         _check_finite(img, path)
         detected = detect_saturation_linear(img)
     else:
-        from simgen.transfer import decode, dequantise
+        from simgen.camera.transfer import decode, dequantise
 
         codes, bits = _read_encoded(path)
         tf = tf or "srgb"
@@ -158,7 +158,7 @@ def write_encoded(path, encoded: np.ndarray, bits: int = 8, jpeg_quality: int = 
     """Quantise ``encoded`` (H x W x C in [0, 1]) and write PNG (8/16 bit) or JPEG atomically."""
     import cv2
 
-    from simgen.transfer import quantise
+    from simgen.camera.transfer import quantise
 
     path = Path(path)
     suffix = path.suffix.lower()
@@ -178,7 +178,7 @@ def write_encoded(path, encoded: np.ndarray, bits: int = 8, jpeg_quality: int = 
 
 
 def write_linear(path, linear: np.ndarray, attributes: dict | None = None) -> Path:
-    from simgen.exr import write_exr, write_npy
+    from simgen.io.exr import write_exr, write_npy
 
     path = Path(path)
     suffix = path.suffix.lower()

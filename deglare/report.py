@@ -16,9 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from simgen import atomic
-
-from .score import BASELINE, GLARE_LEVELS, METRICS, REAL_TABLE_TASKS, TABLE_TASKS, ScoreResult
+from deglare.score import BASELINE, GLARE_LEVELS, METRICS, REAL_TABLE_TASKS, TABLE_TASKS, ScoreResult
+from simgen.io import atomic
 
 SYMBOL = {"up": "↑ up", "level": "→ level", "down": "↓ down", "n/a": "n/a"}
 

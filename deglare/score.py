@@ -48,15 +48,14 @@ from pathlib import Path
 
 import numpy as np
 
+from deglare.metrics import cdp as cdp_m
+from deglare.metrics import depth as depth_m
+from deglare.metrics import detection as det_m
+from deglare.metrics import image as img_m
+from deglare.metrics import lanes as lane_m
+from deglare.metrics import tracking as trk_m
 from simgen.errors import InputError, SimgenError
-from simgen.png import read_png
-
-from .metrics import cdp as cdp_m
-from .metrics import depth as depth_m
-from .metrics import detection as det_m
-from .metrics import image as img_m
-from .metrics import lanes as lane_m
-from .metrics import tracking as trk_m
+from simgen.io.png import read_png
 
 BASELINE = "input"
 KINDS = ("glare", "glare_free", "uniform_gt")
@@ -199,7 +198,7 @@ class MethodEntry:
 def resolve_methods(spec) -> list[MethodEntry]:
     """``"all"``, a comma-separated string or a list of registry names / ``module:function``
     plug-ins -> method entries, always starting with the ``input`` baseline."""
-    from . import methods as M
+    from deglare import methods as M
 
     if spec is None or spec == "all" or spec == ["all"]:
         names = list(M.METHODS)
@@ -227,7 +226,7 @@ def resolve_methods(spec) -> list[MethodEntry]:
 
 
 def _encode(sample: Sample, linear_dn: np.ndarray) -> np.ndarray:
-    from simgen.transfer import dequantise, encode, quantise
+    from simgen.camera.transfer import dequantise, encode, quantise
 
     v = np.clip(np.asarray(linear_dn, np.float64) / sample.saturation_dn, 0.0, 1.0)
     enc = encode(v, sample.tf, **sample.tf_params)
@@ -238,7 +237,7 @@ def _encode(sample: Sample, linear_dn: np.ndarray) -> np.ndarray:
 
 
 def _decode(sample: Sample, encoded: np.ndarray) -> np.ndarray:
-    from simgen.transfer import decode
+    from simgen.camera.transfer import decode
 
     return (decode(np.clip(np.asarray(encoded, np.float64), 0.0, 1.0), sample.tf,
                    **sample.tf_params) * sample.saturation_dn).astype(np.float32)
@@ -589,22 +588,22 @@ def _strip(rows):
 
 
 # --------------------------------------------------------------------------------------------
-# dataset reading (the layout of simgen.generate)
+# dataset reading (the layout of simgen.dataset.generate)
 
 
 def _read_encoded(path: Path, bits: int, saturation_dn: float) -> np.ndarray:
     if path.suffix.lower() == ".exr":
-        from simgen.exr import read_exr
+        from simgen.io.exr import read_exr
 
         return np.clip(read_exr(path) / saturation_dn, 0, 1).astype(np.float32)
-    from simgen.png import from_png_codes, read_png
+    from simgen.io.png import from_png_codes, read_png
 
     codes = from_png_codes(read_png(path), bits)
     return (codes.astype(np.float64) / (2 ** bits - 1)).astype(np.float32)
 
 
 def _frame_labels(frame) -> Labels:
-    """:class:`Labels` of a :class:`simgen.dataset.Frame` (objects from its frame record)."""
+    """:class:`Labels` of a :class:`simgen.dataset.reader.Frame` (objects from its frame record)."""
     rec = frame.record
     base = frame.base / "labels"
     inst = frame.instance() if (base / "instance.png").is_file() else None
@@ -633,7 +632,7 @@ def _profile_gsf(camera: str, cache: dict):
     """The camera profile's GSF; None when the profile cannot be loaded (the methods that need a
     GSF then fail on these captures, which the report lists)."""
     if camera not in cache:
-        from simgen.profile import load_profile
+        from simgen.camera.profile import load_profile
 
         try:
             cache[camera] = load_profile(camera).gsf
@@ -645,14 +644,14 @@ def _profile_gsf(camera: str, cache: dict):
 def dataset_samples(root, cameras=None, tfs=None, gsf=None, exposures=None,
                     frames_per_sequence: int | None = None):
     """Yield :class:`Sample` objects of a generated dataset, read with
-    :class:`simgen.dataset.Dataset`.
+    :class:`simgen.dataset.reader.Dataset`.
 
-    ``gsf``: the GSF the methods use (a :class:`simgen.gsf.GSF`); default each camera profile's
+    ``gsf``: the GSF the methods use (a :class:`simgen.camera.gsf.GSF`); default each camera profile's
     own GSF (the simulator's, i.e. a perfectly calibrated camera). ``cameras`` / ``tfs`` /
     ``exposures``: optional lists of camera ids, transfer functions, exposure indices to keep;
     ``frames_per_sequence``: keep only the first N frames of each sequence.
     """
-    from simgen.dataset import Dataset
+    from simgen.dataset.reader import Dataset
 
     ds = Dataset(root)
     if not ds.frames:
@@ -688,7 +687,7 @@ def _sample_from_capture(frame, capture, labels, gsf) -> Sample:
         if name not in paths:
             raise KeyError(name)
         if domain == "linear":
-            from simgen.exr import read_exr
+            from simgen.io.exr import read_exr
 
             arr = read_exr(paths[name]).astype(np.float32)
         else:
@@ -734,7 +733,7 @@ class ScoreResult:
     notes: list = field(default_factory=list)
 
     def to_json(self) -> dict:
-        from simgen.atomic import to_jsonable
+        from simgen.io.atomic import to_jsonable
 
         return _finite(to_jsonable({
             "kind": self.kind, "source": self.source, "methods": self.methods,
@@ -941,7 +940,7 @@ def score_real_folder(folder, methods="all", gsf=None, tf: str = "srgb",
 
 
 def _photo_sample(path: Path, imgs: dict, tf: str, gsf) -> Sample:
-    from simgen.transfer import decode
+    from simgen.camera.transfer import decode
 
     def load(domain, kind, view):
         if view or kind not in imgs:
@@ -971,9 +970,8 @@ def stress_test_markdown(dataset_dir, out_dir, methods="all", cameras=None, tfs=
     function, every exposure, and the first ``frames_per_sequence`` frame(s) of each sequence
     (tracking needs at least 2); pass ``cameras`` / ``frames_per_sequence=None`` for all.
     """
-    from simgen.dataset import Dataset
-
-    from .report import markdown_section, write_report
+    from deglare.report import markdown_section, write_report
+    from simgen.dataset.reader import Dataset
 
     t0 = time.perf_counter()
     out_dir = Path(out_dir)

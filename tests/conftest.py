@@ -24,7 +24,7 @@ def repo_root() -> Path:
 @pytest.fixture(scope="module")
 def ci(tmp_path_factory) -> Path:
     """``datasets/ci.toml`` generated once per test process (shared by the test modules)."""
-    from simgen.generate import generate
+    from simgen.dataset.generate import generate
 
     root = tmp_path_factory.getbasetemp() / "ci_dataset"
     if not (root / "manifest.json").is_file():

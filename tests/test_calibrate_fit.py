@@ -20,7 +20,7 @@ from simgen.calibrate.fit import (
     sample_pairs,
 )
 from simgen.cli import main
-from simgen.exr import write_exr
+from simgen.io.exr import write_exr
 
 
 def disk(H, W, cy, cx, radius, value, ss=8):
@@ -160,7 +160,7 @@ def _write_pair(tmp_path, lin, capt, tag="p"):
 def test_cli_fit_json_and_gsf_file(tmp_path, capsys):
     import json
 
-    from simgen.gsf import load_gsf
+    from simgen.camera.gsf import load_gsf
 
     i, c = _write_pair(tmp_path, LIN, direct(LIN, *EXP))
     i2, c2 = _write_pair(tmp_path, disk(H, W, 20.0, 30.0, 2.5, 1e5),

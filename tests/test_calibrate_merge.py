@@ -15,7 +15,7 @@ import pytest
 
 from simgen.calibrate.merge import NoiseModel, merge_stack, merge_stack_dir, write_stack
 from simgen.cli import main
-from simgen.exr import exr_attributes, read_exr
+from simgen.io.exr import exr_attributes, read_exr
 
 K = 0.5  # DN per electron
 READ_E = 3.0

@@ -20,9 +20,9 @@ import pytest
 from simgen.calibrate import rig
 from simgen.calibrate.fit import fit_samples, sample_pairs
 from simgen.calibrate.validate import g_error, glare_radii, lens_family, simulated_pair
+from simgen.camera.profile import list_profiles, load_profile
 from simgen.cli import main
 from simgen.errors import InputError
-from simgen.profile import list_profiles, load_profile
 
 WIN = {"width": 160, "height": 112}
 
@@ -131,7 +131,7 @@ def test_cli_simulate_merge_fit(tmp_path, capsys):
         assert (d / f"{n}_stack" / "stack.json").is_file()
         assert len(json.loads((d / f"{n}_stack" / "stack.json").read_text())["frames"]) == 6
     # the merge command reproduces the simulated capture from the raw stack
-    from simgen.exr import read_exr
+    from simgen.io.exr import read_exr
 
     m = tmp_path / "m.exr"
     assert main(["calibrate", "merge", str(d / f"{names[0]}_stack"), "--no-demosaic",
@@ -146,7 +146,7 @@ def test_cli_simulate_merge_fit(tmp_path, capsys):
     doc = json.loads(capsys.readouterr().out)
     true = load_profile("ids_ui3140cp").gsf.params
     assert abs(doc["params"]["p4"] / true["p4"] - 1) < 0.05
-    from simgen.gsf import load_gsf
+    from simgen.camera.gsf import load_gsf
 
     g = load_gsf(out)
     assert g.reference_width_px == 1280  # native-pitch window: radii in full-sensor pixels

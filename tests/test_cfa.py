@@ -7,11 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from simgen.camera import Camera
-from simgen.cfa import channel_map, demosaic, mosaic, white_balance_gains_from_patch
+from simgen.camera.cfa import channel_map, demosaic, mosaic, white_balance_gains_from_patch
+from simgen.camera.gsf import ParametricGSF
+from simgen.camera.model import Camera
+from simgen.camera.profile import load_profile
 from simgen.errors import InputError
-from simgen.gsf import ParametricGSF
-from simgen.profile import load_profile
 
 # colour-demosaicing imports scipy.ndimage.filters (deprecated namespace): not ours
 pytestmark = pytest.mark.filterwarnings("ignore:Please import:DeprecationWarning")

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.ndimage import gaussian_filter
 
-from simgen.cfa import PATTERNS, demosaic, demosaic_menon2007, mosaic
+from simgen.camera.cfa import PATTERNS, demosaic, demosaic_menon2007, mosaic
 from simgen.errors import InputError
 
 cd = pytest.importorskip("colour_demosaicing")

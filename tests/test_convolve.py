@@ -1,6 +1,6 @@
 """Full-size FFT GSF convolution against direct spatial convolution (scipy.signal.convolve2d).
 
-References are independent of simgen.convolve: the direct sum ``out[i] = sum_j img[j] g(i - j)``
+References are independent of simgen.camera.convolve: the direct sum ``out[i] = sum_j img[j] g(i - j)``
 over the full (2H-1) x (2W-1) kernel, and kernels written down by hand where possible.
 """
 
@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from scipy.signal import convolve2d
 
-from simgen.convolve import convolve, padded_shape
-from simgen.gsf import ExpTerm, KernelGSF, ParametricGSF, RadialTableGSF, load_gsf
+from simgen.camera.convolve import convolve, padded_shape
+from simgen.camera.gsf import ExpTerm, KernelGSF, ParametricGSF, RadialTableGSF, load_gsf
 
 
 def direct(img: np.ndarray, kern: np.ndarray) -> np.ndarray:
@@ -167,7 +167,7 @@ def test_kernel_file_npy(tmp_path, rng):
     (tmp_path / "k.toml").write_text('[gsf]\nmodel = "kernel"\nfile = "k.npy"\n')
     gsf = load_gsf(tmp_path / "k.toml")
     img = rng.random((H, W))
-    # kernel files are read as float32 images (simgen.exr.read_image_linear)
+    # kernel files are read as float32 images (simgen.io.exr.read_image_linear)
     kern32 = kern.astype(np.float32).astype(np.float64)
     np.testing.assert_allclose(convolve(img, gsf), direct(img, kern32), rtol=1e-9)
     assert not np.allclose(convolve(img, gsf), direct(img, kern[:, ::-1]), rtol=1e-3)
@@ -212,7 +212,7 @@ def test_delta_gsf_is_identity(rng):
 
 def test_kernel_file_exr_chromatic(tmp_path, rng):
     """A 3-channel measured kernel from an EXR file: each channel convolves its own plane."""
-    from simgen.exr import write_exr
+    from simgen.io.exr import write_exr
 
     H, W = 18, 21
     kern = (rng.random((7, 11, 3)) * 0.02).astype(np.float32)

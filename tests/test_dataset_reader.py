@@ -1,4 +1,4 @@
-"""Reader API (simgen.dataset), `simgen verify` on damaged datasets, the optional PyTorch
+"""Reader API (simgen.dataset.reader), `simgen verify` on damaged datasets, the optional PyTorch
 adapter, and the report helpers / demo report on the ci dataset."""
 
 from __future__ import annotations
@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 from simgen.cli import main
-from simgen.dataset import CaptureSamples, Dataset, mask_bbox, torch_dataset, verify_dataset
-from simgen.exr import read_exr
-from simgen.png import read_png
-from simgen.report import contact_sheet, markdown_to_html, md_table, overlay_labels
+from simgen.dataset.reader import CaptureSamples, Dataset, mask_bbox, torch_dataset, verify_dataset
+from simgen.demo.report import contact_sheet, markdown_to_html, md_table, overlay_labels
+from simgen.io.exr import read_exr
+from simgen.io.png import read_png
 
 REPO = Path(__file__).resolve().parent.parent
 CI = REPO / "datasets" / "ci.toml"
@@ -225,7 +225,7 @@ def test_overlay_and_contact_sheet_geometry():
 
 
 def test_stress_test_hook_uses_deglare_score(monkeypatch, tmp_path):
-    import simgen.demo as demo
+    import simgen.demo.run as demo
 
     mod = types.ModuleType("deglare.score")
     mod.__spec__ = importlib.machinery.ModuleSpec("deglare.score", None)
@@ -246,7 +246,7 @@ def test_stress_test_hook_uses_deglare_score(monkeypatch, tmp_path):
 def test_demo_report_on_the_ci_dataset(ci, tmp_path, monkeypatch):
     """`simgen demo` machinery on the ci recipe: an existing dataset with the same recipe is
     resumed (nothing re-rendered), the report files appear and the hook's section is included."""
-    import simgen.demo as demo
+    import simgen.demo.run as demo
 
     out = tmp_path / "demo"
     shutil.copytree(ci, out / "dataset")

@@ -11,9 +11,9 @@ from scipy.signal import fftconvolve
 from deglare.cli import main
 from deglare.io import read_image
 from deglare.methods.spa import spa
-from simgen.exr import read_exr, write_exr
-from simgen.gsf import ParametricGSF, save_gsf
-from simgen.transfer import encode, quantise
+from simgen.camera.gsf import ParametricGSF, save_gsf
+from simgen.camera.transfer import encode, quantise
+from simgen.io.exr import read_exr, write_exr
 
 REAL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / "flare7k_test"
 REAL = REAL.resolve()
@@ -186,10 +186,10 @@ def test_linear_saturation_detection_is_the_clip_plateau():
 
 
 def test_camera_model_capture_saturation_detected():
-    pytest.importorskip("simgen.camera")
+    pytest.importorskip("simgen.camera.model")
     from deglare.io import detect_saturation_linear
-    from simgen.camera import Camera
-    from simgen.profile import load_profile
+    from simgen.camera.model import Camera
+    from simgen.camera.profile import load_profile
 
     try:
         cam = Camera(load_profile("sony_a7r_50mm"))

@@ -21,8 +21,8 @@ from deglare.methods.local_laplacian import (
 from deglare.methods.richardson_lucy import richardson_lucy
 from deglare.methods.talvala import talvala
 from deglare.methods.unsharp import unsharp
+from simgen.camera.gsf import ParametricGSF
 from simgen.errors import InputError
-from simgen.gsf import ParametricGSF
 
 GSF = ParametricGSF.exp(0.9, 2e-3, 0.6, 0.6)  # glare tail sum 0.32, ratio to p1 = 0.36
 

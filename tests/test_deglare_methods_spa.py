@@ -11,8 +11,8 @@ from scipy.signal import fftconvolve
 
 from deglare.methods.spa import _cell_argmin, spa, spa_estimate
 from deglare.methods.wiener import wiener
+from simgen.camera.gsf import ParametricGSF
 from simgen.errors import InputError
-from simgen.gsf import ParametricGSF
 
 GSF = ParametricGSF.exp(0.92, 1e-3, 0.5, 0.6)  # 21 % of the light in the glare tail
 SAT = 50.0
@@ -199,9 +199,9 @@ def test_published_camera_gsf_through_the_camera_model():
     """A published two-term GSF (Sony a7R 50 mm, p1 = 0.065: most light in the tails) and the
     ideal camera model (min(k (L conv g), saturation_dn)); the scene's own stray light is
     removed before the sources are re-estimated."""
-    pytest.importorskip("simgen.camera")
-    from simgen.camera import Camera
-    from simgen.profile import load_profile
+    pytest.importorskip("simgen.camera.model")
+    from simgen.camera.model import Camera
+    from simgen.camera.profile import load_profile
 
     try:
         cam = Camera(load_profile("sony_a7r_50mm"))
@@ -228,9 +228,9 @@ def test_published_camera_gsf_through_the_camera_model():
 
 
 def test_scene_glare_point_sums_match_the_fft_convolution():
-    """The block/exact direct sums used for the scene's own glare vs simgen.convolve."""
+    """The block/exact direct sums used for the scene's own glare vs simgen.camera.convolve."""
     from deglare.methods.spa import _image_glare_at, _Kernel
-    from simgen.convolve import convolve
+    from simgen.camera.convolve import convolve
 
     rng = np.random.default_rng(0)
     H, W = 100, 130
@@ -247,8 +247,8 @@ def test_mostly_clipped_frame_falls_back_to_wiener_on_the_clipped_capture():
 
     from deglare.methods.spa import spa_estimate
     from deglare.methods.wiener import wiener_deconvolve
-    from simgen.convolve import convolve
-    from simgen.gsf import ParametricGSF
+    from simgen.camera.convolve import convolve
+    from simgen.camera.gsf import ParametricGSF
 
     g = ParametricGSF.exp(0.9, 2e-3, 1.0, 0.5)
     rng = np.random.default_rng(1)

@@ -6,9 +6,9 @@ from scipy.signal import fftconvolve
 
 from deglare.methods.common import wiener_filter
 from deglare.methods.wiener import wiener
-from simgen.convolve import padded_shape
+from simgen.camera.convolve import padded_shape
+from simgen.camera.gsf import ParametricGSF
 from simgen.errors import InputError
-from simgen.gsf import ParametricGSF
 
 # realistic: 4 % of the light in the glare tail; glary: 32 % (transmission 1.22)
 REALISTIC = ParametricGSF.exp(0.95, 3e-4, 0.5, 0.6)

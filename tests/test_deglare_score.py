@@ -11,10 +11,10 @@ import pytest
 
 from deglare import score as sc
 from deglare.report import markdown_section, write_report
-from simgen.convolve import convolve
+from simgen.camera.convolve import convolve
+from simgen.camera.gsf import ParametricGSF
+from simgen.camera.transfer import dequantise, encode, quantise
 from simgen.errors import InputError
-from simgen.gsf import ParametricGSF
-from simgen.transfer import dequantise, encode, quantise
 
 H, W = 72, 128
 SAT = 1000.0
@@ -205,9 +205,9 @@ def test_report_files(scored, tmp_path):
 
 
 def _write_dataset(root: Path, samples):
-    """The on-disk layout of simgen.generate for the given synthetic samples (one frame)."""
-    from simgen.exr import write_exr
-    from simgen.png import write_png
+    """The on-disk layout of simgen.dataset.generate for the given synthetic samples (one frame)."""
+    from simgen.io.exr import write_exr
+    from simgen.io.png import write_png
 
     s0 = samples[0]
     fdir = root / "seq" / "frames" / "000000"
@@ -246,7 +246,7 @@ def _write_dataset(root: Path, samples):
            "sequence": "seq", "index": 0, "time_s": 0.0, "groups": [], "stereo": True,
            "captures": caps}
     (fdir / "frame.json").write_text(json.dumps(rec))
-    from simgen.manifest import SCHEMA, SCHEMA_VERSION
+    from simgen.dataset.manifest import SCHEMA, SCHEMA_VERSION
 
     (root / "manifest.json").write_text(json.dumps(
         {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, "files": {}, "frames": [rec],
@@ -278,7 +278,7 @@ def test_dataset_reader_round_trip(tmp_path):
 
 
 def _parser():
-    from deglare import cmd_score
+    from deglare.cli import score as cmd_score
 
     p = argparse.ArgumentParser()
     cmd_score.register(p.add_subparsers(dest="cmd"))

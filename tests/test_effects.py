@@ -8,8 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from simgen.camera import Camera
-from simgen.effects import (
+from simgen.camera.effects import (
     EFFECTS,
     STAGES,
     EffectContext,
@@ -18,9 +17,10 @@ from simgen.effects import (
     resolve,
     vignetting_falloff,
 )
+from simgen.camera.gsf import ExpTerm, ParametricGSF
+from simgen.camera.model import Camera
+from simgen.camera.profile import load_profile
 from simgen.errors import InputError
-from simgen.gsf import ExpTerm, ParametricGSF
-from simgen.profile import load_profile
 
 
 def test_registry_has_required_effects():

@@ -15,9 +15,9 @@ import pytest
 from scipy.signal import convolve2d
 
 from simgen import cli
-from simgen.exr import read_exr, write_exr
-from simgen.png import read_png
-from simgen.profile import CAMERAS_DIR
+from simgen.camera.profile import CAMERAS_DIR
+from simgen.io.exr import read_exr, write_exr
+from simgen.io.png import read_png
 
 pytestmark = pytest.mark.filterwarnings("ignore:Please import:DeprecationWarning")
 

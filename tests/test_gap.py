@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 
-from simgen.analytic import night_scene
-from simgen.camera import Camera
+from simgen.camera.model import Camera
+from simgen.camera.profile import load_profile
 from simgen.cli import main
 from simgen.errors import InputError
-from simgen.exr import write_exr
-from simgen.gap import GapProblem
-from simgen.profile import load_profile
+from simgen.gap.diagnose import GapProblem
+from simgen.io.exr import write_exr
+from simgen.render.analytic import night_scene
 
 W, H, T = 128, 80, 30.0
 CANDIDATES = ["ghosts", "starburst", "vignetting", "extra_glare"]

@@ -5,11 +5,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from simgen.analytic import night_scene
-from simgen.camera import Camera
-from simgen.gap_pairs import PairGapProblem, _generic_profile, load_pair, read_pairs
-from simgen.png import write_png
-from simgen.transfer import encode, quantise
+from simgen.camera.model import Camera
+from simgen.camera.transfer import encode, quantise
+from simgen.gap.pairs import PairGapProblem, _generic_profile, load_pair, read_pairs
+from simgen.io.png import write_png
+from simgen.render.analytic import night_scene
 
 REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real" / \
     "flare7kpp_fork_pairs"

@@ -19,12 +19,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from simgen.camera.transfer import encode, quantise
 from simgen.cli import main
+from simgen.dataset.generate import generate, glare_level
 from simgen.errors import InputError
-from simgen.exr import read_exr
-from simgen.generate import generate, glare_level
-from simgen.png import from_png_codes, read_png
-from simgen.transfer import encode, quantise
+from simgen.io.exr import read_exr
+from simgen.io.png import from_png_codes, read_png
 
 REPO = Path(__file__).resolve().parent.parent
 CI = REPO / "datasets" / "ci.toml"
@@ -53,7 +53,7 @@ def test_manifest_hashes_every_file(ci, manifest):
 
 
 def test_manifest_records_schema_recipe_seeds_versions(ci, manifest):
-    assert manifest["schema"] == "simgen.dataset" and manifest["schema_version"] == 1
+    assert manifest["schema"] == "simgen.dataset.reader" and manifest["schema_version"] == 1
     assert manifest["recipe"] == tomllib.loads(CI.read_text())
     assert (ci / "recipe.toml").read_bytes() == CI.read_bytes()
     assert manifest["seeds"]["dataset"] == 7
@@ -301,7 +301,7 @@ def test_stereo_relative_sweep_linear_12_bit(tmp_path):
     res = generate(recipe, out, progress=False)
     assert res.frames == 1 and res.captures == 3
     assert main(["verify", str(out)]) == 0
-    from simgen.dataset import Dataset
+    from simgen.dataset.reader import Dataset
 
     f = Dataset(out).frames[0]
     assert f.stereo is not None and f.stereo.depth().shape == (28, 48)

@@ -10,8 +10,7 @@ import numpy as np
 import pytest
 
 from simgen.cli import main
-from simgen.errors import ProfileError
-from simgen.generate import (
+from simgen.dataset.generate import (
     derive_seed,
     glare_level,
     glare_statistics,
@@ -19,6 +18,7 @@ from simgen.generate import (
     parse_recipe,
     plan_exposures,
 )
+from simgen.errors import ProfileError
 
 REPO = Path(__file__).resolve().parent.parent
 CI = REPO / "datasets" / "ci.toml"

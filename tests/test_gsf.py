@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
+from simgen.camera.gsf import ExpTerm, ParametricGSF, RadialTableGSF, gsf_from_table, load_gsf, save_gsf
 from simgen.errors import ProfileError
-from simgen.gsf import ExpTerm, ParametricGSF, RadialTableGSF, gsf_from_table, load_gsf, save_gsf
 
 
 def test_discrete_convention_centre_and_offsets():

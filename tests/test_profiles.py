@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from simgen.camera import Camera
+from simgen.camera.model import Camera
+from simgen.camera.profile import CAMERAS_DIR, list_profiles, load_profile
 from simgen.errors import ProfileError
-from simgen.profile import CAMERAS_DIR, list_profiles, load_profile
 
 PROFILES = sorted(CAMERAS_DIR.glob("*.toml"))
 PAPER_CAMERAS = {"ids_ui3860cp", "gopro_hero5", "canon_eos2000d", "sony_a7r_55mm",

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from simgen.errors import InputError
-from simgen.render import render_description, render_frame, select_variant
-from simgen.scenes import build_scene, load_scene_recipe
-from simgen.scenes.spectra import emitter_rgb
+from simgen.render.renderer import render_description, render_frame, select_variant
+from simgen.render.scenes import build_scene, load_scene_recipe
+from simgen.render.scenes.spectra import emitter_rgb
 
 YW = np.array([0.2126, 0.7152, 0.0722])
 EMPTY = {"traffic": {"cars": 0, "buses": 0, "trucks": 0, "pedestrians": 0, "signs": 0,

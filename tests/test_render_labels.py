@@ -7,10 +7,10 @@ ray-plane intersection for the road depth, mask extents recomputed with numpy.
 import numpy as np
 import pytest
 
-from simgen.render import render_description, render_frame, select_variant
-from simgen.scenes import build_scene, load_scene_recipe
-from simgen.scenes import geometry as G
-from simgen.scenes.model import CameraPose, Material, Part, SceneDescription
+from simgen.render.renderer import render_description, render_frame, select_variant
+from simgen.render.scenes import build_scene, load_scene_recipe
+from simgen.render.scenes import geometry as G
+from simgen.render.scenes.model import CameraPose, Material, Part, SceneDescription
 
 W, H = 128, 72
 
@@ -110,7 +110,7 @@ def test_projected_lane_marking_lands_where_it_renders(variant):
         checked += 1
     assert checked >= 2
     # (b) pixel-centre mask of all markings vs the projected quads
-    from simgen.scenes.labels import rasterize
+    from simgen.render.scenes.labels import rasterize
 
     m = next(p for p in desc.parts if p.name == "lane_markings")
     mask = rasterize(m.vertices @ T[:3, :3].T + T[:3, 3], m.faces, K, Wp, Hp)
@@ -222,8 +222,8 @@ def test_colour_checker_positions_in_meta_match_the_rendered_patches(variant):
     """Each patch's reported centre pixel shows that patch's colour-science reflectance in the
     uniform-light truth (albedo x fill), in the standard layout (dark skin top-left, white
     bottom-left seen from the front)."""
-    from simgen.scenes.objects import add_colour_checker
-    from simgen.scenes.spectra import checker_rgb
+    from simgen.render.scenes.objects import add_colour_checker
+    from simgen.render.scenes.spectra import checker_rgb
 
     desc = SceneDescription(scene="test", max_depth=2, uniform_fill_cd_m2=10.0)
     desc.camera = CameraPose(np.array([0.0, 0.0, 1.0]), np.array([1.0, 0, 0]),

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from simgen.errors import ProfileError
-from simgen.scenes import SCENES, build_scene, load_scene_recipe, validate_scene_recipe
-from simgen.scenes import labels as LB
-from simgen.scenes import spectra as SP
-from simgen.scenes.objects import low_beam_pattern
+from simgen.render.scenes import SCENES, build_scene, load_scene_recipe, validate_scene_recipe
+from simgen.render.scenes import labels as LB
+from simgen.render.scenes import spectra as SP
+from simgen.render.scenes.objects import low_beam_pattern
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -159,7 +159,7 @@ def test_builders_are_deterministic_and_move_with_time():
 
 @pytest.mark.filterwarnings("ignore::colour.utilities.ColourRuntimeWarning")
 def test_vendored_spectral_tables_match_colour_science():
-    from simgen.scenes.spectral_tables import TABLES
+    from simgen.render.scenes.spectral_tables import TABLES
 
     fresh = SP.build_tables()
     np.testing.assert_allclose(TABLES["cmfs_xyz"], fresh["cmfs_xyz"], atol=2e-9)

@@ -12,9 +12,9 @@ import math
 import numpy as np
 import pytest
 
-from simgen.camera import Camera
-from simgen.profile import load_profile
-from simgen.sensor import (
+from simgen.camera.model import Camera
+from simgen.camera.profile import load_profile
+from simgen.camera.sensor import (
     SensorParams,
     electrons_to_dn,
     fixed_patterns,
@@ -146,7 +146,7 @@ def test_photon_transfer_recovers_sensor_parameters(monkeypatch):
     prof = dataclasses.replace(load_profile("ids_ui3860cp"), sensor=s, effects=())
     cam = Camera(prof, effects=[])
     H, W, t_ms = 128, 256, 10.0
-    # photons per pixel per unit (green) radiance, by hand (independent of simgen.sensor)
+    # photons per pixel per unit (green) radiance, by hand (independent of simgen.camera.sensor)
     ppu = photons_per_pixel_by_hand(1.0, s.pixel_pitch_um, prof.f_number, t_ms * 1e-3, 540.0)
 
     def frames(mu_p, seeds):

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
+from simgen.camera.transfer import TF_NAMES, check_bits, decode, dequantise, encode, quantise
 from simgen.errors import InputError
-from simgen.transfer import TF_NAMES, check_bits, decode, dequantise, encode, quantise
 
 V = np.concatenate([np.geomspace(1e-6, 1.0, 200), np.linspace(0.0, 1.0, 101)])
 

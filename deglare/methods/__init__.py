@@ -3,6 +3,6 @@
 See :mod:`deglare.methods.registry` for the signature, the stages and plug-ins.
 """
 
-from .registry import METHODS, STAGES, Method, get_method
+from deglare.methods.registry import METHODS, STAGES, Method, get_method
 
 __all__ = ["METHODS", "STAGES", "Method", "get_method"]

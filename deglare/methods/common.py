@@ -2,7 +2,7 @@
 
 Conventions (DESIGN.md): images are ``H x W x C`` float arrays, linear-stage methods take linear
 radiance-proportional data (e.g. DN after black-level subtraction), encoded-stage methods take
-encoded values in ``[0, 1]``. Fourier-domain work uses :func:`simgen.convolve.kernel_spectrum` on
+encoded values in ``[0, 1]``. Fourier-domain work uses :func:`simgen.camera.convolve.kernel_spectrum` on
 the ``padded_shape(H, W)`` grid (2x zero padding, float64, no wrap-around).
 """
 
@@ -12,9 +12,9 @@ from collections import OrderedDict
 
 import numpy as np
 
-from simgen.convolve import WORKERS, forward, inverse, kernel_spectrum
+from simgen.camera.convolve import WORKERS, forward, inverse, kernel_spectrum
+from simgen.camera.gsf import GSF
 from simgen.errors import InputError
-from simgen.gsf import GSF
 
 
 def as_image(image, method: str, dtype=np.float64) -> np.ndarray:
@@ -39,7 +39,7 @@ def require_gsf(gsf, method: str, channels: int) -> GSF:
     if gsf is None:
         raise InputError(f"{method}: needs a GSF (--gsf GSF.toml)")
     if not isinstance(gsf, GSF):
-        raise InputError(f"{method}: gsf must be a simgen.gsf.GSF, got {type(gsf).__name__}")
+        raise InputError(f"{method}: gsf must be a simgen.camera.gsf.GSF, got {type(gsf).__name__}")
     if gsf.chromatic and gsf.n_channels != channels:
         raise InputError(f"{method}: chromatic GSF has {gsf.n_channels} channels, image has "
                          f"{channels}")
@@ -87,7 +87,7 @@ def central_value(gsf: GSF, H: int, W: int, c: int) -> float:
 
 def rfft_stack(image: np.ndarray) -> np.ndarray:
     """rfft2 of each channel of ``H x W x C`` zero-padded to ``padded_shape`` -> (C, P, Q//2+1)
-    (:func:`simgen.convolve.forward`, the project's pruned transform)."""
+    (:func:`simgen.camera.convolve.forward`, the project's pruned transform)."""
     return forward(image, WORKERS)
 
 

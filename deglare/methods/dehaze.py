@@ -20,9 +20,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from deglare.methods.common import as_image
 from simgen.errors import InputError
-
-from .common import as_image
 
 PARAMS = {"patch_px": "dark-channel patch size (default 15)",
           "omega": "haze kept for depth perception (default 0.95)",

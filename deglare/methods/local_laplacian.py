@@ -24,9 +24,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from deglare.methods.common import as_image
 from simgen.errors import InputError
-
-from .common import as_image
 
 PARAMS = {"sigma_r": "detail/edge threshold in encoded units (default 0.2)",
           "alpha": "detail exponent, < 1 enhances detail (default 0.5)",

@@ -2,7 +2,7 @@
 
 Every method has one signature::
 
-    func(image: H x W x C float array, gsf: simgen.gsf.GSF | None, *, saturation: float | None,
+    func(image: H x W x C float array, gsf: simgen.camera.gsf.GSF | None, *, saturation: float | None,
          **params) -> H x W x C float32
 
 ``stage`` is ``"linear"`` (before the transfer function, on radiance-proportional data such as DN:
@@ -22,9 +22,8 @@ import inspect
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from deglare.methods import dehaze, local_laplacian, richardson_lucy, spa, talvala, unsharp, wiener
 from simgen.errors import InputError
-
-from . import dehaze, local_laplacian, richardson_lucy, spa, talvala, unsharp, wiener
 
 STAGES = ("linear", "encoded")
 

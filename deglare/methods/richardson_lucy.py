@@ -16,9 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from simgen.convolve import kernel_spectrum
-
-from .common import as_image, gsf_channel, irfft_crop, require_gsf, rfft_stack
+from deglare.methods.common import as_image, gsf_channel, irfft_crop, require_gsf, rfft_stack
+from simgen.camera.convolve import kernel_spectrum
 
 PARAMS = {"iterations": "number of EM iterations (default 20)",
           "eps": "floor of the predicted capture in the ratio, relative to its mean (default 1e-6)"}

@@ -53,7 +53,7 @@ cut at ``s``); Algorithm 1 estimates ``X_s`` from the stray light it leaves in t
    ``G = p1 delta + k`` is ``(delta - k/p1)/p1 + O(k^2)``; it is not imposed separately.
 4. Substitute: ``Y^ = Y`` on ``U`` and ``max(G*X_s, s)`` on ``S`` (a clipped pixel was at least
    ``s``), with ``G*X_s`` summed directly on ``S`` when that is cheap, else from one full-size
-   FFT convolution (:func:`simgen.convolve.convolve`).
+   FFT convolution (:func:`simgen.camera.convolve.convolve`).
 5. ``Y' = Wiener(Y^, G, nsr)`` (:mod:`deglare.methods.wiener`, same ``nsr``): with no saturated
    pixel, ``Y^ = Y`` and spa is exactly Wiener.
 
@@ -79,11 +79,7 @@ import cv2
 import numpy as np
 from scipy import linalg, ndimage, optimize
 
-from simgen.convolve import convolve
-from simgen.errors import InputError
-from simgen.gsf import ParametricGSF, RadialTableGSF
-
-from .common import (
+from deglare.methods.common import (
     as_image,
     central_value,
     check_not_all_saturated,
@@ -94,6 +90,9 @@ from .common import (
     saturation_levels,
     wiener_deconvolve,
 )
+from simgen.camera.convolve import convolve
+from simgen.camera.gsf import ParametricGSF, RadialTableGSF
+from simgen.errors import InputError
 
 PARAMS = {
     "nsr": "noise-to-signal ratio of the final Wiener deconvolution (default 1e-4)",

@@ -10,7 +10,7 @@ part of the sampled kernel); the glare is estimated from the image itself and su
 which is the Jacobi (Neumann-series) iteration of the deconvolution, converging geometrically
 with rate ``sum(k) / p1`` when that is below 1, and kept non-negative at every step (Talvala et
 al. note that plain deconvolution of HDR captures yields negative, noisy radiance). The glare
-``k * X_j`` is the full-size FFT convolution of :mod:`simgen.convolve` minus the centre term.
+``k * X_j`` is the full-size FFT convolution of :mod:`simgen.camera.convolve` minus the centre term.
 No saturation handling: a linear-stage baseline.
 """
 
@@ -18,10 +18,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from simgen.convolve import kernel_spectrum
+from deglare.methods.common import as_image, central_value, gsf_channel, irfft_crop, require_gsf, rfft_stack
+from simgen.camera.convolve import kernel_spectrum
 from simgen.errors import InputError
-
-from .common import as_image, central_value, gsf_channel, irfft_crop, require_gsf, rfft_stack
 
 PARAMS = {"iterations": "glare-subtraction iterations after X0 = Y / p1 (default 3)"}
 

@@ -14,9 +14,8 @@ import math
 import numpy as np
 from scipy import ndimage
 
+from deglare.methods.common import as_image
 from simgen.errors import InputError
-
-from .common import as_image
 
 PARAMS = {"amount": "gain of the high-pass detail (default 0.8)",
           "sigma_px": "Gaussian radius in pixels (default 1 % of the image diagonal)",

@@ -1,7 +1,7 @@
 """Wiener deconvolution by the GSF, without any saturation handling (the baseline of the paper).
 
 ``X' = F^-1[ conj(G) Y / (|G|^2 + nsr) ]`` on the 2x zero-padded Fourier grid of
-:mod:`simgen.convolve` (Wiener 1949; Gonzalez & Woods, *Digital Image Processing*, 4th ed.,
+:mod:`simgen.camera.convolve` (Wiener 1949; Gonzalez & Woods, *Digital Image Processing*, 4th ed.,
 eq. 5-85, constant noise-to-signal power ratio). Clipped pixels are deconvolved as if their value
 were the true capture, so the glare of saturated sources is underestimated.
 
@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .common import as_image, check_nsr, require_gsf, wiener_deconvolve
+from deglare.methods.common import as_image, check_nsr, require_gsf, wiener_deconvolve
 
 PARAMS = {"nsr": "noise-to-signal power ratio of the Wiener filter (default 1e-4)",
           "refine": "residual-correction steps for the glare that left the frame (default 0)"}

@@ -11,9 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from deglare.metrics.image import luminance
 from simgen.errors import InputError
-
-from .image import luminance
 
 
 def _gray8(encoded) -> np.ndarray:

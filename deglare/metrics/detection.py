@@ -44,9 +44,8 @@ import io
 
 import numpy as np
 
+from deglare.metrics.image import luminance
 from simgen.errors import InputError
-
-from .image import luminance
 
 
 def as_boxes(boxes) -> np.ndarray:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .image import luminance
+from deglare.metrics.image import luminance
 
 
 def detect_lane_segments(encoded, roi_top: float = 0.5, low: float = 0.1, high: float = 0.3,

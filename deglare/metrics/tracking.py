@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from .detection import as_boxes, box_iou
+from deglare.metrics.detection import as_boxes, box_iou
 
 
 def _box_to_z(b):

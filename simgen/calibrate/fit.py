@@ -13,10 +13,10 @@ the **mean** over its valid pixels (the squared norm divided by the pixel count)
 is a pure per-camera weight and cameras of different resolutions are not weighted by their
 pixel count; all captures of one camera (pairs with the same name) are pooled.
 
-Discrete convention: that of :mod:`simgen.gsf` -- ``g`` sampled at integer pixel offsets with
+Discrete convention: that of :mod:`simgen.camera.gsf` -- ``g`` sampled at integer pixel offsets with
 ``r = hypot(dx, dy)``, ``g(0) = p1 + sum_k b_k``, kernel ``(2H-1) x (2W-1)``, zero padding; radii
 in the pixels of the captures (pixel scale 1). The saved GSF states ``reference_width_px`` = the
-captures' width when all pairs share it, so :mod:`simgen.gsf` resamples it to other widths.
+captures' width when all pairs share it, so :mod:`simgen.camera.gsf` resamples it to other widths.
 
 Speed (exact, not approximated)
 -------------------------------
@@ -48,8 +48,8 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import least_squares, nnls
 
-from ..errors import InputError
-from ..gsf import ExpTerm, ParametricGSF
+from simgen.camera.gsf import ExpTerm, ParametricGSF
+from simgen.errors import InputError
 
 LUMA = (0.2126, 0.7152, 0.0722)  # Rec.709 / ITU-R BT.709-6 luminance weights
 CHANNELS = ("Y", "R", "G", "B")
@@ -172,7 +172,7 @@ def check_pair(pair: CalibrationPair) -> None:
 def load_pair(name: str, in_path, capt_path, channel: str = "Y") -> CalibrationPair:
     """Read ``IN.exr`` and ``CAPT.exr`` (or .npy). CAPT may carry ``sigma.R/G/B`` channels and a
     ``noise_floor_<channel>`` header attribute (written by :mod:`simgen.calibrate.merge`)."""
-    from ..exr import exr_attributes, read_exr, read_image_linear
+    from simgen.io.exr import exr_attributes, read_exr, read_image_linear
 
     in_path, capt_path = Path(in_path), Path(capt_path)
     lin = to_channel(read_image_linear(in_path), channel)
@@ -829,14 +829,14 @@ def score(gsf: ParametricGSF, samples: list[PairSamples]) -> dict[str, float]:
 
 def predict_full(l_in: np.ndarray, gsf) -> np.ndarray:
     """The full-frame model ``l_in conv g`` through the project's FFT convolution (float64)."""
-    from ..convolve import convolve
+    from simgen.camera.convolve import convolve
 
     return convolve(np.asarray(l_in, dtype=np.float64), gsf)
 
 
 def provenance(pairs, result: FitResult, extra: dict | None = None) -> dict:
     """Provenance table for the GSF file."""
-    from .. import __version__
+    from simgen import __version__
 
     prov = {
         "method": "joint log-domain point-source fit (simgen.calibrate.fit)",

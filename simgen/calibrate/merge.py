@@ -54,8 +54,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
-from ..png import read_png
+from simgen.errors import InputError
+from simgen.io.png import read_png
 
 STACK_FORMAT = "simgen-hdr-stack/1"
 LUMA = (0.2126, 0.7152, 0.0722)
@@ -187,7 +187,7 @@ def _read_frame(path: Path):
     if not path.is_file():
         raise InputError(f"{path}: no such file")
     if suffix == ".exr":
-        from ..exr import read_exr
+        from simgen.io.exr import read_exr
 
         with_names = _exr_channels(path)
         sat = None
@@ -318,7 +318,7 @@ def read_stack(stack_dir) -> dict:
 def site_kappa(shape, cfa, kappa_per_ms) -> np.ndarray:
     """DN per unit radiance per ms of every site of a raw mosaic (CFA) or mono plane."""
     if cfa and cfa != "none":
-        from ..cfa import channel_map
+        from simgen.camera.cfa import channel_map
 
         return np.asarray(kappa_per_ms, dtype=np.float64)[channel_map(shape, cfa)]
     return np.full(shape, float(np.asarray(kappa_per_ms, dtype=np.float64).ravel()[0]))
@@ -363,7 +363,7 @@ def merge_raw(frames_dn, exposures_ms, saturated, cfa, kappa_per_ms=None,
         return res
     from scipy.ndimage import binary_dilation
 
-    from ..cfa import demosaic as _demosaic
+    from simgen.camera.cfa import demosaic as _demosaic
 
     x = res.radiance[:, :, 0]
     nan = ~np.isfinite(x)
@@ -399,7 +399,7 @@ def merge_stack_dir(stack_dir, demosaic: bool = True, n_iter: int = 3) -> HDRRes
 
 def write_hdr(path, res: HDRResult, attributes: dict | None = None) -> Path:
     """Write the merge: R,G,B (or Y) plus sigma channels and noise-floor attributes."""
-    from ..exr import write_exr
+    from simgen.io.exr import write_exr
 
     x = res.radiance
     C = x.shape[2]
@@ -425,8 +425,8 @@ def write_stack(stack_dir, frames_dn, exposures_ms, saturated, *, saturation_dn:
                 kappa_per_ms=None, noise: NoiseModel | None = None, wb_gains=None,
                 darks=None, extra: dict | None = None) -> Path:
     """Write a linear stack directory (frames as EXR R,G,B + ``saturated`` channel)."""
-    from ..atomic import write_json
-    from ..exr import write_exr
+    from simgen.io.atomic import write_json
+    from simgen.io.exr import write_exr
 
     d = Path(stack_dir)
     d.mkdir(parents=True, exist_ok=True)

@@ -16,7 +16,7 @@ so the GSF applies at native pixel scale (``reference_width_px`` is dropped: rad
 resolution pixels). Nothing outside the window is lit, so the crop's capture equals the full
 frame's capture on the crop exactly.
 
-Capture: every exposure goes through the camera model (:class:`simgen.camera.Camera`: GSF
+Capture: every exposure goes through the camera model (:class:`simgen.camera.model.Camera`: GSF
 convolution, PRNU, shot/dark/read noise, DSNU, full-well clip, ADC; no optical effects such as
 vignetting so that ``l_in conv g`` is the whole optics) and the **raw** samples are kept (no
 demosaicing: with a white source and an achromatic GSF every CFA site, divided by its channel's
@@ -38,8 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
-from ..gsf import GSF, ParametricGSF
+from simgen.camera.gsf import GSF, ParametricGSF
+from simgen.errors import InputError
 
 APERTURE_DIAMETER_MM = 2.0
 DEFAULT_DISTANCE_M = 3.0
@@ -127,7 +127,7 @@ def render_rig(profile, position=(0.0, 0.0), *, distance_m: float = DEFAULT_DIST
     cy1 = min(fr.y0 + fr.height, int(math.ceil(v + half)))
     import mitsuba as mi
 
-    from ..render import select_variant
+    from simgen.render.renderer import select_variant
 
     var = select_variant(variant)
     if mi.variant() != var:
@@ -208,7 +208,7 @@ def capture_stack(profile, l_in: np.ndarray, *, n_exposures: int = 8, ratio: flo
 
     ``gsf``: the GSF to simulate (default the profile's at native pixel scale).
     """
-    from ..camera import Camera
+    from simgen.camera.model import Camera
 
     if n_exposures < 1 or n_exposures > 24:
         raise InputError(f"n_exposures = {n_exposures} out of range (1..24)")
@@ -257,7 +257,7 @@ def _raw_saturated(raw: np.ndarray, s) -> np.ndarray:
 def merge_raw_stack(st: RawStack, n_iter: int = 3, demosaic: bool = False):
     """Merge a :class:`RawStack` per raw site (:func:`simgen.calibrate.merge.merge_raw`): one
     ``Y`` plane of per-site radiance for CFA/mono sensors, R,G,B for three-plane sensors."""
-    from .merge import NoiseModel, merge_raw, merge_stack
+    from simgen.calibrate.merge import NoiseModel, merge_raw, merge_stack
 
     frames = [f.astype(np.float64) - st.black_level_dn for f in st.frames]
     if st.darks:
@@ -274,9 +274,9 @@ def merge_raw_stack(st: RawStack, n_iter: int = 3, demosaic: bool = False):
 
 def write_raw_stack(stack_dir, st: RawStack) -> Path:
     """Write a :class:`RawStack` as a ``kind = "raw"`` stack directory (NPY frames + darks)."""
-    from ..atomic import write_json
-    from ..exr import write_npy
-    from .merge import STACK_FORMAT
+    from simgen.calibrate.merge import STACK_FORMAT
+    from simgen.io.atomic import write_json
+    from simgen.io.exr import write_npy
 
     d = Path(stack_dir)
     d.mkdir(parents=True, exist_ok=True)

@@ -34,9 +34,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
-from . import rig
-from .fit import CalibrationPair, fit_samples, sample_pairs, score, to_channel
+from simgen.calibrate import rig
+from simgen.calibrate.fit import CalibrationPair, fit_samples, sample_pairs, score, to_channel
+from simgen.errors import InputError
 
 POSITIONS = ((0.0, 0.0), (0.55, -0.45))
 ROSE_SNR = 5.0
@@ -61,7 +61,7 @@ def simulated_pair(prof, position, *, width, height, n_exposures=8, ratio=8.0, s
 def glare_radii(pair: CalibrationPair, true_gsf, snr: float = ROSE_SNR) -> np.ndarray:
     """Integer radii (from the source centroid) where the noise-free capture with the true GSF
     is at least ``snr`` standard deviations of the merge (the capture's noise floor)."""
-    from ..convolve import convolve
+    from simgen.camera.convolve import convolve
 
     m = convolve(pair.l_in, true_gsf)
     lj = pair.l_in
@@ -91,8 +91,8 @@ def run_validation(cameras=None, out_dir="out/calibration_validation", width=256
                    seed=0, exposure_counts=(2, 3, 4, 6, 8), lambdas=(0.0, 1e-4, 1e-3, 1e-2),
                    plots=True) -> dict:
     """Run every experiment; write ``report.md``, ``results.json`` and plots into ``out_dir``."""
-    from ..atomic import write_json, write_text
-    from ..profile import list_profiles, load_profile
+    from simgen.camera.profile import list_profiles, load_profile
+    from simgen.io.atomic import write_json, write_text
 
     t0 = time.time()
     names = cameras or [p.stem for p in list_profiles()]
@@ -209,7 +209,7 @@ def lens_family(ids) -> dict:
     """Exp GSFs of one lens family for up to 6 cameras: a common GSF (p1 0.92, p2 0.02, p3 4,
     p4 0.25) with small per-camera deviations (p2 by up to 12 %, p3 by 1 %, p4 by 0.4 %) -- the
     case a joint GSF is meant for (the shipped profiles' GSFs differ by orders of magnitude)."""
-    from ..gsf import ParametricGSF
+    from simgen.camera.gsf import ParametricGSF
 
     base = (0.92, 0.02, 4.0, 0.25)
     devs = [(1.0, 1.0, 1.0, 1.0), (1.0, 1.12, 1.01, 1.0), (1.01, 0.92, 0.995, 1.004),
@@ -250,7 +250,7 @@ def _plots(out: Path, profs, caps, fits, truth, expo, p0, joint) -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..convolve import convolve
+    from simgen.camera.convolve import convolve
 
     files = []
     n = len(profs)

@@ -1,0 +1,5 @@
+import sys
+
+from deglare.cli import main
+
+sys.exit(main())

@@ -1,0 +1,347 @@
+"""The effect registry: named, parameterised camera stages shared by the simulator and the gap
+diagnosis (DESIGN.md, "The effect registry"). Nothing is implemented twice.
+
+Each :class:`Effect` has a ``stage`` telling the camera model where it acts:
+
+* ``gsf``        -- transforms the GSF before the convolution (``apply(gsf, ctx, **p) -> GSF``);
+* ``radiance``   -- on scene radiance before the GSF (``apply(img, ctx, **p) -> img``);
+* ``irradiance`` -- on the optical image after the GSF (sensor-plane, radiance units);
+* ``electrons``  -- on photo-electrons before the full-well clip (``ctx.full_well_e`` known).
+
+Parameters have a default and bounds (:class:`Param`); :func:`resolve` validates user values and
+names the effect and field at fault.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from simgen.camera.gsf import GSF, ExpTerm, ParametricGSF
+from simgen.errors import InputError
+
+STAGES = ("gsf", "radiance", "irradiance", "electrons")
+
+
+@dataclass(frozen=True)
+class Param:
+    default: float
+    lo: float
+    hi: float
+    doc: str = ""
+    amplitude: bool = False  # the effect's output is affine in this parameter (e.g. a reflectance)
+
+
+@dataclass(frozen=True)
+class Effect:
+    name: str
+    stage: str
+    params: dict
+    apply: Callable
+    doc: str = ""
+    is_glare: bool = False  # stray light: removed in the glare-free (g = delta) capture
+
+
+@dataclass
+class EffectContext:
+    """What an effect may need to know about the camera and frame."""
+
+    width: int
+    height: int
+    focal_length_px: float | None = None  # at this image's pixel grid
+    wavelength_nm: tuple = (610.0, 540.0, 465.0)
+    full_well_e: float = math.inf
+    pixel_scale: float = 1.0  # sensor pixels per image pixel
+    extra: dict = field(default_factory=dict)
+
+
+EFFECTS: dict[str, Effect] = {}
+
+
+def register(effect: Effect) -> Effect:
+    if effect.stage not in STAGES:
+        raise ValueError(f"effect {effect.name}: stage {effect.stage!r} not in {STAGES}")
+    EFFECTS[effect.name] = effect
+    return effect
+
+
+def resolve(name: str, values: dict | None = None) -> tuple[Effect, dict]:
+    """Look up an effect and validate its parameters (defaults filled in)."""
+    if name not in EFFECTS:
+        raise InputError(f"effect {name!r} unknown (one of {', '.join(sorted(EFFECTS))})")
+    eff = EFFECTS[name]
+    out = {k: p.default for k, p in eff.params.items()}
+    for k, v in (values or {}).items():
+        if k not in eff.params:
+            raise InputError(f"effect {name}: unknown parameter {k!r} "
+                             f"(has {', '.join(eff.params) or 'none'})")
+        try:
+            v = float(v)
+        except (TypeError, ValueError):
+            raise InputError(f"effect {name}: parameter {k} = {v!r} is not a number") from None
+        p = eff.params[k]
+        if not (p.lo <= v <= p.hi) or not math.isfinite(v):
+            raise InputError(f"effect {name}: parameter {k} = {v} out of range [{p.lo}, {p.hi}]")
+        out[k] = v
+    return eff, out
+
+
+def parse_spec(spec: str) -> tuple[str, dict]:
+    """Parse ``NAME[:key=value,...]`` (the ``--effect`` syntax)."""
+    name, _, rest = spec.partition(":")
+    values = {}
+    if rest:
+        for item in rest.split(","):
+            k, eq, v = item.partition("=")
+            if not eq or not k:
+                raise InputError(f"--effect {spec!r}: expected NAME:key=value[,key=value...]")
+            values[k.strip()] = v.strip()
+    resolve(name.strip(), values)
+    return name.strip(), values
+
+
+# ---------------------------------------------------------------------------------------------
+# vignetting
+
+
+def vignetting_falloff(height: int, width: int, focal_length_px: float, strength: float = 1.0
+                       ) -> np.ndarray:
+    """Relative illumination ``cos(theta)**(4*strength)`` (the cos^4 law of natural vignetting;
+    e.g. Ray, *Applied Photographic Optics*, 2002, sec. 12.3; Kerr, "Derivation of the cosine
+    fourth law", 2007), ``theta = atan(r / f)`` with ``r`` from the image centre in pixels."""
+    y = np.arange(height) - (height - 1) / 2.0
+    x = np.arange(width) - (width - 1) / 2.0
+    r2 = y[:, None] ** 2 + x[None, :] ** 2
+    cos2 = focal_length_px**2 / (focal_length_px**2 + r2)
+    return cos2 ** (2.0 * strength)
+
+
+def _vignetting(img, ctx: EffectContext, strength):
+    if ctx.focal_length_px is None:
+        raise InputError("effect vignetting: the camera profile gives no focal length")
+    f = vignetting_falloff(ctx.height, ctx.width, ctx.focal_length_px, strength)
+    return img * f[:, :, None] if img.ndim == 3 else img * f
+
+
+register(Effect("vignetting", "irradiance",
+                {"strength": Param(1.0, 0.0, 4.0, "exponent multiplier of cos^4")},
+                _vignetting, "natural (cos^4) vignetting"))
+
+
+# ---------------------------------------------------------------------------------------------
+# chromatic GSF
+
+
+def _chromatic_gsf(gsf: GSF, ctx: EffectContext, exponent, spread):
+    """Per-channel glare: scattered amplitude ``b_c = b * (lambda_G / lambda_c)**exponent`` and
+    decay ``a_c = a * (lambda_G / lambda_c)**(-spread)``. Smooth-surface scatter scales with
+    ``1/lambda^2`` (total integrated scatter, Bennett & Porteus 1961; Stover, *Optical
+    Scattering*, 1995, eq. 2.4), hence the default exponent 2."""
+    if not isinstance(gsf, ParametricGSF):
+        raise InputError(f"effect chromatic_gsf: needs a parametric GSF, got model {gsf.model!r}")
+    lam = np.asarray(ctx.wavelength_nm, dtype=np.float64)
+    ratio = lam[1] / lam
+    p1s, terms = [], []
+    for c in range(3):
+        p1, ts = gsf.channel(c)
+        s_b, s_a = ratio[c] ** exponent, ratio[c] ** (-spread)
+        p1s.append(p1)
+        terms.append(tuple(ExpTerm(t.b * s_b, t.a * s_a, t.c) for t in ts))
+    return ParametricGSF(tuple(p1s), tuple(terms), gsf.reference_width_px, gsf.model)
+
+
+register(Effect("chromatic_gsf", "gsf",
+                {"exponent": Param(2.0, -6.0, 6.0, "amplitude ~ lambda^-exponent"),
+                 "spread": Param(0.0, -4.0, 4.0, "decay rate ~ lambda^spread")},
+                _chromatic_gsf, "wavelength-dependent glare (per-channel GSF)"))
+
+
+# ---------------------------------------------------------------------------------------------
+# ghost reflections
+
+
+def _ghosts(img, ctx: EffectContext, reflectance, blur_px, magnification):
+    """Ghost images from double reflections between lens surfaces: a copy of the image mirrored
+    through the optical centre with magnification ``m`` (``m = -1``: point reflection), blurred
+    (defocused) and scaled by the double-bounce reflectance (product of two surface
+    reflectances, ~1e-4 for 1 % AR coatings). After Hullin et al., "Physically-based real-time
+    lens flare rendering", ACM TOG 30(4), 2011 (paraxial ghost model)."""
+    import cv2
+
+    if reflectance == 0:
+        return img
+    h, w = img.shape[:2]
+    cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
+    m = magnification
+    # output(x) = input(c + (x - c)/m): a ghost of magnification m centred on the axis
+    A = np.array([[1.0 / m, 0.0, cx - cx / m], [0.0, 1.0 / m, cy - cy / m]])
+    src = img if img.ndim == 3 else img[:, :, None]
+    out = np.empty_like(src, dtype=np.float64)
+    for c in range(src.shape[2]):
+        g = cv2.warpAffine(src[:, :, c].astype(np.float64), A, (w, h), flags=cv2.INTER_LINEAR
+                           | cv2.WARP_INVERSE_MAP, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        # energy conservation: a magnified ghost spreads its flux over m^2 the area
+        g /= m * m
+        if blur_px > 0:
+            g = cv2.GaussianBlur(g, (0, 0), blur_px)
+        out[:, :, c] = g
+    out = src + reflectance * out
+    return out if img.ndim == 3 else out[:, :, 0]
+
+
+register(Effect("ghosts", "irradiance",
+                {"reflectance": Param(1e-4, 0.0, 0.05, "double-bounce reflectance", amplitude=True),
+                 "blur_px": Param(8.0, 0.0, 200.0, "Gaussian defocus of the ghost (pixels)"),
+                 "magnification": Param(-1.0, -4.0, -0.05, "ghost magnification (negative)")},
+                _ghosts, "ghost reflections", is_glare=True))
+
+
+# ---------------------------------------------------------------------------------------------
+# blooming
+
+
+def _blooming(e, ctx: EffectContext, fraction, passes):
+    """Charge above the full well spills into vertical neighbours (CCD/CMOS blooming; Janesick,
+    *Photon Transfer*, SPIE 2007, sec. 9): ``fraction`` of the excess moves half up, half down,
+    repeated ``passes`` times."""
+    fw = ctx.full_well_e
+    if not math.isfinite(fw) or fraction == 0:
+        return e
+    e = np.array(e, dtype=np.float64, copy=True)
+    for _ in range(int(passes)):
+        excess = np.clip(e - fw, 0.0, None) * fraction
+        if not excess.any():
+            break
+        e -= excess
+        e[1:] += 0.5 * excess[:-1]
+        e[:-1] += 0.5 * excess[1:]
+    return e
+
+
+register(Effect("blooming", "electrons",
+                {"fraction": Param(0.5, 0.0, 1.0, "share of the excess charge that spills"),
+                 "passes": Param(8, 1, 256, "spill iterations")},
+                _blooming, "vertical charge blooming above the full well"))
+
+
+# ---------------------------------------------------------------------------------------------
+# defocus
+
+
+def pillbox_kernel(radius_px: float) -> np.ndarray:
+    """Uniform disk (geometric circle of confusion), area-sampled, sums to 1."""
+    n = int(math.ceil(radius_px))
+    sub = 8
+    u = (np.arange(-n * sub, (n + 1) * sub) + 0.5) / sub - 0.5
+    inside = (u[:, None] ** 2 + u[None, :] ** 2) <= radius_px**2
+    k = inside.reshape(2 * n + 1, sub, 2 * n + 1, sub).mean(axis=(1, 3))
+    return k / k.sum()
+
+
+def _defocus(img, ctx: EffectContext, radius_px):
+    """Defocus blur: convolution with the geometric circle of confusion (a uniform disk of
+    radius ``radius_px`` image pixels; Hecht, *Optics*, 5th ed., sec. 5.2)."""
+    import cv2
+
+    if radius_px < 0.5:
+        return img
+    k = pillbox_kernel(radius_px)
+    src = img if img.ndim == 3 else img[:, :, None]
+    out = np.stack([cv2.filter2D(src[:, :, c].astype(np.float64), -1, k,
+                                 borderType=cv2.BORDER_CONSTANT) for c in range(src.shape[2])], 2)
+    return out if img.ndim == 3 else out[:, :, 0]
+
+
+register(Effect("defocus", "radiance",
+                {"radius_px": Param(1.5, 0.0, 64.0, "circle-of-confusion radius (pixels)")},
+                _defocus, "defocus blur"))
+
+
+# ---------------------------------------------------------------------------------------------
+# extra glare term (an under-estimated GSF tail)
+
+
+def _extra_glare(gsf: GSF, ctx: EffectContext, b, a, c):
+    """Adds one term ``b * exp(-a * r**c)`` to every channel of a parametric GSF: stray light the
+    GSF in use misses (e.g. veiling glare from a dirty or ageing front element; veiling glare
+    index, ISO 9358:1994). The form is the paper's GSF term."""
+    if not isinstance(gsf, ParametricGSF):
+        raise InputError(f"effect extra_glare: needs a parametric GSF, got model {gsf.model!r}")
+    add = ExpTerm(b, a, c)
+    n = gsf.n_channels
+    return ParametricGSF(gsf.p1, tuple(tuple(gsf.channel(i)[1]) + (add,) for i in range(n)),
+                         gsf.reference_width_px, "exp-sum")
+
+
+register(Effect("extra_glare", "gsf",
+                {"b": Param(1e-4, 0.0, 1.0, "amplitude at r = 0", amplitude=True),
+                 "a": Param(2.0, 0.0, 50.0, "decay rate"),
+                 "c": Param(0.3, 0.01, 2.0, "decay exponent")},
+                _extra_glare, "an additional exp glare term", is_glare=True))
+
+
+# ---------------------------------------------------------------------------------------------
+# diffraction starburst
+
+
+def starburst_kernel(height: int, width: int, strength: float, blades: int, width_px: float,
+                     rotation_deg: float = 0.0, falloff: float = 2.0) -> np.ndarray:
+    """Diffraction spikes of a ``blades``-sided polygonal aperture on the (2H-1) x (2W-1) grid.
+
+    Fraunhofer diffraction by a straight aperture edge spreads light perpendicular to the edge
+    with intensity ~ 1/r^2 along the spike (Born & Wolf, *Principles of Optics*, sec. 8.5;
+    Hecht, *Optics*, sec. 10.2); a polygon with N edges gives N spikes for even N and 2N for odd
+    N (opposite edges coincide for even N). Each spike has a Gaussian cross-section of constant
+    FWHM ``width_px`` and decays as ``r**-falloff`` (2 for a clean edge; smaller for the long
+    streaks of scratches or a smeared filter, which act as many parallel edges). The kernel sums
+    to ``strength`` (the share of the flux sent into spikes); its centre is 0.
+    """
+    n_spikes = blades if blades % 2 == 0 else 2 * blades
+    dy = np.arange(-(height - 1), height)[:, None].astype(np.float64)
+    dx = np.arange(-(width - 1), width)[None, :].astype(np.float64)
+    r = np.hypot(dy, dx)
+    phi = np.arctan2(dy, dx)
+    sigma = width_px / 2.3548
+    prof = np.zeros(np.broadcast(dy, dx).shape)
+    for k in range(n_spikes):
+        d = phi - np.deg2rad(rotation_deg) - 2 * np.pi * k / n_spikes
+        along, across = r * np.cos(d), r * np.sin(d)
+        prof += np.where(along > 0, np.exp(-0.5 * (across / sigma) ** 2), 0.0)
+    k = prof * np.maximum(r, 1.0) ** (-falloff)
+    k[height - 1, width - 1] = 0.0
+    total = k.sum()
+    return k * (strength / total) if total > 0 else k
+
+
+_STARBURST: dict = {}  # one cached spike kernel (and its spectrum) at a time
+
+
+def _starburst(img, ctx: EffectContext, strength, blades, width_px, rotation_deg, falloff):
+    from simgen.camera.convolve import Convolver
+    from simgen.camera.gsf import KernelGSF
+
+    if strength == 0:
+        return img
+    H, W = img.shape[:2]
+    key = ("starburst", H, W, strength, int(blades), width_px, rotation_deg, falloff)
+    if key not in _STARBURST:
+        _STARBURST.clear()
+        kern = starburst_kernel(H, W, strength, int(blades), width_px, rotation_deg, falloff)
+        _STARBURST[key] = (KernelGSF(kern[:, :, None], file=f"starburst{key[1:]}"),
+                           Convolver(max_cached=1))
+    gsf, conv = _STARBURST[key]
+    spikes = conv(img, gsf)
+    return img + np.clip(spikes, 0.0, None)
+
+
+register(Effect("starburst", "irradiance",
+                {"strength": Param(1e-3, 0.0, 0.1, "share of flux diffracted into spikes",
+                                   amplitude=True),
+                 "blades": Param(6, 3, 18, "aperture blades"),
+                 "width_px": Param(1.5, 0.3, 12.0, "FWHM of a spike's cross-section (pixels)"),
+                 "rotation_deg": Param(0.0, 0.0, 180.0, "spike orientation"),
+                 "falloff": Param(2.0, 0.0, 3.0, "decay exponent along a spike")},
+                _starburst, "aperture diffraction spikes", is_glare=True))

@@ -1,0 +1,293 @@
+"""The camera model: scene radiance -> the image a camera records (DESIGN.md, "Order of the
+camera model").
+
+radiance -> [radiance effects] -> optics (full-size GSF convolution, :mod:`simgen.camera.convolve`)
+-> [irradiance effects, e.g. vignetting, ghosts] -> exposure (photons, :mod:`simgen.camera.sensor`)
+-> electrons (QE, PRNU; optional Bayer mosaic) -> shot/dark/read noise, DSNU -> [electron
+effects, e.g. blooming] -> full-well clip -> K, black level, ADC -> black-level subtraction ->
+(demosaic, white balance) -> transfer function -> quantisation.
+
+Glare happens before saturation. One exposure sweep = one convolution (:meth:`Camera.sweep`).
+
+``ideal=True`` gives exactly ``min(k_c * (L conv g), saturation_dn)`` per channel, with
+``k_c = dn_per_unit_radiance[c]`` (no noise, fixed pattern, CFA, white balance, quantisation or
+effect; a mono sensor sums its channels' contributions before the clip).
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+from dataclasses import dataclass
+
+import numpy as np
+
+from simgen import __version__
+from simgen.camera.cfa import demosaic, mosaic
+from simgen.camera.convolve import Convolver
+from simgen.camera.effects import EffectContext, resolve
+from simgen.camera.gsf import GSF, ParametricGSF
+from simgen.camera.profile import CameraProfile
+from simgen.camera.sensor import (
+    electrons_to_dn,
+    fixed_patterns,
+    photons_per_unit_radiance,
+    simulate_electrons,
+)
+from simgen.camera.transfer import check_bits, encode, quantise
+from simgen.errors import InputError
+from simgen.io.exr import validate_radiance
+
+
+@dataclass
+class Capture:
+    """One capture. ``linear``: float32 DN above black (H x W x 3); ``encoded``: float32 in
+    [0, 1] after the TF (quantised unless ideal); ``code``: integer codes (uint8 / uint16);
+    ``raw``: uint16 DN with black level (H x W mosaic for CFA sensors, else H x W x C);
+    ``saturated``: H x W bool; ``meta``: the sidecar dictionary."""
+
+    linear: np.ndarray
+    encoded: np.ndarray
+    code: np.ndarray | None
+    raw: np.ndarray
+    saturated: np.ndarray
+    meta: dict
+
+
+@functools.lru_cache(maxsize=1)
+def _versions() -> tuple:
+    import importlib.metadata as md
+
+    out = {"simgen": __version__}
+    for name in ("numpy", "scipy", "colour-science", "colour-demosaicing", "OpenEXR", "mitsuba"):
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            pass
+    return tuple(out.items())
+
+
+def package_versions() -> dict:
+    """Versions of simgen and the packages that shape its output."""
+    return dict(_versions())
+
+
+def _seed_for(seed: int, exposure_ms: float) -> np.random.SeedSequence:
+    return np.random.SeedSequence([int(seed), int(round(exposure_ms * 1e6))])
+
+
+class Camera:
+    """A camera instance: a profile, a GSF (default the profile's) and effects (default the
+    profile's ``[[effects]]``; pass ``effects=[]`` for none)."""
+
+    def __init__(self, profile: CameraProfile, gsf: GSF | None = None, effects=None,
+                 convolver: Convolver | None = None):
+        self.profile = profile
+        self.gsf = profile.gsf if gsf is None else gsf
+        specs = profile.effects if effects is None else effects
+        self.effects = []
+        for spec in specs:
+            name, values = (spec, {}) if isinstance(spec, str) else spec
+            eff, params = resolve(name, values)
+            self.effects.append((eff, params))
+        self.convolver = convolver or Convolver()
+        self._fpn: dict = {}
+
+    # -- helpers ---------------------------------------------------------------------------
+    def context(self, height: int, width: int) -> EffectContext:
+        p = self.profile
+        return EffectContext(width=width, height=height, focal_length_px=p.focal_length_px(width),
+                             wavelength_nm=p.sensor.wavelength_nm, full_well_e=p.sensor.full_well_e,
+                             pixel_scale=self.gsf.pixel_scale(width))
+
+    def dn_per_unit_radiance(self, exposure_ms: float) -> np.ndarray:
+        """Noise-free mean DN per unit input radiance, on axis, per channel (R, G, B)."""
+        s = self.profile.sensor
+        ppu = photons_per_unit_radiance(s.pixel_pitch_um, self.profile.f_number,
+                                        exposure_ms * 1e-3, s.wavelength_nm)
+        return s.conversion_gain_dn_per_e * np.asarray(s.qe) * ppu
+
+    def _active(self, stage, ideal, glare_free):
+        if ideal:
+            return []
+        return [(e, p) for e, p in self.effects if e.stage == stage
+                and not (glare_free and e.is_glare)]
+
+    def effective_gsf(self, height: int, width: int, glare_free=False, ideal=False) -> GSF:
+        if glare_free:
+            return ParametricGSF.delta()
+        g = self.gsf
+        ctx = self.context(height, width)
+        for eff, params in self._active("gsf", ideal, glare_free):
+            g = eff.apply(g, ctx, **params)
+        return g
+
+    # -- stages ----------------------------------------------------------------------------
+    def optical_image(self, radiance: np.ndarray, glare_free: bool = False, ideal: bool = False
+                      ) -> np.ndarray:
+        """Sensor-plane image in radiance units: ``L conv g`` plus optical effects (float64)."""
+        validate_radiance(radiance, "radiance", channels=3)
+        H, W, _ = radiance.shape
+        ctx = self.context(H, W)
+        img = radiance.astype(np.float64, copy=False)
+        for eff, params in self._active("radiance", ideal, glare_free):
+            img = eff.apply(img, ctx, **params)
+        img = self.convolver(img, self.effective_gsf(H, W, glare_free, ideal))
+        for eff, params in self._active("irradiance", ideal, glare_free):
+            img = eff.apply(img, ctx, **params)
+        return np.clip(img, 0.0, None)  # FFT round-off can give -1e-12 next to zeros
+
+    def capture(self, optical: np.ndarray, exposure_ms: float, *, tf: str | None = None,
+                bits: int | None = None, seed: int = 0, ideal: bool = False,
+                glare_free: bool = False, white_balance=None, tf_params: dict | None = None
+                ) -> Capture:
+        """Expose a sensor-plane image (from :meth:`optical_image`) for ``exposure_ms``.
+
+        ``white_balance``: None (the profile's), "none", or 3 gains.
+        """
+        p, s = self.profile, self.profile.sensor
+        if not (exposure_ms > 0 and np.isfinite(exposure_ms)):
+            raise InputError(f"exposure_ms = {exposure_ms} must be a positive number")
+        tf = p.tf if tf is None else tf
+        bits = check_bits(p.bits if bits is None else bits, "bits")
+        tfp = dict(p.tf_params if tf == p.tf else {}, **(tf_params or {}))
+        H, W, _ = optical.shape
+        k = self.dn_per_unit_radiance(exposure_ms)
+        sat = s.saturation_dn
+        t_s = exposure_ms * 1e-3
+
+        if ideal:
+            lin = optical * k[None, None, :]
+            if s.mono:
+                lin = np.repeat(lin.sum(axis=2, keepdims=True), 3, axis=2)
+            lin = np.minimum(lin, sat)
+            saturated = (lin >= sat).any(axis=2)
+            raw = np.rint(lin + s.black_level_dn).clip(0, s.max_dn).astype(np.uint16)
+            gains = np.ones(3)
+        else:
+            g_e = (k / s.conversion_gain_dn_per_e).astype(np.float32)
+            if s.cfa:
+                mean_e = mosaic(optical, s.cfa, gains=g_e, dtype=np.float32)
+            elif s.mono:
+                mean_e = (optical @ g_e.astype(np.float64)).astype(np.float32)
+            else:
+                mean_e = np.multiply(optical, g_e[None, None, :], dtype=np.float32)
+            key = mean_e.shape
+            if key not in self._fpn:
+                self._fpn = {key: fixed_patterns(s, key)}
+            rng = np.random.default_rng(_seed_for(seed, exposure_ms))
+            e = simulate_electrons(mean_e, s, t_s, rng, self._fpn[key])
+            ctx = self.context(H, W)
+            for eff, params in self._active("electrons", ideal, glare_free):
+                e = eff.apply(e, ctx, **params)
+            dn = electrons_to_dn(e, s)
+            del e
+            raw = dn.astype(np.uint16)
+            above = dn
+            above -= np.float32(s.black_level_dn)
+            sat_sites = above >= sat
+            if s.cfa:
+                saturated = sat_sites
+                lin = demosaic(np.clip(above, 0, None, out=above), s.cfa, p.demosaic)
+                # interpolation over- and undershoots next to clipped sources (Menon: down to
+                # -4e3 DN); an ISP clips to the white level, and so do we
+                lin = np.clip(lin, 0.0, sat, out=lin)
+            elif s.mono:
+                saturated = sat_sites
+                lin = np.repeat(above[:, :, None], 3, axis=2)
+            else:
+                saturated = sat_sites.any(axis=2)
+                lin = above
+            gains = self._gains(white_balance)
+            if np.any(gains != 1.0):
+                lin = lin * gains.astype(np.float32)[None, None, :]
+
+        lin32 = lin.astype(np.float32, copy=False)
+        enc = encode(lin32 * np.float32(1.0 / sat), tf, **tfp)
+        code = quantise(enc, bits)
+        if not ideal:
+            enc = code.astype(np.float32)
+            enc *= np.float32(1.0 / (2**bits - 1))
+        meta = {
+            "camera": p.id,
+            "camera_name": p.name,
+            "profile": p.path,
+            "exposure_ms": float(exposure_ms),
+            "seed": int(seed),
+            "fpn_seed": int(s.fpn_seed),
+            "ideal": bool(ideal),
+            "glare_free": bool(glare_free),
+            "gsf": self.effective_gsf(H, W, glare_free, ideal).to_table()
+            if not self.gsf.model == "kernel" else self.gsf.to_table(),
+            "effects": [] if ideal else [{"name": e.name, **prm} for e, prm in self.effects
+                                         if not (glare_free and e.is_glare)],
+            "tf": tf,
+            "tf_params": tfp,
+            "bits": bits,
+            "dn_per_unit_radiance": [float(v) for v in k],
+            "saturation_dn": float(sat),
+            "black_level_dn": float(s.black_level_dn),
+            "white_balance_gains": [float(v) for v in gains],
+            "saturated_fraction": float(saturated.mean()),
+            "shape": [H, W, 3],
+            "versions": package_versions(),
+        }
+        return Capture(lin32, enc.astype(np.float32), code, raw, saturated, meta)
+
+    def mean_linear(self, optical: np.ndarray, exposure_ms: float, glare_free: bool = False
+                    ) -> np.ndarray:
+        """Noise-free expected DN above black (float64, H x W x 3): the camera model with its
+        effects (electron stage included) and the full-well/ADC clip, but without noise, fixed
+        patterns, CFA, white balance or quantisation. A mono sensor's sum is replicated."""
+        s = self.profile.sensor
+        k = self.dn_per_unit_radiance(exposure_ms)
+        e = optical * (k / s.conversion_gain_dn_per_e)[None, None, :]
+        if s.mono:
+            e = e.sum(axis=2)
+        e = e + s.dark_current_e_per_s * exposure_ms * 1e-3
+        ctx = self.context(optical.shape[0], optical.shape[1])
+        for eff, params in self._active("electrons", False, glare_free):
+            e = eff.apply(e, ctx, **params)
+        dn = np.minimum(np.clip(e, None, s.full_well_e) * s.conversion_gain_dn_per_e,
+                        s.saturation_dn)
+        return np.repeat(dn[:, :, None], 3, axis=2) if s.mono else dn
+
+    def _gains(self, white_balance) -> np.ndarray:
+        if white_balance is None:
+            wb = self.profile.white_balance
+            return np.asarray(self.profile.wb_gains if wb == "given" else (1.0, 1.0, 1.0), float)
+        if isinstance(white_balance, str):
+            if white_balance != "none":
+                raise InputError(f"white_balance = {white_balance!r} (none or 3 gains)")
+            return np.ones(3)
+        g = np.asarray(white_balance, dtype=np.float64)
+        if g.shape != (3,) or not np.all(np.isfinite(g)) or np.any(g <= 0):
+            raise InputError(f"white_balance gains {white_balance!r} must be 3 positive numbers")
+        return g
+
+    # -- conveniences ----------------------------------------------------------------------
+    def expose(self, radiance: np.ndarray, exposure_ms: float, *, glare_free: bool = False,
+               ideal: bool = False, **kw) -> Capture:
+        optical = self.optical_image(radiance, glare_free=glare_free, ideal=ideal)
+        return self.capture(optical, exposure_ms, ideal=ideal, glare_free=glare_free, **kw)
+
+    def sweep(self, radiance: np.ndarray, exposures_ms, *, glare_free: bool = False,
+              ideal: bool = False, **kw) -> list[Capture]:
+        """Many exposures of one radiance map with a single optics pass."""
+        optical = self.optical_image(radiance, glare_free=glare_free, ideal=ideal)
+        return [self.capture(optical, t, ideal=ideal, glare_free=glare_free, **kw)
+                for t in exposures_ms]
+
+
+def expose(radiance: np.ndarray, profile: CameraProfile, exposure_ms: float, *,
+           gsf: GSF | None = None, tf: str | None = None, bits: int | None = None, effects=None,
+           ideal: bool = False, glare_free: bool = False, seed: int = 0, white_balance=None,
+           tf_params: dict | None = None) -> Capture:
+    """One capture of ``radiance`` (H x W x 3, cd/m^2-scaled linear Rec.709) by ``profile``."""
+    cam = Camera(profile, gsf=gsf, effects=effects)
+    return cam.expose(radiance, exposure_ms, glare_free=glare_free, ideal=ideal, tf=tf, bits=bits,
+                      seed=seed, white_balance=white_balance, tf_params=tf_params)
+
+
+def array_sha256(a: np.ndarray) -> str:
+    return hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()

@@ -1,0 +1,21 @@
+"""Paired datasets: the one writer and the one reader of the dataset layout.
+
+``from simgen.dataset import Dataset, verify_dataset`` reads and checks a generated dataset;
+:func:`simgen.dataset.generate.generate` writes one from a recipe (``datasets/*.toml``).
+"""
+
+from simgen.dataset.reader import (
+    MANIFEST_NAME,
+    Capture,
+    CaptureSamples,
+    Dataset,
+    Frame,
+    VerifyReport,
+    View,
+    mask_bbox,
+    torch_dataset,
+    verify_dataset,
+)
+
+__all__ = ["Dataset", "Frame", "View", "Capture", "CaptureSamples", "torch_dataset",
+           "verify_dataset", "VerifyReport", "mask_bbox", "MANIFEST_NAME"]

@@ -1,0 +1,377 @@
+"""Sim-to-real gap diagnosis: where the gap between a real and a simulated capture lies, which
+unmodelled camera effect explains it, and how far it shrinks once that effect is added.
+
+Method
+------
+Both captures are compared in linear DN above black (white balance divided out) through the
+per-pixel log ratio ``d = log(real) - log(sim)`` over *valid* pixels: unsaturated in both, and with
+a simulated signal above the noise floor (``snr_floor`` times the temporal noise of the EMVA 1288
+model). The gap is ``rms(d)``; its expected value for a perfect simulator is the noise floor
+``rms(sigma_y / mu_y)`` (photon-transfer relation, EMVA 1288 Release 4.0 eq. (9)).
+
+*Where*: the squared residual is broken down by distance from the bright (saturated) sources,
+by signal level, by image region, by channel and by azimuth around the brightest source; each bin
+reports its share of the squared gap and its concentration (share of gap / share of pixels).
+
+*Which effect*: each candidate effect of the registry (:mod:`simgen.camera.effects`, the same stages
+the simulator uses: nothing is implemented twice) is added to the simulator and its parameters are
+fitted: amplitude parameters by variable projection, the others by coordinate descent on
+shrinking grids (log-scaled where a parameter spans decades), integers by enumeration.
+Candidates are ranked by the gap that remains; *how far it shrinks* is
+``1 - gap_after / gap_before`` and the share of the excess over the noise floor that is explained,
+``(gap_before^2 - gap_after^2) / (gap_before^2 - floor^2)``.
+
+Validation (:func:`validate`): "real" captures are simulated *with* an effect and known parameters
+(noise, CFA and all), the simulator is run *without* it, and the diagnosis must name the withheld
+effect and close most of the gap.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from simgen.camera.effects import EFFECTS, resolve
+from simgen.camera.model import Camera
+from simgen.errors import InputError
+
+DEFAULT_CANDIDATES = ("vignetting", "chromatic_gsf", "ghosts", "blooming", "defocus",
+                      "extra_glare", "starburst")
+# parameters left at their defaults while fitting (discrete or nuisance)
+_FIXED = {"blooming": ("passes",), "starburst": ("rotation_deg",)}
+
+
+def _bin_shares(sq: np.ndarray, labels: np.ndarray, names: list[str]) -> list[dict]:
+    total = sq.sum()
+    n = labels.size
+    out = []
+    for i, name in enumerate(names):
+        sel = labels == i
+        cnt = int(sel.sum())
+        if cnt == 0:
+            continue
+        share = float(sq[sel].sum() / total) if total > 0 else 0.0
+        frac = cnt / n
+        out.append({"bin": name, "pixels": cnt, "share_of_gap": share,
+                    "concentration": share / frac if frac > 0 else 0.0,
+                    "rms_log": float(np.sqrt(sq[sel].mean()))})
+    return out
+
+
+class GapProblem:
+    """One (radiance, real capture, camera) triple and the machinery to score simulators."""
+
+    def __init__(self, radiance: np.ndarray, real_linear: np.ndarray, camera: Camera,
+                 exposure_ms: float, white_balance_gains=None, snr_floor: float = 3.0):
+        if real_linear.shape[:2] != radiance.shape[:2]:
+            raise InputError(f"gap: real capture shape {real_linear.shape[:2]} differs from the "
+                             f"radiance shape {radiance.shape[:2]}")
+        if real_linear.ndim != 3 or real_linear.shape[2] != 3:
+            raise InputError(f"gap: real capture must be H x W x 3, got {real_linear.shape}")
+        if not np.all(np.isfinite(real_linear)):
+            raise InputError("gap: real capture has non-finite pixels")
+        self.radiance = radiance
+        gains = np.ones(3) if white_balance_gains is None else np.asarray(white_balance_gains)
+        self.real = real_linear.astype(np.float64) / gains[None, None, :]
+        self.camera = camera
+        self.exposure_ms = float(exposure_ms)
+        self.snr_floor = snr_floor
+        s = camera.profile.sensor
+        self.sat = s.saturation_dn
+        base = self.simulate(camera)
+        self.base_sim = base
+        self.mask = self._valid(base)
+        if self.mask.sum() < 100:
+            raise InputError(f"gap: only {int(self.mask.sum())} valid pixels (unsaturated, above "
+                             "the noise floor); use another exposure")
+        # bright sources: saturated in the real capture
+        src = (self.real >= 0.98 * self.sat).any(axis=2)
+        self.sources = src
+
+    def simulate(self, camera: Camera) -> np.ndarray:
+        optical = camera.optical_image(self.radiance)
+        return camera.mean_linear(optical, self.exposure_ms)
+
+    def noise_sigma(self, mean_dn: np.ndarray) -> np.ndarray:
+        s = self.camera.profile.sensor
+        K = s.conversion_gain_dn_per_e
+        mu_e = np.clip(mean_dn / K, 0, None)
+        var = K * K * (s.read_noise_e**2 + s.dsnu_e**2 + mu_e + (s.prnu * mu_e) ** 2) + 1 / 12
+        return np.sqrt(var)
+
+    def _valid(self, sim):
+        sig = self.noise_sigma(sim)
+        ok = (sim > self.snr_floor * sig) & (self.real > self.snr_floor * self.noise_sigma(self.real))
+        ok &= (sim < 0.95 * self.sat) & (self.real < 0.95 * self.sat)
+        return ok
+
+    def residual(self, sim: np.ndarray) -> np.ndarray:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d = np.log(self.real) - np.log(np.clip(sim, 1e-12, None))
+        return np.where(self.mask, d, 0.0)
+
+    def gap(self, sim: np.ndarray) -> float:
+        d = self.residual(sim)
+        return float(np.sqrt((d[self.mask] ** 2).mean()))
+
+    def noise_floor(self) -> float:
+        sim = self.base_sim
+        rel = self.noise_sigma(sim) / np.clip(sim, 1e-12, None)
+        return float(np.sqrt((rel[self.mask] ** 2).mean()))
+
+    # -- where ------------------------------------------------------------------------------
+    def localise(self, sim: np.ndarray) -> dict:
+        from scipy import ndimage
+
+        d = self.residual(sim)
+        m = self.mask
+        sq = d**2
+        H, W = m.shape[:2]
+        pix = m.any(axis=2)
+        sq_pix = np.where(m, sq, 0).sum(axis=2) / np.maximum(m.sum(axis=2), 1)
+        out = {}
+        if self.sources.any():
+            dist = ndimage.distance_transform_edt(~self.sources)
+            edges = [0, 4, 16, 64, 256, math.inf]
+            names = [f"{a}-{b} px" if b != math.inf else f">{a} px" for a, b in zip(edges, edges[1:])]
+            lab = np.digitize(dist, edges[1:-1])
+            out["distance_from_sources"] = _bin_shares(sq_pix[pix], lab[pix], names)
+            # azimuthal structure around the brightest source (spikes, ghosts)
+            cy, cx = ndimage.center_of_mass(self.sources)
+            yy, xx = np.mgrid[:H, :W]
+            phi = np.mod(np.degrees(np.arctan2(yy - cy, xx - cx)), 360)
+            ring = pix & (dist > 4)
+            nb = 24
+            lab_a = (phi // (360 / nb)).astype(int)
+            az = _bin_shares(sq_pix[ring], lab_a[ring], [f"{i * 15}-{i * 15 + 15} deg"
+                                                         for i in range(nb)])
+            rms = np.array([a["rms_log"] for a in az]) if az else np.zeros(1)
+            out["azimuthal_anisotropy"] = float(rms.std() / (rms.mean() + 1e-12))
+        lvl = np.log10(np.clip(sim.mean(axis=2), 1e-6, None))
+        q = np.quantile(lvl[pix], [0.25, 0.5, 0.75]) if pix.any() else [0, 0, 0]
+        lab = np.digitize(lvl, q)
+        out["signal_level"] = _bin_shares(sq_pix[pix], lab[pix],
+                                          ["darkest 25 %", "25-50 %", "50-75 %", "brightest 25 %"])
+        gy = np.minimum((np.arange(H) * 3) // H, 2)[:, None]
+        gx = np.minimum((np.arange(W) * 3) // W, 2)[None, :]
+        lab = (gy * 3 + gx)
+        rows, cols = ("top", "middle", "bottom"), ("left", "centre", "right")
+        out["region"] = _bin_shares(sq_pix[pix], lab[pix], [f"{r}-{c}" for r in rows for c in cols])
+        chans = []
+        for c, name in enumerate("RGB"):
+            mc = m[:, :, c]
+            chans.append({"channel": name, "rms_log": float(np.sqrt(sq[:, :, c][mc].mean()))
+                          if mc.any() else 0.0,
+                          "mean_log_ratio": float(d[:, :, c][mc].mean()) if mc.any() else 0.0})
+        out["channel"] = chans
+        out["mean_log_ratio"] = float(d[m].mean())
+        # the most concentrated bin across the breakdowns: "where the gap lies"
+        best = None
+        for key in ("distance_from_sources", "signal_level", "region"):
+            for b in out.get(key, []):
+                if b["share_of_gap"] >= 0.1 and (best is None or b["concentration"] >
+                                                 best[1]["concentration"]):
+                    best = (key, b)
+        out["summary"] = ({"breakdown": best[0], **best[1]} if best else None)
+        return out
+
+    # -- which effect -------------------------------------------------------------------------
+    def initial_guess(self, name: str) -> tuple[dict, set]:
+        """Starting values (and parameters to hold) for an effect; overridden where the data
+        themselves say more (e.g. spike directions in a real photo)."""
+        return {}, set(_FIXED.get(name, ()))
+
+    fit_sweeps, fit_grid = 3, 9
+    best_sim = None  # set by diagnose(): the simulation with the best explanation added
+
+    def fit_effect(self, name: str, sweeps: int | None = None, grid: int | None = None) -> dict:
+        """Fit one effect's parameters to close the gap.
+
+        An *amplitude* parameter (the output is affine in it: a reflectance, a glare amplitude,
+        a diffracted share) is solved by variable projection: for each setting of the others,
+        the simulation is ``sim_0 + A * S`` with ``S`` from one extra run, and ``A`` is chosen on a
+        dense log grid at the cost of array arithmetic. The other continuous parameters are
+        searched by coordinate descent on shrinking grids (robust on these small non-convex
+        problems, where a line-search method such as Powell stalls), integers by enumeration.
+        """
+        sweeps = self.fit_sweeps if sweeps is None else sweeps
+        grid = self.fit_grid if grid is None else grid
+        init, fixed = self.initial_guess(name)
+        eff, defaults = resolve(name, init)
+        amp = next((k for k, p in eff.params.items() if p.amplitude and k not in fixed), None)
+        cont = [k for k, p in eff.params.items()
+                if k not in fixed and k != amp and not _is_int(p)]
+        ints = [k for k, p in eff.params.items() if k not in fixed and _is_int(p)]
+        base_effects = list(self.camera.effects)
+
+        def camera_with(params):
+            specs = [(e.name, p) for e, p in base_effects] + [(name, params)]
+            return Camera(self.camera.profile, gsf=self.camera.gsf, effects=specs,
+                          convolver=self.camera.convolver)
+
+        transforms = [_Transform(eff.params[k]) for k in cont]
+        if amp is not None:
+            pa = eff.params[amp]
+            a_ref = float(pa.default)
+            amps = np.concatenate([[0.0], np.geomspace(max(pa.lo, a_ref * 1e-3), pa.hi, 64)])
+            sim0 = self.base_sim  # amplitude 0: the effect adds nothing
+
+        def evaluate(u, ivals):
+            params = dict(defaults)
+            for k, t, ui in zip(cont, transforms, u):
+                params[k] = t.to_param(ui)
+            params.update(ivals)
+            try:
+                if amp is None:
+                    return self.gap(self.simulate(camera_with(params))), params
+                params[amp] = a_ref
+                S = (self.simulate(camera_with(params)) - sim0) / a_ref
+                vals = [self.gap(np.clip(sim0 + A * S, 0.0, self.sat)) for A in amps]
+                i = int(np.argmin(vals))
+                best_a, best_v = float(amps[i]), float(vals[i])
+                # refine the amplitude between its grid neighbours
+                for A in np.linspace(amps[max(i - 1, 0)], amps[min(i + 1, len(amps) - 1)], 9):
+                    v = self.gap(np.clip(sim0 + A * S, 0.0, self.sat))
+                    if v < best_v:
+                        best_a, best_v = float(A), v
+                params[amp] = best_a
+                return best_v, params
+            except InputError:
+                return 1e9, params
+
+        ivals = {k: defaults[k] for k in ints}
+        best_u = np.array([t.to_unit(defaults[k]) for k, t in zip(cont, transforms)])
+        best_val, best_params = evaluate(best_u, ivals)
+        # parameters with a data-driven start are searched locally, the rest over their range
+        widths = np.array([0.08 if k in init else 1.0 for k in cont])
+        for _sweep in range(sweeps if cont else 1):
+            for i in range(len(cont)):
+                width = widths[i]
+                lo_u, hi_u = max(0.0, best_u[i] - width / 2), min(1.0, best_u[i] + width / 2)
+                for v in np.linspace(lo_u, hi_u, grid):
+                    trial = best_u.copy()
+                    trial[i] = v
+                    val, prm = evaluate(trial, ivals)
+                    if val < best_val:
+                        best_u, best_val, best_params = trial, val, prm
+            widths /= 3.0
+        for k in ints:
+            p = eff.params[k]
+            for v in range(int(p.lo), int(p.hi) + 1):
+                trial = dict(ivals, **{k: float(v)})
+                val, prm = evaluate(best_u, trial)
+                if val < best_val:
+                    best_val, ivals, best_params = val, trial, prm
+        params = {k: float(v) for k, v in best_params.items()}
+        return {"effect": name, "params": params, "gap_after": float(best_val),
+                "camera": camera_with(params)}
+
+    def diagnose(self, candidates=None) -> dict:
+        cands = [c for c in (candidates or DEFAULT_CANDIDATES)
+                 if c not in {e.name for e, _ in self.camera.effects}]
+        for c in cands:
+            if c not in EFFECTS:
+                raise InputError(f"gap: candidate effect {c!r} unknown "
+                                 f"(one of {', '.join(sorted(EFFECTS))})")
+        g0 = self.gap(self.base_sim)
+        floor = self.noise_floor()
+        ranked, cameras = [], {}
+        for c in cands:
+            r = self.fit_effect(c)
+            cameras[c] = r.pop("camera")
+            r["shrink"] = 1.0 - r["gap_after"] / g0 if g0 > 0 else 0.0
+            excess = g0**2 - floor**2
+            r["explained"] = float((g0**2 - r["gap_after"] ** 2) / excess) if excess > 0 else 0.0
+            ranked.append(r)
+        ranked.sort(key=lambda r: r["gap_after"])
+        best = ranked[0] if ranked else None
+        report = {
+            "gap_before": g0,
+            "noise_floor": floor,
+            "valid_pixels": int(self.mask.sum()),
+            "where_before": self.localise(self.base_sim),
+            "candidates": ranked,
+            "best": best,
+        }
+        # the simulation with the best explanation added: simulated once, kept for reports
+        self.best_sim = None if best is None else self.simulate(cameras[best["effect"]])
+        if best is not None:
+            report["where_after"] = self.localise(self.best_sim)
+        return report
+
+
+def _is_int(p) -> bool:
+    return float(p.default).is_integer() and float(p.lo).is_integer() and \
+        float(p.hi).is_integer() and p.hi - p.lo <= 32 and p.lo >= 1
+
+
+class _Transform:
+    """Maps a parameter's range to [0, 1], logarithmically where it spans decades."""
+
+    def __init__(self, p):
+        self.lo, self.hi = float(p.lo), float(p.hi)
+        d = float(p.default)
+        self.log = self.lo >= 0 and d > 0 and self.hi / d >= 20
+        if self.log:
+            self.a = math.log10(max(self.lo, d * 1e-3))
+            self.b = math.log10(self.hi)
+
+    def to_param(self, u):
+        u = min(max(float(u), 0.0), 1.0)
+        if self.log:
+            return 10 ** (self.a + u * (self.b - self.a))
+        return self.lo + u * (self.hi - self.lo)
+
+    def to_unit(self, v):
+        if self.log:
+            return (math.log10(max(v, 10**self.a)) - self.a) / (self.b - self.a)
+        return (v - self.lo) / (self.hi - self.lo) if self.hi > self.lo else 0.0
+
+
+# ---------------------------------------------------------------------------------------------
+# validation on data whose effect was withheld from the simulator
+
+WITHHELD = {
+    "ghosts": {"reflectance": 2e-3, "blur_px": 4.0, "magnification": -1.0},
+    "starburst": {"strength": 5e-3, "blades": 6, "width_px": 1.5},
+    "vignetting": {"strength": 1.5},
+    "chromatic_gsf": {"exponent": 3.0},
+    "extra_glare": {"b": 2e-3, "a": 3.0, "c": 0.3},
+    "defocus": {"radius_px": 2.0},
+}
+
+
+def validate(profile, effects=None, width: int = 160, height: int = 96, exposure_ms: float = 30.0,
+             seed: int = 0, candidates=None, progress: bool = False) -> dict:
+    """For each effect: simulate a noisy "real" capture with it (known parameters), diagnose with
+    a simulator that lacks it, and report whether the withheld effect is identified."""
+    from simgen.render.analytic import night_scene
+
+    radiance = night_scene(width, height, seed=seed)
+    rows = []
+    items = list((effects or WITHHELD).items()) if isinstance(effects or WITHHELD, dict) else \
+        [(e, WITHHELD[e]) for e in effects]
+    it = items
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(items, desc="gap validate", unit="effect")
+    for name, truth in it:
+        real_cam = Camera(profile, effects=[(name, truth)])
+        real = real_cam.expose(radiance, exposure_ms, seed=seed, white_balance="none").linear
+        sim_cam = Camera(profile, effects=[])
+        prob = GapProblem(radiance, real, sim_cam, exposure_ms)
+        rep = prob.diagnose(candidates)
+        best = rep["best"]
+        rows.append({"withheld": name, "truth": truth, "identified": best["effect"],
+                     "correct": best["effect"] == name, "gap_before": rep["gap_before"],
+                     "gap_after": best["gap_after"], "shrink": best["shrink"],
+                     "explained": best["explained"], "noise_floor": rep["noise_floor"],
+                     "fitted": best["params"],
+                     "runner_up": rep["candidates"][1]["effect"] if len(rep["candidates"]) > 1
+                     else None,
+                     "where": rep["where_before"].get("summary")})
+    n_ok = sum(r["correct"] for r in rows)
+    return {"camera": profile.id, "size": [width, height], "exposure_ms": exposure_ms,
+            "identified": n_ok, "total": len(rows), "rows": rows}

@@ -1,0 +1,569 @@
+"""Mitsuba 3 rendering of the procedural scenes into light groups with exact labels.
+
+``render_frame(recipe, frame_index, seed, width, height, spp)`` builds the scene description
+(:mod:`simgen.render.scenes`), converts it into one Mitsuba scene and renders
+
+* one linear radiance image per emitter **light group** (``glare``: headlamps, tunnel lamps,
+  exit portal, street lamps; ``ambient``: every other light) with the ``path`` integrator, each
+  group rendered with the other group's emitters switched off (radiance and sampling weight set
+  to 0 through ``mi.traverse``; the geometry, and so every occluder and inter-reflection, is the
+  same). Light transport is linear in the emission, so ``glare + ambient`` is the fully lit scene
+  and ``fr.mix({...})`` gives any intensity sweep without re-rendering;
+* the ``uniform`` group, the uniform-light ground truth: the scene lit by a uniform radiance
+  field ``L_fill`` (``render.uniform_fill_cd_m2``) with every light source off. A surface of
+  diffuse reflectance ``rho`` in a uniform field reflects exactly ``rho * L_fill`` (the furnace
+  identity of the rendering equation, e.g. Pharr, Jakob & Humphreys, *PBRT* 3rd ed., 13.8/14.5),
+  so it is computed noise-free from Mitsuba's ``albedo`` AOV: ``uniform = albedo * L_fill``;
+* labels from a 1-ray-per-pixel-centre ``aov`` pass (stratified sampler without jitter, box
+  filter): world position -> z-depth in metres (not ray distance) and shape index -> part ->
+  16-bit instance id.
+
+Units: linear Rec.709 RGB with ``Y`` in cd/m^2 (Mitsuba's RGB radiance numbers are used directly
+as this scale: an area emitter of RGB radiance ``(v, v, v)`` renders with ``Y = v``).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from simgen.errors import InputError
+from simgen.render.scenes import CLASS_IDS, CLASSES, SCENES, load_scene_recipe
+from simgen.render.scenes import labels as LB
+from simgen.render.scenes import spectra as SP
+from simgen.render.scenes.model import SceneDescription
+
+Y_WEIGHTS = np.array([0.2126, 0.7152, 0.0722], np.float32)
+GROUPS = ("glare", "ambient", "uniform")
+
+
+# ----------------------------------------------------------------------------------------------
+# variants
+
+
+def _has_backend(name: str) -> bool:
+    try:
+        import drjit as dr
+
+        return bool(dr.has_backend(getattr(dr.JitBackend, name)))
+    except Exception:  # noqa: BLE001 - any failure means: backend unusable
+        return False
+
+
+def select_variant(override: str | None = None, spectral: bool = False) -> str:
+    """Mitsuba variant to render with: ``override`` if given (must be a compiled variant), else
+    ``cuda_ad_rgb`` when a CUDA GPU is usable, else ``llvm_ad_rgb`` (needs libLLVM), else
+    ``scalar_rgb`` with a warning (slow). ``spectral=True`` selects the ``*_spectral`` twin."""
+    import mitsuba as mi
+
+    if override:
+        if override not in mi.variants():
+            raise InputError(f"variant: unknown Mitsuba variant {override!r} "
+                             f"(available: {', '.join(mi.variants())})")
+        for prefix, backend, what in (("cuda", "CUDA", "a CUDA GPU"),
+                                      ("llvm", "LLVM", "libLLVM")):
+            if override.startswith(prefix) and not _has_backend(backend):
+                raise InputError(f"variant: {override!r} needs {what}, which this machine "
+                                 "lacks (leave the variant unset to choose automatically)")
+        return override
+    suffix = "spectral" if spectral else "rgb"
+    if _has_backend("CUDA") and f"cuda_ad_{suffix}" in mi.variants():
+        return f"cuda_ad_{suffix}"
+    if _has_backend("LLVM") and f"llvm_ad_{suffix}" in mi.variants():
+        return f"llvm_ad_{suffix}"
+    warnings.warn(f"no CUDA GPU and no LLVM backend: rendering with scalar_{suffix}, which is "
+                  "much slower (install libLLVM for llvm_ad_*)", RuntimeWarning, stacklevel=2)
+    return f"scalar_{suffix}"
+
+
+def _activate(variant: str):
+    import mitsuba as mi
+
+    if mi.variant() != variant:
+        try:
+            mi.set_variant(variant)
+        except Exception as exc:  # noqa: BLE001
+            raise InputError(f"variant: cannot switch Mitsuba to {variant!r} in this process "
+                             f"(current: {mi.variant()}): {exc}") from None
+    return mi
+
+
+# ----------------------------------------------------------------------------------------------
+# result
+
+
+@dataclass
+class RenderedFrame:
+    """One rendered frame: light-group radiance images and exact labels (see docs/API.md).
+
+    ``objects[i]["occlusion"]`` is ``1 - visible / unoccluded`` where ``visible`` is the
+    object's pixel count in ``instance`` and ``unoccluded`` the pixel count of the object
+    rasterised alone at the same pixel centres (both counted inside the image, so truncation
+    by the image border is not occlusion); ``visibility`` is ``visible / unoccluded``.
+    ``part_index`` / ``part_names`` give the scene part seen at each pixel centre (stuff such
+    as road, lane markings, walls, lamps, colour-checker patches)."""
+
+    groups: dict
+    depth: np.ndarray
+    instance: np.ndarray
+    classes: dict
+    instance_class: dict
+    objects: list
+    lanes: list
+    intrinsics: np.ndarray
+    extrinsics: np.ndarray
+    meta: dict
+    stereo: RenderedFrame | None = None
+    part_index: np.ndarray | None = None  # HxW int32 index into part_names (-1: nothing hit)
+    part_names: list = field(default_factory=list)
+
+    def mix(self, weights: dict) -> np.ndarray:
+        """Linear mix ``sum_g w_g * groups[g]`` (float32 HxWx3 radiance, cd/m^2)."""
+        out = None
+        for g, w in weights.items():
+            if g not in self.groups:
+                raise InputError(f"mix: unknown light group {g!r} (have {', '.join(self.groups)})")
+            term = np.float32(w) * self.groups[g]
+            out = term if out is None else out + term
+        if out is None:
+            raise InputError("mix: no light group given")
+        return out.astype(np.float32)
+
+    def glare_scene(self, glare_weight: float = 1.0) -> np.ndarray:
+        """The scene with every light on (glare sources scaled by ``glare_weight``)."""
+        return self.mix({"glare": glare_weight, "ambient": 1.0})
+
+    def uniform_ground_truth(self) -> np.ndarray:
+        """The uniform-light ground truth (uniform fill, no glare sources)."""
+        return self.groups["uniform"].astype(np.float32)
+
+
+# ----------------------------------------------------------------------------------------------
+# scene conversion
+
+
+def _spectrum_dict(values: np.ndarray) -> dict:
+    wl = SP.wavelengths_nm()
+    return {"type": "regular", "wavelength_min": float(wl[0]), "wavelength_max": float(wl[-1]),
+            "values": ", ".join(f"{v:.6g}" for v in values)}
+
+
+def _emission_value(mi, spd: str, value: float, spectral: bool) -> dict:
+    if spectral:
+        return _spectrum_dict(SP.spd_luminance_scaled(spd, value))
+    return {"type": "rgb", "value": list(SP.emitter_rgb(spd, value))}
+
+
+def _reflectance(mi, m, spectral: bool) -> dict:
+    if m.texture is not None:
+        return {"type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(m.texture,
+                                                                            np.float32)),
+                "raw": False, "filter_type": "nearest" if m.nearest else "bilinear",
+                "wrap_mode": "clamp"}
+    if spectral and m.spectrum is not None:
+        return _spectrum_dict(np.clip(m.spectrum, 0.0, 1.0))
+    return {"type": "rgb", "value": [float(v) for v in m.rgb]}
+
+
+_BSDF_CACHE: dict = {}
+
+
+def _bsdf(mi, m, spectral: bool):
+    """Mitsuba BSDF of a material (two-sided). Untextured BSDFs are cached per variant:
+    ``roughplastic`` precomputes its coat tables at construction (~0.1 s each)."""
+    key = None
+    if m.texture is None:
+        spec = None if (m.spectrum is None or not spectral) else hash(m.spectrum.tobytes())
+        key = (mi.variant(), m.kind, tuple(round(float(c), 6) for c in m.rgb),
+               round(float(m.alpha), 6), spec)
+        if key in _BSDF_CACHE:
+            return _BSDF_CACHE[key]
+        if len(_BSDF_CACHE) > 512:
+            _BSDF_CACHE.clear()
+    refl = _reflectance(mi, m, spectral)
+    if m.kind == "plastic":
+        inner = {"type": "roughplastic", "distribution": "ggx", "alpha": float(m.alpha),
+                 "int_ior": 1.5, "diffuse_reflectance": refl}
+    else:
+        inner = {"type": "diffuse", "reflectance": refl}
+    bsdf = mi.load_dict({"type": "twosided", "material": inner})
+    if key is not None:
+        _BSDF_CACHE[key] = bsdf
+    return bsdf
+
+
+def _triangle_area_m2(part) -> float:
+    v = np.asarray(part.vertices, float)
+    tri = v[np.asarray(part.faces)]
+    return float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]),
+                                      axis=1).sum())
+
+
+def _sampling_weight(flux_lm: float, position, camera_position) -> float:
+    """Emitter-selection weight for next-event estimation: luminous flux over (distance to the
+    camera^2 + 25 m^2), a proxy for the emitter's share of the visible illumination. Any
+    positive weights keep the estimator unbiased (Mitsuba samples emitters proportionally to
+    ``sampling_weight`` and divides by the selection probability); these only cut variance
+    where dozens of lamps along a tunnel would otherwise be picked uniformly."""
+    d2 = float(np.sum((np.asarray(position, float) - np.asarray(camera_position, float)) ** 2))
+    return float(max(flux_lm, 1e-6) / (d2 + 25.0))
+
+
+def _mesh(mi, key: str, part, spectral: bool, camera_position=(0.0, 0.0, 0.0)):
+    props = mi.Properties()
+    props["bsdf"] = _bsdf(mi, part.material, spectral)
+    if part.emission is not None:
+        e = part.emission
+        if e.texture is not None and spectral:
+            # Mitsuba upsamples non-raw RGB bitmaps as reflectances (clamped to [0, 1]), so a
+            # textured emitter gets its SPD at the texture's mean luminance in spectral mode
+            rad = _emission_value(mi, e.spd, e.luminance_cd_m2 * float(np.mean(e.texture)),
+                                  spectral)
+        elif e.texture is not None:
+            rgb = np.array(SP.emitter_rgb(e.spd, e.luminance_cd_m2), np.float32)
+            img = np.ascontiguousarray(e.texture[..., None] * rgb, np.float32)
+            rad = {"type": "bitmap", "bitmap": mi.Bitmap(img), "raw": True,
+                   "filter_type": "bilinear", "wrap_mode": "clamp"}
+        else:
+            rad = _emission_value(mi, e.spd, e.luminance_cd_m2, spectral)
+        mean_rel = float(np.mean(e.texture)) if e.texture is not None else 1.0
+        flux = np.pi * e.luminance_cd_m2 * mean_rel * _triangle_area_m2(part)  # Lambertian
+        w = _sampling_weight(flux, np.mean(part.vertices, 0), camera_position)
+        props["emitter"] = mi.load_dict({"type": "area", "radiance": rad, "sampling_weight": w})
+    has_uv = part.uv is not None
+    mesh = mi.Mesh(key, len(part.vertices), len(part.faces), has_vertex_normals=False,
+                   has_vertex_texcoords=has_uv, props=props)
+    p = mi.traverse(mesh)
+    # flat (interleaved) buffers; the buffer types differ between JIT and scalar variants
+    p["vertex_positions"] = type(p["vertex_positions"])(
+        np.ascontiguousarray(part.vertices, np.float32).ravel())
+    p["faces"] = type(p["faces"])(np.ascontiguousarray(part.faces, np.uint32).ravel())
+    if has_uv:
+        p["vertex_texcoords"] = type(p["vertex_texcoords"])(
+            np.ascontiguousarray(part.uv, np.float32).ravel())
+    p.update()
+    return mesh
+
+
+def _sensor(mi, cam, width, height, spp, centre_sampling: bool, sampler: str = "independent"):
+    pos = [float(x) for x in cam.position]
+    tgt = [float(x) for x in np.asarray(cam.position) + np.asarray(cam.forward)]
+    sampler = ({"type": "stratified", "sample_count": 1, "jitter": False} if centre_sampling
+               else {"type": sampler, "sample_count": int(spp)})
+    return mi.load_dict({
+        "type": "perspective", "fov": float(cam.fov_x_deg), "fov_axis": "x",
+        "near_clip": LB.NEAR_M, "far_clip": 1.0e5,
+        "to_world": mi.ScalarTransform4f().look_at(origin=pos, target=tgt,
+                                                   up=[float(x) for x in cam.up]),
+        "film": {"type": "hdrfilm", "width": int(width), "height": int(height),
+                 "rfilter": {"type": "box"}, "pixel_format": "rgb",
+                 "component_format": "float32"},
+        "sampler": sampler,
+    })
+
+
+def _build(mi, desc: SceneDescription, spectral: bool):
+    """Mitsuba scene + {emitter key: group} + [part key per part index]."""
+    d = {"type": "scene"}
+    groups, keys = {}, []
+    for i, part in enumerate(desc.parts):
+        key = f"s{i:04d}"
+        keys.append(key)
+        d[key] = _mesh(mi, key, part, spectral, desc.camera.position)
+        if part.emission is not None:
+            groups[key] = part.emission.group
+    for s in desc.spots:
+        key = f"spot_{s.name}"
+        pos = [float(x) for x in s.position]
+        tgt = [float(x) for x in np.asarray(s.position) + np.asarray(s.direction)]
+        e = {"type": "spot", "cutoff_angle": float(s.cutoff_deg),
+             "beam_width": float(s.cutoff_deg) - 1e-3,
+             "to_world": mi.ScalarTransform4f().look_at(origin=pos, target=tgt,
+                                                        up=[float(x) for x in s.up]),
+             "intensity": _emission_value(mi, s.spd, s.intensity_cd, spectral),
+             # beam flux ~ peak intensity x ~0.3 sr effective solid angle of a low beam
+             "sampling_weight": _sampling_weight(0.3 * s.intensity_cd, s.position,
+                                                 desc.camera.position)}
+        if s.pattern is not None:
+            e["texture"] = {"type": "bitmap", "raw": True, "filter_type": "bilinear",
+                            "wrap_mode": "clamp",
+                            "bitmap": mi.Bitmap(np.ascontiguousarray(s.pattern[..., None],
+                                                                     np.float32))}
+        d[key] = e
+        groups[key] = s.group
+    for e in desc.envs:
+        key = f"env_{e.name}"
+        d[key] = {"type": "constant",
+                  "radiance": _emission_value(mi, e.spd, e.luminance_cd_m2, spectral),
+                  # irradiance pi*L onto ~1000 m^2 of nearby visible surface
+                  "sampling_weight": _sampling_weight(np.pi * e.luminance_cd_m2 * 1000.0,
+                                                      desc.camera.position,
+                                                      desc.camera.position)}
+        groups[key] = e.group
+    return mi.load_dict(d), groups, keys
+
+
+def _make_opaque(obj) -> None:
+    """Turn every traversable parameter of a Mitsuba object into an opaque JIT variable, so that
+    the compiled kernels depend on the scene's structure only, not on its values (camera pose,
+    object positions, colours): frames of a sequence then reuse the cached kernels instead of
+    paying an LLVM compile (~2 s) each."""
+    import drjit as dr
+    import mitsuba as mi
+
+    params = mi.traverse(obj)
+    for k in params.keys():
+        v = params[k]
+        if isinstance(v, dr.ArrayBase) and dr.is_jit_v(v):
+            dr.make_opaque(v)
+
+
+def _emitter_params(params, groups: dict) -> dict:
+    """{emitter key: [(param key, original value), ...]} of the emission and sampling-weight
+    parameters to zero when the emitter's group is off."""
+    out = {k: [] for k in groups}
+    for pk in params.keys():
+        head = pk.split(".")[0]
+        if head not in out:
+            continue
+        leaf = pk.split(".")
+        emission = (len(leaf) >= 2 and leaf[-2] in ("radiance", "intensity")
+                    and leaf[-1] in ("value", "values", "data"))
+        if emission or leaf[-1] == "sampling_weight":
+            v = params[pk]
+            out[head].append((pk, type(v)(v)))  # a copy: SceneParameters assigns in place
+    return out
+
+
+def _render_seed(seed: int, frame_index: int, salt: int, variant: str = "scalar"):
+    """Sampler seed of one render. In JIT variants it is passed as an opaque ``UInt32``: a plain
+    integer seed is baked into the kernel as a literal and would force an LLVM/CUDA compile for
+    every frame."""
+    s = int((int(seed) * 2654435761 + int(frame_index) * 40503 + salt * 9973) % (2**31 - 1))
+    if variant.startswith("scalar"):
+        return s
+    import drjit as dr
+    import mitsuba as mi
+
+    return dr.opaque(mi.UInt32, s)
+
+
+def _lum_stats(img: np.ndarray) -> dict:
+    Y = img.astype(np.float64) @ Y_WEIGHTS.astype(np.float64)
+    pos = Y[Y > 0]
+    return {"min": float(Y.min()), "max": float(Y.max()), "mean": float(Y.mean()),
+            "p01": float(np.percentile(Y, 1)), "p50": float(np.percentile(Y, 50)),
+            "p99": float(np.percentile(Y, 99)),
+            "min_nonzero": float(pos.min()) if pos.size else 0.0}
+
+
+def _sources_meta(desc: SceneDescription) -> list:
+    out = []
+    for p in desc.parts:
+        if p.emission is not None:
+            out.append({"part": p.name, "source": p.emission.source, "group": p.emission.group,
+                        "spd": p.emission.spd, "luminance_cd_m2": p.emission.luminance_cd_m2})
+    for s in desc.spots:
+        out.append({"part": s.name, "source": s.source, "group": s.group, "spd": s.spd,
+                    "peak_intensity_cd": s.intensity_cd})
+    for e in desc.envs:
+        out.append({"part": e.name, "source": e.source, "group": e.group, "spd": e.spd,
+                    "luminance_cd_m2": e.luminance_cd_m2})
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# rendering
+
+
+def render_description(desc: SceneDescription, width: int, height: int, spp: int, seed: int,
+                       frame_index: int, variant: str, groups_to_render=GROUPS) -> RenderedFrame:
+    """Render a built :class:`SceneDescription` (see module docstring). ``groups_to_render``
+    may also contain ``"all"``: every emitter on in one render (used to check linearity)."""
+    mi = _activate(variant)
+    spectral = "spectral" in variant
+    t_start = time.perf_counter()
+    scene, emitter_groups, keys = _build(mi, desc, spectral)
+    jit = not variant.startswith("scalar")
+    if jit:
+        _make_opaque(scene)
+    t_build = time.perf_counter() - t_start
+    cam = desc.camera
+    K = cam.intrinsics(width, height)
+    T = cam.extrinsics()
+    H, W = int(height), int(width)
+    timings = {"build_s": t_build}
+
+    # labels: 1 ray through each pixel centre
+    t0 = time.perf_counter()
+    lab_sensor = _sensor(mi, cam, W, H, 1, centre_sampling=True)
+    if jit:
+        _make_opaque(lab_sensor)
+    lab_int = mi.load_dict({"type": "aov", "aovs": "pos:position,sid:shape_index"})
+    lab = np.array(mi.render(scene, sensor=lab_sensor, integrator=lab_int, spp=1, seed=0))
+    reg = {}
+    import drjit as dr
+
+    key_index = {k: i for i, k in enumerate(keys)}
+    for i, shape in enumerate(scene.shapes()):
+        # the shape_index AOV holds the JIT registry id of the shape in JIT variants and its
+        # 1-based position in scene.shapes() in scalar variants
+        if variant.startswith("scalar"):
+            rid = i + 1
+        else:
+            rid = int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(shape))[0])
+        reg[rid] = key_index[shape.id()]
+    sid = np.rint(lab[..., 3]).astype(np.int64)
+    lut = np.full(max(reg) + 2 if reg else 2, -1, np.int64)
+    for rid, pi in reg.items():
+        lut[rid] = pi
+    part_index = np.where(sid > 0, lut[np.clip(sid, 0, len(lut) - 1)], -1).astype(np.int32)
+    hit = part_index >= 0
+    pc = lab[..., :3].reshape(-1, 3).astype(np.float64) @ T[:3, :3].T + T[:3, 3]
+    depth = np.where(hit, pc[:, 2].reshape(H, W), np.inf).astype(np.float32)
+    part_inst = np.array([p.instance_id for p in desc.parts] + [0], np.int64)
+    instance = part_inst[part_index].astype(np.uint16)  # index -1 -> the trailing 0
+    timings["labels_s"] = time.perf_counter() - t0
+
+    # light groups
+    out = {}
+    params = mi.traverse(scene)
+    eparams = _emitter_params(params, emitter_groups)
+    sensor = _sensor(mi, cam, W, H, spp, centre_sampling=False)
+    if jit:
+        _make_opaque(sensor)
+    path = mi.load_dict({"type": "path", "max_depth": int(desc.max_depth), "hide_emitters": False})
+    # an emitter of a group that is off gets radiance 0 and sampling weight 0; in spectral
+    # variants a spectrum must keep some mass (its wavelength-sampling distribution is
+    # normalised), so it is scaled by 1e-20 instead: a relative residual far below float32 noise
+    off = 1e-20 if spectral else 0.0
+    for gi, g in enumerate(("glare", "ambient", "all")):
+        if g not in groups_to_render:
+            continue
+        t0 = time.perf_counter()
+        on = [k for k, gg in emitter_groups.items() if gg == g or g == "all"]
+        if not on:
+            out[g] = np.zeros((H, W, 3), np.float32)
+            timings[f"{g}_s"] = 0.0
+            continue
+        for k, gg in emitter_groups.items():
+            for pk, orig in eparams[k]:
+                params[pk] = type(orig)(orig) if (gg == g or g == "all") else orig * off
+                dr.make_opaque(params[pk])  # no recompilation when only the values change
+        params.update()
+        img = mi.render(scene, sensor=sensor, integrator=path, spp=int(spp),
+                        seed=_render_seed(seed, frame_index, gi + 1, variant))
+        out[g] = np.array(img, dtype=np.float32)[..., :3]
+        timings[f"{g}_s"] = time.perf_counter() - t0
+    for k in emitter_groups:
+        for pk, orig in eparams[k]:
+            params[pk] = type(orig)(orig)
+    params.update()
+    if "uniform" in groups_to_render:
+        t0 = time.perf_counter()
+        alb_int = mi.load_dict({"type": "aov", "aovs": "alb:albedo"})
+        alb_spp = int(max(16, int(spp)))  # primary rays only: cheap next to the path groups
+        alb_sensor = _sensor(mi, cam, W, H, alb_spp, centre_sampling=False)
+        if jit:
+            _make_opaque(alb_sensor)
+        alb = np.array(mi.render(scene, sensor=alb_sensor, integrator=alb_int, spp=alb_spp,
+                                 seed=_render_seed(seed, frame_index, 7, variant)),
+                       dtype=np.float32)
+        out["uniform"] = (alb[..., :3] * np.float32(desc.uniform_fill_cd_m2)).astype(np.float32)
+        timings["uniform_s"] = time.perf_counter() - t0
+
+    # objects: boxes of the visible mask, occlusion against the unoccluded rasterised object
+    t0 = time.perf_counter()
+    boxes = LB.boxes_from_instances(instance)
+    inst_parts = {}
+    for p in desc.parts:
+        if p.instance_id:
+            inst_parts.setdefault(p.instance_id, []).append(p)
+    objects = []
+    for iid, (bbox, area) in sorted(boxes.items()):
+        inst = desc.instances[iid]
+        parts = inst_parts[iid]
+        verts = np.vstack([LB.to_camera(p.vertices, T) for p in parts])
+        starts = np.cumsum([0] + [len(p.vertices) for p in parts])
+        faces = np.vstack([p.faces + o for p, o in zip(parts, starts[:-1])])
+        full = int(np.count_nonzero(LB.rasterize(verts, faces, K, W, H)))
+        vis = min(1.0, area / full) if full else 1.0
+        objects.append({
+            "id": int(iid), "class": inst.cls, "category_id": CLASS_IDS[inst.cls],
+            "track_id": int(inst.track_id), "bbox": bbox, "area": int(area),
+            "occlusion": round(1.0 - vis, 6), "visibility": round(vis, 6),
+            "unoccluded_area": full, "name": inst.name, "parent": int(inst.parent),
+            "velocity_mps": list(inst.velocity_mps),
+            "depth_m": float(np.min(depth[instance == iid])),
+        })
+    lanes = LB.lane_polylines(desc.lanes, K, T, depth)
+    checker = None
+    if desc.checker is not None:
+        names = [p.name for p in desc.parts]
+        patch_parts = [names.index(f"checker_patch_{i:02d}") for i in range(24)]
+        checker = {"patches": LB.checker_patches(desc.checker, K, T, part_index, patch_parts),
+                   "white_index": SP.CHECKER_WHITE_INDEX,
+                   "grey_indices": list(SP.CHECKER_GREY_INDICES),
+                   "source": "colour.SDS_COLOURCHECKERS['ColorChecker N Ohta'], D65, CIE 1931"}
+    timings["objects_s"] = time.perf_counter() - t0
+
+    meta = {
+        "scene": desc.scene, "frame_index": int(frame_index), "seed": int(seed), "spp": int(spp),
+        "variant": variant, "width": W, "height": H, "fps": float(desc.fps),
+        "time_s": float(desc.time_s), "max_depth": int(desc.max_depth),
+        "units": "linear Rec.709 RGB, Y = 0.2126 R + 0.7152 G + 0.0722 B in cd/m^2",
+        "uniform_fill_cd_m2": float(desc.uniform_fill_cd_m2),
+        "luminance_cd_m2": {g: _lum_stats(img) for g, img in out.items()},
+        "glare_scene_luminance_cd_m2": (_lum_stats(out["glare"] + out["ambient"])
+                                        if "glare" in out and "ambient" in out else None),
+        "sources": _sources_meta(desc),
+        "pixel_convention": "K: pixel centres at integer coordinates (OpenCV, top-left pixel "
+                            "centre = (0, 0)); bbox: COCO [x, y, w, h] pixel-edge convention",
+        "camera_frame": "OpenCV: x right, y down, z forward; world: x forward, y left, z up (m)",
+        "camera_position_m": [float(x) for x in cam.position],
+        "ego_velocity_mps": list(desc.ego_velocity_mps),
+        "colour_checker": checker,
+        "render_seconds": timings,
+        "scene_meta": desc.meta,
+    }
+    return RenderedFrame(
+        groups=out, depth=depth, instance=instance, classes=dict(CLASSES),
+        instance_class={int(i): CLASS_IDS[inst.cls] for i, inst in desc.instances.items()},
+        objects=objects, lanes=lanes, intrinsics=K, extrinsics=T, meta=meta,
+        part_index=part_index, part_names=[p.name for p in desc.parts])
+
+
+def render_frame(recipe, frame_index: int = 0, seed: int = 0, width: int = 480,
+                 height: int = 270, spp: int = 64, variant: str | None = None,
+                 stereo_baseline_m: float | None = None) -> RenderedFrame:
+    """Render frame ``frame_index`` (time ``frame_index / camera.fps``) of the scene ``recipe``
+    (a validated dict, a path or a scene name) with layout seed ``seed`` at ``width x height``
+    and ``spp`` samples per pixel per light group. ``stereo_baseline_m`` adds ``fr.stereo``, the
+    right camera displaced by that baseline along the camera x axis (same seed and layout).
+    The same arguments give bit-identical arrays."""
+    recipe = load_scene_recipe(recipe)
+    for name, val, lo in (("width", width, 8), ("height", height, 8), ("spp", spp, 1)):
+        if not isinstance(val, (int, np.integer)) or val < lo:
+            raise InputError(f"{name}: must be an integer >= {lo}, got {val!r}")
+    if not isinstance(frame_index, (int, np.integer)) or frame_index < 0:
+        raise InputError(f"frame_index: must be an integer >= 0, got {frame_index!r}")
+    variant = variant or select_variant(spectral=recipe["render"]["spectral"])
+    if recipe["render"]["spectral"] and "spectral" not in variant:
+        raise InputError(f"variant: recipe asks for spectral rendering but variant is {variant!r}")
+    build = SCENES[recipe["scene"]]
+    desc = build(recipe, int(frame_index), int(seed))
+    fr = render_description(desc, width, height, spp, seed, frame_index, variant)
+    fr.meta["recipe"] = recipe.get("_source", "")
+    fr.meta["name"] = recipe["name"]
+    if stereo_baseline_m is not None:
+        if not (0.0 < float(stereo_baseline_m) < 10.0):
+            raise InputError(f"stereo_baseline_m: must be in (0, 10) m, got {stereo_baseline_m}")
+        desc_r = build(recipe, int(frame_index), int(seed), float(stereo_baseline_m))
+        fr.stereo = render_description(desc_r, width, height, spp, seed, frame_index, variant)
+        fr.meta["stereo_baseline_m"] = float(stereo_baseline_m)
+        fr.stereo.meta["stereo_baseline_m"] = float(stereo_baseline_m)
+        fr.stereo.meta["stereo_side"] = "right"
+    return fr

@@ -1,0 +1,211 @@
+"""Scene recipes (``scenes/*.toml``): loading and strict validation.
+
+A recipe names the scene builder (``scene = "tunnel"`` or ``"night_road"``) and overrides any of
+the fields in :data:`SCHEMA`; every other field takes its default. Unknown sections or fields,
+wrong types and out-of-range values raise :class:`~simgen.errors.ProfileError` with a one-line
+message ``<file>: <section>.<field>: <reason>``. The validated recipe is a plain dict with every
+section filled in (plus ``_source``: where it came from).
+"""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from pathlib import Path
+
+from simgen.errors import ProfileError
+from simgen.paths import SCENES_DIR
+
+_F, _I, _B, _S = "float", "int", "bool", "str"
+
+# field: (type, default, lo, hi) for numbers; (str, default, choices); (bool, default)
+_COMMON = {
+    "camera": {
+        "fov_x_deg": (_F, 60.0, 10.0, 120.0),
+        "height_m": (_F, 1.3, 0.3, 5.0),
+        "lane": (_I, 0, 0, 7),
+        "pitch_deg": (_F, 0.0, -15.0, 15.0),
+        "speed_mps": (_F, 20.0, 0.0, 60.0),
+        "fps": (_F, 10.0, 0.1, 240.0),
+        "headlamps": (_B, True),
+    },
+    "render": {
+        "max_depth": (_I, 3, 1, 32),
+        "spectral": (_B, False),
+        "uniform_fill_cd_m2": (_F, 30.0, 1e-3, 1e5),
+    },
+    "road": {
+        "lanes": (_I, 2, 1, 8),
+        "lane_width_m": (_F, 3.5, 2.0, 6.0),
+        "albedo": (_F, 0.12, 0.01, 0.8),
+        "wet": (_B, False),
+        "length_m": (_F, 400.0, 30.0, 5000.0),
+        "bidirectional": (_B, True),
+        "marking_width_m": (_F, 0.15, 0.05, 0.6),
+        "marking_albedo": (_F, 0.7, 0.05, 0.95),
+        "dash_m": (_F, 3.0, 0.5, 30.0),
+        "gap_m": (_F, 6.0, 0.5, 60.0),
+        "shoulder_m": (_F, 1.0, 0.0, 10.0),
+    },
+    "traffic": {
+        "cars": (_I, 4, 0, 200),
+        "buses": (_I, 1, 0, 50),
+        "trucks": (_I, 1, 0, 50),
+        "oncoming_fraction": (_F, 0.4, 0.0, 1.0),
+        "pedestrians": (_I, 1, 0, 100),
+        "signs": (_I, 2, 0, 100),
+        "traffic_lights": (_I, 1, 0, 50),
+        "min_distance_m": (_F, 10.0, 1.0, 1000.0),
+        "max_distance_m": (_F, 140.0, 5.0, 5000.0),
+        "speed_mps": (_F, 18.0, 0.0, 60.0),
+        "speed_jitter_mps": (_F, 3.0, 0.0, 30.0),
+    },
+    "lights": {
+        "headlamp_luminance_cd_m2": (_F, 1.0e6, 1.0e3, 1.0e8),
+        "headlamp_radius_m": (_F, 0.02, 0.003, 0.12),
+        "headlamp_intensity_cd": (_F, 2.0e4, 0.0, 2.0e5),
+        "headlamp_spd": (_S, "A", ("A", "LED")),
+        "beams": (_B, True),
+        "tail_luminance_cd_m2": (_F, 1.0e3, 0.0, 1.0e6),
+        "traffic_light_luminance_cd_m2": (_F, 1.0e4, 0.0, 1.0e6),
+        "sign_luminance_cd_m2": (_F, 0.0, 0.0, 1.0e5),
+    },
+    "colour_checker": {
+        "enabled": (_B, True),
+        "distance_m": (_F, 12.0, 2.0, 200.0),
+        "width_m": (_F, 1.2, 0.1, 5.0),
+        "height_m": (_F, 1.3, 0.3, 6.0),
+        "side": (_S, "right", ("left", "right")),
+    },
+}
+
+_SCENE_SECTIONS = {
+    "tunnel": {
+        "tunnel": {
+            "height_m": (_F, 5.5, 3.5, 12.0),
+            "wall_albedo": (_F, 0.5, 0.02, 0.95),
+            "ceiling_albedo": (_F, 0.12, 0.01, 0.95),
+            "lamp_spacing_m": (_F, 8.0, 1.5, 100.0),
+            "lamp_rows": (_I, 2, 1, 4),
+            "lamp_luminance_cd_m2": (_F, 3.0e4, 1.0e2, 1.0e6),
+            "lamp_spd": (_S, "HPS", ("HPS", "LED")),
+            "exit_distance_m": (_F, 180.0, 20.0, 5000.0),
+            "exit_luminance_cd_m2": (_F, 8.0e3, 1.0e2, 1.0e5),
+        },
+    },
+    "night_road": {
+        "night_road": {
+            "lamp_spacing_m": (_F, 30.0, 8.0, 200.0),
+            "lamp_height_m": (_F, 8.0, 3.0, 20.0),
+            "lamp_arm_m": (_F, 1.5, 0.0, 5.0),
+            "lamp_luminance_cd_m2": (_F, 3.0e4, 1.0e2, 1.0e6),
+            "lamp_spd": (_S, "LED", ("HPS", "LED")),
+            "lamps_both_sides": (_B, False),
+            "sky_luminance_cd_m2": (_F, 0.02, 0.0, 10.0),
+            "verge_albedo": (_F, 0.06, 0.01, 0.8),
+        },
+    },
+}
+
+SCENE_NAMES = tuple(_SCENE_SECTIONS)
+_SCENE_DEFAULTS = {
+    "tunnel": {"render": {"uniform_fill_cd_m2": 40.0}, "lights": {"sign_luminance_cd_m2": 150.0},
+               "colour_checker": {"width_m": 0.9}},
+    "night_road": {"render": {"uniform_fill_cd_m2": 10.0}},
+}
+
+
+def schema(scene: str) -> dict:
+    """The field schema of ``scene``: {section: {field: (type, default, ...)}}."""
+    out = copy.deepcopy(_COMMON)
+    out.update(copy.deepcopy(_SCENE_SECTIONS[scene]))
+    for sec, fields in _SCENE_DEFAULTS.get(scene, {}).items():
+        for k, v in fields.items():
+            spec = list(out[sec][k])
+            spec[1] = v
+            out[sec][k] = tuple(spec)
+    return out
+
+
+def _check(source, sec, key, spec, value):
+    where = f"{source}: {sec}.{key}"
+    kind = spec[0]
+    if kind == _B:
+        if not isinstance(value, bool):
+            raise ProfileError(f"{where}: must be true or false, got {value!r}")
+        return value
+    if kind == _S:
+        if not isinstance(value, str) or value not in spec[2]:
+            raise ProfileError(f"{where}: must be one of {', '.join(spec[2])}, got {value!r}")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ProfileError(f"{where}: must be a number, got {value!r}")
+    if kind == _I and not (isinstance(value, int) or float(value).is_integer()):
+        raise ProfileError(f"{where}: must be an integer, got {value!r}")
+    lo, hi = spec[2], spec[3]
+    if not (lo <= value <= hi) or value != value:
+        raise ProfileError(f"{where}: must be in [{lo}, {hi}], got {value!r}")
+    return int(value) if kind == _I else float(value)
+
+
+def validate_scene_recipe(data: dict, source: str = "<recipe>") -> dict:
+    """Validate a recipe dict (parsed TOML) and fill defaults. Raises ProfileError."""
+    if not isinstance(data, dict):
+        raise ProfileError(f"{source}: recipe must be a table")
+    scene = data.get("scene")
+    if scene is None:
+        raise ProfileError(f"{source}: scene: missing (one of {', '.join(SCENE_NAMES)})")
+    if scene not in SCENE_NAMES:
+        raise ProfileError(f"{source}: scene: unknown scene {scene!r} "
+                           f"(known: {', '.join(SCENE_NAMES)})")
+    sch = schema(scene)
+    out = {"scene": scene, "name": str(data.get("name", scene)), "_source": str(source)}
+    for key, value in data.items():
+        if key in ("scene", "name", "_source"):
+            continue
+        if key not in sch:
+            raise ProfileError(f"{source}: {key}: unknown section (known: {', '.join(sch)})")
+        if not isinstance(value, dict):
+            raise ProfileError(f"{source}: {key}: must be a table")
+        for f in value:
+            if f not in sch[key]:
+                raise ProfileError(f"{source}: {key}.{f}: unknown field")
+    for sec, fields in sch.items():
+        given = data.get(sec, {})
+        out[sec] = {k: _check(source, sec, k, spec, given[k]) if k in given else spec[1]
+                    for k, spec in fields.items()}
+    t = out["traffic"]
+    if t["max_distance_m"] <= t["min_distance_m"]:
+        raise ProfileError(f"{source}: traffic.max_distance_m: must exceed min_distance_m "
+                           f"({t['min_distance_m']}), got {t['max_distance_m']}")
+    if out["camera"]["lane"] >= out["road"]["lanes"]:
+        raise ProfileError(f"{source}: camera.lane: must be < road.lanes "
+                           f"({out['road']['lanes']}), got {out['camera']['lane']}")
+    if scene == "tunnel" and out["tunnel"]["exit_distance_m"] >= out["road"]["length_m"]:
+        raise ProfileError(f"{source}: tunnel.exit_distance_m: must be < road.length_m "
+                           f"({out['road']['length_m']}), got {out['tunnel']['exit_distance_m']}")
+    return out
+
+
+def load_scene_recipe(path_or_name) -> dict:
+    """Load and validate a scene recipe from a TOML path, a bare scene name ("tunnel" ->
+    ``scenes/tunnel.toml`` of the repository, else the builder defaults) or a dict."""
+    if isinstance(path_or_name, dict):
+        if "_source" in path_or_name and "render" in path_or_name:
+            return validate_scene_recipe({k: v for k, v in path_or_name.items()},
+                                         path_or_name["_source"])
+        return validate_scene_recipe(path_or_name)
+    p = Path(path_or_name)
+    if not p.suffix and str(path_or_name) in SCENE_NAMES:
+        cand = SCENES_DIR / f"{path_or_name}.toml"
+        if cand.is_file():
+            p = cand
+        else:
+            return validate_scene_recipe({"scene": str(path_or_name)}, str(path_or_name))
+    if not p.is_file():
+        raise ProfileError(f"{p}: scene recipe not found")
+    try:
+        data = tomllib.loads(p.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ProfileError(f"{p}: malformed TOML: {exc}") from None
+    return validate_scene_recipe(data, str(p))
