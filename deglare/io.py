@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from simgen.errors import InputError
+from simgen.errors import InputError, check_finite
 from simgen.io.atomic import atomic_path
 from simgen.io.png import read_png
 
@@ -112,19 +112,19 @@ def read_image(path, tf: str | None = None, saturation=None) -> tuple[np.ndarray
         img = read_image_linear(path)
         info = ImageInfo(str(path), "linear", path.suffix.lower().lstrip("."),
                          channels=img.shape[2])
-        _check_finite(img, path)
+        check_finite(img, path)
         detected = detect_saturation_linear(img)
     else:
-        from simgen.camera.transfer import decode, dequantise
+        from simgen.camera.transfer import decode, decode_dn, dequantise
 
         codes, bits = _read_encoded(path)
         tf = tf or "srgb"
         enc = dequantise(codes, bits)
-        img = decode(enc, tf).astype(np.float32)
+        img = decode_dn(enc, 1.0, tf).astype(np.float32)
         fmt = "png" if path.suffix.lower() == ".png" else "jpeg"
         info = ImageInfo(str(path), "encoded", fmt, bits, tf, img.shape[2],
                          encoded=enc.astype(np.float32))
-        _check_finite(img, path)
+        check_finite(img, path)
         top = 2 ** bits - 1
         tol = JPEG_TOL_CODES * (top // 255) if fmt == "jpeg" else 0
         level = float(decode(np.array([(top - tol) / top]), tf)[0])
@@ -144,14 +144,6 @@ def read_image(path, tf: str | None = None, saturation=None) -> tuple[np.ndarray
     lv = np.asarray(info.saturation)
     info.saturated_fraction = float((img >= lv[None, None, :] * (1 - 1e-6)).any(axis=2).mean())
     return img, info
-
-
-def _check_finite(img: np.ndarray, path) -> None:
-    bad = ~np.isfinite(img)
-    if bad.any():
-        y, x, c = np.argwhere(bad)[0]
-        raise InputError(f"{path}: non-finite value {img[y, x, c]} at pixel (y={y}, x={x}, c={c}) "
-                         f"({int(bad.sum())} such values)")
 
 
 def write_encoded(path, encoded: np.ndarray, bits: int = 8, jpeg_quality: int = 95) -> Path:

@@ -226,21 +226,22 @@ def resolve_methods(spec) -> list[MethodEntry]:
 
 
 def _encode(sample: Sample, linear_dn: np.ndarray) -> np.ndarray:
-    from simgen.camera.transfer import dequantise, encode, quantise
+    """Encoded values (float32 in [0, 1]) of a linear DN image as the sample's camera writes them:
+    quantised codes, except for the linear TF (stored unquantised)."""
+    from simgen.camera.transfer import dequantise, encode_codes, encode_dn
 
-    v = np.clip(np.asarray(linear_dn, np.float64) / sample.saturation_dn, 0.0, 1.0)
-    enc = encode(v, sample.tf, **sample.tf_params)
+    lin = np.asarray(linear_dn, np.float64)
     if sample.tf == "linear":
+        enc = encode_dn(lin, sample.saturation_dn, sample.tf, **sample.tf_params)
         return np.clip(enc, 0.0, 1.0).astype(np.float32)
-    return dequantise(quantise(np.clip(enc, 0.0, 1.0), sample.bits), sample.bits
-                      ).astype(np.float32)
+    codes = encode_codes(lin, sample.saturation_dn, sample.tf, sample.bits, **sample.tf_params)
+    return dequantise(codes, sample.bits).astype(np.float32)
 
 
 def _decode(sample: Sample, encoded: np.ndarray) -> np.ndarray:
-    from simgen.camera.transfer import decode
+    from simgen.camera.transfer import decode_dn
 
-    return (decode(np.clip(np.asarray(encoded, np.float64), 0.0, 1.0), sample.tf,
-                   **sample.tf_params) * sample.saturation_dn).astype(np.float32)
+    return decode_dn(encoded, sample.saturation_dn, sample.tf, **sample.tf_params).astype(np.float32)
 
 
 class MethodRunner:

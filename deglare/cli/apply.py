@@ -81,7 +81,7 @@ def parse_saturation(text):
 
 def apply_method(method, img: np.ndarray, info, gsf, tf_encode: str, params: dict) -> np.ndarray:
     """Run ``method`` in its stage; returns the linear result (units of ``img``)."""
-    from simgen.camera.transfer import decode, encode
+    from simgen.camera.transfer import decode_dn, encode_dn
 
     levels = np.asarray(info.saturation, dtype=np.float64)
     sat_arg = None if not np.isfinite(levels).any() else levels
@@ -91,12 +91,12 @@ def apply_method(method, img: np.ndarray, info, gsf, tf_encode: str, params: dic
         if info.kind == "encoded":
             enc = info.encoded
             out = method(enc, gsf, saturation=None, **params)
-            return decode(np.asarray(out), info.tf).astype(np.float32)
+            return decode_dn(out, 1.0, info.tf).astype(np.float32)
         finite = levels[np.isfinite(levels)]
         scale = float(finite.min()) if finite.size else max(float(img.max()), 1e-30)
-        enc = encode(img / scale, tf_encode)
+        enc = encode_dn(img, scale, tf_encode)
         out = method(enc, gsf, saturation=None, **params)
-        return (decode(np.asarray(out), tf_encode) * scale).astype(np.float32)
+        return decode_dn(out, scale, tf_encode).astype(np.float32)
     except TypeError as exc:  # unknown keyword parameter
         raise InputError(f"method {method.name!r}: {exc}") from None
 
@@ -123,9 +123,9 @@ def apply_file(src, dst, method, gsf, params, args) -> dict:
     if out_kind == "linear":
         write_linear(dst, out, {"deglare_method": method.name, "deglare_input": Path(src).name})
     else:
-        from simgen.camera.transfer import encode
+        from simgen.camera.transfer import encode_dn
 
-        write_encoded(dst, encode(out, info.tf), info.bits or 8)
+        write_encoded(dst, encode_dn(out, 1.0, info.tf), info.bits or 8)
     ms = (time.perf_counter() - t0) * 1e3
     return {"input": str(src), "output": str(dst), "method": method.name,
             "stage": method.stage, "params": params, "gsf": args.gsf,

@@ -14,7 +14,7 @@ import numpy as np
 
 from simgen.camera.convolve import WORKERS, forward, inverse, kernel_spectrum
 from simgen.camera.gsf import GSF
-from simgen.errors import InputError
+from simgen.errors import InputError, check_finite
 
 
 def as_image(image, method: str, dtype=np.float64) -> np.ndarray:
@@ -27,11 +27,7 @@ def as_image(image, method: str, dtype=np.float64) -> np.ndarray:
     if not np.issubdtype(arr.dtype, np.number):
         raise InputError(f"{method}: image must be numeric, got dtype {arr.dtype}")
     arr = arr.astype(dtype, copy=False)
-    bad = ~np.isfinite(arr)
-    if bad.any():
-        y, x, c = np.argwhere(bad)[0]
-        raise InputError(f"{method}: non-finite value {arr[y, x, c]} at pixel (y={y}, x={x}, "
-                         f"c={c}) ({int(bad.sum())} such values)")
+    check_finite(arr, method)
     return arr
 
 

@@ -26,13 +26,13 @@ import numpy as np
 
 from deglare.methods.common import as_image
 from simgen.errors import InputError
+from simgen.photometry import REC709_Y
 
 PARAMS = {"sigma_r": "detail/edge threshold in encoded units (default 0.2)",
           "alpha": "detail exponent, < 1 enhances detail (default 0.5)",
           "beta": "edge (large-scale) contrast factor (default 1.0)",
           "levels": "number of reference intensities of the fast variant (default 10)"}
 
-LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 
 def remap(i: np.ndarray, g, sigma_r: float, alpha: float, beta: float) -> np.ndarray:
@@ -115,7 +115,7 @@ def local_laplacian(image, gsf=None, *, saturation=None, sigma_r: float = 0.2,
                          f"(got {sigma_r}, {alpha}, {beta}, {levels})")
     C = img.shape[2]
     if C == 3:
-        y = img @ LUMA
+        y = img @ np.asarray(REC709_Y)
     else:
         y = img.mean(axis=2)
     yo = fast_local_laplacian(y, sigma_r, alpha, beta, int(levels))

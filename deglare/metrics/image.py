@@ -28,8 +28,7 @@ import numpy as np
 from scipy import ndimage
 
 from simgen.errors import InputError
-
-REC709_Y = np.array([0.2126, 0.7152, 0.0722])
+from simgen.photometry import REC709_Y
 
 
 def luminance(image) -> np.ndarray:
@@ -41,7 +40,7 @@ def luminance(image) -> np.ndarray:
     if a.ndim == 3 and a.shape[2] == 1:
         return a[..., 0]
     if a.ndim == 3 and a.shape[2] == 3:
-        return a @ REC709_Y
+        return a @ np.asarray(REC709_Y)
     raise InputError(f"image: expected H x W, H x W x 1 or H x W x 3, got shape {a.shape}")
 
 

@@ -50,8 +50,8 @@ from scipy.optimize import least_squares, nnls
 
 from simgen.camera.gsf import ExpTerm, ParametricGSF
 from simgen.errors import InputError
+from simgen.photometry import REC709_Y as LUMA
 
-LUMA = (0.2126, 0.7152, 0.0722)  # Rec.709 / ITU-R BT.709-6 luminance weights
 CHANNELS = ("Y", "R", "G", "B")
 MODELS = ("exp", "exp-sum")
 

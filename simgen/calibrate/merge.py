@@ -56,9 +56,9 @@ import numpy as np
 
 from simgen.errors import InputError
 from simgen.io.png import read_png
+from simgen.photometry import REC709_Y as LUMA
 
 STACK_FORMAT = "simgen-hdr-stack/1"
-LUMA = (0.2126, 0.7152, 0.0722)
 
 
 @dataclass

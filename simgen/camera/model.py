@@ -16,13 +16,11 @@ effect; a mono sensor sums its channels' contributions before the clip).
 
 from __future__ import annotations
 
-import functools
 import hashlib
 from dataclasses import dataclass
 
 import numpy as np
 
-from simgen import __version__
 from simgen.camera.cfa import demosaic, mosaic
 from simgen.camera.convolve import Convolver
 from simgen.camera.effects import EffectContext, resolve
@@ -34,9 +32,10 @@ from simgen.camera.sensor import (
     photons_per_unit_radiance,
     simulate_electrons,
 )
-from simgen.camera.transfer import check_bits, encode, quantise
+from simgen.camera.transfer import check_bits, encode_dn, quantise
 from simgen.errors import InputError
 from simgen.io.exr import validate_radiance
+from simgen.versions import package_versions
 
 
 @dataclass
@@ -52,24 +51,6 @@ class Capture:
     raw: np.ndarray
     saturated: np.ndarray
     meta: dict
-
-
-@functools.lru_cache(maxsize=1)
-def _versions() -> tuple:
-    import importlib.metadata as md
-
-    out = {"simgen": __version__}
-    for name in ("numpy", "scipy", "colour-science", "colour-demosaicing", "OpenEXR", "mitsuba"):
-        try:
-            out[name] = md.version(name)
-        except md.PackageNotFoundError:
-            pass
-    return tuple(out.items())
-
-
-def package_versions() -> dict:
-    """Versions of simgen and the packages that shape its output."""
-    return dict(_versions())
 
 
 def _seed_for(seed: int, exposure_ms: float) -> np.random.SeedSequence:
@@ -150,7 +131,7 @@ class Camera:
             raise InputError(f"exposure_ms = {exposure_ms} must be a positive number")
         tf = p.tf if tf is None else tf
         bits = check_bits(p.bits if bits is None else bits, "bits")
-        tfp = dict(p.tf_params if tf == p.tf else {}, **(tf_params or {}))
+        tfp = dict(p.tf_params_for(tf), **(tf_params or {}))
         H, W, _ = optical.shape
         k = self.dn_per_unit_radiance(exposure_ms)
         sat = s.saturation_dn
@@ -203,7 +184,7 @@ class Camera:
                 lin = lin * gains.astype(np.float32)[None, None, :]
 
         lin32 = lin.astype(np.float32, copy=False)
-        enc = encode(lin32 * np.float32(1.0 / sat), tf, **tfp)
+        enc = encode_dn(lin32, sat, tf, **tfp)
         code = quantise(enc, bits)
         if not ideal:
             enc = code.astype(np.float32)

@@ -51,6 +51,11 @@ class CameraProfile:
     provenance: dict = field(default_factory=dict)
     path: str = ""
 
+    def tf_params_for(self, tf: str) -> dict:
+        """The TF parameters a capture under ``tf`` uses: the profile's own when ``tf`` is its
+        TF, else the defaults of :mod:`simgen.camera.transfer`."""
+        return dict(self.tf_params) if tf == self.tf else {}
+
     def focal_length_px(self, image_width: int | None = None) -> float:
         """Focal length in pixels of an image ``image_width`` wide covering the sensor width."""
         f_px = self.focal_length_mm * 1e3 / self.sensor.pixel_pitch_um

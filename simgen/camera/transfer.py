@@ -127,3 +127,35 @@ def dequantise(codes, bits: int = 8) -> np.ndarray:
     """Integer codes -> encoded values in [0, 1] (float64)."""
     bits = check_bits(bits)
     return np.asarray(codes, dtype=np.float64) / (2**bits - 1)
+
+
+# -- the one encode/decode pair of DN captures ------------------------------------------------
+# Every place that turns linear DN into codes (the camera model, the dataset writer, the scorer,
+# ``deglare apply``) or back calls these; the TF parameters come from
+# :meth:`simgen.camera.profile.CameraProfile.tf_params_for`.
+
+def encode_dn(linear_dn, saturation_dn, tf: str = "gamma", **params) -> np.ndarray:
+    """Encoded values in [0, 1] of a linear capture (DN above black): ``encode(DN / sat)``.
+
+    Computed in the input's float precision (float32 stays float32)."""
+    v = np.asarray(linear_dn)
+    if v.dtype not in (np.float32, np.float64):
+        v = v.astype(np.float64)
+    sat = np.asarray(saturation_dn, np.float64)
+    return encode(v * (1.0 / sat).astype(v.dtype), tf, **params)
+
+
+def encode_codes(linear_dn, saturation_dn, tf: str, bits: int, **params) -> np.ndarray:
+    """Integer codes of a linear capture: :func:`quantise` of :func:`encode_dn`."""
+    return quantise(encode_dn(linear_dn, saturation_dn, tf, **params), bits)
+
+
+def decode_dn(encoded, saturation_dn, tf: str = "gamma", **params) -> np.ndarray:
+    """Linear DN of encoded values in [0, 1] (the inverse of :func:`encode_dn`; float64)."""
+    e = np.clip(np.asarray(encoded, np.float64), 0.0, 1.0)
+    return decode(e, tf, **params) * np.asarray(saturation_dn, np.float64)
+
+
+def decode_codes(codes, saturation_dn, tf: str, bits: int, **params) -> np.ndarray:
+    """Linear DN of integer codes (the inverse of :func:`encode_codes`, up to quantisation)."""
+    return decode_dn(dequantise(codes, bits), saturation_dn, tf, **params)

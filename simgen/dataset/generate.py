@@ -109,6 +109,7 @@ from pathlib import Path
 
 import numpy as np
 
+from simgen.camera.transfer import encode_codes
 from simgen.dataset.manifest import (
     FRAME_RECORD_NAME,
     MANIFEST_NAME,
@@ -119,13 +120,13 @@ from simgen.dataset.manifest import (
     is_temp_name,
     list_dataset_files,
     load_json,
-    package_versions,
     sha256_file,
 )
 from simgen.errors import InputError, ProfileError, SimgenError
 from simgen.io import atomic
 from simgen.io.png import read_png, to_png_codes, write_png  # noqa: F401  (read_png: re-export)
 from simgen.paths import CAMERAS_DIR, REPO_DIR
+from simgen.versions import package_versions
 
 CAPTURE_KINDS = ("glare", "glare_free", "uniform_gt")
 GLARE_LEVELS = ("low", "moderate", "high")
@@ -692,25 +693,6 @@ def peak_dn_per_ms(camera, optical: np.ndarray) -> float:
     return float(np.max(dn))
 
 
-def encode_codes(camera, linear_dn: np.ndarray, tf: str, bits: int) -> np.ndarray:
-    """Integer codes of a linear capture (DN above black) under ``tf``: the camera model's last
-    two stages (:func:`simgen.camera.transfer.encode` of ``DN / saturation_dn``, then
-    :func:`simgen.camera.transfer.quantise`), with the profile's TF parameters when ``tf`` is its own.
-    Every encoded capture of a dataset is this function of its stored ``raw_*.exr``."""
-    from simgen.camera.transfer import encode, quantise
-
-    sat = float(camera.profile.sensor.saturation_dn)
-    enc = encode(np.asarray(linear_dn, np.float64) / sat, tf, **tf_params_for(camera, tf))
-    return quantise(enc, bits)
-
-
-def tf_params_for(camera, tf: str) -> dict:
-    """The TF parameters a capture uses: the profile's own when ``tf`` is its TF, else the
-    defaults of :mod:`simgen.camera.transfer`."""
-    prof = camera.profile
-    return dict(prof.tf_params) if tf == prof.tf else {}
-
-
 def _captures(fr, fdir: Path, task: dict) -> list[dict]:
     """The exposure sweeps of one frame through every camera and transfer function.
 
@@ -760,14 +742,16 @@ def _captures(fr, fdir: Path, task: dict) -> list[dict]:
                 tfiles = dict(files)
                 for kind, cap in caps.items():
                     rel = edir / tf / f"{kind}.png"
-                    write_png(fdir / rel, to_png_codes(encode_codes(cam, cap.linear, tf, bits), bits))
+                    codes = encode_codes(np.asarray(cap.linear, np.float64), sat, tf, bits,
+                                         **cam.profile.tf_params_for(tf))
+                    write_png(fdir / rel, to_png_codes(codes, bits))
                     tfiles[kind] = rel.as_posix()
                 tfiles["raw"] = files["raw_glare"]
                 records.append({
                     "camera": cam_name, "exposure_index": e_i, "exposure_ms": t,
                     "recommended_exposure_ms": t_rec, "recommended": t == t_rec,
                     "exposure_stops": round(math.log2(t / t_rec), 6), "tf": tf,
-                    "tf_params": _jsonable(tf_params_for(cam, tf)), "bits": bits,
+                    "tf_params": _jsonable(cam.profile.tf_params_for(tf)), "bits": bits,
                     "seed": seed, "glare_level": level,
                     "saturated_fraction": st["saturated_fraction"],
                     "glare_energy": st["glare_energy"],

@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import platform
-from importlib import metadata
 from pathlib import Path
 
 from simgen.errors import InputError
@@ -25,11 +23,6 @@ SCHEMA = "simgen.dataset.reader"
 SCHEMA_VERSION = 1
 MANIFEST_NAME = "manifest.json"
 FRAME_RECORD_NAME = "frame.json"
-
-# packages whose versions go into every manifest (distribution names)
-VERSIONED_PACKAGES = ("glare-sim", "numpy", "scipy", "mitsuba", "drjit", "openexr",
-                      "opencv-contrib-python-headless", "colour-science", "colour-demosaicing",
-                      "trimesh")
 
 _CHUNK = 1 << 20
 
@@ -48,17 +41,6 @@ def sha256_file(path) -> str:
 
 def sha256_bytes(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
-
-
-def package_versions() -> dict:
-    """Versions of Python and of the packages that shape the output bytes."""
-    out = {"python": platform.python_version()}
-    for name in VERSIONED_PACKAGES:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = None
-    return out
 
 
 def relpath(path, root) -> str:

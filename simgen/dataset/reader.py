@@ -34,6 +34,7 @@ from simgen.dataset.manifest import (
     load_manifest,
 )
 from simgen.errors import InputError
+from simgen.render.mix import mix_groups
 
 KINDS = ("glare", "glare_free", "uniform_gt")
 LEVELS = ("low", "moderate", "high")
@@ -69,12 +70,8 @@ class View:
         return _read_exr(self.base / "render" / f"{name}.exr")
 
     def mix(self, weights: dict) -> np.ndarray:
-        """Linear mix of light groups (the renders are linear in emission)."""
-        out = None
-        for g, w in weights.items():
-            img = self.group(g).astype(np.float64) * float(w)
-            out = img if out is None else out + img
-        return out.astype(np.float32)
+        """Linear mix of light groups (the renders are linear in emission; float32)."""
+        return mix_groups(self.group, self.group_names, weights, str(self.base))
 
     def depth(self) -> np.ndarray:
         """z-depth in metres (H x W float32; inf where nothing is hit)."""

@@ -28,6 +28,7 @@ from simgen.demo.report import md_table, overlay_labels, plot_sweeps, save_conta
 from simgen.errors import InputError
 from simgen.io import atomic
 from simgen.paths import DATASETS_DIR
+from simgen.photometry import luminance
 
 DEFAULT_OUT = Path("out/demo")
 DEFAULT_RECIPE = DATASETS_DIR / "demo.toml"
@@ -172,8 +173,7 @@ def build_report(ds, out: Path, recipe) -> dict:
     lum_rows = []
     for fr in _pick_frames(ds):
         for g in fr.group_names:
-            img = fr.group(g).astype(np.float64)
-            y = 0.2126 * img[:, :, 0] + 0.7152 * img[:, :, 1] + 0.0722 * img[:, :, 2]
+            y = luminance(fr.group(g))
             pos = y[y > 0]
             lum_rows.append([fr.scene, g, float(pos.min()) if pos.size else 0.0,
                              float(np.median(y)), float(y.max())])

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from simgen.errors import InputError
+from simgen.errors import InputError, check_finite
 from simgen.io.atomic import atomic_path
 
 _RGB = ("R", "G", "B")
@@ -165,10 +165,7 @@ def validate_radiance(image: np.ndarray, source="radiance", channels: int | None
         raise InputError(f"{source}: expected H x W x C, got shape {image.shape}")
     if channels is not None and image.shape[2] != channels:
         raise InputError(f"{source}: expected {channels} channels, got {image.shape[2]}")
-    bad = ~np.isfinite(image)
-    if bad.any():
-        y, x, c = np.argwhere(bad)[0]
-        raise InputError(f"{source}: non-finite value {image[y, x, c]} at pixel (y={y}, x={x}, c={c})")
+    check_finite(image, source)
     if (image < 0).any():
         y, x, c = np.argwhere(image < 0)[0]
         raise InputError(f"{source}: negative radiance {image[y, x, c]} at pixel (y={y}, x={x}, c={c})")

@@ -31,12 +31,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from simgen.errors import InputError
+from simgen.photometry import REC709_Y
+from simgen.render.mix import mix_groups
 from simgen.render.scenes import CLASS_IDS, CLASSES, SCENES, load_scene_recipe
 from simgen.render.scenes import labels as LB
 from simgen.render.scenes import spectra as SP
 from simgen.render.scenes.model import SceneDescription
 
-Y_WEIGHTS = np.array([0.2126, 0.7152, 0.0722], np.float32)
+Y_WEIGHTS = np.array(REC709_Y, np.float32)
 GROUPS = ("glare", "ambient", "uniform")
 
 
@@ -122,15 +124,7 @@ class RenderedFrame:
 
     def mix(self, weights: dict) -> np.ndarray:
         """Linear mix ``sum_g w_g * groups[g]`` (float32 HxWx3 radiance, cd/m^2)."""
-        out = None
-        for g, w in weights.items():
-            if g not in self.groups:
-                raise InputError(f"mix: unknown light group {g!r} (have {', '.join(self.groups)})")
-            term = np.float32(w) * self.groups[g]
-            out = term if out is None else out + term
-        if out is None:
-            raise InputError("mix: no light group given")
-        return out.astype(np.float32)
+        return mix_groups(self.groups.__getitem__, list(self.groups), weights)
 
     def glare_scene(self, glare_weight: float = 1.0) -> np.ndarray:
         """The scene with every light on (glare sources scaled by ``glare_weight``)."""

@@ -31,8 +31,10 @@ from functools import cache
 
 import numpy as np
 
+from simgen.photometry import REC709_Y
+
 #: Rec.709 / sRGB luminance weights (ITU-R BT.709-6, item 3.3).
-Y_WEIGHTS = np.array([0.2126, 0.7152, 0.0722])
+Y_WEIGHTS = np.array(REC709_Y)
 
 #: SPD names accepted by recipes, with what each models.
 SPD_NAMES = {
