@@ -12,12 +12,25 @@ import tempfile
 from pathlib import Path
 
 
+def _read_umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+# the process umask, read once (os.umask can only be read by setting it, which is not
+# thread-safe to do per write)
+_UMASK = _read_umask()
+
+
 @contextlib.contextmanager
 def atomic_path(path, suffix: str | None = None):
     """Yield a temporary path next to ``path``; rename it onto ``path`` on success.
 
     The temporary name keeps the final suffix (so writers that dispatch on the extension,
     such as OpenEXR or OpenCV, still work). On any exception the temporary file is removed.
+    The final file gets the mode a plain ``open(path, "w")`` would give (``0666 & ~umask``,
+    0644 under the usual umask), not ``mkstemp``'s private 0600.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -26,6 +39,7 @@ def atomic_path(path, suffix: str | None = None):
     os.close(fd)
     try:
         yield Path(tmp)
+        os.chmod(tmp, 0o666 & ~_UMASK)
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
