@@ -164,8 +164,8 @@ class Problem:
     ``weighting = "pixel"``: the plain mean over valid pixels of Alam, Kaleem and Kelouwani
     (2024); ``"snr"``: each pixel also weighted by the inverse variance of its log value,
     ``1 / (1/snr^2 + SIGMA_SYS^2)`` (normalised to mean 1 over each camera's valid pixels, so
-    ``alpha`` keeps its meaning) -- the maximum-likelihood weighting for the log residuals. Scores (``rmse_log``) are always
-    the plain, unweighted RMS.
+    ``alpha`` keeps its meaning) -- the maximum-likelihood weighting for the log residuals.
+    Scores (``rmse_log``) are always the plain, unweighted RMS.
     """
 
     def __init__(self, samples: list[PairSamples], n_terms: int, alpha: dict[str, float] | None,
