@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -71,8 +72,9 @@ from simgen.calibrate.pairs import (  # noqa: F401  (re-exported: the fit's impo
     to_channel,
     valid_mask,
 )
-from simgen.camera.gsf import ParametricGSF
+from simgen.camera.gsf import ParametricGSF, save_gsf
 from simgen.errors import InputError
+from simgen.io.atomic import to_jsonable
 
 MODELS = ("exp", "exp-sum")
 
@@ -272,3 +274,30 @@ def provenance(pairs, result: FitResult, extra: dict | None = None) -> dict:
     if extra:
         prov.update(extra)
     return prov
+
+
+def fit_to_file(pair_specs, out, *, channel: str = "Y", model: str = "exp",
+                n_terms: int | None = None, alpha: dict | None = None, lam: float = 0.0,
+                per_camera: bool = True, snr_min: float = 5.0, seed: int = 0,
+                weighting: str = "snr") -> dict:
+    """Load the pairs ``(NAME, IN, CAPT)`` of ``pair_specs``, :func:`calibrate` them and save the
+    joint GSF to the TOML ``out`` with its :func:`provenance`; returns
+    :meth:`Calibration.to_json` plus ``out``."""
+    alpha = alpha or {}
+    names = list(dict.fromkeys(p[0] for p in pair_specs))
+    for n in alpha:
+        if n not in names:
+            raise InputError(f"--alpha: unknown camera name {n!r} (cameras: {', '.join(names)})")
+    out = Path(out)
+    if out.suffix.lower() != ".toml":
+        raise InputError(f"--out {out}: the GSF is written as .toml")
+    pairs = [load_pair(n, i, c, channel) for n, i, c in pair_specs]
+    cal = calibrate(pairs, model, n_terms, alpha, lam, per_camera=per_camera, snr_min=snr_min,
+                    seed=seed, weighting=weighting)
+    doc = cal.to_json()
+    prov = provenance(pairs, cal.joint, {"weighting": weighting, "snr_min": snr_min,
+                                         "channel": channel,
+                                         "pairs": [list(p) for p in pair_specs]})
+    save_gsf(out, cal.joint.gsf, to_jsonable(prov))
+    doc["out"] = str(out)
+    return doc

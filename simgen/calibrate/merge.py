@@ -421,6 +421,22 @@ def write_hdr(path, res: HDRResult, attributes: dict | None = None) -> Path:
                      attributes=attrs)
 
 
+def merge_to_exr(stack_dir, out, demosaic: bool = True) -> dict:
+    """Merge the stack directory ``stack_dir`` into the EXR ``out`` (:func:`write_hdr`); returns
+    a summary: ``out``, ``units``, ``shape``, ``saturated_everywhere_fraction`` (pixels with an
+    unknown value in some channel), ``noise_floor`` (per channel) and ``weights``."""
+    out = Path(out)
+    if out.suffix.lower() != ".exr":
+        raise InputError(f"--out {out}: the merge is written as .exr")
+    res = merge_stack_dir(stack_dir, demosaic=demosaic)
+    write_hdr(out, res, attributes={"stack": str(stack_dir)})
+    fin = np.isfinite(res.radiance)
+    return {"out": str(out), "units": res.units, "shape": list(res.radiance.shape),
+            "saturated_everywhere_fraction": float(1.0 - fin.all(axis=2).mean()),
+            "noise_floor": None if res.noise_floor is None else
+            [float(v) for v in res.noise_floor], "weights": res.meta.get("weights")}
+
+
 def write_stack(stack_dir, frames_dn, exposures_ms, saturated, *, saturation_dn: float,
                 kappa_per_ms=None, noise: NoiseModel | None = None, wb_gains=None,
                 darks=None, extra: dict | None = None) -> Path:

@@ -1,14 +1,14 @@
 """The simulated point-source calibration rig and its capture as a raw exposure stack.
 
-Rig (the paper's GSF calibration set-up): a small light source behind a circular aperture of
-diameter ``d`` (2 mm) with radiance ``phi`` (cd/m^2, white: R = G = B = phi), i.e. luminous
-intensity ``I = phi * pi d^2 / 4`` (cd), at a stated distance from the camera, on or off the
-optical axis, in an otherwise black room. It is rendered with Mitsuba 3 as a ``disk`` area
-emitter facing the camera on black, through a pinhole ``perspective`` sensor with the profile's
-focal length and pixel pitch (``f_px = f / pitch``) and a box pixel filter, so each pixel holds
-the area-average radiance of the disk over the pixel: the glare-free radiance map ``l_in``.
-Only a crop of the film around the disk is rendered (Mitsuba ``crop_offset``); the rest of the
-frame is exactly black.
+Rig (the GSF calibration set-up of Alam, Kaleem and Kelouwani, 2024): a small light source
+behind a circular aperture of diameter ``d`` (2 mm) with radiance ``phi`` (cd/m^2, white: R = G
+= B = phi), i.e. luminous intensity ``I = phi * pi d^2 / 4`` (cd), at a stated distance from the
+camera, on or off the optical axis, in an otherwise black room. It is rendered with Mitsuba 3 as
+a ``disk`` area emitter facing the camera on black, through a pinhole ``perspective`` sensor
+with the profile's focal length and pixel pitch (``f_px = f / pitch``) and a box pixel filter,
+so each pixel holds the area-average radiance of the disk over the pixel: the glare-free
+radiance map ``l_in``. Only a crop of the film around the disk is rendered (Mitsuba
+``crop_offset``); the rest of the frame is exactly black.
 
 Frames may be the full sensor or a **window** (``width x height`` pixels at the sensor's native
 pitch, centred on the optical axis): a window is the full-resolution frame restricted to a crop,
@@ -41,9 +41,13 @@ import numpy as np
 from simgen.camera.gsf import GSF, ParametricGSF
 from simgen.errors import InputError
 
+# the rig's defaults: the one source of the ``simgen calibrate simulate`` defaults too
 APERTURE_DIAMETER_MM = 2.0
 DEFAULT_DISTANCE_M = 3.0
 DEFAULT_RADIANCE = 1.0e6  # cd/m^2: a bright lamp behind the aperture (headlamp order)
+DEFAULT_EXPOSURES = 8  # exposures in the stack
+DEFAULT_RATIO = 8.0  # t_k+1 / t_k: 8 exposures at ratio 8 span 8^7 ~ 2e6
+DEFAULT_SPP = 256  # Mitsuba samples per pixel
 
 
 @dataclass(frozen=True)
@@ -90,7 +94,7 @@ def native_gsf(gsf: GSF) -> GSF:
 
 def render_rig(profile, position=(0.0, 0.0), *, distance_m: float = DEFAULT_DISTANCE_M,
                aperture_mm: float = APERTURE_DIAMETER_MM, radiance: float = DEFAULT_RADIANCE,
-               width: int | None = None, height: int | None = None, spp: int = 256,
+               width: int | None = None, height: int | None = None, spp: int = DEFAULT_SPP,
                variant: str | None = None, seed: int = 0) -> tuple[np.ndarray, dict]:
     """Render ``l_in`` (H x W x 3 float32 radiance, cd/m^2) of the rig with Mitsuba.
 
@@ -202,8 +206,10 @@ def exposure_series(profile, optical_peak: np.ndarray, n: int, ratio: float,
     return [t1 * ratio ** i for i in range(n)]
 
 
-def capture_stack(profile, l_in: np.ndarray, *, n_exposures: int = 8, ratio: float = 8.0,
-                  gsf: GSF | None = None, seed: int = 0, dark_frames: bool = True) -> RawStack:
+def capture_stack(profile, l_in: np.ndarray, *, n_exposures: int = DEFAULT_EXPOSURES,
+                  ratio: float = DEFAULT_RATIO,
+                  gsf: GSF | None = None, seed: int = 0, dark_frames: bool = True
+                  ) -> RawStack:
     """Capture ``l_in`` through the camera model at an exposure series (see module docstring).
 
     ``gsf``: the GSF to simulate (default the profile's at native pixel scale).
@@ -300,7 +306,8 @@ def write_raw_stack(stack_dir, st: RawStack) -> Path:
 def simulate_pair(profile, position=(0.0, 0.0), *, gsf: GSF | None = None,
                   distance_m: float = DEFAULT_DISTANCE_M, aperture_mm: float = APERTURE_DIAMETER_MM,
                   radiance: float = DEFAULT_RADIANCE, width=None, height=None,
-                  n_exposures: int = 8, ratio: float = 8.0, seed: int = 0, spp: int = 256,
+                  n_exposures: int = DEFAULT_EXPOSURES, ratio: float = DEFAULT_RATIO,
+                  seed: int = 0, spp: int = DEFAULT_SPP,
                   variant=None, l_in: np.ndarray | None = None):
     """Render the rig, capture the stack and merge it -> (l_in, HDRResult, RawStack, info)."""
     info = {}
@@ -315,3 +322,46 @@ def simulate_pair(profile, position=(0.0, 0.0), *, gsf: GSF | None = None,
 
 def true_gsf(profile, gsf: GSF | None = None) -> ParametricGSF:
     return native_gsf(profile.gsf if gsf is None else gsf)
+
+
+def simulate(profile, out_dir, positions=((0.0, 0.0),), *, gsf: GSF | None = None,
+             distance_m: float = DEFAULT_DISTANCE_M, aperture_mm: float = APERTURE_DIAMETER_MM,
+             radiance: float = DEFAULT_RADIANCE, n_exposures: int = DEFAULT_EXPOSURES,
+             ratio: float = DEFAULT_RATIO, width: int | None = None, height: int | None = None,
+             seed: int = 0, spp: int = DEFAULT_SPP, variant: str | None = None) -> dict:
+    """Simulate point-source HDR captures of ``profile`` into ``out_dir``; returns the manifest.
+
+    Per position ``i``: render the rig, capture the exposure stack and merge it, then write
+    ``NAME_in.exr`` (the glare-free radiance map), ``NAME_capt.exr`` (the merged capture, with
+    sigma channels) and ``NAME_stack/`` (the raw stack), ``NAME = <profile id>_<i:02d>``, seed
+    ``seed + i``; finally ``captures.json`` (the manifest).
+    """
+    from simgen.calibrate.merge import write_hdr
+    from simgen.io.atomic import write_json
+    from simgen.io.exr import write_exr
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    captures = []
+    true = true_gsf(profile, gsf)
+    for i, pos in enumerate(positions):
+        name = f"{profile.id}_{i:02d}"
+        l_in, info = render_rig(profile, pos, distance_m=distance_m, aperture_mm=aperture_mm,
+                                radiance=radiance, width=width, height=height, spp=spp,
+                                variant=variant, seed=seed + i)
+        st = capture_stack(profile, l_in, n_exposures=n_exposures, ratio=ratio, gsf=gsf,
+                           seed=seed + i)
+        hdr = merge_raw_stack(st)
+        write_exr(out / f"{name}_in.exr", l_in, attributes={"units": "radiance cd/m^2"})
+        # radii of a native-pitch window are full-resolution pixels: state the sensor width
+        write_hdr(out / f"{name}_capt.exr", hdr, attributes={
+            "camera": profile.id, "reference_width_px": float(profile.width)})
+        write_raw_stack(out / f"{name}_stack", st)
+        captures.append({"name": name, "in": f"{name}_in.exr", "capt": f"{name}_capt.exr",
+                         "stack": f"{name}_stack", "exposures_ms": st.exposures_ms,
+                         "noise_floor": float(hdr.noise_floor[0]), **info})
+    manifest = {"camera": profile.id, "profile": profile.path, "gsf": true.to_table(),
+                "window_native_pitch": width is not None or height is not None,
+                "captures": captures, "seed": seed}
+    write_json(out / "captures.json", manifest)
+    return manifest

@@ -7,7 +7,13 @@ import json
 import math
 from pathlib import Path
 
+from simgen.calibrate import rig
 from simgen.errors import InputError
+
+
+def _short(x: float, fmt: str = "g") -> str:
+    """``x`` as the help texts write it: ``1e6``, not ``1e+06``."""
+    return format(x, fmt).replace("e+0", "e").replace("e+", "e")
 
 
 def register(sub) -> None:
@@ -25,19 +31,25 @@ def register(sub) -> None:
                    help="source position in normalised frame coordinates (-1..1, 0,0 = centre); "
                    "repeatable (default: 0,0)")
     s.add_argument("--out", required=True, help="output directory")
-    s.add_argument("--distance-m", type=float, default=3.0, help="source distance (default 3 m)")
-    s.add_argument("--aperture-mm", type=float, default=2.0, help="aperture diameter (2 mm)")
-    s.add_argument("--radiance", type=float, default=1.0e6,
-                   help="source radiance behind the aperture, cd/m^2 (default 1e6)")
-    s.add_argument("--exposures", type=int, default=8, help="exposures in the stack (default 8)")
-    s.add_argument("--ratio", type=float, default=8.0,
-                   help="exposure ratio t_k+1/t_k (default 8: 8 exposures span 2e6)")
+    n, r = rig.DEFAULT_EXPOSURES, rig.DEFAULT_RATIO
+    s.add_argument("--distance-m", type=float, default=rig.DEFAULT_DISTANCE_M,
+                   help=f"source distance (default {_short(rig.DEFAULT_DISTANCE_M)} m)")
+    s.add_argument("--aperture-mm", type=float, default=rig.APERTURE_DIAMETER_MM,
+                   help=f"aperture diameter ({_short(rig.APERTURE_DIAMETER_MM)} mm)")
+    s.add_argument("--radiance", type=float, default=rig.DEFAULT_RADIANCE,
+                   help="source radiance behind the aperture, cd/m^2 "
+                   f"(default {_short(rig.DEFAULT_RADIANCE)})")
+    s.add_argument("--exposures", type=int, default=n, help=f"exposures in the stack (default {n})")
+    s.add_argument("--ratio", type=float, default=r,
+                   help=f"exposure ratio t_k+1/t_k (default {_short(r)}: {n} exposures span "
+                   f"{_short(r ** (n - 1), '.0e')})")
     s.add_argument("--width", type=int, help="frame width: a native-pitch window centred on the "
                    "axis (default: the full sensor)")
     s.add_argument("--height", type=int, help="frame height of the window")
     s.add_argument("--gsf", help="GSF TOML to simulate instead of the profile's")
     s.add_argument("--seed", type=int, default=0, help="noise and render seed (default 0)")
-    s.add_argument("--spp", type=int, default=256, help="Mitsuba samples per pixel (256)")
+    s.add_argument("--spp", type=int, default=rig.DEFAULT_SPP,
+                   help=f"Mitsuba samples per pixel ({rig.DEFAULT_SPP})")
     s.add_argument("--variant", help="Mitsuba variant (default: simgen.render.renderer.select_variant)")
     s.add_argument("--json", action="store_true", help="print the manifest as JSON")
     s.set_defaults(func=run_simulate)
@@ -103,41 +115,18 @@ def _position(text: str) -> tuple[float, float]:
 
 
 def run_simulate(args) -> int:
-    from simgen.calibrate import rig
-    from simgen.calibrate.merge import write_hdr
     from simgen.camera.gsf import load_gsf
     from simgen.camera.profile import load_profile
-    from simgen.io.atomic import write_json
-    from simgen.io.exr import write_exr
 
     prof = load_profile(args.camera)
     gsf = load_gsf(args.gsf) if args.gsf else None
     positions = [_position(p) for p in args.position] or [(0.0, 0.0)]
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    captures = []
-    true = rig.true_gsf(prof, gsf)
-    for i, pos in enumerate(positions):
-        name = f"{prof.id}_{i:02d}"
-        l_in, info = rig.render_rig(prof, pos, distance_m=args.distance_m,
-                                    aperture_mm=args.aperture_mm, radiance=args.radiance,
-                                    width=args.width, height=args.height, spp=args.spp,
-                                    variant=args.variant, seed=args.seed + i)
-        st = rig.capture_stack(prof, l_in, n_exposures=args.exposures, ratio=args.ratio,
-                               gsf=gsf, seed=args.seed + i)
-        hdr = rig.merge_raw_stack(st)
-        write_exr(out / f"{name}_in.exr", l_in, attributes={"units": "radiance cd/m^2"})
-        # radii of a native-pitch window are full-resolution pixels: state the sensor width
-        write_hdr(out / f"{name}_capt.exr", hdr, attributes={
-            "camera": prof.id, "reference_width_px": float(prof.width)})
-        rig.write_raw_stack(out / f"{name}_stack", st)
-        captures.append({"name": name, "in": f"{name}_in.exr", "capt": f"{name}_capt.exr",
-                         "stack": f"{name}_stack", "exposures_ms": st.exposures_ms,
-                         "noise_floor": float(hdr.noise_floor[0]), **info})
-    manifest = {"camera": prof.id, "profile": prof.path, "gsf": true.to_table(),
-                "window_native_pitch": args.width is not None or args.height is not None,
-                "captures": captures, "seed": args.seed}
-    write_json(out / "captures.json", manifest)
+    manifest = rig.simulate(prof, args.out, positions, gsf=gsf, distance_m=args.distance_m,
+                            aperture_mm=args.aperture_mm, radiance=args.radiance,
+                            n_exposures=args.exposures, ratio=args.ratio, width=args.width,
+                            height=args.height, seed=args.seed, spp=args.spp,
+                            variant=args.variant)
+    captures = manifest["captures"]
     if args.json:
         print(json.dumps(manifest, indent=2))
     else:
@@ -146,29 +135,19 @@ def run_simulate(args) -> int:
                   f"{c['centre_px'][0]:.1f},{c['centre_px'][1]:.1f}; {len(c['exposures_ms'])} "
                   f"exposures {c['exposures_ms'][0]:.4g}..{c['exposures_ms'][-1]:.4g} ms; "
                   f"noise floor {c['noise_floor']:.3g}")
-        print(f"wrote {len(captures)} capture(s) to {out}")
+        print(f"wrote {len(captures)} capture(s) to {Path(args.out)}")
     return 0
 
 
 def run_merge(args) -> int:
-    from simgen.calibrate.merge import merge_stack_dir, write_hdr
+    from simgen.calibrate.merge import merge_to_exr
 
-    out = Path(args.out)
-    if out.suffix.lower() != ".exr":
-        raise InputError(f"--out {out}: the merge is written as .exr")
-    res = merge_stack_dir(args.stack_dir, demosaic=not args.no_demosaic)
-    import numpy as np
-
-    write_hdr(out, res, attributes={"stack": str(args.stack_dir)})
-    fin = np.isfinite(res.radiance)
-    summary = {"out": str(out), "units": res.units, "shape": list(res.radiance.shape),
-               "saturated_everywhere_fraction": float(1.0 - fin.all(axis=2).mean()),
-               "noise_floor": None if res.noise_floor is None else
-               [float(v) for v in res.noise_floor], "weights": res.meta.get("weights")}
+    summary = merge_to_exr(args.stack_dir, args.out, demosaic=not args.no_demosaic)
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
-        print(f"merged {args.stack_dir} -> {out} ({res.units}, {summary['weights']})")
+        print(f"merged {args.stack_dir} -> {summary['out']} ({summary['units']}, "
+              f"{summary['weights']})")
     return 0
 
 
@@ -186,33 +165,19 @@ def _alpha(items) -> dict:
 
 
 def run_fit(args) -> int:
-    from simgen.calibrate.fit import calibrate, load_pair, provenance
-    from simgen.camera.gsf import save_gsf
+    from simgen.calibrate.fit import fit_to_file
     from simgen.io.atomic import to_jsonable
 
     if not args.pair:
         raise InputError("fit: give at least one --pair NAME IN.exr CAPT.exr")
-    alpha = _alpha(args.alpha)
-    names = list(dict.fromkeys(p[0] for p in args.pair))
-    for n in alpha:
-        if n not in names:
-            raise InputError(f"--alpha: unknown camera name {n!r} (cameras: {', '.join(names)})")
-    out = Path(args.out)
-    if out.suffix.lower() != ".toml":
-        raise InputError(f"--out {out}: the GSF is written as .toml")
-    pairs = [load_pair(n, i, c, args.channel) for n, i, c in args.pair]
-    cal = calibrate(pairs, args.model, args.terms, alpha, args.lam,
-                    per_camera=not args.no_per_camera, snr_min=args.snr_min, seed=args.seed,
-                    weighting=args.weighting)
-    doc = cal.to_json()
-    prov = provenance(pairs, cal.joint, {"weighting": args.weighting, "snr_min": args.snr_min,
-                                         "channel": args.channel,
-                                         "pairs": [list(p) for p in args.pair]})
-    save_gsf(out, cal.joint.gsf, to_jsonable(prov))
-    doc["out"] = str(out)
+    doc = fit_to_file(args.pair, args.out, channel=args.channel, model=args.model,
+                      n_terms=args.terms, alpha=_alpha(args.alpha), lam=args.lam,
+                      per_camera=not args.no_per_camera, snr_min=args.snr_min, seed=args.seed,
+                      weighting=args.weighting)
     if args.json:
         print(json.dumps(to_jsonable(doc), indent=2))
     else:
+        names = list(dict.fromkeys(p[0] for p in args.pair))
         p = doc["params"]
         print(f"joint GSF ({args.model}) over {', '.join(names)}: "
               + ", ".join(f"{k}={v:.6g}" for k, v in p.items() if not isinstance(v, list))
@@ -220,7 +185,7 @@ def run_fit(args) -> int:
               + f"; rmse_log {doc['rmse_log']:.4f}")
         for n, r in doc["per_camera"].items():
             print(f"  {n}: alone rmse_log {r['rmse_log']:.4f}, joint {r['rmse_log_joint']:.4f}")
-        print(f"wrote {out}")
+        print(f"wrote {doc['out']}")
     return 0
 
 
