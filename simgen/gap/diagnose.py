@@ -332,6 +332,32 @@ class _Transform:
 # ---------------------------------------------------------------------------------------------
 # validation on data whose effect was withheld from the simulator
 
+def read_capture(radiance_path, real_path) -> tuple[np.ndarray, np.ndarray]:
+    """The scene radiance EXR (3 channels) and the real capture EXR (linear DN above black; a
+    one-channel capture is repeated to R, G, B) of a diagnosis."""
+    from simgen.io.exr import read_exr, validate_radiance
+
+    radiance = validate_radiance(read_exr(radiance_path), radiance_path, channels=3)
+    real = read_exr(real_path)
+    if real.shape[2] == 1:
+        real = np.repeat(real, 3, axis=2)
+    return radiance, real
+
+
+def diagnose_capture(profile, radiance: np.ndarray, real: np.ndarray, exposure_ms: float,
+                     candidates, *, gsf=None, effects=(), white_balance_gains=None,
+                     radiance_path=None, real_path=None) -> tuple[GapProblem, dict]:
+    """Diagnose ``real`` against the simulator of ``profile`` (its effects plus ``effects``, GSF
+    ``gsf`` or the profile's); returns the problem and :meth:`GapProblem.diagnose`'s report with
+    ``camera``, ``radiance``, ``real`` (the file names) and ``exposure_ms`` added."""
+    cam = Camera(profile, gsf=gsf, effects=list(profile.effects) + list(effects))
+    prob = GapProblem(radiance, real, cam, exposure_ms, white_balance_gains=white_balance_gains)
+    rep = prob.diagnose(list(candidates))
+    rep.update(camera=profile.id, radiance=str(radiance_path), real=str(real_path),
+               exposure_ms=exposure_ms)
+    return prob, rep
+
+
 WITHHELD = {
     "ghosts": {"reflectance": 2e-3, "blur_px": 4.0, "magnification": -1.0},
     "starburst": {"strength": 5e-3, "blades": 6, "width_px": 1.5},

@@ -186,3 +186,18 @@ def read_pairs(directory) -> list[tuple[Path, Path]]:
     if not rows or "flare" not in rows[0] or "clear" not in rows[0]:
         raise InputError(f"{table}: needs columns 'flare' and 'clear'")
     return [(directory / r["flare"], directory / r["clear"]) for r in rows]
+
+
+def diagnose_pair(flare_path, clear_path, width: int = 200, candidates=("starburst",)
+                  ) -> tuple[PairGapProblem, dict]:
+    """Load and diagnose one photo pair at ``width`` pixels (at least 64); returns the problem and
+    :meth:`GapProblem.diagnose`'s report with ``flare``, ``clear``, ``preprocessing`` (what
+    :func:`load_pair` did) and ``spikes`` (:meth:`PairGapProblem.spike_directions`) added."""
+    if width < 64:
+        raise InputError(f"--width {width}: at least 64")
+    F, C, info = load_pair(flare_path, clear_path, width)
+    prob = PairGapProblem(F, C)
+    rep = prob.diagnose(list(candidates))
+    rep.update(flare=str(flare_path), clear=str(clear_path), preprocessing=info,
+               spikes=prob.spike_directions())
+    return prob, rep
