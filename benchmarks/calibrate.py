@@ -27,7 +27,7 @@ CAMERAS = ["ids_ui3860cp", "ids_ui3140cp", "gopro_hero5", "canon_eos2000d", "son
 
 def make_pair(prof, rng, want_radii=False):
     from simgen.calibrate import rig
-    from simgen.calibrate.fit import CalibrationPair, to_channel
+    from simgen.calibrate.pairs import CalibrationPair, to_channel
     from simgen.camera.convolve import Convolver
 
     l_in, _ = rig.render_rig(prof, (0.0, 0.0), spp=64)
@@ -62,7 +62,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--cameras", nargs="+", default=CAMERAS)
     args = ap.parse_args(argv)
-    from simgen.calibrate.fit import fit_samples, sample_pairs
+    from simgen.calibrate.fit import fit_samples
+    from simgen.calibrate.pairs import sample_pairs
     from simgen.camera.profile import load_profile
 
     rng = np.random.default_rng(0)

@@ -111,7 +111,8 @@ def test_noisy_recovery_within_3_percent(rng):
     radii = np.unique(np.round(rho[clean >= 5 * sigma]))
     err = np.abs(r.gsf.radial(radii) / g_true(radii, *true) - 1)
     assert err.max() < 0.03
-    # and the pixel (paper) weighting with the same data is also a consistent estimator
+    # and the pixel weighting (the plain mean of Alam, Kaleem and Kelouwani 2024) with the same
+    # data is also a consistent estimator
     r2 = fit_samples(sample_pairs([pair]), "exp", weighting="pixel")
     err2 = np.abs(r2.gsf.radial(radii[radii >= 2]) / g_true(radii[radii >= 2], *true) - 1)
     assert err2.max() < 0.1

@@ -158,3 +158,12 @@ def test_cli_simulate_aperture_larger_than_frame(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "aperture larger than the frame" in err and "\n" not in err
     assert not list((tmp_path / "s").glob("*.exr"))
+
+
+def test_cli_simulate_defaults_are_the_rig_defaults():
+    from simgen.cli import build_parser
+
+    a = build_parser().parse_args(["calibrate", "simulate", "--camera", "x", "--out", "o"])
+    assert (a.distance_m, a.aperture_mm, a.radiance, a.exposures, a.ratio, a.spp) == (
+        rig.DEFAULT_DISTANCE_M, rig.APERTURE_DIAMETER_MM, rig.DEFAULT_RADIANCE,
+        rig.DEFAULT_EXPOSURES, rig.DEFAULT_RATIO, rig.DEFAULT_SPP)

@@ -87,3 +87,17 @@ def test_bad_input(setup, tmp_path, capsys):
     rc = main(["gap", "diagnose", "--radiance", str(r), "--real", str(r), "--camera",
                "ids_ui3860cp", "--exposure-ms", "30", "--candidates", "nonesuch"])
     assert rc == 2
+
+
+def test_report_markdown_of_a_localisation():
+    from simgen.gap.report import where_markdown
+
+    where = {"summary": {"breakdown": "region", "bin": "top-centre", "share_of_gap": 0.5,
+                         "pixels": 10, "concentration": 4.0},
+             "region": [{"bin": "top-centre", "share_of_gap": 0.5, "concentration": 4.0,
+                         "rms_log": 0.1}],
+             "channel": [{"channel": "R", "mean_log_ratio": 0.01}]}
+    md = where_markdown(where)
+    assert md.startswith("Most concentrated: **region / top-centre** (50 % of the squared gap")
+    assert "| top-centre | 50.0 % | 4.00 | 0.100 |" in md
+    assert md.endswith("Per channel mean log ratio: R +0.010")

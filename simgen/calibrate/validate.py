@@ -13,8 +13,9 @@ Experiments (``simgen calibrate validate``), all on captures simulated with
   exposures), against the true GSF's score on the same captures (the noise limit);
 * **exposures** -- recovery error as the stack grows (2..8 exposures), over the fixed radii where
   the 8-exposure stack's glare is above its floor;
-* **joint** (the paper's experiment) -- the joint ``exp`` GSF as cameras are added one at a time,
-  scored on every camera's captures; each camera left out of the joint set and scored;
+* **joint** (the experiment of Alam, Kaleem and Kelouwani, 2024) -- the joint ``exp`` GSF as
+  cameras are added one at a time, scored on every camera's captures; each camera left out of the
+  joint set and scored;
 * **joint, lens family** -- the same on the cameras' sensors with exp GSFs of one lens family
   (small per-camera deviations: the case a joint GSF is meant for);
 * **trade-off** -- lambda and alpha on the lens family, with one camera held out (generality =
@@ -35,7 +36,8 @@ from pathlib import Path
 import numpy as np
 
 from simgen.calibrate import rig
-from simgen.calibrate.fit import CalibrationPair, fit_samples, sample_pairs, score, to_channel
+from simgen.calibrate.fit import fit_samples, score
+from simgen.calibrate.pairs import CalibrationPair, sample_pairs, to_channel
 from simgen.errors import InputError
 
 POSITIONS = ((0.0, 0.0), (0.55, -0.45))
@@ -158,7 +160,7 @@ def run_validation(cameras=None, out_dir="out/calibration_validation", width=256
         own = glare_radii(stacks[n], truth[p0.id])
         expo.append({"n_exposures": n, "max_rel_err_g_fixed_radii": err, "at_r": at,
                      "r_max_own": float(own.max()), "params": r.params})
-    # -- joint (paper): the shipped profiles, then a lens family ------------------------------
+    # -- joint (Alam et al. 2024): the shipped profiles, then a lens family ------------------------------
     joint = joint_experiment(samples, ids, seed=seed)
     fam_gsfs = lens_family(ids)
     fam_samples = {}
@@ -218,8 +220,9 @@ def lens_family(ids) -> dict:
 
 
 def joint_experiment(samples: dict, ids: list, model: str = "exp", seed: int = 0) -> dict:
-    """The paper's experiment: joint GSF as cameras are added one at a time (scored on every
-    camera), the full joint set against each camera's own fit, and each camera left out."""
+    """The experiment of Alam, Kaleem and Kelouwani (2024): joint GSF as cameras are added one
+    at a time (scored on every camera), the full joint set against each camera's own fit, and
+    each camera left out."""
     all_samples = [s for c in ids for s in samples[c]]
     single = {c: fit_samples(samples[c], model, seed=seed) for c in ids}
     steps = []
