@@ -1,10 +1,10 @@
-"""Reports of a :class:`deglare.score.ScoreResult`: Markdown + HTML with matplotlib plots.
+"""Reports of a :class:`deglare.scoring.ScoreResult`: Markdown + HTML with matplotlib plots.
 
 Contents: the summary table (``up`` / ``level`` / ``down`` of every method against the
-unprocessed input, per task and glare level, as the paper's Table III), the mean metric values per
-glare level, plots of every metric versus exposure per method (one panel per transfer function,
-as the paper's figures), a gallery of inputs and outputs, method timings, and ``results.json``
-with every number. All files are written atomically.
+unprocessed input, per task and glare level, as Table III of Alam, Kaleem and Kelouwani (2024),
+"the paper"), the mean metric values per glare level, plots of every metric versus exposure per
+method (one panel per transfer function, as the paper's figures), a gallery of inputs and
+outputs, method timings, and ``results.json`` with every number. All files are written atomically.
 """
 
 from __future__ import annotations
@@ -16,7 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from deglare.score import BASELINE, GLARE_LEVELS, METRICS, REAL_TABLE_TASKS, TABLE_TASKS, ScoreResult
+from deglare.protocol import BASELINE, GLARE_LEVELS, METRICS, REAL_TABLE_TASKS, TABLE_TASKS
+from deglare.scoring import ScoreResult
 from simgen.io import atomic
 
 SYMBOL = {"up": "↑ up", "level": "→ level", "down": "↓ down", "n/a": "n/a"}

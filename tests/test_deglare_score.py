@@ -9,8 +9,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from deglare import score as sc
+from deglare import real, stress
+from deglare import samples as sc  # sc.KINDS: the name the _write_dataset helper uses
+from deglare.dataset_samples import dataset_samples
+from deglare.protocol import BASELINE, trend
 from deglare.report import markdown_section, write_report
+from deglare.runner import MethodEntry
+from deglare.samples import Labels, Sample
+from deglare.scoring import Options, score_samples
 from simgen.camera.convolve import convolve
 from simgen.camera.gsf import ParametricGSF
 from simgen.camera.transfer import dequantise, encode, quantise
@@ -64,7 +70,7 @@ def make_samples(n_frames=3, lookup=None):
     for t in range(n_frames):
         L, U, inst, objects, lanes = _scene(t)
         optical = {"glare": convolve(L, GSF), "glare_free": L, "uniform_gt": U}
-        labels = sc.Labels(objects=objects, classes={1: "car"}, instance=inst,
+        labels = Labels(objects=objects, classes={1: "car"}, instance=inst,
                            depth_m=np.full((H, W), FOCAL * BASELINE_M / DISP),
                            lanes=[{"id": i, "points": p} for i, p in enumerate(lanes)],
                            focal_px=FOCAL, baseline_m=BASELINE_M)
@@ -82,7 +88,7 @@ def make_samples(n_frames=3, lookup=None):
                     d = lin if domain == "linear" else enc
                     return d[kind + view]
 
-                samples.append(sc.Sample(
+                samples.append(Sample(
                     frame_id=f"seq/{t:06d}", sequence="seq", frame_index=t, camera="synth",
                     exposure_index=ei, exposure_ms=ms, exposure_stops=math.log2(ms / 4.0),
                     tf=tf, tf_params={}, bits=8,
@@ -108,11 +114,11 @@ def scored():
         assert np.allclose(saturation, SAT)
         return image
 
-    methods = [sc.MethodEntry(sc.BASELINE, None, "none"),
-               sc.MethodEntry("oracle", oracle, "encoded"),
-               sc.MethodEntry("veil", veil, "encoded"),
-               sc.MethodEntry("identity", identity, "linear")]
-    res = sc.score_samples(samples, methods, sc.Options(hog=False), source="synthetic")
+    methods = [MethodEntry(BASELINE, None, "none"),
+               MethodEntry("oracle", oracle, "encoded"),
+               MethodEntry("veil", veil, "encoded"),
+               MethodEntry("identity", identity, "linear")]
+    res = score_samples(samples, methods, Options(hog=False), source="synthetic")
     return res, samples, calls
 
 
@@ -126,7 +132,7 @@ def test_input_psnr_matches_direct_computation(scored):
     for s in samples[:6]:
         g, f = s.load("encoded", "glare", ""), s.load("encoded", "glare_free", "")
         mse = np.mean((g.astype(np.float64) - f) ** 2)
-        (row,) = _rows(res, sc.BASELINE, frame_id=s.frame_id, exposure_index=s.exposure_index,
+        (row,) = _rows(res, BASELINE, frame_id=s.frame_id, exposure_index=s.exposure_index,
                        tf=s.tf)
         assert row["psnr_db"] == pytest.approx(10 * np.log10(1.0 / mse), rel=1e-9)
 
@@ -139,18 +145,18 @@ def test_oracle_scores_perfectly_and_veil_worse(scored):
         assert abs(r["residual_glare"]) < 0.05  # 8-bit quantisation of the glare-free image
         assert r["cdp"] == pytest.approx(1.0)  # flat patch and ring at the nominal contrast
         assert r["depth_rmse_gt"] < 0.5  # Z = 5 m; SGBM of the exact-disparity pair
-    hi_in = _rows(res, sc.BASELINE, exposure_index=2)
+    hi_in = _rows(res, BASELINE, exposure_index=2)
     hi_veil = _rows(res, "veil", exposure_index=2)
     assert np.mean([r["psnr_db"] for r in hi_veil]) < np.mean([r["psnr_db"] for r in hi_in])
     # the glare veil at the longest exposure lowers the objects' CDP below the glare-free 1.0
     assert max(r["cdp"] for r in hi_in) < 1.0
     # input residual glare is 1 by definition (all of the input's glare is left)
-    assert all(r["residual_glare"] == pytest.approx(1.0) for r in _rows(res, sc.BASELINE))
+    assert all(r["residual_glare"] == pytest.approx(1.0) for r in _rows(res, BASELINE))
 
 
 def test_identity_linear_method_reproduces_the_input_encoding(scored):
     res, samples, calls = scored
-    for a, b in zip(_rows(res, sc.BASELINE), _rows(res, "identity")):
+    for a, b in zip(_rows(res, BASELINE), _rows(res, "identity")):
         assert a["frame_id"] == b["frame_id"] and a["tf"] == b["tf"]
         assert b["psnr_db"] == pytest.approx(a["psnr_db"], rel=1e-12)
         assert b["od_union_iou_ref"] == pytest.approx(a["od_union_iou_ref"])
@@ -172,7 +178,7 @@ def test_summary_table_trends(scored):
 def test_pooled_tracking_and_ap(scored):
     res, _, _ = scored
     by = {(a["glare_level"], a["method"]): a for a in res.by_level}
-    for key in [("low", sc.BASELINE), ("high", "oracle")]:
+    for key in [("low", BASELINE), ("high", "oracle")]:
         a = by[key]
         assert -10 <= a["mota_ref"] <= 1.0 and 0 <= a["od_ap_gt"] <= 1.0
     assert len(res.seq_results) == len(TFS) * len(EXPOSURES) * 4  # one sequence each
@@ -182,8 +188,8 @@ def test_pooled_tracking_and_ap(scored):
     assert by[("low", "oracle")]["od_union_iou_ref"] > 0.9
     for level in ("low", "moderate", "high"):
         assert by[(level, "oracle")]["od_union_iou_ref"] >= \
-            by[(level, sc.BASELINE)]["od_union_iou_ref"]
-    assert by[("high", "oracle")]["mota_ref"] >= by[("high", sc.BASELINE)]["mota_ref"]
+            by[(level, BASELINE)]["od_union_iou_ref"]
+    assert by[("high", "oracle")]["mota_ref"] >= by[("high", BASELINE)]["mota_ref"]
 
 
 @pytest.mark.slow
@@ -256,7 +262,7 @@ def _write_dataset(root: Path, samples):
 def test_dataset_reader_round_trip(tmp_path):
     samples = [s for s in make_samples(n_frames=1) if s.tf == "gamma"]
     _write_dataset(tmp_path / "ds", samples)
-    read = list(sc.dataset_samples(tmp_path / "ds", gsf=GSF))
+    read = list(dataset_samples(tmp_path / "ds", gsf=GSF))
     assert len(read) == len(samples)
     for a, b in zip(samples, read):
         assert (a.camera, a.exposure_index, a.tf) == (b.camera, b.exposure_index, b.tf)
@@ -268,13 +274,13 @@ def test_dataset_reader_round_trip(tmp_path):
         assert b.stereo and b.labels.focal_px == FOCAL
         assert [o["bbox"] for o in b.labels.objects] == [o["bbox"] for o in a.labels.objects]
         assert b.labels.classes == {1: "car"} and b.labels.objects[1]["track_id"] == 2
-    res = sc.score_samples(read, [sc.MethodEntry(sc.BASELINE, None, "none")], sc.Options())
+    res = score_samples(read, [MethodEntry(BASELINE, None, "none")], Options())
     assert len(res.rows) == len(samples)
     with pytest.raises(InputError, match="manifest.json"):
-        list(sc.dataset_samples(tmp_path))
+        list(dataset_samples(tmp_path))
     # filters
-    assert len(list(sc.dataset_samples(tmp_path / "ds", gsf=GSF, exposures={1}))) == 1
-    assert not list(sc.dataset_samples(tmp_path / "ds", gsf=GSF, tfs=["log"]))
+    assert len(list(dataset_samples(tmp_path / "ds", gsf=GSF, exposures={1}))) == 1
+    assert not list(dataset_samples(tmp_path / "ds", gsf=GSF, tfs=["log"]))
 
 
 def _parser():
@@ -299,10 +305,10 @@ def test_cli_bad_input(tmp_path):
 
 
 def test_trend_rule():
-    assert sc.trend(30.0, 29.0, "psnr_db") == "up"
-    assert sc.trend(29.05, 29.0, "psnr_db") == "level"
-    assert sc.trend(2.0, 1.0, "lane_rmse_ref") == "down"  # lower is better
-    assert sc.trend(math.nan, 1.0, "ssim") == "n/a"
+    assert trend(30.0, 29.0, "psnr_db") == "up"
+    assert trend(29.05, 29.0, "psnr_db") == "level"
+    assert trend(2.0, 1.0, "lane_rmse_ref") == "down"  # lower is better
+    assert trend(math.nan, 1.0, "ssim") == "n/a"
 
 
 REAL = Path("/work/shared/data/real")
@@ -311,20 +317,14 @@ REAL = Path("/work/shared/data/real")
 @pytest.mark.slow
 @pytest.mark.skipif(not (REAL / "flare7kpp_fork_pairs" / "pairs.csv").is_file(),
                     reason="real paired photos absent")
-def test_real_paired_photos(tmp_path):
+def test_real_paired_photos(tmp_path, monkeypatch):
     def brighten(image, gsf, *, saturation):
         return np.clip(image * 1.2, 0, 1)
 
-    methods = [sc.MethodEntry(sc.BASELINE, None, "none"),
-               sc.MethodEntry("brighten", brighten, "encoded")]
-    import deglare.score as mod
-
-    orig = mod.resolve_methods
-    mod.resolve_methods = lambda spec: methods
-    try:
-        res = sc.score_real_folder(REAL / "flare7kpp_fork_pairs", limit=2, max_side=256)
-    finally:
-        mod.resolve_methods = orig
+    methods = [MethodEntry(BASELINE, None, "none"),
+               MethodEntry("brighten", brighten, "encoded")]
+    monkeypatch.setattr(real, "resolve_methods", lambda spec: methods)
+    res = real.score_real_folder(REAL / "flare7kpp_fork_pairs", limit=2, max_side=256)
     assert res.kind == "real" and len(res.rows) == 4
     r = res.rows[0]
     assert 5 < r["psnr_db"] < 40 and 0 < r["ssim"] < 1 and "dark_channel_mean" in r
@@ -334,9 +334,9 @@ def test_real_paired_photos(tmp_path):
 
 @pytest.mark.skipif(not (REAL / "flare7k_test").is_dir(), reason="real photos absent")
 def test_real_unpaired_photos_no_reference(tmp_path, monkeypatch):
-    monkeypatch.setattr(sc, "resolve_methods",
-                        lambda spec: [sc.MethodEntry(sc.BASELINE, None, "none")])
-    res = sc.score_real_folder(REAL / "flare7k_test", limit=2, max_side=128)
+    monkeypatch.setattr(real, "resolve_methods",
+                        lambda spec: [MethodEntry(BASELINE, None, "none")])
+    res = real.score_real_folder(REAL / "flare7k_test", limit=2, max_side=128)
     assert len(res.rows) == 2 and "psnr_db" not in res.rows[0]
     # the photos have clipped sources (README: 0.1-1.2 % of pixels >= 250)
     assert all(0 < r["clipped_fraction"] < 0.1 for r in res.rows)
@@ -364,7 +364,7 @@ def test_cli_scores_a_dataset_with_registry_methods(tmp_path, capsys):
 def test_stress_test_markdown_on_a_dataset(tmp_path):
     samples = [s for s in make_samples(n_frames=1) if s.tf == "gamma"]
     _write_dataset(tmp_path / "ds", samples)
-    md = sc.stress_test_markdown(tmp_path / "ds", tmp_path / "demo", methods=["unsharp"],
+    md = stress.stress_test_markdown(tmp_path / "ds", tmp_path / "demo", methods=["unsharp"],
                                  gsf=GSF)
     assert "every method across the exposure sweep" in md and "unsharp" in md
     assert "](deglare/plots/image.png)" in md

@@ -19,7 +19,8 @@ def register(subparsers):
     p = subparsers.add_parser(
         "score", help="score glare-reduction methods on a paired dataset or real photos",
         description="Score glare-reduction methods on a paired dataset (image and perception "
-                    "metrics, the paper's protocol) or on a folder of real photos.")
+                    "metrics, the protocol of Alam, Kaleem and Kelouwani 2024) or on a folder "
+                    "of real photos.")
     p.add_argument("dataset", help="dataset directory (manifest.json) or a folder of photos")
     p.add_argument("--methods", nargs="+", default=["all"],
                    help="method names, 'all' (default), or module:function plug-ins")
@@ -48,8 +49,10 @@ def register(subparsers):
 
 
 def run(args) -> int:
+    from deglare.dataset_samples import is_dataset
+    from deglare.real import score_real_folder
     from deglare.report import write_report
-    from deglare.score import Options, is_dataset, score_dataset, score_real_folder
+    from deglare.scoring import Options, score_dataset
 
     src = Path(args.dataset)
     if not src.is_dir():
