@@ -7,17 +7,17 @@ and encoded with ``--tf``, default ``gamma``, then decoded back). ``--saturation
 level at which the sensor clipped (one value or one per channel); by default it is detected from
 the data and reported. INPUT may be a folder: every image in it is processed into the folder
 OUTPUT under the same name. Bad input: a one-line error and exit status 2, nothing written.
+
+This module parses the arguments and prints; the work is :mod:`deglare.apply`'s.
 """
 
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import numpy as np
 
-from deglare.io import image_kind, read_image, write_encoded, write_linear
 from simgen.errors import InputError
 
 
@@ -79,62 +79,6 @@ def parse_saturation(text):
     return vals[0] if len(vals) == 1 else vals
 
 
-def apply_method(method, img: np.ndarray, info, gsf, tf_encode: str, params: dict) -> np.ndarray:
-    """Run ``method`` in its stage; returns the linear result (units of ``img``)."""
-    from simgen.camera.transfer import decode_dn, encode_dn
-
-    levels = np.asarray(info.saturation, dtype=np.float64)
-    sat_arg = None if not np.isfinite(levels).any() else levels
-    try:
-        if method.stage == "linear":
-            return np.asarray(method(img, gsf, saturation=sat_arg, **params), dtype=np.float32)
-        if info.kind == "encoded":
-            enc = info.encoded
-            out = method(enc, gsf, saturation=None, **params)
-            return decode_dn(out, 1.0, info.tf).astype(np.float32)
-        finite = levels[np.isfinite(levels)]
-        scale = float(finite.min()) if finite.size else max(float(img.max()), 1e-30)
-        enc = encode_dn(img, scale, tf_encode)
-        out = method(enc, gsf, saturation=None, **params)
-        return decode_dn(out, scale, tf_encode).astype(np.float32)
-    except TypeError as exc:  # unknown keyword parameter
-        raise InputError(f"method {method.name!r}: {exc}") from None
-
-
-def apply_file(src, dst, method, gsf, params, args) -> dict:
-    """Apply ``method`` to one file; returns the report row (raises InputError, writes nothing
-    on failure)."""
-    t0 = time.perf_counter()
-    in_kind, out_kind = image_kind(src), image_kind(dst)
-    if in_kind != out_kind:
-        raise InputError(f"{dst}: OUTPUT must have the same form as INPUT ({in_kind})")
-    img, info = read_image(src, tf=args.tf if in_kind == "encoded" else None,
-                           saturation=parse_saturation(args.saturation))
-    levels = np.asarray(info.saturation)
-    if (img >= levels[None, None, :] * (1 - 1e-6)).all():
-        raise InputError(f"{src}: every pixel is saturated; nothing to reduce glare in")
-    tf_encode = args.tf or "gamma"
-    out = apply_method(method, img, info, gsf, tf_encode, params)
-    if out.shape != img.shape:
-        raise InputError(f"method {method.name!r} returned shape {out.shape}, expected "
-                         f"{img.shape}")
-    if not np.all(np.isfinite(out)):
-        raise InputError(f"method {method.name!r} produced non-finite values; nothing written")
-    if out_kind == "linear":
-        write_linear(dst, out, {"deglare_method": method.name, "deglare_input": Path(src).name})
-    else:
-        from simgen.camera.transfer import encode_dn
-
-        write_encoded(dst, encode_dn(out, 1.0, info.tf), info.bits or 8)
-    ms = (time.perf_counter() - t0) * 1e3
-    return {"input": str(src), "output": str(dst), "method": method.name,
-            "stage": method.stage, "params": params, "gsf": args.gsf,
-            **{k: v for k, v in info.to_dict().items() if k not in ("path",)},
-            "tf_encode": tf_encode if (method.stage == "encoded" and in_kind == "linear")
-            else None,
-            "shape": list(img.shape), "ms": round(ms, 1)}
-
-
 def _print_row(r) -> None:
     sat = ", ".join("none" if v is None else f"{v:.6g}" for v in r["saturation"])
     h, w, c = r["shape"]
@@ -147,7 +91,7 @@ def _print_row(r) -> None:
 
 
 def run(args) -> int:
-    from deglare.io import ENCODED_SUFFIXES, LINEAR_SUFFIXES
+    from deglare.apply import apply_file, apply_folder
     from deglare.methods import get_method
     from simgen.camera.gsf import load_gsf
 
@@ -157,19 +101,13 @@ def run(args) -> int:
     if method.needs_gsf and gsf is None:
         raise InputError(f"method {method.name!r} needs --gsf GSF.toml")
     src = Path(args.input)
+    saturation = parse_saturation(args.saturation)
+    options = dict(tf=args.tf, saturation=saturation, gsf_source=args.gsf)
     if src.is_dir():
         # a folder: every image in it, written under the same names into OUTPUT (a folder)
-        dst = Path(args.output)
-        if dst.exists() and not dst.is_dir():
-            raise InputError(f"{dst}: INPUT is a folder, so OUTPUT must be a folder")
-        files = sorted(p for p in src.iterdir() if p.is_file()
-                       and p.suffix.lower() in LINEAR_SUFFIXES + ENCODED_SUFFIXES)
-        if not files:
-            raise InputError(f"{src}: no .exr/.npy/.png/.jpg images in this folder")
-        dst.mkdir(parents=True, exist_ok=True)
-        rows = [apply_file(f, dst / f.name, method, gsf, params, args) for f in files]
+        rows = apply_folder(src, Path(args.output), method, gsf, params, **options)
     else:
-        rows = [apply_file(src, Path(args.output), method, gsf, params, args)]
+        rows = [apply_file(src, Path(args.output), method, gsf, params, **options)]
     if args.json:
         print(json.dumps(rows[0] if len(rows) == 1 and not src.is_dir() else rows))
     else:
