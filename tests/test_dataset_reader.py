@@ -4,11 +4,9 @@ adapter, and the report helpers / demo report on the ci dataset."""
 from __future__ import annotations
 
 import hashlib
-import importlib.machinery
 import json
 import shutil
 import sys
-import types
 from pathlib import Path
 
 import numpy as np
@@ -224,23 +222,20 @@ def test_overlay_and_contact_sheet_geometry():
     assert sheet.shape == (10 + 2 + 3 * (20 + 2), 2 + 2 * (30 + 2), 3)
 
 
-def test_stress_test_hook_uses_deglare_score(monkeypatch, tmp_path):
+def test_stress_test_hook_calls_deglare_stress(monkeypatch, tmp_path):
+    import deglare.stress
     import simgen.demo.run as demo
 
-    mod = types.ModuleType("deglare.score")
-    mod.__spec__ = importlib.machinery.ModuleSpec("deglare.score", None)
     seen = {}
 
-    def demo_section(dataset_dir, out_dir):
+    def stress_test_markdown(dataset_dir, out_dir):
         seen["args"] = (dataset_dir, out_dir)
         return "## Deglare stress test\n\nok\n"
 
-    mod.demo_section = demo_section
-    monkeypatch.setitem(sys.modules, "deglare.score", mod)
-    assert demo.stress_test_section(tmp_path / "ds", tmp_path) == "## Deglare stress test\n\nok\n"
+    monkeypatch.setattr(deglare.stress, "stress_test_markdown", stress_test_markdown)
+    assert demo.stress_test_section(str(tmp_path / "ds"), tmp_path) == \
+        "## Deglare stress test\n\nok\n"
     assert seen["args"] == (tmp_path / "ds", tmp_path)
-    del mod.demo_section
-    assert demo.stress_test_section(tmp_path / "ds", tmp_path) == ""
 
 
 def test_demo_report_on_the_ci_dataset(ci, tmp_path, monkeypatch):

@@ -7,17 +7,13 @@ glare-free, uniform-light ground truth, labels overlaid; lowest, recommended and
 per scene and camera), ``sweep.png`` (saturation and glare energy versus exposure),
 ``report.md`` and ``report.html``, plus ``summary.json``.
 
-Hook for the deglare stress test (issue 5): :func:`stress_test_section` imports
-``deglare.score.demo_section(dataset_dir: Path, out_dir: Path) -> str`` (or, failing that,
-``deglare.score.stress_test_markdown`` with the same two arguments) when that module exists and
-puts the Markdown it returns into the report (figures it writes under ``out_dir`` may be linked
-relative to it).
+The deglare stress test: :func:`stress_test_section` runs
+:func:`deglare.stress.stress_test_markdown` on the demo dataset and puts the Markdown it returns
+into the report (the figures it writes under ``out_dir`` are linked relative to it).
 """
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
 import time
 from pathlib import Path
 
@@ -35,22 +31,11 @@ DEFAULT_RECIPE = DATASETS_DIR / "demo.toml"
 
 
 def stress_test_section(dataset_dir, out_dir) -> str:
-    """Markdown of the deglare stress test, from ``deglare.score.demo_section`` if available.
+    """Markdown of the deglare stress test (:func:`deglare.stress.stress_test_markdown`)."""
+    # imported here, not at the top: the other simgen commands do not need deglare loaded
+    from deglare.stress import stress_test_markdown
 
-    Returns "" when ``deglare.score`` is not there (yet) or has neither function; errors inside
-    an existing one propagate.
-    """
-    try:
-        spec = importlib.util.find_spec("deglare.score")
-    except ModuleNotFoundError:
-        spec = None
-    if spec is None:
-        return ""
-    mod = importlib.import_module("deglare.score")
-    fn = getattr(mod, "demo_section", None) or getattr(mod, "stress_test_markdown", None)
-    if fn is None:
-        return ""
-    return str(fn(Path(dataset_dir), Path(out_dir)) or "")
+    return str(stress_test_markdown(Path(dataset_dir), Path(out_dir)) or "")
 
 
 def _dataset_dir_state(recipe_path: Path, ds_dir: Path) -> tuple[bool, bool]:
