@@ -1,0 +1,87 @@
+"""Saturated-pixel-aware glare reduction (the paper's Algorithm 1, "spa").
+
+The paper: Alam, Kaleem and Kelouwani (2024). Modules: :mod:`~deglare.methods.spa.estimate` (the algorithm,
+:func:`spa` / :func:`spa_estimate`), :mod:`~deglare.methods.spa.dark_points` (step 1),
+:mod:`~deglare.methods.spa.footprints` (step 2's layers), :mod:`~deglare.methods.spa.sources`
+(one channel's problem, step 3), :mod:`~deglare.methods.spa.solver` (its constrained solver),
+:mod:`~deglare.methods.spa.glare` (glare sums of the sampled GSF).
+
+Model: the capture is ``Y = min(G * X, s)`` (GSF convolution, then clipping at the saturation
+level ``s``; DESIGN.md order of the camera model). Split ``Y`` into the saturated set ``S`` and the
+unsaturated set ``U``, and the radiance into ``X_s`` (on ``S``) and ``X_u`` (on ``U``). Wiener
+deconvolution of the clipped capture underestimates the glare of the sources (their capture was
+cut at ``s``); Algorithm 1 estimates ``X_s`` from the stray light it leaves in the dark parts of
+``U``, substitutes the capture it implies into ``S`` and then deconvolves:
+
+1. Dark pixels ``D`` (dark channel prior, He et al. 2009/2011, on a Gaussian-blurred image): the
+   unsaturated image is blurred with a Gaussian (``blur_sigma_px``, normalised convolution that
+   ignores saturated pixels), divided per channel by the clip level, and its dark channel (minimum
+   over channels) is taken; the frame is tiled in cells of ``cell_px`` (at least the 15 x 15
+   dark-channel patch; by default sized for about ``dark_points`` cells) and the darkest pixel of
+   each cell, outside a ``margin_px`` band around ``S``, joins ``D``. There, by the prior, the
+   scene radiance is near 0 and the capture is the stray-light estimate (the raw value at the
+   selected pixel: blurred values are biased up where the glare is curved, near the sources).
+2. Per channel and saturated connected component ``k`` (8-connectivity) ``X_s`` is a
+   non-negative combination of nested layers of the clipped footprint plus a point core:
+   ``X_s = sum_j x_kj 1[d_k >= t_j] + c_k delta(q_k)``, with ``d_k`` the distance (px) of a pixel
+   to the component's boundary (distance transform minus 1), thresholds ``t_j = 0, 1, 2, 4, 8,
+   ...`` (up to ``max_layers``) and ``q_k`` the innermost pixel. That is: a radiance that does not
+   decrease inwards, the shape of a source whose own halo saturated the pixels around it. Why not
+   per pixel: the far glare only depends on the integrated radiance ``sum_j x_kj |L_kj| + c_k``,
+   so a per-pixel ``X_s`` is not identifiable from ``U``; one uniform radiance per component
+   (layer 0 only) fails for compact sources (a headlamp's footprint is mostly its saturated halo)
+   and a point fails for extended ones (a tunnel exit); the layers span both, and the
+   non-exceedance constraints next to the footprint choose among them. Components beyond the
+   ``max_components - 1`` largest share one uniform radiance (their glare is minor).
+3. Solve ``min_{x, c >= 0, v >= 0} ||Y(D) - (G*X_s)(D) - v||_2^2 + lam * ||v||_1`` with
+   ``v = (G*X_u)(D)`` subject to ``Y - G*X_s >= -tau`` on ``D`` and on the ring of ``U`` pixels
+   bordering ``S`` (the paper's ``Y_u - G*(X_s + X~_u) >= 0`` with the unsaturated radiance at its
+   least admissible value, 0; ``X_u(D) >= 0`` makes ``v >= 0``). The optimal ``v`` is
+   ``max(0, r - lam/2)`` for the residual ``r``, so ``v`` is eliminated exactly and the objective
+   becomes the one-sided Huber loss of ``r`` in the few unknowns ``(x, c)``. Solved in two steps:
+   the ``lam -> inf`` limit, a linear programme (maximise the explained stray light, HiGHS
+   ``linprog``), then the Huber objective by an active set on its pieces, each step an exact
+   least-squares problem with inequality constraints (Lawson & Hanson 1974, ch. 23, LSI -> LDP
+   -> ``scipy.optimize.nnls``), accepted only while it lowers the objective and stays feasible.
+   ``tau = tol * Y + 3 sigma`` with ``sigma`` the noise at ``D`` (Immerkaer's second-difference
+   estimator, scaled as shot noise for brighter points); the default ``lam`` is
+   ``2 * max(3 sigma, tol * median Y(D))`` (relative to ``s``): residuals within the noise are
+   fitted in least squares, larger ones are scene content and cost linearly.
+   The scene's own stray light (``scene_glare``): the prior attributes all light at ``D`` to
+   the sources, but the scene glares too (``v``); after a first solve, the pixels whose source
+   glare (the estimate as point sources) is below ``scene_fraction`` of the capture are taken as
+   scene with radiance ``Y / g(0)``, their glare at the points (direct sums, the 3 x 3
+   neighbouring 16-px blocks exactly, farther blocks at their centroids) is removed from the data
+   with its uncertainty (``SCENE_UNCERTAINTY`` = 25 %) added to ``tau``, and step 3 is solved
+   again. On the published camera GSFs this halves the overestimate when the sources barely clip.
+   The paper's third constraint ``((G*X_s) + Y_u) deconv G >= 0`` (a non-negative output) equals
+   the non-exceedance constraint to first order in the glare fraction, because the inverse of
+   ``G = p1 delta + k`` is ``(delta - k/p1)/p1 + O(k^2)``; it is not imposed separately.
+4. Substitute: ``Y^ = Y`` on ``U`` and ``max(G*X_s, s)`` on ``S`` (a clipped pixel was at least
+   ``s``), with ``G*X_s`` summed directly on ``S`` when that is cheap, else from one full-size
+   FFT convolution (:func:`simgen.camera.convolve.convolve`).
+5. ``Y' = Wiener(Y^, G, nsr)`` (:mod:`deglare.methods.wiener`, same ``nsr``): with no saturated
+   pixel, ``Y^ = Y`` and spa is exactly Wiener.
+
+Guard (a choice the paper does not face): when more than ``max_saturated_fraction`` (50 %) of the
+pixels clip, the saturated set is the scene itself rather than a few light sources, and the
+dark-channel estimate of their stray light has no basis (measured on the demo's heavy-saturation
+captures, 57 % clipped: the estimate ruined the frame, PSNR 20.5 dB against 24.0 for the input);
+``S`` then stays at the clip level and spa is Wiener on the clipped capture.
+
+The basis ``(G * 1[S_k])(p)`` is summed directly at the few hundred/thousand points ``p`` of
+``D`` and the ring (exact); when ``points x saturated pixels`` exceeds ``direct_budget`` the
+footprint is summed in blocks of ``b x b`` pixels placed at their centroids (error of order
+``b/distance`` at the far points). Everything is per channel, so chromatic GSFs and per-channel
+clip levels (white balance) work.
+"""
+
+# the _-names: internals the tests check directly
+from deglare.methods.spa.dark_points import _cell_argmin as _cell_argmin
+from deglare.methods.spa.estimate import PARAMS, SpaResult, spa, spa_estimate
+from deglare.methods.spa.glare import _image_glare_at as _image_glare_at
+from deglare.methods.spa.glare import _Kernel as _Kernel
+from deglare.methods.spa.solver import _lsi as _lsi
+from deglare.methods.spa.sources import SourceEstimate
+
+__all__ = ["PARAMS", "SourceEstimate", "SpaResult", "spa", "spa_estimate"]

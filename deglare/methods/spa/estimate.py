@@ -1,0 +1,153 @@
+"""The spa algorithm (Algorithm 1 of Alam, Kaleem and Kelouwani (2024)): :func:`spa`, :func:`spa_estimate`.
+
+See :mod:`deglare.methods.spa` for the model and the steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from deglare.methods.common import (
+    as_image,
+    central_value,
+    check_not_all_saturated,
+    check_nsr,
+    require_gsf,
+    saturated_mask,
+    saturation_levels,
+    wiener_deconvolve,
+)
+from deglare.methods.spa.dark_points import select_dark_points
+from deglare.methods.spa.glare import _image_glare_at, _point_glare_map
+from deglare.methods.spa.sources import SourceEstimate, _ChannelProblem
+from simgen.camera.convolve import convolve
+from simgen.errors import InputError
+
+PARAMS = {
+    "nsr": "noise-to-signal ratio of the final Wiener deconvolution (default 1e-4)",
+    "refine": "residual-correction steps of the final Wiener deconvolution (default 0)",
+    "patch_px": "dark-channel patch (He et al.), the smallest cell for D (default 15)",
+    "dark_points": "target number of dark pixels D (one per cell; default 800)",
+    "cell_px": "cell size for D in pixels (default: from dark_points, at least patch_px)",
+    "blur_sigma_px": "Gaussian blur before the dark channel (default 1.5 px)",
+    "margin_px": "D keeps this far from saturated pixels (default 3 px)",
+    "max_components": "saturated components with their own radiance (default 24)",
+    "max_saturated_fraction": "above this clipped share of the frame, no source estimate "
+                              "(Wiener on the clipped capture; default 0.5)",
+    "max_layers": "nested footprint layers per component (default 6)",
+    "scene_glare": "remove the scene's own stray light at D and re-estimate (default true)",
+    "scene_fraction": "pixels whose estimated source glare is below this fraction of the capture "
+                      "count as scene (default 0.1)",
+    "ring_points": "U pixels bordering S used as constraints (default 800)",
+    "tol": "relative tolerance of the non-exceedance constraint (default 0.02)",
+    "lam": "L1 weight on (G*X_u)(D), relative to the clip level (default: from the noise)",
+    "direct_budget": "largest points x pixels for the exact direct-sum basis (default 3e7)",
+}
+
+
+@dataclass
+class SpaResult:
+    output: np.ndarray  # H x W x C float32
+    sources: list = field(default_factory=list)
+    filled: np.ndarray | None = None  # Y^: the capture with S substituted (float64)
+    info: dict = field(default_factory=dict)
+
+
+def spa(image, gsf, *, saturation=None, **params) -> np.ndarray:
+    """Linear stage: saturated-pixel-aware deconvolution; returns ``H x W x C`` float32."""
+    return spa_estimate(image, gsf, saturation=saturation, **params).output
+
+
+def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int = 0,
+                 patch_px: int = 15,
+                 dark_points: int = 800, cell_px: int | None = None,
+                 blur_sigma_px: float = 1.5, margin_px: int = 3, max_components: int = 24,
+                 ring_points: int = 800, tol: float = 0.02, lam: float | None = None,
+                 direct_budget: float = 3e7, max_layers: int = 6, scene_glare: bool = True,
+                 scene_fraction: float = 0.1, max_saturated_fraction: float = 0.5) -> SpaResult:
+    """Algorithm 1 with its intermediate estimates (see :mod:`deglare.methods.spa`)."""
+    img = as_image(image, "spa")
+    H, W, C = img.shape
+    require_gsf(gsf, "spa", C)
+    nsr = check_nsr(nsr, "spa")
+    patch_px = int(patch_px)
+    if patch_px < 1:
+        raise InputError(f"spa: patch_px = {patch_px} must be >= 1")
+    if H < patch_px or W < patch_px:
+        raise InputError(f"spa: image {H}x{W} is smaller than the {patch_px}x{patch_px} "
+                         "dark-channel patch")
+    if max_components < 1:
+        raise InputError(f"spa: max_components = {max_components} must be >= 1")
+    if not (0 <= tol < 1):
+        raise InputError(f"spa: tol = {tol} must be in [0, 1)")
+    levels = saturation_levels(saturation, C, "spa")
+    mask = saturated_mask(img, levels)
+    check_not_all_saturated(mask, "spa")
+    if not mask.any():
+        out = wiener_deconvolve(img, gsf, nsr, refine)
+        return SpaResult(out.astype(np.float32), [], img,
+                         {"saturated_px": 0, "note": "no saturated pixel: Wiener"})
+
+    any_sat = mask.any(axis=2)
+    frac = float(any_sat.mean())
+    if frac > max_saturated_fraction:
+        # most of the scene itself clipped: the saturated set is no longer a few light sources
+        # and the dark-channel stray-light estimate has nothing to stand on; keep S at the clip
+        # level (the least that was there) and deconvolve, i.e. Wiener on the clipped capture
+        out = wiener_deconvolve(img, gsf, nsr, refine)
+        return SpaResult(out.astype(np.float32), [], img,
+                         {"saturated_px": int(any_sat.sum()),
+                          "note": f"{100 * frac:.1f} % of the pixels clipped (> "
+                                  f"{100 * max_saturated_fraction:.0f} %): no source estimate, "
+                                  "Wiener on the clipped capture"})
+    # 1. dark points D (dark_points.select_dark_points)
+    dy, dx, blurred_n, norm, cell = select_dark_points(
+        img, levels, any_sat, blur_sigma_px=blur_sigma_px, margin_px=margin_px, patch_px=patch_px,
+        dark_points=dark_points, cell_px=cell_px)
+
+    info: dict = {"saturated_px": int(any_sat.sum()), "dark_points": int(dy.size),
+                  "cell_px": cell, "channels": []}
+    probs = {c: _ChannelProblem(
+        img[:, :, c], blurred_n[:, :, c] * norm[c], mask[:, :, c], float(levels[c]), gsf, c, W,
+        (dy, dx), blur_sigma_px, max_components, ring_points, tol, lam, direct_budget,
+        max(int(max_layers), 1)) for c in range(C) if mask[:, :, c].any()}
+    results = {c: p.solve(final=not scene_glare) for c, p in probs.items()}
+    if scene_glare:
+        # 3b. the scene's own stray light: the scene is the unsaturated pixels where the first
+        #     estimate's source glare (point sources at the cores, on a 4-px grid) is below
+        #     scene_fraction of the capture, with radiance Y / g(0); its glare at the points
+        #     (minus each pixel's own term) is removed from the data, sources re-estimated
+        for c, p in probs.items():
+            pts = [(src.core_yx if src.core_yx is not None else
+                    tuple(int(round(v)) for v in src.centroid_yx), src.integrated)
+                   for src in results[c][0] if src.integrated > 0]
+            glare_s = _point_glare_map(pts, p.kern, H, W, step=4)
+            y = img[:, :, c]
+            g0 = central_value(gsf, H, W, c)
+            scene = np.where(~mask[:, :, c] & (glare_s < scene_fraction * y),
+                             np.maximum(y, 0.0) / g0, 0.0)
+            off = np.zeros(p.py.size)  # at D only: next to S the sources' glare dominates
+            off[:p.nd] = _image_glare_at(scene, p.py[:p.nd], p.px[:p.nd], p.kern)
+            results[c] = p.solve(offset=off)
+    sources: list[SourceEstimate] = []
+    xs_stack = np.zeros_like(img)
+    for c in range(C):
+        if c in results:
+            sources.extend(results[c][0])
+            info["channels"].append(results[c][1])
+            xs_stack[:, :, c] = results[c][2]
+        else:
+            info["channels"].append({"channel": c, "saturated_px": 0})
+
+    # 4. substitute the capture G*X_s (at least the clip level) into S
+    filled = img.copy()
+    if any(r[3] is None for r in results.values()):
+        glare_s = convolve(xs_stack, gsf)
+    for c, r in results.items():
+        sc = mask[:, :, c]
+        g = r[3] if r[3] is not None else glare_s[:, :, c][sc]
+        filled[:, :, c][sc] = np.maximum(g, levels[c])
+    out = wiener_deconvolve(filled, gsf, nsr, refine)
+    return SpaResult(out.astype(np.float32), sources, filled, info)

@@ -1,0 +1,173 @@
+"""One channel's source-radiance problem of spa (step 3 of Algorithm 1 of Alam, Kaleem and
+Kelouwani (2024)): the basis at the dark pixels and the ring around ``S``, data, tolerances, and
+the estimates (:class:`SourceEstimate`) its solution gives.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+from deglare.methods.common import gsf_channel
+from deglare.methods.spa.dark_points import _dilate
+from deglare.methods.spa.footprints import _components, _Footprint, _layers
+from deglare.methods.spa.glare import _Kernel
+from deglare.methods.spa.solver import _solve
+
+SCENE_UNCERTAINTY = 0.25  # relative uncertainty of the scene's own glare removed at D
+_IMMERKAER = np.array([[1.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 1.0]])
+
+
+@dataclass
+class SourceEstimate:
+    """One saturated connected component of one channel and its estimated radiance."""
+
+    channel: int
+    label: int
+    area_px: int
+    centroid_yx: tuple
+    core_yx: tuple | None
+    radiance_footprint: float  # per pixel on the whole footprint (layer 0), input units
+    radiance_core: float  # integrated over the core pixel, input units
+    merged: bool = False  # True: the group of the smallest components sharing one radiance
+    label_ids: tuple = ()  # component labels (of this channel's labelling) in the group
+    layers: tuple = ()  # (threshold_px, area_px, radiance per pixel) of each nested layer
+
+    @property
+    def integrated(self) -> float:
+        """Integrated radiance ``sum_j x_j |L_j| + c`` (input units x pixels)."""
+        return sum(a * x for _, a, x in self.layers) + self.radiance_core
+
+
+class _ChannelProblem:
+    """One channel's source-radiance problem: basis at D and the ring, data, tolerances."""
+
+    def __init__(self, y, yb, sat, s, gsf, c, W, dark_yx, blur_sigma, max_components,
+                 ring_points, tol, lam, direct_budget, max_layers):
+        self._build(y, yb, sat, s, gsf, c, W, dark_yx, blur_sigma, max_components, ring_points,
+                    tol, lam, direct_budget, max_layers)
+
+    def _build(self, y, yb, sat, s, gsf, c, W, dark_yx, blur_sigma, max_components, ring_points,
+               tol, lam, direct_budget, max_layers):
+        ch = gsf_channel(gsf, c)
+        kern = _Kernel(gsf, ch, gsf.pixel_scale(W), y.shape[0], W)
+        labels, groups = _components(sat, max_components)
+        objs = ndimage.find_objects(labels)
+        dy, dx = dark_yx
+        # ring: unsaturated (in this channel) pixels bordering S
+        ring = _dilate(sat, 1) & ~sat
+        ry, rx = np.nonzero(ring)
+        if ry.size > ring_points:
+            pick = np.linspace(0, ry.size - 1, int(ring_points)).astype(np.int64)
+            ry, rx = ry[pick], rx[pick]
+        py = np.concatenate([dy, ry]).astype(np.int64)
+        px = np.concatenate([dx, rx]).astype(np.int64)
+        nd = dy.size
+        # raw values: the blur only selects D (a blurred value is biased up where the glare
+        # is curved, next to sources)
+        vals = np.concatenate([y[dy, dx], y[ry, rx]]) / s
+        # noise at D: robust std of the 3x3 second-difference operator (Immerkaer 1996,
+        # "Fast noise variance estimation", CVIU 64(2)), blind to linear trends; shot-noise
+        # scaling sqrt(value / median value at D) elsewhere
+        e = cv2.filter2D(y.astype(np.float64), -1, _IMMERKAER, borderType=cv2.BORDER_REPLICATE)
+        sigma = 1.4826 * float(np.median(np.abs(e[dy, dx]))) / 6.0 / s
+        vmed = max(float(np.median(vals[:nd])), 1e-30)
+        sig_p = sigma * np.sqrt(np.maximum(vals / vmed, 1.0))
+        sigma_blur = sigma
+        tau = tol * np.abs(vals) + 3.0 * sig_p
+        # per group: shells (disjoint footprints, outermost first), thresholds, core
+        comps = []
+        for ids, merged in groups:
+            if merged:
+                fy_l, fx_l = [], []
+                for k in ids:
+                    slc = objs[k - 1]
+                    sy, sx = np.nonzero(labels[slc] == k)
+                    fy_l.append(sy + slc[0].start)
+                    fx_l.append(sx + slc[1].start)
+                fy = np.concatenate(fy_l).astype(np.int64)
+                fx = np.concatenate(fx_l).astype(np.int64)
+                block = 1
+                if py.size * fy.size > direct_budget / 4:
+                    block = int(math.ceil(math.sqrt(4 * py.size * fy.size / direct_budget)))
+                comps.append((ids, True, [0.0], [_Footprint(fy, fx, block, exact_near=False)], None))
+            else:
+                thr, shells, core = _layers(labels, ids[0], objs[ids[0] - 1], max_layers)
+                area = sum(sy.size for sy, _ in shells)
+                block = max(1, int(math.ceil(math.sqrt(area) / 8)))
+                feet = [_Footprint(sy.astype(np.int64), sx.astype(np.int64), block)
+                        for sy, sx in shells if sy.size]
+                thr = [t for t, (sy, _) in zip(thr, shells) if sy.size]
+                comps.append((ids, False, thr, feet, core))
+        cols = []
+        for _, merged, _, feet, core in comps:
+            shell_cols = [f.glare_at(py, px, kern) / s for f in feet]
+            # layer j = union of shells j.. (inside out cumulative sums)
+            acc = np.zeros(py.size)
+            layer_cols = []
+            for col in reversed(shell_cols):
+                acc = acc + col
+                layer_cols.append(acc)
+            cols.extend(reversed(layer_cols))
+            if not merged:
+                cols.append(kern(py - core[0], px - core[1]).astype(np.float64) / s)
+        A = np.stack(cols, axis=1)
+        self.__dict__.update(y=y, sat=sat, s=s, c=c, kern=kern, labels=labels, comps=comps,
+                             py=py, px=px, nd=nd, vals=vals, tau=tau, sigma=sigma,
+                             sigma_blur=sigma_blur, tol=tol, lam=lam, A=A, ry=ry,
+                             direct_budget=direct_budget)
+
+    def solve(self, offset=None, final=True):
+        """Solve with ``offset`` (input units, at the points) removed from the data first.
+
+        Returns (sources, info, X_s plane, capture on S or None when an FFT is cheaper); a
+        non-final solve is the LP only and skips the capture on S.
+        """
+        y, sat, s, c, kern, labels, comps = (self.y, self.sat, self.s, self.c, self.kern,
+                                             self.labels, self.comps)
+        A, ry, sigma, direct_budget = self.A, self.ry, self.sigma, self.direct_budget
+        vals, tau = self.vals, self.tau
+        if offset is not None:
+            # the scene-glare estimate is uncertain by about its own glare fraction and noise:
+            # widen the tolerance by SCENE_UNCERTAINTY of the removed amount
+            off = np.maximum(np.asarray(offset, dtype=np.float64), 0.0) / s
+            vals = np.maximum(vals - off, 0.0)
+            tau = tau + SCENE_UNCERTAINTY * off
+        x, status = _solve(A, vals, tau, self.nd, self.sigma_blur, self.tol, self.lam,
+                           huber=final)
+        sources, j = [], 0
+        plane = np.zeros(y.shape, dtype=np.float64)
+        sy, sx = np.nonzero(sat)
+        direct = final and (sum(f.near_pairs(sy, sx) for comp in comps for f in comp[3])
+                            <= direct_budget)
+        on_s = np.zeros(sy.size) if direct else None
+        for ids, merged, thr, feet, core in comps:
+            xl = [float(v) for v in x[j:j + len(feet)]]
+            j += len(feet)
+            xc = 0.0
+            if not merged:
+                xc = float(x[j])
+                j += 1
+            areas = [sum(f.fy.size for f in feet[i:]) for i in range(len(feet))]
+            level = np.cumsum(xl)  # radiance of shell i = sum of the layers covering it
+            for f, v in zip(feet, level):
+                plane[f.fy, f.fx] += v
+                if direct and v > 0:
+                    on_s += v * f.glare_at(sy, sx, kern)
+            if core is not None:
+                plane[core] += xc
+                if direct and xc > 0:
+                    on_s += xc * kern(sy - core[0], sx - core[1])
+            centroid = (float(np.mean(np.concatenate([f.fy for f in feet]))),
+                        float(np.mean(np.concatenate([f.fx for f in feet]))))
+            sources.append(SourceEstimate(c, -1 if merged else ids[0], areas[0], centroid, core,
+                                          xl[0], xc, merged, tuple(ids),
+                                          tuple(zip(thr, areas, xl))))
+        info = {"channel": c, "saturated_px": int(sy.size), "components": int(labels.max()),
+                "unknowns": int(A.shape[1]), "ring_points": int(ry.size), "noise_rel": sigma,
+                "solver": status, "fill": "direct" if direct else "fft"}
+        return sources, info, plane, on_s
