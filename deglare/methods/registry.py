@@ -6,7 +6,8 @@ Every method has one signature::
          **params) -> H x W x C float32
 
 ``stage`` is ``"linear"`` (before the transfer function, on radiance-proportional data such as DN:
-the paper's "glare reduction A") or ``"encoded"`` (after it, on values in [0, 1]: "B").
+"glare reduction A" of Alam, Kaleem and Kelouwani (2024)) or ``"encoded"`` (after it, on values
+in [0, 1]: "B"). How each stage is run: :mod:`deglare.methods.dispatch`.
 
 Plug-ins: ``get_method("package.module:function")`` imports a user's own method (for example a
 wrapper around a network such as PFFNet or C2PNet with local weights). The object may be a

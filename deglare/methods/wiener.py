@@ -1,5 +1,8 @@
 """Wiener deconvolution by the GSF, without any saturation handling (the baseline of the paper).
 
+The paper: Alam, Kaleem and Kelouwani (2024), "How to deal with glare for improved perception of
+autonomous vehicles".
+
 ``X' = F^-1[ conj(G) Y / (|G|^2 + nsr) ]`` on the 2x zero-padded Fourier grid of
 :mod:`simgen.camera.convolve` (Wiener 1949; Gonzalez & Woods, *Digital Image Processing*, 4th ed.,
 eq. 5-85, constant noise-to-signal power ratio). Clipped pixels are deconvolved as if their value

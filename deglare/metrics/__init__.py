@@ -5,9 +5,9 @@ unless the name says ``encoded``):
 
 * :mod:`deglare.metrics.image` -- PSNR and SSIM in the encoded domain, log-radiance RMSE on
   unsaturated pixels, residual glare in dark regions, no-reference statistics for real photos.
-* :mod:`deglare.metrics.detection` -- mean IoU of the union of boxes (the paper's protocol),
-  COCO detection AP (pycocotools), OpenCV's HOG pedestrian detector, classical light and
-  object-blob detectors.
+* :mod:`deglare.metrics.detection` -- mean IoU of the union of boxes (the protocol of Alam,
+  Kaleem and Kelouwani (2024)), COCO detection AP (pycocotools), OpenCV's HOG pedestrian
+  detector, classical light and object-blob detectors.
 * :mod:`deglare.metrics.lanes` -- classical lane detection (Canny + probabilistic Hough) and the
   RMSE of lane points plus the number of detected points.
 * :mod:`deglare.metrics.depth` -- StereoSGBM depth from a rectified stereo pair, depth RMSE.

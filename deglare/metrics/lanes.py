@@ -7,12 +7,13 @@ using the progressive probabilistic Hough transform", CVIU 78(1), 2000; ``cv2.Ho
 near-horizontal segments discarded. Each kept segment is sampled at every ``row_step``-th image
 row, giving lane points ``(x, y)``.
 
-Metric (:func:`lane_point_rmse`): as in the paper's real-data table (RMSE of lane points and the
-number of detected points). A detected point is matched to the reference point on the same row
-(within ``row_tol``) nearest in ``x``; pairs farther apart than ``max_dist_px`` are not matched
-(counted, not scored). The RMSE is over matched points, in pixels. The reference is either the
-exact lane polylines of the labels (:func:`lane_points_from_polylines`, one point per row) or the
-points the same detector finds on the uniform-light ground truth (the paper's protocol).
+Metric (:func:`lane_point_rmse`): as in the real-data table of Alam, Kaleem and Kelouwani (2024),
+"the paper" (RMSE of lane points and the number of detected points). A detected point is matched
+to the reference point on the same row (within ``row_tol``) nearest in ``x``; pairs farther apart
+than ``max_dist_px`` are not matched (counted, not scored). The RMSE is over matched points, in
+pixels. The reference is either the exact lane polylines of the labels
+(:func:`lane_points_from_polylines`, one point per row) or the points the same detector finds on
+the uniform-light ground truth (the paper's protocol).
 """
 
 from __future__ import annotations
