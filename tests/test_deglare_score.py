@@ -381,3 +381,39 @@ def test_cli_real_photos_json(tmp_path, capsys):
     assert rc == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["kind"] == "real" and {r["method"] for r in doc["rows"]} == {"input", "unsharp"}
+
+
+def test_score_module_reexports_the_owner_modules():
+    import deglare.score as face
+    from deglare import dataset_samples as ds_mod
+    from deglare import protocol, runner, samples, scoring
+
+    assert face.score_dataset is scoring.score_dataset and face.trend is protocol.trend
+    assert face.Sample is samples.Sample and face.resolve_methods is runner.resolve_methods
+    assert face.score_real_folder is real.score_real_folder
+    assert face.stress_test_markdown is stress.stress_test_markdown
+    assert face.dataset_samples is ds_mod.dataset_samples
+    assert all(hasattr(face, n) for n in face.__all__)
+
+
+def test_run_stage_dispatch():
+    from deglare.methods.dispatch import StageInput, run_stage
+
+    lin_in, enc_in = np.full((2, 2, 3), 4.0, np.float32), np.full((2, 2, 3), 0.5, np.float32)
+    seen = []
+
+    def f(image, gsf, *, saturation, k=1.0):
+        seen.append(saturation)
+        return image * k
+
+    image = StageInput(linear=lambda: lin_in, encoded=lambda: enc_in, decode=lambda e: e * 10,
+                       encode=lambda x: x / 10, saturation=8.0, encoded_saturation=1.0)
+    lin, enc = run_stage(None, "none", image)
+    assert lin is lin_in and enc is enc_in
+    lin, enc = run_stage(f, "linear", image, params={"k": 0.5})
+    assert lin.dtype == np.float32 and np.all(lin == 2.0) and np.allclose(enc, 0.2)
+    lin, enc = run_stage(f, "encoded", image, params={"k": 3.0})
+    assert np.all(enc == 1.0) and np.all(lin == 10.0)  # clipped to [0, 1], then decoded
+    assert seen == [8.0, 1.0]
+    with pytest.raises(InputError, match="stage"):
+        run_stage(f, "raw", image)
