@@ -92,18 +92,22 @@ def read_exr(path, channels=None) -> np.ndarray:
 @contextlib.contextmanager
 def _captured_c_output():
     """Send file descriptors 1 and 2 to a temporary file for the duration: the OpenEXR library
-    prints diagnostics about corrupt files there (C stdio and std::cout), which would surround
-    our one-line error and corrupt ``--json`` output. The text is discarded: the exception raised
-    by the bindings carries the reason."""
+    prints diagnostics about corrupt files there (C stdio, std::cout, and through the bindings
+    Python's own ``sys.stdout``), which would surround our one-line error and corrupt ``--json``
+    output. The text is discarded: the exception raised by the bindings carries the reason.
+
+    Python's ``sys.stdout``/``sys.stderr`` are flushed before the redirection (so earlier output
+    reaches the real streams) and again before the descriptors are restored (so text written
+    during the block goes to the temporary file, not to the real stdout later): without the
+    second flush a block-buffered ``sys.stdout`` (a pipe, ``PYTHONUNBUFFERED`` unset) holds the
+    library's warning until exit."""
     with _FD_LOCK:  # descriptors are process-wide: one redirection at a time
         try:
             saved = [os.dup(1), os.dup(2)]
         except OSError:  # no descriptors to redirect
             yield
             return
-        for stream in (sys.stdout, sys.stderr):
-            with contextlib.suppress(Exception):
-                stream.flush()
+        _flush_python_streams()
         try:
             with tempfile.TemporaryFile() as tmp:
                 os.dup2(tmp.fileno(), 1)
@@ -111,6 +115,7 @@ def _captured_c_output():
                 try:
                     yield
                 finally:
+                    _flush_python_streams()  # Python's buffers into the temp file
                     with contextlib.suppress(Exception):  # C stdio buffers into the temp file
                         import ctypes
 
@@ -120,6 +125,12 @@ def _captured_c_output():
         finally:
             for fd in saved:
                 os.close(fd)
+
+
+def _flush_python_streams() -> None:
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
 
 
 def exr_attributes(path) -> dict:
