@@ -3,14 +3,13 @@
 
 from __future__ import annotations
 
+import colour_demosaicing as cd
 import numpy as np
 import pytest
 from scipy.ndimage import gaussian_filter
 
 from simgen.camera.cfa import PATTERNS, demosaic, demosaic_menon2007, mosaic
 from simgen.errors import InputError
-
-cd = pytest.importorskip("colour_demosaicing")
 
 # colour-demosaicing imports scipy.ndimage.filters (deprecated namespace): not ours
 pytestmark = pytest.mark.filterwarnings("ignore:Please import:DeprecationWarning")

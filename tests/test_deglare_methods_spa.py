@@ -199,14 +199,10 @@ def test_published_camera_gsf_through_the_camera_model():
     """A published two-term GSF (Sony a7R 50 mm, p1 = 0.065: most light in the tails) and the
     ideal camera model (min(k (L conv g), saturation_dn)); the scene's own stray light is
     removed before the sources are re-estimated."""
-    pytest.importorskip("simgen.camera.model")
     from simgen.camera.model import Camera
     from simgen.camera.profile import load_profile
 
-    try:
-        cam = Camera(load_profile("sony_a7r_50mm"))
-    except Exception as exc:  # profile not present in this checkout
-        pytest.skip(f"camera profile unavailable: {exc}")
+    cam = Camera(load_profile("sony_a7r_50mm"))
     X, truth = night_scene()
     H, W = X.shape[:2]
     gsf = cam.effective_gsf(H, W)

@@ -1,5 +1,6 @@
 """CLEAR MOT on a toy sequence with known misses, false positives and ID switches; SORT."""
 
+import motmetrics as mm
 import numpy as np
 import pytest
 
@@ -42,8 +43,7 @@ def test_previous_correspondence_is_kept_over_a_better_new_one():
     assert r["id_switches"] == 0 and r["false_positives"] == 1 and r["matches"] == 2
 
 
-def test_clear_mot_matches_motmetrics_when_available():
-    mm = pytest.importorskip("motmetrics")
+def test_clear_mot_matches_motmetrics():
     gt, hyp = _toy()
     acc = mm.MOTAccumulator(auto_id=True)
     from deglare.metrics.detection import box_iou
@@ -52,10 +52,7 @@ def test_clear_mot_matches_motmetrics_when_available():
         iou = box_iou([b for _, b in g], [b for _, b in h])
         dist = np.where(iou >= 0.5, 1.0 - iou, np.nan)
         acc.update([{"A": 101, "B": 102}[o] for o, _ in g], [k for k, _ in h], dist)
-    try:
-        summary = mm.metrics.create().compute(acc, metrics=["mota", "motp", "num_switches"])
-    except AttributeError as exc:  # np.asfarray on NumPy 2
-        pytest.skip(f"motmetrics incompatible with this NumPy: {exc}")
+    summary = mm.metrics.create().compute(acc, metrics=["mota", "motp", "num_switches"])
     r = clear_mot(gt, hyp)
     assert summary["mota"].iloc[0] == pytest.approx(r["mota"])
     assert summary["motp"].iloc[0] == pytest.approx(1 - r["motp"])
