@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
+SHARED_DATA = REPO.parent / "shared" / "data"
 
 
 @pytest.fixture
@@ -19,6 +20,20 @@ def rng() -> np.random.Generator:
 @pytest.fixture(scope="session")
 def repo_root() -> Path:
     return REPO
+
+
+@pytest.fixture(scope="session")
+def shared_data():
+    """``shared_data(name)`` -> ``<repo>/../shared/data/<name>`` (a folder or file of the shared
+    data sets, e.g. ``"real/flare7k_test"``); skips the calling test when it is absent."""
+
+    def get(name: str) -> Path:
+        path = SHARED_DATA / name
+        if not path.exists():
+            pytest.skip(f"shared data {name!r} not present ({path})")
+        return path
+
+    return get
 
 
 @pytest.fixture(scope="module")

@@ -15,8 +15,7 @@ from simgen.camera.gsf import ParametricGSF, save_gsf
 from simgen.camera.transfer import encode, quantise
 from simgen.io.exr import read_exr, write_exr
 
-REAL = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "real" / "flare7k_test"
-REAL = REAL.resolve()
+REAL = "real/flare7k_test"  # under the shared data (the shared_data fixture)
 GSF = ParametricGSF.exp(0.92, 1e-3, 0.5, 0.6)
 SAT = 50.0
 
@@ -92,10 +91,9 @@ def test_encoded_method_on_linear_input(tmp_path, capsys):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not REAL.is_dir(), reason="real photos not available")
 @pytest.mark.parametrize("method", ["spa", "dehaze", "local_laplacian"])
-def test_real_night_photo(tmp_path, gsf_file, capsys, method):
-    src = sorted(REAL.glob("*.png"))[0]
+def test_real_night_photo(tmp_path, gsf_file, capsys, method, shared_data):
+    src = sorted(shared_data(REAL).glob("*.png"))[0]
     rc, out, err = run_cli(["apply", str(src), str(tmp_path / "out.png"), "--method", method,
                             "--gsf", gsf_file, "--json"], capsys)
     assert rc == 0, err
@@ -108,13 +106,13 @@ def test_real_night_photo(tmp_path, gsf_file, capsys, method):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not REAL.is_dir(), reason="real photos not available")
-def test_real_photo_folder(tmp_path, gsf_file, capsys):
-    rc, out, err = run_cli(["apply", str(REAL), str(tmp_path / "out"), "--method", "spa",
+def test_real_photo_folder(tmp_path, gsf_file, capsys, shared_data):
+    real = shared_data(REAL)
+    rc, out, err = run_cli(["apply", str(real), str(tmp_path / "out"), "--method", "spa",
                             "--gsf", gsf_file, "--json"], capsys)
     assert rc == 0, err
     rows = json.loads(out)
-    names = sorted(p.name for p in REAL.glob("*.png"))
+    names = sorted(p.name for p in real.glob("*.png"))
     assert [Path(r["output"]).name for r in rows] == names
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == names
     assert all(r["saturation_source"] == "detected" for r in rows)
@@ -186,15 +184,11 @@ def test_linear_saturation_detection_is_the_clip_plateau():
 
 
 def test_camera_model_capture_saturation_detected():
-    pytest.importorskip("simgen.camera.model")
     from deglare.io import detect_saturation_linear
     from simgen.camera.model import Camera
     from simgen.camera.profile import load_profile
 
-    try:
-        cam = Camera(load_profile("sony_a7r_50mm"))
-    except Exception as exc:
-        pytest.skip(f"camera profile unavailable: {exc}")
+    cam = Camera(load_profile("sony_a7r_50mm"))
     X = np.full((48, 64, 3), 2.0)
     X[20:24, 30:34] = 5e4
     cap = cam.expose(X, 10.0, tf="linear", seed=1)

@@ -305,13 +305,10 @@ def test_trend_rule():
     assert sc.trend(math.nan, 1.0, "ssim") == "n/a"
 
 
-REAL = Path("/work/shared/data/real")
-
-
 @pytest.mark.slow
-@pytest.mark.skipif(not (REAL / "flare7kpp_fork_pairs" / "pairs.csv").is_file(),
-                    reason="real paired photos absent")
-def test_real_paired_photos(tmp_path):
+def test_real_paired_photos(tmp_path, shared_data):
+    pairs = shared_data("real/flare7kpp_fork_pairs")
+
     def brighten(image, gsf, *, saturation):
         return np.clip(image * 1.2, 0, 1)
 
@@ -322,7 +319,7 @@ def test_real_paired_photos(tmp_path):
     orig = mod.resolve_methods
     mod.resolve_methods = lambda spec: methods
     try:
-        res = sc.score_real_folder(REAL / "flare7kpp_fork_pairs", limit=2, max_side=256)
+        res = sc.score_real_folder(pairs, limit=2, max_side=256)
     finally:
         mod.resolve_methods = orig
     assert res.kind == "real" and len(res.rows) == 4
@@ -332,11 +329,10 @@ def test_real_paired_photos(tmp_path):
     assert "real" in paths["markdown"].read_text()
 
 
-@pytest.mark.skipif(not (REAL / "flare7k_test").is_dir(), reason="real photos absent")
-def test_real_unpaired_photos_no_reference(tmp_path, monkeypatch):
+def test_real_unpaired_photos_no_reference(tmp_path, monkeypatch, shared_data):
     monkeypatch.setattr(sc, "resolve_methods",
                         lambda spec: [sc.MethodEntry(sc.BASELINE, None, "none")])
-    res = sc.score_real_folder(REAL / "flare7k_test", limit=2, max_side=128)
+    res = sc.score_real_folder(shared_data("real/flare7k_test"), limit=2, max_side=128)
     assert len(res.rows) == 2 and "psnr_db" not in res.rows[0]
     # the photos have clipped sources (README: 0.1-1.2 % of pixels >= 250)
     assert all(0 < r["clipped_fraction"] < 0.1 for r in res.rows)
@@ -372,11 +368,10 @@ def test_stress_test_markdown_on_a_dataset(tmp_path):
     assert (tmp_path / "demo" / "deglare" / "plots" / "image.png").is_file()
 
 
-@pytest.mark.skipif(not (REAL / "flare7k_test").is_dir(), reason="real photos absent")
-def test_cli_real_photos_json(tmp_path, capsys):
+def test_cli_real_photos_json(tmp_path, capsys, shared_data):
     from deglare.cli import main
 
-    rc = main(["score", str(REAL / "flare7k_test"), "--methods", "unsharp", "--limit", "1",
+    rc = main(["score", str(shared_data("real/flare7k_test")), "--methods", "unsharp", "--limit", "1",
                "--max-side", "96", "--out", str(tmp_path / "r"), "--json", "--no-figures"])
     assert rc == 0
     doc = json.loads(capsys.readouterr().out)

@@ -1,7 +1,5 @@
 """Gap diagnosis on LDR photo pairs (flare shot vs clear shot)."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -11,8 +9,7 @@ from simgen.gap.pairs import PairGapProblem, _generic_profile, load_pair, read_p
 from simgen.io.png import write_png
 from simgen.render.analytic import night_scene
 
-REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real" / \
-    "flare7kpp_fork_pairs"
+REAL = "real/flare7kpp_fork_pairs"  # under the shared data (the shared_data fixture)
 
 
 @pytest.fixture(scope="module")
@@ -49,9 +46,8 @@ def test_synthetic_streaks_are_found_and_explained(synthetic_pair):
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not REAL.is_dir(), reason="shared real photo pairs not present")
-def test_real_pair_streak_orientation_and_gap():
-    flare, clear = read_pairs(REAL)[0]
+def test_real_pair_streak_orientation_and_gap(shared_data):
+    flare, clear = read_pairs(shared_data(REAL))[0]
     F, C, info = load_pair(flare, clear, width=120)
     assert info["registration_response"] > 0.9
     assert 0.5 < info["exposure_ratio"] < 2.0
