@@ -1,7 +1,7 @@
 """Image I/O for ``deglare apply``: linear EXR/NPY and encoded PNG/JPEG, with saturation detection.
 
 * Linear inputs (``.exr``, ``.npy``) hold radiance-proportional data (e.g. DN after black-level
-  subtraction, as :attr:`simgen.camera.model.Capture.linear`). Saturation is detected per channel as
+  subtraction, as :attr:`simgen.camera.model.CameraCapture.linear`). Saturation is detected per channel as
   the most frequent value among the bright samples (clipped samples share the full-well value
   times the white-balance gain; demosaicking may overshoot above it), held by at least
   ``max(4, 1e-5 N)`` pixels; otherwise the channel never clipped (``inf``).

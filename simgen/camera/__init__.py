@@ -10,7 +10,8 @@
 * :mod:`~simgen.camera.model` -- :class:`Camera`, which chains them.
 """
 
-from simgen.camera.model import Camera, Capture, expose
+from simgen.camera.model import Camera, CameraCapture, expose
 from simgen.camera.profile import CameraProfile, list_profiles, load_profile
 
-__all__ = ["Camera", "CameraProfile", "Capture", "expose", "list_profiles", "load_profile"]
+__all__ = ["Camera", "CameraCapture", "CameraProfile", "expose", "list_profiles",
+           "load_profile"]

@@ -16,7 +16,6 @@ effect; a mono sensor sums its channels' contributions before the clip).
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,11 +38,14 @@ from simgen.versions import package_versions
 
 
 @dataclass
-class Capture:
-    """One capture. ``linear``: float32 DN above black (H x W x 3); ``encoded``: float32 in
-    [0, 1] after the TF (quantised unless ideal); ``code``: integer codes (uint8 / uint16);
-    ``raw``: uint16 DN with black level (H x W mosaic for CFA sensors, else H x W x C);
-    ``saturated``: H x W bool; ``meta``: the sidecar dictionary."""
+class CameraCapture:
+    """The result of one camera exposure (a dataset's capture on disk is
+    :class:`simgen.dataset.reader.Capture`).
+
+    ``linear``: float32 DN above black (H x W x 3); ``encoded``: float32 in [0, 1] after the TF
+    (quantised unless ideal); ``code``: integer codes (uint8 / uint16); ``raw``: uint16 DN with
+    black level (H x W mosaic for CFA sensors, else H x W x C); ``saturated``: H x W bool;
+    ``meta``: the sidecar dictionary."""
 
     linear: np.ndarray
     encoded: np.ndarray
@@ -121,7 +123,7 @@ class Camera:
     def capture(self, optical: np.ndarray, exposure_ms: float, *, tf: str | None = None,
                 bits: int | None = None, seed: int = 0, ideal: bool = False,
                 glare_free: bool = False, white_balance=None, tf_params: dict | None = None
-                ) -> Capture:
+                ) -> CameraCapture:
         """Expose a sensor-plane image (from :meth:`optical_image`) for ``exposure_ms``.
 
         ``white_balance``: None (the profile's), "none", or 3 gains.
@@ -213,7 +215,7 @@ class Camera:
             "shape": [H, W, 3],
             "versions": package_versions(),
         }
-        return Capture(lin32, enc.astype(np.float32), code, raw, saturated, meta)
+        return CameraCapture(lin32, enc.astype(np.float32), code, raw, saturated, meta)
 
     def mean_linear(self, optical: np.ndarray, exposure_ms: float, glare_free: bool = False
                     ) -> np.ndarray:
@@ -248,12 +250,12 @@ class Camera:
 
     # -- conveniences ----------------------------------------------------------------------
     def expose(self, radiance: np.ndarray, exposure_ms: float, *, glare_free: bool = False,
-               ideal: bool = False, **kw) -> Capture:
+               ideal: bool = False, **kw) -> CameraCapture:
         optical = self.optical_image(radiance, glare_free=glare_free, ideal=ideal)
         return self.capture(optical, exposure_ms, ideal=ideal, glare_free=glare_free, **kw)
 
     def sweep(self, radiance: np.ndarray, exposures_ms, *, glare_free: bool = False,
-              ideal: bool = False, **kw) -> list[Capture]:
+              ideal: bool = False, **kw) -> list[CameraCapture]:
         """Many exposures of one radiance map with a single optics pass."""
         optical = self.optical_image(radiance, glare_free=glare_free, ideal=ideal)
         return [self.capture(optical, t, ideal=ideal, glare_free=glare_free, **kw)
@@ -263,12 +265,8 @@ class Camera:
 def expose(radiance: np.ndarray, profile: CameraProfile, exposure_ms: float, *,
            gsf: GSF | None = None, tf: str | None = None, bits: int | None = None, effects=None,
            ideal: bool = False, glare_free: bool = False, seed: int = 0, white_balance=None,
-           tf_params: dict | None = None) -> Capture:
+           tf_params: dict | None = None) -> CameraCapture:
     """One capture of ``radiance`` (H x W x 3, cd/m^2-scaled linear Rec.709) by ``profile``."""
     cam = Camera(profile, gsf=gsf, effects=effects)
     return cam.expose(radiance, exposure_ms, glare_free=glare_free, ideal=ideal, tf=tf, bits=bits,
                       seed=seed, white_balance=white_balance, tf_params=tf_params)
-
-
-def array_sha256(a: np.ndarray) -> str:
-    return hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
