@@ -95,7 +95,7 @@ def test_reference_width_resampling_conserves_total():
 
 @pytest.mark.parametrize("scale", [8.0, 5.5, 2.0, 32.0])
 def test_resampling_conserves_total_of_published_sub_pixel_peaks(scale):
-    """The Sony a7R + 50 mm fit (issue 2) has terms that fall by 1/e within one reference pixel
+    """The published Sony a7R + 50 mm fit has terms that fall by 1/e within one reference pixel
     (a1 = 0.96, c1 = 1) and a c2 = 0.046 term whose value at r = 0 is a sub-pixel spike: on the
     reference grid they put b1 + b2 in the centre pixel. A coarser image must keep that light:
     coarse kernel sum ~ reference-grid kernel sum over the same physical extent."""

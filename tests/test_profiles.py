@@ -1,5 +1,5 @@
 """Camera profiles: every shipped profile loads, every number has a provenance, the published
-values of issue 2 are the ones stored, and bad profiles fail naming the file and field."""
+sensor values and GSF fits are the ones stored, and bad profiles fail naming the file and field."""
 
 from __future__ import annotations
 
@@ -70,7 +70,7 @@ def test_every_number_has_provenance(path):
         assert isinstance(v, str) and len(v) > 5, f"{path.name}: provenance {k!r} is empty"
 
 
-def test_imx290_values_of_issue_2():
+def test_imx290_published_sensor_values():
     prof = load_profile("ids_ui3860cp")
     s = prof.sensor
     assert (prof.width, prof.height) == (1936, 1096)
@@ -82,7 +82,7 @@ def test_imx290_values_of_issue_2():
     assert prof.fov_deg == (85.0, 62.9)
 
 
-# published two-term fits of issue 2: (a1, b1, c1, a2, b2, c2, v0), R in full-resolution pixels
+# published two-term GSF fits: (a1, b1, c1, a2, b2, c2, v0), R in full-resolution pixels
 PUBLISHED = {
     "canon_eos2000d": ((4752, 3168), (0.941155, 1.60387, 0.999069, 7.27489, 0.0133445, 0.0781611,
                                       1.0017)),
