@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from simgen import schema
 from simgen.errors import ProfileError
 
 MODELS = ("exp", "exp-sum", "radial-table", "kernel")
@@ -359,25 +360,10 @@ class KernelGSF(GSF):
 
 # -- file format ------------------------------------------------------------------------------
 
-def _num(d, key, source, lo=None, hi=None, lo_open=False, required=True, default=None):
-    """Read a number or 3-list from mapping ``d`` and check bounds; errors name source+field."""
-    if key not in d:
-        if required:
-            raise ProfileError(f"{source}: missing field '{key}'")
-        return default
-    v = d[key]
-    vals = v if isinstance(v, list) else [v]
-    if isinstance(v, list) and len(v) not in (1, 3):
-        raise ProfileError(f"{source}: field '{key}' must be a number or a list of 3, got {v!r}")
-    for x in vals:
-        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-            raise ProfileError(f"{source}: field '{key}' must be a finite number, got {x!r}")
-        if lo is not None and (x <= lo if lo_open else x < lo):
-            op = ">" if lo_open else ">="
-            raise ProfileError(f"{source}: field '{key}' = {x} out of range (must be {op} {lo})")
-        if hi is not None and x > hi:
-            raise ProfileError(f"{source}: field '{key}' = {x} out of range (must be <= {hi})")
-    return [float(x) for x in v] if isinstance(v, list) else float(v)
+def _num(d, key, source, lo=None, lo_open=False, required=True):
+    """A GSF parameter: a number or a 3-list (per channel), checked by :func:`simgen.schema.number`."""
+    return schema.number(d, key, source, lo=lo, lo_open=lo_open,
+                         default=schema.REQUIRED if required else None, per_channel=True)
 
 
 def _term(d, source, i):

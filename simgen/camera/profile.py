@@ -21,9 +21,10 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from simgen import schema
 from simgen.camera.cfa import DEMOSAIC, PATTERNS
 from simgen.camera.effects import resolve
-from simgen.camera.gsf import GSF, _num, gsf_from_table
+from simgen.camera.gsf import GSF, gsf_from_table
 from simgen.camera.sensor import SensorParams
 from simgen.camera.transfer import ALLOWED_BITS, TF_NAMES
 from simgen.errors import ProfileError
@@ -88,27 +89,13 @@ def _find(name_or_path) -> Path:
     raise ProfileError(f"camera {name_or_path!r} unknown (profiles: {known})")
 
 
-def _table(d, key, src):
-    t = d.get(key)
-    if t is None:
-        raise ProfileError(f"{src}: missing table [{key}]")
-    if not isinstance(t, dict):
-        raise ProfileError(f"{src}: [{key}] must be a table")
-    return t
+def _num(d, key, src, lo=None, hi=None, lo_open=False):
+    """A number (or a per-channel list of 1 or 3, as the GSF parameters)."""
+    return schema.number(d, key, src, lo=lo, hi=hi, lo_open=lo_open, per_channel=True)
 
 
 def _int(d, key, src, lo, hi=None):
-    v = _num(d, key, src, lo=lo, hi=hi)
-    if isinstance(v, list) or v != int(v):
-        raise ProfileError(f"{src}: field '{key}' must be an integer, got {d[key]!r}")
-    return int(v)
-
-
-def _triple(d, key, src, lo=0.0, hi=None, lo_open=True):
-    v = d.get(key)
-    if not isinstance(v, list) or len(v) != 3:
-        raise ProfileError(f"{src}: field '{key}' must be a list of 3 numbers, got {v!r}")
-    return tuple(_num({key: x}, key, src, lo=lo, hi=hi, lo_open=lo_open) for x in v)
+    return schema.integer(d, key, src, lo=lo, hi=hi, integral_floats=True)
 
 
 def load_profile(name_or_path) -> CameraProfile:
@@ -123,9 +110,9 @@ def load_profile(name_or_path) -> CameraProfile:
 
 def profile_from_dict(data: dict, src: str = "profile", base_dir: Path | None = None
                       ) -> CameraProfile:
-    cam = _table(data, "camera", src)
-    opt = _table(data, "optics", src)
-    sen = _table(data, "sensor", src)
+    cam = schema.table(data, "camera", src)
+    opt = schema.table(data, "optics", src)
+    sen = schema.table(data, "sensor", src)
     proc = data.get("processing", {})
     s = f"{src}: [sensor]"
     cfa = sen.get("cfa", "none")
@@ -133,8 +120,8 @@ def profile_from_dict(data: dict, src: str = "profile", base_dir: Path | None = 
         raise ProfileError(f"{s} field 'cfa' = {cfa!r} (one of none, {', '.join(PATTERNS)})")
     sensor = SensorParams(
         pixel_pitch_um=_num(sen, "pixel_pitch_um", s, lo=0, lo_open=True),
-        qe=_triple(sen, "qe", s, lo=0, hi=1),
-        wavelength_nm=_triple(sen, "wavelength_nm", s, lo=200, hi=1200, lo_open=False),
+        qe=schema.triple(sen, "qe", s, lo=0, hi=1),
+        wavelength_nm=schema.triple(sen, "wavelength_nm", s, lo=200, hi=1200, lo_open=False),
         full_well_e=_num(sen, "full_well_e", s, lo=0, lo_open=True),
         conversion_gain_dn_per_e=_num(sen, "conversion_gain_dn_per_e", s, lo=0, lo_open=True),
         read_noise_e=_num(sen, "read_noise_e", s, lo=0),
@@ -185,10 +172,10 @@ def profile_from_dict(data: dict, src: str = "profile", base_dir: Path | None = 
         f_number=_num(opt, "f_number", f"{src}: [optics]", lo=0, lo_open=True),
         focal_length_mm=_num(opt, "focal_length_mm", f"{src}: [optics]", lo=0, lo_open=True),
         sensor=sensor,
-        gsf=gsf_from_table(_table(data, "gsf", src), f"{src}: [gsf]", base_dir),
+        gsf=gsf_from_table(schema.table(data, "gsf", src), f"{src}: [gsf]", base_dir),
         demosaic=demosaic,
         white_balance=wb,
-        wb_gains=_triple(proc, "wb_gains", p) if "wb_gains" in proc else (1.0, 1.0, 1.0),
+        wb_gains=schema.triple(proc, "wb_gains", p) if "wb_gains" in proc else (1.0, 1.0, 1.0),
         tf=tf,
         tf_params=dict(proc.get("tf_params", {})),
         bits=int(bits),

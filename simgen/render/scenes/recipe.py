@@ -15,6 +15,7 @@ from pathlib import Path
 
 from simgen.errors import ProfileError
 from simgen.paths import SCENES_DIR
+from simgen.schema import boolean, check_number, choice
 
 _F, _I, _B, _S = "float", "int", "bool", "str"
 
@@ -128,24 +129,13 @@ def schema(scene: str) -> dict:
 
 
 def _check(source, sec, key, spec, value):
-    where = f"{source}: {sec}.{key}"
+    where = f"{source}: {sec}.{key}:"
     kind = spec[0]
     if kind == _B:
-        if not isinstance(value, bool):
-            raise ProfileError(f"{where}: must be true or false, got {value!r}")
-        return value
+        return boolean(value, where)
     if kind == _S:
-        if not isinstance(value, str) or value not in spec[2]:
-            raise ProfileError(f"{where}: must be one of {', '.join(spec[2])}, got {value!r}")
-        return value
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ProfileError(f"{where}: must be a number, got {value!r}")
-    if kind == _I and not (isinstance(value, int) or float(value).is_integer()):
-        raise ProfileError(f"{where}: must be an integer, got {value!r}")
-    lo, hi = spec[2], spec[3]
-    if not (lo <= value <= hi) or value != value:
-        raise ProfileError(f"{where}: must be in [{lo}, {hi}], got {value!r}")
-    return int(value) if kind == _I else float(value)
+        return choice(value, where, spec[2])
+    return check_number(value, where, spec[2], spec[3], integer=kind == _I)
 
 
 def validate_scene_recipe(data: dict, source: str = "<recipe>") -> dict:
