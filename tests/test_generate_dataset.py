@@ -21,7 +21,8 @@ import pytest
 
 from simgen.camera.transfer import encode, quantise
 from simgen.cli import main
-from simgen.dataset.generate import generate, glare_level
+from simgen.dataset.generate import generate
+from simgen.dataset.plan import glare_level
 from simgen.errors import InputError
 from simgen.io.exr import read_exr
 from simgen.io.png import from_png_codes, read_png

@@ -10,14 +10,8 @@ import numpy as np
 import pytest
 
 from simgen.cli import main
-from simgen.dataset.generate import (
-    derive_seed,
-    glare_level,
-    glare_statistics,
-    load_recipe,
-    parse_recipe,
-    plan_exposures,
-)
+from simgen.dataset.plan import derive_seed, glare_level, glare_statistics, plan_exposures
+from simgen.dataset.recipe import load_recipe, parse_recipe
 from simgen.errors import ProfileError
 
 REPO = Path(__file__).resolve().parent.parent

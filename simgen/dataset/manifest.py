@@ -17,12 +17,14 @@ import hashlib
 import json
 from pathlib import Path
 
+from simgen.dataset.layout import FRAME_RECORD_NAME, MANIFEST_NAME
 from simgen.errors import InputError
 
 SCHEMA = "simgen.dataset.reader"
 SCHEMA_VERSION = 1
-MANIFEST_NAME = "manifest.json"
-FRAME_RECORD_NAME = "frame.json"
+__all__ = ["SCHEMA", "SCHEMA_VERSION", "MANIFEST_NAME", "FRAME_RECORD_NAME", "sha256_file",
+           "sha256_bytes", "relpath", "hash_files", "check_files", "load_json", "load_manifest",
+           "list_dataset_files", "is_temp_name"]
 
 _CHUNK = 1 << 20
 

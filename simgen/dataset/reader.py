@@ -1,4 +1,4 @@
-"""Reader API of generated datasets (layout: :mod:`simgen.dataset.generate`), verification, and an
+"""Reader API of generated datasets (layout: :mod:`simgen.dataset.layout`), verification, and an
 optional PyTorch ``Dataset`` adapter (torch is imported only when the adapter is asked for).
 
 >>> ds = Dataset("out/demo/dataset")
@@ -9,11 +9,8 @@ optional PyTorch ``Dataset`` adapter (torch is imported only when the adapter is
 ...     raw = cap.raw()                         # H x W x 3 float32 linear DN (glare capture)
 ...     boxes = cap.labels["objects"]           # COCO annotations of the frame
 
-``verify_dataset(root)`` checks a dataset against its manifest (presence, sha256, no stray or
-temporary files) and the consistency of its labels (boxes inside the image and equal to the
-extent of their instance masks, areas, ids and classes consistent, track ids stable within a
-sequence, ``gt.txt`` equal to the per-frame boxes, the uniform-light ground truth unsaturated at
-the recommended exposure).
+``verify_dataset(root)`` (:mod:`simgen.dataset.verify`, re-exported here) checks a dataset
+against its manifest and the consistency of its labels.
 """
 
 from __future__ import annotations
@@ -24,20 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
-from simgen.dataset.manifest import (
-    FRAME_RECORD_NAME,
-    MANIFEST_NAME,
-    check_files,
-    is_temp_name,
-    list_dataset_files,
-    load_json,
-    load_manifest,
-)
+from simgen.dataset import layout
+from simgen.dataset.layout import CAPTURE_KINDS, LABEL_FILES, MANIFEST_NAME
+from simgen.dataset.manifest import load_json, load_manifest
+from simgen.dataset.verify import VerifyReport, mask_bbox, verify_dataset
 from simgen.errors import InputError
 from simgen.render.mix import mix_groups
-
-KINDS = ("glare", "glare_free", "uniform_gt")
-LEVELS = ("low", "moderate", "high")
 
 
 def _read_exr(path):
@@ -67,27 +56,33 @@ class View:
         """Linear radiance of one light group (H x W x 3 float32, cd/m^2)."""
         if name not in self.group_names:
             raise InputError(f"{self.base}: no light group {name!r} (has {self.group_names})")
-        return _read_exr(self.base / "render" / f"{name}.exr")
+        return _read_exr(self.base / layout.group_file(name))
 
     def mix(self, weights: dict) -> np.ndarray:
         """Linear mix of light groups (the renders are linear in emission; float32)."""
         return mix_groups(self.group, self.group_names, weights, str(self.base))
 
+    def has_label(self, name: str) -> bool:
+        """Whether the view stores label ``name`` (a key of
+        :data:`simgen.dataset.layout.LABEL_FILES`: depth, instance, classes, coco, lanes,
+        camera)."""
+        return (self.base / LABEL_FILES[name]).is_file()
+
     def depth(self) -> np.ndarray:
         """z-depth in metres (H x W float32; inf where nothing is hit)."""
-        return _read_exr(self.base / "labels" / "depth.exr")[:, :, 0]
+        return _read_exr(self.base / LABEL_FILES["depth"])[:, :, 0]
 
     def instance(self) -> np.ndarray:
         """Instance ids (H x W uint16; 0 = background / stuff)."""
-        return _read_png(self.base / "labels" / "instance.png")
+        return _read_png(self.base / LABEL_FILES["instance"])
 
     @functools.cached_property
     def coco(self) -> dict:
-        return load_json(self.base / "labels" / "coco.json")
+        return load_json(self.base / LABEL_FILES["coco"])
 
     @functools.cached_property
     def class_table(self) -> dict:
-        return load_json(self.base / "labels" / "classes.json")
+        return load_json(self.base / LABEL_FILES["classes"])
 
     @property
     def classes(self) -> dict:
@@ -103,13 +98,21 @@ class View:
         instance_id, track_id, category_id, segmentation (RLE)."""
         return self.coco["annotations"]
 
+    def boxes(self) -> list:
+        """The objects as ``{"id", "track_id", "class_id", "bbox"}`` (instance id, track id,
+        category, visible-extent box [x, y, w, h]), from the COCO annotations."""
+        return [{"id": int(a.get("instance_id", a["id"])),
+                 "track_id": int(a.get("track_id", a.get("instance_id", a["id"]))),
+                 "class_id": int(a["category_id"]), "bbox": [float(v) for v in a["bbox"]]}
+                for a in self.objects]
+
     @functools.cached_property
     def lanes(self) -> list:
-        return load_json(self.base / "labels" / "lanes.json")["lanes"]
+        return load_json(self.base / LABEL_FILES["lanes"])["lanes"]
 
     @functools.cached_property
     def camera(self) -> dict:
-        return load_json(self.base / "labels" / "camera.json")
+        return load_json(self.base / LABEL_FILES["camera"])
 
     @property
     def intrinsics(self) -> np.ndarray:
@@ -124,8 +127,8 @@ class View:
         return {"objects": self.objects, "lanes": self.lanes, "classes": self.classes,
                 "instance_class": self.instance_class, "intrinsics": self.intrinsics,
                 "extrinsics": self.extrinsics,
-                "depth_path": self.base / "labels" / "depth.exr",
-                "instance_path": self.base / "labels" / "instance.png"}
+                "depth_path": self.base / LABEL_FILES["depth"],
+                "instance_path": self.base / LABEL_FILES["instance"]}
 
 
 class Frame(View):
@@ -142,12 +145,26 @@ class Frame(View):
         self.sequence: str = record["sequence"]
         self.index: int = record["index"]
         self.time_s: float = record["time_s"]
-        self.stereo = View(root, self.base / "stereo", record["groups"]) if record["stereo"] \
-            else None
+        self.stereo = View(root, self.base / layout.STEREO_DIR, record["groups"]) \
+            if record["stereo"] else None
         self._captures = [Capture(self, c) for c in record["captures"]]
 
     def __repr__(self):
         return f"Frame({self.id!r}, captures={len(self._captures)})"
+
+    def boxes(self) -> list:
+        """As :meth:`View.boxes`; from the frame record's objects where the frame has no COCO
+        annotations."""
+        if self.has_label("coco"):
+            return super().boxes()
+        return [dict(o, class_id=int(o.get("class_id", 0))) for o in self.record.get("objects", [])]
+
+    @property
+    def classes(self) -> dict:
+        """``{class_id: name}``: the label class table, else the frame record's."""
+        if self.has_label("classes"):
+            return super().classes
+        return {int(k): v for k, v in self.record.get("classes", {}).items()}
 
     def captures(self, **filters) -> list:
         return [c for c in self._captures if c.matches(**filters)]
@@ -203,6 +220,16 @@ class Capture:
     def saturation_dn(self) -> float:
         return float(self.record["saturation_dn"])
 
+    def has(self, kind: str, linear: bool = False) -> bool:
+        """Whether the capture stores ``kind`` (``glare``, ``glare_free_right``, ...) encoded, or
+        (``linear``) as linear DN."""
+        return (layout.raw_key(kind) if linear else kind) in self.record["files"]
+
+    @property
+    def stereo(self) -> bool:
+        """Whether the right camera's captures are stored too."""
+        return self.frame.stereo is not None and self.has(CAPTURE_KINDS[0] + layout.RIGHT)
+
     def codes(self, kind: str = "glare") -> np.ndarray:
         """Integer codes of an encoded capture (``bits`` bits; uint8 / uint16, H x W x 3)."""
         from simgen.io.png import from_png_codes
@@ -210,7 +237,11 @@ class Capture:
         return from_png_codes(_read_png(self._path(kind)), self.bits)
 
     def encoded(self, kind: str = "glare") -> np.ndarray:
-        """Encoded capture as float32 in [0, 1] (codes / (2**bits - 1))."""
+        """Encoded capture as float32 in [0, 1] (codes / (2**bits - 1); an EXR of DN is scaled
+        by the saturation level and clipped)."""
+        path = self._path(kind)
+        if path.suffix.lower() == ".exr":
+            return np.clip(_read_exr(path) / self.saturation_dn, 0, 1).astype(np.float32)
         return (self.codes(kind).astype(np.float64) / (2 ** self.bits - 1)).astype(np.float32)
 
     def glare(self) -> np.ndarray:
@@ -224,12 +255,25 @@ class Capture:
 
     def raw(self, kind: str = "glare") -> np.ndarray:
         """Linear capture: float32 DN above black level, demosaiced and white balanced."""
-        return _read_exr(self._path(f"raw_{kind}"))
+        return _read_exr(self._path(layout.raw_key(kind)))
 
     def raw_mosaic(self) -> np.ndarray:
         """The glare capture's sensor data (uint16 DN with black level; Bayer mosaic for CFA
         sensors)."""
-        return _read_png(self._path("raw_mosaic_glare"))
+        return _read_png(self._path(layout.MOSAIC_KEY))
+
+    def saturated(self) -> np.ndarray:
+        """The glare capture's saturated pixels (H x W bool): sensor data above black at or
+        over saturation where the mosaic and black level are stored, else linear DN at or over
+        the white-balanced saturation level (1e-4 relative tolerance) in any channel."""
+        sat = self.saturation_dn
+        black = self.record.get("black_level_dn")
+        if layout.MOSAIC_KEY in self.record["files"] and black is not None:
+            m = (self.raw_mosaic().astype(np.float64) - float(black)) >= sat
+            return m.any(axis=2) if m.ndim == 3 else m
+        lin = self.raw(CAPTURE_KINDS[0]).astype(np.float32)
+        lv = sat * np.asarray(self.record.get("white_balance_gains", (1, 1, 1)), np.float64)
+        return (lin >= lv[None, None, :] * (1 - 1e-4)).any(axis=2)
 
     def _path(self, key: str) -> Path:
         files = self.record["files"]
@@ -302,7 +346,7 @@ class Dataset:
 
     def mot_gt(self, sequence: str) -> np.ndarray:
         """MOTChallenge rows of a sequence: frame, id, x, y, w, h, conf, class, visibility."""
-        path = self.root / sequence / "gt" / "gt.txt"
+        path = self.root / layout.gt_file(sequence)
         text = path.read_text() if path.is_file() else ""
         if not text.strip():
             return np.zeros((0, 9))
@@ -310,177 +354,7 @@ class Dataset:
 
     @property
     def coco_path(self) -> Path:
-        return self.root / "annotations" / "coco.json"
-
-
-# --------------------------------------------------------------------------------------------
-# verification
-
-
-@dataclass
-class VerifyReport:
-    root: Path
-    problems: list
-    files: int = 0
-    frames: int = 0
-    captures: int = 0
-
-    @property
-    def ok(self) -> bool:
-        return not self.problems
-
-    def reason(self) -> str:
-        if self.ok:
-            return (f"{self.root}: ok ({self.files} files, {self.frames} frames, "
-                    f"{self.captures} captures)")
-        more = f" (and {len(self.problems) - 1} more)" if len(self.problems) > 1 else ""
-        return f"{self.root}: {self.problems[0]}{more}"
-
-    def as_dict(self) -> dict:
-        return {"root": str(self.root), "ok": self.ok, "files": self.files,
-                "frames": self.frames, "captures": self.captures, "problems": self.problems}
-
-
-def mask_bbox(mask: np.ndarray):
-    """``[x, y, w, h]`` of the pixels of a boolean mask (COCO convention: the box covers whole
-    pixels, ``w = x_max - x_min + 1``), or None when the mask is empty."""
-    ys, xs = np.nonzero(mask)
-    if ys.size == 0:
-        return None
-    return [float(xs.min()), float(ys.min()), float(xs.max() - xs.min() + 1),
-            float(ys.max() - ys.min() + 1)]
-
-
-def check_view_labels(base: Path, width: int, height: int, where: str) -> tuple[list, dict]:
-    """Label problems of one view, and ``{instance_id: (track_id, category_id, bbox)}``."""
-    problems = []
-    inst = _read_png(base / "labels" / "instance.png")
-    depth = _read_exr(base / "labels" / "depth.exr")
-    if inst.shape != (height, width):
-        problems.append(f"{where}: instance.png is {inst.shape}, expected {(height, width)}")
-        return problems, {}
-    if depth.shape[:2] != (height, width):
-        problems.append(f"{where}: depth.exr is {depth.shape[:2]}, expected {(height, width)}")
-    if np.isnan(depth).any() or (depth <= 0).any():
-        problems.append(f"{where}: depth.exr has NaN or non-positive depths")
-    coco = load_json(base / "labels" / "coco.json")
-    table = load_json(base / "labels" / "classes.json")
-    classes = {int(k) for k in table.get("classes", {})}
-    inst_class = {int(k): int(v) for k, v in table.get("instance_class", {}).items()}
-    seen = {}
-    for a in coco.get("annotations", []):
-        iid = int(a["instance_id"])
-        tag = f"{where}: instance {iid}"
-        if iid in seen:
-            problems.append(f"{tag}: two annotations")
-        if a["category_id"] not in classes:
-            problems.append(f"{tag}: category {a['category_id']} not in the class table")
-        if inst_class.get(iid, a["category_id"]) != a["category_id"]:
-            problems.append(f"{tag}: category {a['category_id']} but instance_class says "
-                            f"{inst_class[iid]}")
-        x, y, w, h = a["bbox"]
-        if x < 0 or y < 0 or w <= 0 or h <= 0 or x + w > width or y + h > height:
-            problems.append(f"{tag}: box {a['bbox']} outside the {width}x{height} image")
-        m = inst == iid
-        ext = mask_bbox(m)
-        if ext is None:
-            problems.append(f"{tag}: box {a['bbox']} but no pixel in instance.png")
-        elif any(abs(p - q) > 1e-6 for p, q in zip(ext, a["bbox"])):
-            problems.append(f"{tag}: box {a['bbox']} differs from its mask extent {ext}")
-        elif abs(float(a["area"]) - float(m.sum())) > 1e-6:
-            problems.append(f"{tag}: area {a['area']} but the mask has {int(m.sum())} pixels")
-        if not 0.0 <= float(a.get("occlusion", 0.0)) <= 1.0:
-            problems.append(f"{tag}: occlusion {a.get('occlusion')} outside [0, 1]")
-        seen[iid] = (int(a["track_id"]), int(a["category_id"]), [float(v) for v in a["bbox"]])
-    ids = set(int(v) for v in np.unique(inst)) - {0}
-    orphans = sorted(ids - set(seen))
-    if orphans:
-        problems.append(f"{where}: instance ids {orphans[:5]} in instance.png have no annotation")
-    return problems, seen
-
-
-def verify_dataset(root, labels: bool = True) -> VerifyReport:
-    """Check a dataset against its manifest and (``labels``) its label consistency."""
-    root = Path(root)
-    man = load_manifest(root)
-    rep = VerifyReport(root, [], files=len(man["files"]), frames=len(man["frames"]))
-    problems = rep.problems
-    on_disk = list_dataset_files(root)
-    temps = [p for p in on_disk if is_temp_name(Path(p).name)]
-    if temps:
-        problems.append(f"{temps[0]}: leftover temporary file (interrupted write)")
-    problems.extend(check_files(root, man["files"]))
-    unlisted = sorted(set(on_disk) - set(man["files"]) - set(temps))
-    if unlisted:
-        problems.append(f"{unlisted[0]}: not in the manifest")
-    if problems:
-        return rep
-    size = man.get("size", {})
-    width, height = int(size.get("width", 0)), int(size.get("height", 0))
-    tracks: dict = {}
-    numbers = set()
-    for fr in man["frames"]:
-        rep.captures += len(fr["captures"])
-        if fr["number"] in numbers:
-            problems.append(f"{fr['id']}: duplicate frame number {fr['number']}")
-        numbers.add(fr["number"])
-        if f"{fr['dir']}/{FRAME_RECORD_NAME}" not in man["files"]:
-            problems.append(f"{fr['id']}: {FRAME_RECORD_NAME} not in the manifest")
-            continue
-        for c in fr["captures"]:
-            tag = f"{fr['id']}: capture {c['camera']} e{c['exposure_index']:02d} {c['tf']}"
-            if c["glare_level"] not in LEVELS:
-                problems.append(f"{tag}: glare_level {c['glare_level']!r} not in {LEVELS}")
-            for k in KINDS:
-                if k not in c["files"]:
-                    problems.append(f"{tag}: no {k} file")
-            for rel in c["files"].values():
-                if f"{fr['dir']}/{rel}" not in man["files"]:
-                    problems.append(f"{tag}: {rel} not in the manifest")
-            if c["recommended"] and c["uniform_gt_saturated_fraction"] > 0:
-                problems.append(f"{tag}: uniform-light ground truth saturated at the "
-                                f"recommended exposure ({c['uniform_gt_saturated_fraction']:.2e})")
-        if not labels:
-            continue
-        base = root / fr["dir"]
-        probs, seen = check_view_labels(base, width, height, fr["id"])
-        problems.extend(probs)
-        if fr.get("stereo"):
-            problems.extend(check_view_labels(base / "stereo", width, height,
-                                              fr["id"] + " (stereo)")[0])
-        seq = tracks.setdefault(fr["sequence"], {"tracks": {}, "rows": []})
-        for iid, (tid, cat, bbox) in seen.items():
-            prev = seq["tracks"].setdefault(tid, (iid, cat))
-            if prev != (iid, cat):
-                problems.append(f"{fr['id']}: track {tid} is instance {iid} class {cat} here but "
-                                f"instance {prev[0]} class {prev[1]} earlier (unstable track id)")
-            seq["rows"].append((fr["index"] + 1, tid, bbox, cat))
-    if labels:
-        for seq, info in tracks.items():
-            problems.extend(_check_gt(root / seq / "gt" / "gt.txt", info["rows"], seq))
-    return rep
-
-
-def _check_gt(path: Path, rows: list, seq: str) -> list:
-    if not path.is_file():
-        return [f"{seq}: gt/gt.txt missing"]
-    want = {(f, t): (b, c) for f, t, b, c in rows}
-    got = {}
-    for n, line in enumerate(path.read_text().splitlines(), 1):
-        parts = line.split(",")
-        if len(parts) != 9:
-            return [f"{path.name} line {n}: expected 9 comma-separated fields"]
-        f, t = int(parts[0]), int(parts[1])
-        got[(f, t)] = ([float(v) for v in parts[2:6]], int(parts[7]))
-    if set(got) != set(want):
-        diff = sorted(set(got) ^ set(want))[:3]
-        return [f"{seq}: gt.txt (frame, track) rows {diff} differ from the frames' boxes"]
-    for key, (b, c) in want.items():
-        gb, gc = got[key]
-        if gc != c or any(abs(p - q) > 0.01 for p, q in zip(gb, b)):
-            return [f"{seq}: gt.txt frame {key[0]} track {key[1]} box {gb} class {gc} differs "
-                    f"from the frame's {b} class {c}"]
-    return []
+        return self.root / layout.DATASET_COCO
 
 
 # --------------------------------------------------------------------------------------------
