@@ -205,52 +205,37 @@ def test_report_files(scored, tmp_path):
 
 
 def _write_dataset(root: Path, samples):
-    """The on-disk layout of simgen.dataset.generate for the given synthetic samples (one frame)."""
-    from simgen.io.exr import write_exr
-    from simgen.io.png import write_png
+    """A one-frame dataset of the given synthetic samples, written by simgen.dataset.writer."""
+    from simgen.dataset import layout
+    from simgen.dataset.writer import write_frame, write_manifest
 
+    kinds = layout.CAPTURE_KINDS
     s0 = samples[0]
-    fdir = root / "seq" / "frames" / "000000"
     caps = []
     for s in samples:
-        edir = Path("captures") / s.camera / f"e{s.exposure_index:02d}"
-        files = {}
-        for kind in sc.KINDS:
-            rel = edir / f"raw_{kind}.exr"
-            write_exr(fdir / rel, s.load("linear", kind, ""))
-            files[f"raw_{kind}"] = rel.as_posix()
-            for view in ("", "_right"):
-                rel = edir / s.tf / f"{kind}{view}.png"
-                code = np.rint(s.load("encoded", kind, view) * 255).astype(np.uint8)
-                write_png(fdir / rel, code)
-                files[kind + view] = rel.as_posix()
-        caps.append({"camera": s.camera, "exposure_index": s.exposure_index,
-                     "exposure_ms": s.exposure_ms, "exposure_stops": s.exposure_stops,
-                     "tf": s.tf, "bits": 8, "glare_level": s.glare_level, "recommended": False,
-                     "saturation_dn": SAT, "black_level_dn": 0.0,
-                     "white_balance_gains": [1.0, 1.0, 1.0], "files": files})
+        caps.append({
+            "record": {"camera": s.camera, "exposure_index": s.exposure_index,
+                       "exposure_ms": s.exposure_ms, "exposure_stops": s.exposure_stops,
+                       "tf": s.tf, "bits": 8, "glare_level": s.glare_level,
+                       "recommended": False, "saturation_dn": SAT, "black_level_dn": 0.0,
+                       "white_balance_gains": [1.0, 1.0, 1.0]},
+            "linear": {k: s.load("linear", k, "") for k in kinds},
+            "codes": {k + v: np.rint(s.load("encoded", k, v) * 255).astype(np.uint8)
+                      for k in kinds for v in layout.VIEWS}})
     lab = s0.labels
-    write_png(fdir / "labels" / "instance.png", lab.instance)
-    write_exr(fdir / "labels" / "depth.exr", lab.depth_m.astype(np.float32), channels=("Z",))
-    (fdir / "labels" / "lanes.json").write_text(json.dumps({"lanes": lab.lanes}))
     anns = [{"id": j + 1, "image_id": 1, "category_id": o["class_id"], "bbox": o["bbox"],
              "instance_id": o["id"], "track_id": o["track_id"]}
             for j, o in enumerate(lab.objects)]
-    (fdir / "labels" / "coco.json").write_text(json.dumps({"annotations": anns}))
-    (fdir / "labels" / "classes.json").write_text(
-        json.dumps({"classes": {"1": "car"}, "instance_class": {"1": 1, "2": 1}}))
     K = [[FOCAL, 0, W / 2], [0, FOCAL, H / 2], [0, 0, 1]]
-    (fdir / "labels" / "camera.json").write_text(
-        json.dumps({"intrinsics": K, "stereo_baseline_m": BASELINE_M}))
-    rec = {"id": "seq/000000", "dir": "seq/frames/000000", "number": 1, "scene": "synthetic",
-           "sequence": "seq", "index": 0, "time_s": 0.0, "groups": [], "stereo": True,
-           "captures": caps}
-    (fdir / "frame.json").write_text(json.dumps(rec))
-    from simgen.dataset.manifest import SCHEMA, SCHEMA_VERSION
-
-    (root / "manifest.json").write_text(json.dumps(
-        {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, "files": {}, "frames": [rec],
-         "recipe": {"cameras": ["synth"]}, "seeds": {}, "versions": {}}))
+    labels = {"instance": lab.instance, "depth": lab.depth_m, "lanes": lab.lanes,
+              "coco": {"annotations": anns},
+              "classes": {"classes": {"1": "car"}, "instance_class": {"1": 1, "2": 1}},
+              "camera": {"intrinsics": K, "stereo_baseline_m": BASELINE_M}}
+    rec = write_frame(root, {"id": layout.frame_id("seq", 0), "dir": layout.frame_dir("seq", 0),
+                             "number": 1, "scene": "synthetic", "sequence": "seq", "index": 0,
+                             "time_s": 0.0, "groups": [], "stereo": True},
+                      labels=labels, captures=caps)
+    write_manifest(root, [rec], recipe={"cameras": ["synth"]})
 
 
 def test_dataset_reader_round_trip(tmp_path):

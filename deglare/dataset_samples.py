@@ -1,0 +1,94 @@
+"""Scoring samples of a generated dataset, read only through :mod:`simgen.dataset` (the reader
+knows the layout; nothing here spells a file name)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from deglare.score import Labels, Sample
+from simgen.errors import InputError, SimgenError
+
+
+def _frame_labels(frame) -> Labels:
+    """:class:`Labels` of a :class:`simgen.dataset.reader.Frame` (the labels it stores; objects
+    from its COCO annotations, else from its frame record)."""
+    inst = frame.instance() if frame.has_label("instance") else None
+    depth = frame.depth() if frame.has_label("depth") else None
+    lanes = frame.lanes if frame.has_label("lanes") else []
+    focal = baseline = None
+    if frame.has_label("camera"):
+        focal = float(frame.intrinsics[0, 0])
+        baseline = frame.camera.get("stereo_baseline_m")
+    return Labels(objects=frame.boxes(), classes=dict(frame.classes), instance=inst,
+                  depth_m=depth, lanes=lanes, focal_px=focal, baseline_m=baseline)
+
+
+def _profile_gsf(camera: str, cache: dict):
+    """The camera profile's GSF; None when the profile cannot be loaded (the methods that need a
+    GSF then fail on these captures, which the report lists)."""
+    if camera not in cache:
+        from simgen.camera.profile import load_profile
+
+        try:
+            cache[camera] = load_profile(camera).gsf
+        except SimgenError:
+            cache[camera] = None
+    return cache[camera]
+
+
+def dataset_samples(root, cameras=None, tfs=None, gsf=None, exposures=None,
+                    frames_per_sequence: int | None = None):
+    """Yield :class:`Sample` objects of a generated dataset, read with
+    :class:`simgen.dataset.reader.Dataset`.
+
+    ``gsf``: the GSF the methods use (a :class:`simgen.camera.gsf.GSF`); default each camera
+    profile's own GSF (the simulator's, i.e. a perfectly calibrated camera). ``cameras`` /
+    ``tfs`` / ``exposures``: optional lists of camera ids, transfer functions, exposure indices
+    to keep; ``frames_per_sequence``: keep only the first N frames of each sequence.
+    """
+    from simgen.dataset.reader import Dataset
+
+    ds = Dataset(root)
+    if not ds.frames:
+        raise InputError(f"{root}: dataset has no frames")
+    gsf_cache: dict = {}
+    for fr in ds.frames:
+        if frames_per_sequence is not None and fr.index >= frames_per_sequence:
+            continue
+        labels = None
+        for cap in fr.captures(camera=list(cameras) if cameras else None,
+                               tf=list(tfs) if tfs else None,
+                               exposure_index=sorted(exposures) if exposures else None):
+            if labels is None:
+                labels = _frame_labels(fr)
+            yield _sample_from_capture(fr, cap, labels,
+                                       gsf or _profile_gsf(cap.camera, gsf_cache))
+
+
+def _sample_from_capture(frame, capture, labels, gsf) -> Sample:
+    cap = capture.record
+    bits = int(cap.get("bits", 8))
+    cache: dict = {}
+
+    def load(domain, kind, view):
+        key = (domain, kind, view)
+        if key in cache:
+            return cache[key]
+        linear = domain == "linear"
+        if not capture.has(kind + view, linear=linear):
+            raise KeyError((domain, kind + view))
+        if linear:
+            arr = capture.raw(kind + view).astype(np.float32)
+        else:
+            arr = capture.encoded(kind + view)
+        cache[key] = arr
+        return arr
+
+    return Sample(frame_id=frame.id, sequence=frame.sequence, frame_index=int(frame.index),
+                  camera=capture.camera, exposure_index=capture.exposure_index,
+                  exposure_ms=capture.exposure_ms, exposure_stops=cap.get("exposure_stops"),
+                  tf=capture.tf, tf_params=dict(cap.get("tf_params") or {}), bits=bits,
+                  glare_level=capture.glare_level, saturation_dn=capture.saturation_dn,
+                  wb_gains=tuple(cap.get("white_balance_gains", (1.0, 1.0, 1.0))), gsf=gsf,
+                  labels=labels, stereo=capture.stereo, load=load,
+                  saturated_loader=capture.saturated)
