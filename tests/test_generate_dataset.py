@@ -284,6 +284,9 @@ def test_sigkill_then_resume_with_ray_equals_uninterrupted_run(ci, tmp_path, cap
     assert rc == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["resumed"] >= 1 and summary["rendered"] == summary["frames"] - summary["resumed"]
+    # the kill comes right after the first frame, so >= 2 frames are left: a Ray cluster ran
+    # them (generation falls back to in-process work when Ray cannot start; that must not pass)
+    assert summary["rendered"] >= 2 and summary["executor"] == "ray", summary
     assert main(["verify", str(out)]) == 0
     assert (out / "manifest.json").read_bytes() == (ci / "manifest.json").read_bytes()
 
@@ -300,7 +303,7 @@ def test_stereo_relative_sweep_linear_12_bit(tmp_path):
         '[exposure]\nmode = "relative"\nvalues = [0.25, 1.0, 8.0]\n')
     out = tmp_path / "out"
     res = generate(recipe, out, progress=False)
-    assert res.frames == 1 and res.captures == 3
+    assert res.frames == 1 and res.captures == 3 and res.executor == "in-process"
     assert main(["verify", str(out)]) == 0
     from simgen.dataset.reader import Dataset
 
