@@ -42,8 +42,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from simgen.dataset import layout
+
 BASELINE = "input"  # the unprocessed capture, the baseline of every comparison
-GLARE_LEVELS = ("low", "moderate", "high")
+GLARE_LEVELS = layout.GLARE_LEVELS  # the dataset's levels, lowest first
 
 # metric name -> (task, higher_is_better, absolute tolerance of "level", description)
 METRICS = {

@@ -12,7 +12,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-KINDS = ("glare", "glare_free", "uniform_gt")
+from simgen.dataset.layout import CAPTURE_KINDS
+
+KINDS = CAPTURE_KINDS  # the dataset's capture kinds
 PEDESTRIAN_NAMES = ("pedestrian", "person", "people", "walker")
 LIGHT_WORDS = ("light", "lamp", "headlamp", "headlight")  # class names containing these
 

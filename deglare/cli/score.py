@@ -49,10 +49,10 @@ def register(subparsers):
 
 
 def run(args) -> int:
-    from deglare.dataset_samples import is_dataset
     from deglare.real import score_real_folder
     from deglare.report import write_report
     from deglare.scoring import Options, score_dataset
+    from simgen.dataset import is_dataset
 
     src = Path(args.dataset)
     if not src.is_dir():
