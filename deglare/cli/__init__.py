@@ -15,6 +15,7 @@ from simgen.cli import build_parser, run
 COMMANDS = [
     "deglare.cli.apply",
     "deglare.cli.score",
+    "deglare.cli.train_detector",
 ]
 
 

@@ -143,7 +143,7 @@ def nms_per_group(boxes, scores, groups, iou: float, max_det: int,
             idx = idx[np.argsort(-scores[idx], kind="stable")[:pre_nms]]
         if idx.size:
             k = cv2.dnn.NMSBoxes(boxes[idx].tolist(), scores[idx].astype(float).tolist(),
-                                 -np.inf, float(iou))
+                                 0.0, float(iou))
             keep.extend(idx[np.asarray(k, int).reshape(-1)].tolist())
     keep = np.asarray(keep, int)
     keep = keep[np.argsort(-scores[keep], kind="stable")] if keep.size else keep

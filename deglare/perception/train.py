@@ -287,6 +287,7 @@ def train_detector(frames, seed: int = 0, rounds: int = 2, n_random: int = 40, n
             + f" ({time.perf_counter() - t0:.0f} s)")
     det.record = {"seed": int(seed), "rounds": rounds, "n_random": n_random, "n_hard": n_hard,
                   "min_train_height": min_train_height, "max_occlusion": max_occlusion,
-                  "l2": l2, "training_images": len(images), "negative_images": len(neg_src), "training_frames": len(frames),
+                  "l2": l2, "training_images": len(images), "negative_images": len(neg_src),
+                  "training_frames": len(frames),
                   "train_seconds": round(time.perf_counter() - t0, 1), "history": history}
     return det
