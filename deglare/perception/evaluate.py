@@ -97,7 +97,7 @@ def bootstrap_diff(rec_a, rec_b, group: str, n_boot: int = 200, seed: int = 0) -
             ds.append(a - b)
     lo, hi = (np.percentile(ds, [2.5, 97.5]) if ds else (np.nan, np.nan))
     return {"diff": float(d0), "ci95": [float(lo), float(hi)], "n_images": n,
-            "n_boot": len(ds), "excludes_0": bool(ds) and (hi < 0 or lo > 0)}
+            "n_boot": len(ds), "excludes_0": bool(len(ds) > 0 and (hi < 0 or lo > 0))}
 
 
 def evaluate(detector, frames, min_height: float = 12.0, n_boot: int = 200, seed: int = 0,
