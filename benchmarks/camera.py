@@ -15,7 +15,7 @@ Reports, measured in the same run with the same FFT workers:
 * headline: the profile as it samples (RGGB mosaic, bilinear demosaic, white balance); extra
   lines: Menon 2007 demosaicing, and a 3-plane sensor without CFA.
 
-Targets (issue 2): ratio <= 1.5, speedup >= 3, peak <= 1.5 GB.
+Targets: ratio <= 1.5, speedup >= 3, peak <= 1.5 GB.
 
     python benchmarks/camera.py [--json] [--repeats N] [--no-fftconvolve] [--no-cfa]
 """

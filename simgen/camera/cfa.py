@@ -4,10 +4,11 @@
   1976) samples one channel per pixel.
 * Demosaicing: ``bilinear`` and ``menon2007`` (DDFAPD: Menon, Andriani and Calvagno, "Demosaicing
   With Directional Filtering and a posteriori Decision", IEEE TIP 16(1):132-141, 2007,
-  doi:10.1109/TIP.2006.884928 -- the method the paper uses).  :func:`demosaic_menon2007` is a
-  float32 OpenCV re-implementation of colour-demosaicing's ``demosaicing_CFA_Bayer_Menon2007``
-  (BSD-3-Clause, Colour Developers) with the same steps and border handling, ~10x faster;
-  ``tests/test_cfa_menon.py`` checks it against colour-demosaicing.
+  doi:10.1109/TIP.2006.884928 -- the method Alam, Kaleem and Kelouwani 2024 use).
+  :func:`demosaic_menon2007` is a float32 OpenCV re-implementation of colour-demosaicing's
+  ``demosaicing_CFA_Bayer_Menon2007`` (BSD-3-Clause, Colour Developers) with the
+  same steps and border handling, ~10x faster; ``tests/test_cfa_menon.py`` checks it against
+  colour-demosaicing.
 * White balance: per-channel gains; :func:`white_balance_gains_from_patch` computes them from a
   neutral (white/grey) patch so that its mean becomes neutral (green gain 1), as the paper does
   with a colour-checker patch.

@@ -267,7 +267,7 @@ register(Effect("defocus", "radiance",
 def _extra_glare(gsf: GSF, ctx: EffectContext, b, a, c):
     """Adds one term ``b * exp(-a * r**c)`` to every channel of a parametric GSF: stray light the
     GSF in use misses (e.g. veiling glare from a dirty or ageing front element; veiling glare
-    index, ISO 9358:1994). The form is the paper's GSF term."""
+    index, ISO 9358:1994). The form is the GSF term of Alam, Kaleem and Kelouwani (2024)."""
     if not isinstance(gsf, ParametricGSF):
         raise InputError(f"effect extra_glare: needs a parametric GSF, got model {gsf.model!r}")
     add = ExpTerm(b, a, c)

@@ -2,9 +2,9 @@
 
 Models
 ------
-* ``exp`` -- the paper's parametric model ``g(r) = p1*delta(r) + p2*exp(-p3*r**p4)``
-  (saturated-pixel-aware glare reduction, eq. for the GSF; jointly fitted over several cameras
-  from point-source HDR captures).
+* ``exp`` -- the parametric model of Alam, Kaleem and Kelouwani (2024),
+  ``g(r) = p1*delta(r) + p2*exp(-p3*r**p4)`` (saturated-pixel-aware glare reduction, eq. for the
+  GSF; jointly fitted over several cameras from point-source HDR captures).
 * ``exp-sum`` -- its generalisation ``g(r) = p1*delta(r) + sum_k b_k*exp(-a_k*r**c_k)``; published
   fitted camera GSFs use two terms ``G(R) = b1*exp(-a1*R^c1) + b2*exp(-a2*R^c2)``.
 * ``radial-table`` -- a measured radial profile ``g(r)`` given as a table (log-linear

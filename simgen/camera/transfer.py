@@ -3,7 +3,7 @@
 All functions work on linear values ``V`` normalised to ``[0, 1]`` by the sensor's saturation
 level (``V = DN / saturation_dn``) and return encoded values ``E`` in ``[0, 1]``.
 
-* ``gamma``  -- ``E = V**(1/gamma)`` (the paper's gamma TF; default gamma 2.2).
+* ``gamma``  -- ``E = V**(1/gamma)`` (the gamma TF of Alam, Kaleem and Kelouwani 2024; default gamma 2.2).
 * ``log``    -- the paper's log TF ``E(Y) = log2(Y) / log2(2**N - 1)`` for ``Y >= 1`` else ``0``,
   with ``Y = V * (2**N - 1)`` the linear code value of an ``N``-bit linear signal (default N = 12).
 * ``linear`` -- ``E = m*V + c`` (defaults m = 1, c = 0), clipped to [0, 1] on quantisation.
