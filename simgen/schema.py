@@ -10,10 +10,33 @@ file and the field: ``<where> <reason>``, where ``where`` is ``"<source>: field 
 from __future__ import annotations
 
 import math
+import tomllib
+from pathlib import Path
 
 from simgen.errors import ProfileError
 
 REQUIRED = object()  # the default of a field that must be present
+
+
+def parse_toml(text, source) -> dict:
+    """Parse TOML ``text`` (str or UTF-8 bytes); a malformed file raises ProfileError naming
+    ``source`` and the parser's reason."""
+    try:
+        if isinstance(text, bytes):
+            text = text.decode("utf-8")
+        return tomllib.loads(text)
+    except UnicodeDecodeError:
+        raise ProfileError(f"{source}: not UTF-8 text") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ProfileError(f"{source}: malformed TOML ({exc})") from None
+
+
+def read_toml(path) -> dict:
+    """Read and parse the TOML file ``path`` (errors name the file)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ProfileError(f"{path}: no such file")
+    return parse_toml(path.read_bytes(), path)
 
 
 def field(source: str, name: str) -> str:

@@ -32,7 +32,6 @@ which conserves the 2-D integral), the centre pixel gets ``p1`` plus ``s^2`` tim
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -462,12 +461,7 @@ def _resolve(name, base_dir, source) -> Path:
 def load_gsf(path) -> GSF:
     """Load a GSF TOML file (fields at top level or under ``[gsf]``)."""
     path = Path(path)
-    if not path.is_file():
-        raise ProfileError(f"{path}: no such file")
-    try:
-        data = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ProfileError(f"{path}: malformed TOML ({exc})") from None
+    data = schema.read_toml(path)
     table = data.get("gsf", data)
     return gsf_from_table(table, str(path), path.parent)
 

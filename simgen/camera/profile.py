@@ -17,7 +17,6 @@ saying where the number comes from: datasheet, published measurement or "synthet
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -101,10 +100,7 @@ def _int(d, key, src, lo, hi=None):
 def load_profile(name_or_path) -> CameraProfile:
     """Load and validate a camera profile by id (``cameras/<id>.toml``) or path."""
     path = _find(name_or_path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ProfileError(f"{path}: malformed TOML ({exc})") from None
+    data = schema.read_toml(path)
     return profile_from_dict(data, str(path), path.parent)
 
 

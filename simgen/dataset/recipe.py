@@ -54,7 +54,6 @@ the files a dataset holds in :mod:`simgen.dataset.layout`.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -138,12 +137,7 @@ def parse_recipe(text: bytes, source: str = "recipe", base_dir: Path | None = No
     """
     src = source
     base_dir = Path(base_dir) if base_dir is not None else Path.cwd()
-    try:
-        raw = tomllib.loads(text.decode("utf-8"))
-    except UnicodeDecodeError:
-        raise ProfileError(f"{src}: not UTF-8 text") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ProfileError(f"{src}: malformed TOML ({exc})") from None
+    raw = schema.parse_toml(text, src)
     schema.unknown_keys(raw, TOP_KEYS, src)
     name = raw.get("name", Path(source).stem)
     if not isinstance(name, str) or not name:

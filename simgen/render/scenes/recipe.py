@@ -10,12 +10,11 @@ section filled in (plus ``_source``: where it came from).
 from __future__ import annotations
 
 import copy
-import tomllib
 from pathlib import Path
 
 from simgen.errors import ProfileError
 from simgen.paths import SCENES_DIR
-from simgen.schema import boolean, check_number, choice
+from simgen.schema import boolean, check_number, choice, read_toml
 
 _F, _I, _B, _S = "float", "int", "bool", "str"
 
@@ -194,8 +193,4 @@ def load_scene_recipe(path_or_name) -> dict:
             return validate_scene_recipe({"scene": str(path_or_name)}, str(path_or_name))
     if not p.is_file():
         raise ProfileError(f"{p}: scene recipe not found")
-    try:
-        data = tomllib.loads(p.read_text())
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ProfileError(f"{p}: malformed TOML: {exc}") from None
-    return validate_scene_recipe(data, str(p))
+    return validate_scene_recipe(read_toml(p), str(p))
