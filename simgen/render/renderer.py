@@ -8,7 +8,11 @@
   group rendered with the other group's emitters switched off (radiance and sampling weight set
   to 0 through ``mi.traverse``; the geometry, and so every occluder and inter-reflection, is the
   same). Light transport is linear in the emission, so ``glare + ambient`` is the fully lit scene
-  and ``fr.mix({...})`` gives any intensity sweep without re-rendering;
+  and ``fr.mix({...})`` gives any intensity sweep without re-rendering. With a denoiser
+  (``render.denoiser``, default ``auto`` = Intel Open Image Denoise when ``pyoidn`` imports) each
+  group is the directly seen emission (``max_depth = 1``, never filtered, so sources keep their
+  luminance) plus the denoised reflected light (``hide_emitters``), guided by the albedo and
+  shading-normal AOVs (:mod:`simgen.render.denoise`);
 * the ``uniform`` group, the uniform-light ground truth: the scene lit by a uniform radiance
   field ``L_fill`` (``render.uniform_fill_cd_m2``) with every light source off. A surface of
   diffuse reflectance ``rho`` in a uniform field reflects exactly ``rho * L_fill`` (the furnace
@@ -32,6 +36,7 @@ import numpy as np
 
 from simgen.errors import InputError
 from simgen.photometry import REC709_Y
+from simgen.render import denoise as DN
 from simgen.render.mix import mix_groups
 from simgen.render.scenes import CLASS_IDS, CLASSES, SCENES, load_scene_recipe
 from simgen.render.scenes import labels as LB
@@ -201,7 +206,10 @@ def _sampling_weight(flux_lm: float, position, camera_position) -> float:
     camera^2 + 25 m^2), a proxy for the emitter's share of the visible illumination. Any
     positive weights keep the estimator unbiased (Mitsuba samples emitters proportionally to
     ``sampling_weight`` and divides by the selection probability); these only cut variance
-    where dozens of lamps along a tunnel would otherwise be picked uniformly."""
+    where dozens of lamps along a tunnel would otherwise be picked uniformly. Measured against
+    the alternatives at 160x90, 16 spp (relative per-pixel std on the tunnel road / walls /
+    night-road road): this 0.35 / 0.40 / 0.25; flux alone 0.86 / 0.87 / 0.86; ``d^2 + 400``
+    0.40 / 0.42 / 0.34; ``d^2 + 2500`` 0.56 / 0.57 / 0.51."""
     d2 = float(np.sum((np.asarray(position, float) - np.asarray(camera_position, float)) ** 2))
     return float(max(flux_lm, 1e-6) / (d2 + 25.0))
 
@@ -374,9 +382,13 @@ def _sources_meta(desc: SceneDescription) -> list:
 
 
 def render_description(desc: SceneDescription, width: int, height: int, spp: int, seed: int,
-                       frame_index: int, variant: str, groups_to_render=GROUPS) -> RenderedFrame:
+                       frame_index: int, variant: str, groups_to_render=GROUPS,
+                       denoiser: str | None = None) -> RenderedFrame:
     """Render a built :class:`SceneDescription` (see module docstring). ``groups_to_render``
-    may also contain ``"all"``: every emitter on in one render (used to check linearity)."""
+    may also contain ``"all"``: every emitter on in one render (used to check linearity).
+    ``denoiser`` (default: ``desc.denoiser``) is ``"oidn"``, ``"none"`` or ``"auto"``
+    (:mod:`simgen.render.denoise`)."""
+    denoiser = DN.resolve(desc.denoiser if denoiser is None else denoiser)
     mi = _activate(variant)
     spectral = "spectral" in variant
     t_start = time.perf_counter()
@@ -422,18 +434,40 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     instance = part_inst[part_index].astype(np.uint16)  # index -1 -> the trailing 0
     timings["labels_s"] = time.perf_counter() - t0
 
-    # light groups
+    # auxiliary images (primary rays only): albedo (the uniform truth, the denoiser's guide)
+    # and the shading normal (the denoiser's second guide)
+    t0 = time.perf_counter()
+    aux_spp = int(max(16, int(spp)))  # primary rays only: cheap next to the path groups
+    aux_int = mi.load_dict({"type": "aov", "aovs": "alb:albedo,nn:sh_normal"})
+    aux_sensor = _sensor(mi, cam, W, H, aux_spp, centre_sampling=False)
+    if jit:
+        _make_opaque(aux_sensor)
+    aux = np.array(mi.render(scene, sensor=aux_sensor, integrator=aux_int, spp=aux_spp,
+                             seed=_render_seed(seed, frame_index, 7, variant)), dtype=np.float32)
+    albedo = np.clip(aux[..., 0:3], 0.0, 1.0)
+    normal = np.ascontiguousarray(aux[..., 3:6])
+    timings["aux_s"] = time.perf_counter() - t0
+
+    # light groups: directly seen emission (primary rays, no noise but the anti-aliasing at
+    # emitter edges) + reflected light (the Monte Carlo part, optionally denoised)
     out = {}
     params = mi.traverse(scene)
     eparams = _emitter_params(params, emitter_groups)
     sensor = _sensor(mi, cam, W, H, spp, centre_sampling=False)
+    em_sensor = _sensor(mi, cam, W, H, aux_spp, centre_sampling=False)
     if jit:
         _make_opaque(sensor)
-    path = mi.load_dict({"type": "path", "max_depth": int(desc.max_depth), "hide_emitters": False})
+        _make_opaque(em_sensor)
+    split = denoiser != "none"
+    path = mi.load_dict({"type": "path", "max_depth": int(desc.max_depth),
+                         "hide_emitters": bool(split)})
+    seen = mi.load_dict({"type": "path", "max_depth": 1, "hide_emitters": False})
     # an emitter of a group that is off gets radiance 0 and sampling weight 0; in spectral
     # variants a spectrum must keep some mass (its wavelength-sampling distribution is
     # normalised), so it is scaled by 1e-20 instead: a relative residual far below float32 noise
     off = 1e-20 if spectral else 0.0
+    denoise_meta = {"method": denoiser, "guides": ["albedo", "sh_normal"] if split else [],
+                    "emission_spp": aux_spp if split else None}
     for gi, g in enumerate(("glare", "ambient", "all")):
         if g not in groups_to_render:
             continue
@@ -450,24 +484,22 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
         params.update()
         img = mi.render(scene, sensor=sensor, integrator=path, spp=int(spp),
                         seed=_render_seed(seed, frame_index, gi + 1, variant))
-        out[g] = np.array(img, dtype=np.float32)[..., :3]
+        refl = np.array(img, dtype=np.float32)[..., :3]
+        if split:
+            em = np.array(mi.render(scene, sensor=em_sensor, integrator=seen, spp=aux_spp,
+                                    seed=_render_seed(seed, frame_index, gi + 11, variant)),
+                          dtype=np.float32)[..., :3]
+            refl = DN.denoise(refl, albedo, normal, denoiser)
+            out[g] = (em + refl).astype(np.float32)
+        else:
+            out[g] = refl
         timings[f"{g}_s"] = time.perf_counter() - t0
     for k in emitter_groups:
         for pk, orig in eparams[k]:
             params[pk] = type(orig)(orig)
     params.update()
     if "uniform" in groups_to_render:
-        t0 = time.perf_counter()
-        alb_int = mi.load_dict({"type": "aov", "aovs": "alb:albedo"})
-        alb_spp = int(max(16, int(spp)))  # primary rays only: cheap next to the path groups
-        alb_sensor = _sensor(mi, cam, W, H, alb_spp, centre_sampling=False)
-        if jit:
-            _make_opaque(alb_sensor)
-        alb = np.array(mi.render(scene, sensor=alb_sensor, integrator=alb_int, spp=alb_spp,
-                                 seed=_render_seed(seed, frame_index, 7, variant)),
-                       dtype=np.float32)
-        out["uniform"] = (alb[..., :3] * np.float32(desc.uniform_fill_cd_m2)).astype(np.float32)
-        timings["uniform_s"] = time.perf_counter() - t0
+        out["uniform"] = (albedo * np.float32(desc.uniform_fill_cd_m2)).astype(np.float32)
 
     # objects: boxes of the visible mask, occlusion against the unoccluded rasterised object
     t0 = time.perf_counter()
@@ -520,6 +552,7 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
         "camera_position_m": [float(x) for x in cam.position],
         "ego_velocity_mps": list(desc.ego_velocity_mps),
         "colour_checker": checker,
+        "denoise": denoise_meta,
         "render_seconds": timings,
         "scene_meta": desc.meta,
     }

@@ -167,6 +167,7 @@ class SceneDescription:
     uniform_fill_cd_m2: float = 10.0
     max_depth: int = 4
     spectral: bool = False
+    denoiser: str = "none"  # "oidn", "none" or "auto" (simgen.render.denoise)
     meta: dict = field(default_factory=dict)
 
     def add_part(self, part: Part) -> Part:

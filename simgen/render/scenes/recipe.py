@@ -33,6 +33,8 @@ _COMMON = {
         "max_depth": (_I, 3, 1, 32),
         "spectral": (_B, False),
         "uniform_fill_cd_m2": (_F, 30.0, 1e-3, 1e5),
+        # reflected light through Intel Open Image Denoise (simgen/render/denoise.py)
+        "denoiser": (_S, "auto", ("auto", "oidn", "none")),
     },
     "road": {
         "lanes": (_I, 2, 1, 8),

@@ -35,7 +35,8 @@ def build(recipe: dict, frame_index: int = 0, seed: int = 0,
     desc = SceneDescription(scene="tunnel", time_s=t, fps=fps,
                             uniform_fill_cd_m2=recipe["render"]["uniform_fill_cd_m2"],
                             max_depth=recipe["render"]["max_depth"],
-                            spectral=recipe["render"]["spectral"])
+                            spectral=recipe["render"]["spectral"],
+                            denoiser=recipe["render"]["denoiser"])
     desc.camera = R.camera_pose(recipe, t, lateral_offset_m)
     desc.ego_velocity_mps = (recipe["camera"]["speed_mps"], 0.0, 0.0)
     x0, x1 = -ENTRANCE_BACK, tu["exit_distance_m"]
