@@ -9,14 +9,33 @@ oncoming headlamps seen head-on 1e5-1e7 cd/m^2, night sky glow ``sky_luminance_c
 roughly halves the diffuse reflectance) under a smooth dielectric coat (GGX alpha 0.03, n = 1.5
 as a stand-in for the water/asphalt interface), which produces the elongated headlamp and
 street-lamp reflections.
+
+Hazard staging (``[hazard]``, on in ``scenes/night_road.toml``): the scenario of veiling glare
+from oncoming headlamps hiding what is near them (e.g. CIE 31-1976 "Glare and uniformity in road
+lighting installations"; the disability-glare / veiling-luminance model of Stiles & Holladay,
+CIE 146:2002). One oncoming vehicle is placed ``oncoming_distance_m`` ahead of the ego start in
+the nearest oncoming lane, closing at ``oncoming_speed_mps``; the random traffic keeps to
+``traffic.min_distance_m`` and beyond, so with that set larger the staged headlamps are in clear
+view. A pedestrian walks on the oncoming-side verge ``pedestrian_gap_m`` nearer than the
+vehicle's front, and a sign stands ``sign_gap_m`` beyond it on the same side: both sit in the
+headlamps' veil.
 """
 
 from __future__ import annotations
 
+import numpy as np
+
 from simgen.render.scenes import geometry as G
 from simgen.render.scenes import road as R
 from simgen.render.scenes.model import EnvLight, Material, Part, SceneDescription
-from simgen.render.scenes.objects import add_street_lamp
+from simgen.render.scenes.objects import (
+    VEHICLE_DIMS,
+    add_pedestrian,
+    add_street_lamp,
+    add_traffic_sign,
+    add_vehicle,
+)
+from simgen.render.scenes.sun import add_sun
 
 
 def build(recipe: dict, frame_index: int = 0, seed: int = 0,
@@ -76,5 +95,49 @@ def build(recipe: dict, frame_index: int = 0, seed: int = 0,
                 recipe["lights"]["sign_luminance_cd_m2"])
     R.add_signals(desc, recipe, rng, [-(hw + 0.6), hw + 0.6], 3.6, True)
     R.add_checker(desc, recipe, hw + max(rd["shoulder_m"], 0.5) + 0.9, 0.0)
-    desc.meta = {"street_lamps": k}
+    hz = _add_hazard(desc, recipe, seed, t, hw)
+    add_sun(desc, recipe)
+    desc.meta = {"street_lamps": k, "hazard": hz}
     return desc
+
+
+def _add_hazard(desc: SceneDescription, recipe: dict, seed: int, t: float, hw: float):
+    """The staged oncoming vehicle, pedestrian and sign (module docstring); their names."""
+    hz = recipe["hazard"]
+    if not hz["enabled"]:
+        return None
+    same, opp = R.ego_lanes(recipe)
+    lanes = opp or same
+    lane = min(lanes, key=lambda ln: abs(ln - recipe["camera"]["lane"]))
+    y = float(R.lane_centres(recipe)[lane])
+    oncoming = bool(opp)
+    sgn = -1.0 if oncoming else 1.0
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 4242])
+    kind, v = hz["oncoming_kind"], hz["oncoming_speed_mps"]
+    x = hz["oncoming_distance_m"] + sgn * v * t
+    lt = recipe["lights"]
+    head = {"luminance_cd_m2": lt["headlamp_luminance_cd_m2"], "radius_m": lt["headlamp_radius_m"],
+            "spd": lt["headlamp_spd"], "intensity_cd": lt["headlamp_intensity_cd"],
+            "group": "glare"}
+    tail = {"luminance_cd_m2": lt["tail_luminance_cd_m2"], "group": "ambient"}
+    T = G.pose(np.pi if oncoming else 0.0, (x, y, 0.0))
+    add_vehicle(desc, kind, T, rng, (sgn * v, 0.0, 0.0), head, tail, lt["beams"],
+                f"hazard_{kind}")
+    out = {"vehicle": f"hazard_{kind}", "lane": lane}
+    front0 = hz["oncoming_distance_m"] - sgn * VEHICLE_DIMS[kind][0] / 2
+    side = 1.0 if (oncoming or y > 0) else -1.0
+    y_verge = side * (hw + max(recipe["road"]["shoulder_m"], 0.5) / 2 + 0.6)
+    if hz["pedestrian"]:
+        vp = -1.3  # walking towards the ego along the verge
+        xp = front0 - hz["pedestrian_gap_m"] + vp * t
+        Tp = G.pose(np.pi, (xp, y_verge, 0.0))
+        add_pedestrian(desc, Tp, np.random.default_rng(rng.integers(2**32)), (vp, 0.0, 0.0),
+                       2 * np.pi * abs(vp) * t / 1.5, "hazard_person")
+        out["pedestrian"] = "hazard_person"
+    if hz["sign"]:
+        ys = side * (hw + max(recipe["road"]["shoulder_m"], 0.5) + 0.2)
+        Ts = G.pose(np.pi, (front0 + hz["sign_gap_m"], ys, 0.0))
+        add_traffic_sign(desc, Ts, "warning", "!", 0.9, 2.2, True, "hazard_sign",
+                         recipe["lights"]["sign_luminance_cd_m2"])
+        out["sign"] = "hazard_sign"
+    return out

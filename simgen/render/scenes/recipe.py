@@ -72,6 +72,15 @@ _COMMON = {
         "traffic_light_luminance_cd_m2": (_F, 1.0e4, 0.0, 1.0e6),
         "sign_luminance_cd_m2": (_F, 0.0, 0.0, 1.0e5),
     },
+    # low sun: a disk of the solar angular diameter near the horizon, glare group (sun.py)
+    "sun": {
+        "enabled": (_B, False),
+        "elevation_deg": (_F, 1.5, -1.0, 30.0),
+        "azimuth_deg": (_F, 1.0, -60.0, 60.0),  # from the road axis (+x), positive to the left
+        "luminance_cd_m2": (_F, 2.0e8, 1.0e5, 2.0e9),
+        "diameter_deg": (_F, 0.53, 0.1, 5.0),
+        "distance_m": (_F, 2000.0, 50.0, 20000.0),
+    },
     "colour_checker": {
         "enabled": (_B, True),
         "distance_m": (_F, 12.0, 2.0, 200.0),
@@ -105,6 +114,18 @@ _SCENE_SECTIONS = {
             "lamps_both_sides": (_B, False),
             "sky_luminance_cd_m2": (_F, 0.02, 0.0, 10.0),
             "verge_albedo": (_F, 0.06, 0.01, 0.8),
+        },
+        # staged hazard: an oncoming vehicle in clear view with a pedestrian and a sign beside
+        # its headlamps (night_road.py)
+        "hazard": {
+            "enabled": (_B, False),
+            "oncoming_kind": (_S, "car", ("car", "bus", "truck")),
+            "oncoming_distance_m": (_F, 40.0, 5.0, 500.0),
+            "oncoming_speed_mps": (_F, 12.0, 0.0, 60.0),
+            "pedestrian": (_B, True),
+            "pedestrian_gap_m": (_F, 4.0, -30.0, 30.0),
+            "sign": (_B, True),
+            "sign_gap_m": (_F, 8.0, -30.0, 60.0),
         },
     },
 }

@@ -8,7 +8,10 @@ road luminance of a few to ~15 cd/m^2 (here from luminaires of ``tunnel.lamp_lum
 default 3e4 cd/m^2 over 1.5 x 0.35 m lenses every 8 m: ~10-25 cd/m^2 on the road, brighter on the
 walls); the access-zone luminance seen through the exit, L20, of 3e3-1e4 cd/m^2 in daylight
 (``tunnel.exit_luminance_cd_m2`` for the sky part of the portal, 60 % of it for the lower part).
-Glare group: luminaires, the exit portal, headlamps. Ambient group: tail lights, signals, signs,
+Daytime exit (``scenes/tunnel_exit.toml``): the camera ~45 m before a bright portal of
+1.2e4 cd/m^2 (the upper end of the CIE 88 access-zone L20 range for a sunny, south-facing exit)
+with a low sun seen through it (``[sun]``, :mod:`simgen.render.scenes.sun`).
+Glare group: luminaires, the exit portal, the sun, headlamps. Ambient group: tail lights, signals, signs,
 ego headlamp beams.
 """
 
@@ -19,6 +22,7 @@ import numpy as np
 from simgen.render.scenes import geometry as G
 from simgen.render.scenes import road as R
 from simgen.render.scenes.model import Emission, Material, Part, SceneDescription
+from simgen.render.scenes.sun import add_sun, sun_direction
 
 WALKWAY_H = 0.15  # m, raised walkway (kerb) height
 ENTRANCE_BACK = 40.0  # m behind the ego start where the (dark) tunnel section is closed
@@ -117,5 +121,8 @@ def build(recipe: dict, frame_index: int = 0, seed: int = 0,
     R.add_signals(desc, recipe, rng, list(R.lane_centres(recipe)), H - 0.9, False,
                   hanger_m=0.44)
     R.add_checker(desc, recipe, hw + rd["shoulder_m"] * 0.5, WALKWAY_H)
+    if recipe["sun"]["enabled"]:  # seen through the exit: in front of the portal backdrop
+        d = sun_direction(recipe["sun"]["elevation_deg"], recipe["sun"]["azimuth_deg"])
+        add_sun(desc, recipe, (x1 + 0.5 - cam_x) / max(d[0], 1e-3))
     desc.meta = {"exit_x_m": x1, "tunnel_height_m": H, "wall_y_m": yw}
     return desc
