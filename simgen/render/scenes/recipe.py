@@ -130,6 +130,9 @@ _SCENE_SECTIONS = {
     },
 }
 
+_SCENE_SECTIONS["file"] = {}  # bring your own scene: top-level fields, see custom.py
+_FILE_FIELDS = ("file", "up_axis", "scale", "emitters", "classes")
+
 SCENE_NAMES = tuple(_SCENE_SECTIONS)
 _SCENE_DEFAULTS = {
     "tunnel": {"render": {"uniform_fill_cd_m2": 40.0}, "lights": {"sign_luminance_cd_m2": 150.0},
@@ -183,8 +186,15 @@ def validate_scene_recipe(data: dict, source: str = "<recipe>") -> dict:
                            f"(known: {', '.join(SCENE_NAMES)})")
     sch = schema(scene)
     out = {"scene": scene, "name": str(data.get("name", scene)), "_source": str(source)}
+    if scene == "file":
+        from simgen.render.scenes.custom import validate_extra
+
+        src = Path(str(source))
+        extra = validate_extra(data, source, src.parent if src.suffix == ".toml" else Path.cwd())
+        out.update({k: extra[k] for k in _FILE_FIELDS})
     for key, value in data.items():
-        if key in ("scene", "name", "_source"):
+        if key in ("scene", "name", "_source") or (
+                scene == "file" and key in _FILE_FIELDS):
             continue
         if key not in sch:
             raise ProfileError(f"{source}: {key}: unknown section (known: {', '.join(sch)})")
