@@ -33,6 +33,8 @@ _COMMON = {
         "max_depth": (_I, 3, 1, 32),
         "spectral": (_B, False),
         "uniform_fill_cd_m2": (_F, 30.0, 1e-3, 1e5),
+        # reflected light through Intel Open Image Denoise (simgen/render/denoise.py)
+        "denoiser": (_S, "auto", ("auto", "oidn", "none")),
     },
     "road": {
         "lanes": (_I, 2, 1, 8),
@@ -70,6 +72,15 @@ _COMMON = {
         "traffic_light_luminance_cd_m2": (_F, 1.0e4, 0.0, 1.0e6),
         "sign_luminance_cd_m2": (_F, 0.0, 0.0, 1.0e5),
     },
+    # low sun: a disk of the solar angular diameter near the horizon, glare group (sun.py)
+    "sun": {
+        "enabled": (_B, False),
+        "elevation_deg": (_F, 1.5, -1.0, 30.0),
+        "azimuth_deg": (_F, 1.0, -60.0, 60.0),  # from the road axis (+x), positive to the left
+        "luminance_cd_m2": (_F, 2.0e8, 1.0e5, 2.0e9),
+        "diameter_deg": (_F, 0.53, 0.1, 5.0),
+        "distance_m": (_F, 2000.0, 50.0, 20000.0),
+    },
     "colour_checker": {
         "enabled": (_B, True),
         "distance_m": (_F, 12.0, 2.0, 200.0),
@@ -104,8 +115,23 @@ _SCENE_SECTIONS = {
             "sky_luminance_cd_m2": (_F, 0.02, 0.0, 10.0),
             "verge_albedo": (_F, 0.06, 0.01, 0.8),
         },
+        # staged hazard: an oncoming vehicle in clear view with a pedestrian and a sign beside
+        # its headlamps (night_road.py)
+        "hazard": {
+            "enabled": (_B, False),
+            "oncoming_kind": (_S, "car", ("car", "bus", "truck")),
+            "oncoming_distance_m": (_F, 40.0, 5.0, 500.0),
+            "oncoming_speed_mps": (_F, 12.0, 0.0, 60.0),
+            "pedestrian": (_B, True),
+            "pedestrian_gap_m": (_F, 4.0, -30.0, 30.0),
+            "sign": (_B, True),
+            "sign_gap_m": (_F, 8.0, -30.0, 60.0),
+        },
     },
 }
+
+_SCENE_SECTIONS["file"] = {}  # bring your own scene: top-level fields, see custom.py
+_FILE_FIELDS = ("file", "up_axis", "scale", "emitters", "classes")
 
 SCENE_NAMES = tuple(_SCENE_SECTIONS)
 _SCENE_DEFAULTS = {
@@ -149,8 +175,15 @@ def validate_scene_recipe(data: dict, source: str = "<recipe>") -> dict:
                            f"(known: {', '.join(SCENE_NAMES)})")
     sch = schema(scene)
     out = {"scene": scene, "name": str(data.get("name", scene)), "_source": str(source)}
+    if scene == "file":
+        from simgen.render.scenes.custom import validate_extra
+
+        src = Path(str(source))
+        extra = validate_extra(data, source, src.parent if src.suffix == ".toml" else Path.cwd())
+        out.update({k: extra[k] for k in _FILE_FIELDS})
     for key, value in data.items():
-        if key in ("scene", "name", "_source"):
+        if key in ("scene", "name", "_source") or (
+                scene == "file" and key in _FILE_FIELDS):
             continue
         if key not in sch:
             raise ProfileError(f"{source}: {key}: unknown section (known: {', '.join(sch)})")
