@@ -5,13 +5,15 @@ the low sun are in view."""
 import numpy as np
 import pytest
 
+from simgen.photometry import luminance
 from simgen.render.renderer import render_frame, select_variant
 from simgen.render.targets import GLARE_TARGETS, recommended_glare
 
 
 @pytest.mark.slow
 def test_demo_night_road_reaches_high_by_glare_energy_per_camera(repo_root):
-    from simgen.dataset.generate import _render, frame_tasks, load_recipe
+    from simgen.dataset.frames import frame_tasks, render_task
+    from simgen.dataset.recipe import load_recipe
 
     rec = load_recipe(repo_root / "datasets" / "demo.toml")
     tasks = [t for t in frame_tasks(rec) if t["scene"] == "night_road"]
@@ -19,7 +21,7 @@ def test_demo_night_road_reaches_high_by_glare_energy_per_camera(repo_root):
     best = {}
     for task in tasks:
         task = dict(task, spp=4)  # the glare energy is set by the sources, not by MC noise
-        fr = _render(task)
+        fr = render_task(task)
         vis = {o["name"]: o["visibility"] for o in fr.objects}
         assert vis["hazard_car"] > 0.95 and vis["hazard_sign"] > 0.3
         for cam in task["cameras"]:
@@ -35,6 +37,6 @@ def test_low_sun_disk_is_seen_at_its_luminance(repo_root):
     names = np.array(fr.part_names + ["<none>"])[fr.part_index]
     sun = names == "sun"
     assert sun.sum() >= 2
-    Y = fr.groups["glare"] @ np.array([0.2126, 0.7152, 0.0722])
+    Y = luminance(fr.groups["glare"])
     assert Y[sun].max() == pytest.approx(2.0e8, rel=0.02)
     assert any(s["source"] == "sun" and s["group"] == "glare" for s in fr.meta["sources"])

@@ -66,7 +66,7 @@ def task_key(task: dict) -> str:
     return hashlib.sha256(json.dumps(t, sort_keys=True, default=str).encode()).hexdigest()
 
 
-def _render(task: dict):
+def render_task(task: dict):
     from simgen.render.renderer import render_frame
 
     recipe = dict(task["scene_recipe"])
@@ -192,7 +192,7 @@ def process_frame(task: dict, root) -> dict:
     ``frame.json``). Any previous content of the frame's directory is removed first.
     """
     fdir = writer.start_frame(root, task["dir"])
-    fr = _render(task)
+    fr = render_task(task)
     _write_render_and_labels(fr, fdir, task)
     if fr.stereo is not None:
         _write_render_and_labels(fr.stereo, fdir, task, sub=layout.STEREO_DIR)

@@ -30,14 +30,9 @@ def recommended_glare(fr, camera: str, exposure: dict | None = None,
                       mix: dict | None = None) -> dict:
     """``{"glare_energy", "saturated_fraction", "glare_level", "exposure_ms"}`` of rendered frame
     ``fr`` through camera profile ``camera`` at the recommended exposure (generator's rule)."""
-    from simgen.dataset.generate import (
-        DEFAULT_EXPOSURE,
-        camera_for,
-        glare_level,
-        glare_statistics,
-        peak_dn_per_ms,
-        plan_exposures,
-    )
+    from simgen.dataset.frames import camera_for
+    from simgen.dataset.plan import glare_level, glare_statistics, peak_dn_per_ms, plan_exposures
+    from simgen.dataset.recipe import DEFAULT_EXPOSURE
 
     exposure = dict(DEFAULT_EXPOSURE, **(exposure or {}))
     mix = mix or {"glare": {"glare": 1.0, "ambient": 1.0}, "uniform": {"uniform": 1.0}}
