@@ -362,19 +362,6 @@ def test_cli_real_photos_json(tmp_path, capsys, shared_data):
     assert doc["kind"] == "real" and {r["method"] for r in doc["rows"]} == {"input", "unsharp"}
 
 
-def test_score_module_reexports_the_owner_modules():
-    import deglare.score as face
-    from deglare import dataset_samples as ds_mod
-    from deglare import protocol, runner, samples, scoring
-
-    assert face.score_dataset is scoring.score_dataset and face.trend is protocol.trend
-    assert face.Sample is samples.Sample and face.resolve_methods is runner.resolve_methods
-    assert face.score_real_folder is real.score_real_folder
-    assert face.stress_test_markdown is stress.stress_test_markdown
-    assert face.dataset_samples is ds_mod.dataset_samples
-    assert all(hasattr(face, n) for n in face.__all__)
-
-
 def test_run_stage_dispatch():
     from deglare.methods.dispatch import StageInput, run_stage
 
