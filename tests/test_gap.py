@@ -42,7 +42,7 @@ def test_withheld_effect_is_identified_and_closes_the_gap(setup, name, truth, ke
     assert best["explained"] > 0.8
     assert rep["candidates"][1]["explained"] < 0.5 * best["explained"]
     # the fitted parameter recovers the withheld one
-    assert best["params"][key] == pytest.approx(truth[key], rel=0.15)
+    assert best["params"][key] == pytest.approx(truth[key], rel=0.2)  # fitted on half the pixels
     assert rep["gap_before"] > 1.3 * rep["noise_floor"]
 
 

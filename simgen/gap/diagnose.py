@@ -59,6 +59,18 @@ def _bin_shares(sq: np.ndarray, labels: np.ndarray, names: list[str]) -> list[di
     return out
 
 
+# verdict rule (stated; see the module docstring)
+Z_NO_GAP = 3.0  # one-sided z of the excess over the measured floor, over independent tiles
+NO_GAP_MARGIN = 0.05  # ... or an excess below 5 % of the floor's square (gap < 1.025 x floor)
+EXPLAINED_SHARE = 0.8  # held-out share of the excess for "explained by"
+RUNNER_UP_MARGIN = 0.15  # ... and at least this much more than the runner-up's
+PARTLY_SHARE = 0.3  # held-out share for "partly explained by"
+COMBO_GAIN = 0.1  # a further effect joins the combination when it adds this much
+MAX_COMBO = 3
+STRUCTURE_SHARE = 0.2  # a structure is reported when it carries this share of the excess
+MAX_FIT_SAMPLES = 150_000  # fit on a fixed random subset of the fit tiles beyond this
+
+
 class GapProblem:
     """One (radiance, real capture, camera) triple and the machinery to score simulators."""
 
@@ -89,9 +101,31 @@ class GapProblem:
         src = (self.real >= 0.98 * self.sat).any(axis=2)
         self.sources = src
 
+    # -- simulation (cached optics) -----------------------------------------------------------
+    def optical(self, camera: Camera) -> np.ndarray:
+        """``camera.optical_image(self.radiance)``, with the convolution (radiance- and GSF-stage
+        effects) cached: candidates that act on the irradiance reuse it."""
+        cache = self.__dict__.setdefault("_opt_cache", {})
+        pre = [(e, p) for e, p in camera.effects if e.stage in ("radiance", "gsf")]
+        key = (id(camera.gsf), tuple((e.name, tuple(sorted(p.items()))) for e, p in pre))
+        if key not in cache:
+            if len(cache) >= 4:
+                cache.pop(next(iter(cache)))
+            pcam = Camera(camera.profile, gsf=camera.gsf, effects=[(e.name, p) for e, p in pre],
+                          convolver=camera.convolver)
+            cache[key] = pcam.optical_image(self.radiance)
+        img = cache[key]
+        H, W = img.shape[:2]
+        post = [(e, p) for e, p in camera.effects if e.stage == "irradiance"]
+        if post:
+            ctx = camera.context(H, W)
+            for eff, params in post:
+                img = eff.apply(img, ctx, **params)
+            img = np.clip(img, 0.0, None)
+        return img
+
     def simulate(self, camera: Camera) -> np.ndarray:
-        optical = camera.optical_image(self.radiance)
-        return camera.mean_linear(optical, self.exposure_ms)
+        return camera.mean_linear(self.optical(camera), self.exposure_ms)
 
     def noise_sigma(self, mean_dn: np.ndarray) -> np.ndarray:
         s = self.camera.profile.sensor
@@ -106,19 +140,148 @@ class GapProblem:
         ok &= (sim < 0.95 * self.sat) & (self.real < 0.95 * self.sat)
         return ok
 
+    # -- pixel splits ---------------------------------------------------------------------------
+    @property
+    def tile_px(self) -> int:
+        H, W = self.mask.shape[:2]
+        return int(max(4, min(16, min(H, W) // 8)))
+
+    def tiles(self) -> np.ndarray:
+        """H x W tile index of the interleaved tiles (``tile_px`` square)."""
+        H, W = self.mask.shape[:2]
+        t = self.tile_px
+        yy, xx = np.mgrid[:H, :W]
+        return (yy // t) * ((W + t - 1) // t) + xx // t
+
+    def part(self, name: str = "all") -> np.ndarray:
+        """Valid samples of ``"all"`` pixels, the ``"fit"`` tiles (a checkerboard of
+        ``tile_px`` tiles) or the held-out ``"test"`` tiles."""
+        if name == "all":
+            return self.mask
+        H, W = self.mask.shape[:2]
+        t = self.tile_px
+        yy, xx = np.mgrid[:H, :W]
+        fit = ((yy // t + xx // t) % 2 == 0)[:, :, None]
+        if name == "fit":
+            return self.mask & fit
+        if name == "test":
+            return self.mask & ~fit
+        raise ValueError(name)
+
+    @property
+    def log_real(self) -> np.ndarray:
+        if getattr(self, "_log_real_of", None) is not self.real:
+            self._log_real = np.log(np.clip(self.real, 1e-12, None))
+            self._log_real_of = self.real
+        return self._log_real
+
     def residual(self, sim: np.ndarray) -> np.ndarray:
         with np.errstate(divide="ignore", invalid="ignore"):
             d = np.log(self.real) - np.log(np.clip(sim, 1e-12, None))
         return np.where(self.mask, d, 0.0)
 
-    def gap(self, sim: np.ndarray) -> float:
+    def gap(self, sim: np.ndarray, part: str = "all") -> float:
+        m = self.part(part)
         d = self.residual(sim)
-        return float(np.sqrt((d[self.mask] ** 2).mean()))
+        return float(np.sqrt((d[m] ** 2).mean())) if m.any() else 0.0
 
-    def noise_floor(self) -> float:
+    # -- noise floor, measured the way the data is made --------------------------------------
+    noise_draw_count = 2
+
+    def noise_draws(self) -> list:
+        """Independent noisy captures of the simulator itself (``camera.capture``: shot, read,
+        dark noise, the fixed patterns, CFA and demosaicing, ADC), seeded apart from any real
+        capture; their log ratio to the noise-free mean is what a perfect simulator leaves."""
+        if getattr(self, "_draws", None) is None:
+            opt = self.optical(self.camera)
+            self._draws = [self.camera.capture(opt, self.exposure_ms, seed=2**20 + 17 * i,
+                                               white_balance="none").linear.astype(np.float64)
+                           for i in range(self.noise_draw_count)]
+        return self._draws
+
+    def _draw_sq(self) -> list:
+        """Squared log residual of each noise draw against the mean, on the samples where the
+        draw passes the same validity test as the real capture (else NaN): the real capture's
+        samples are selected by that test, so the draws must be too."""
+        if getattr(self, "_draw_sq_cache", None) is None:
+            ls = np.log(np.clip(self.base_sim, 1e-12, None))
+            out = []
+            for dr in self.noise_draws():
+                ok = (dr > self.snr_floor * self.noise_sigma(dr)) & (dr < 0.95 * self.sat)
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    q = (np.log(np.clip(dr, 1e-12, None)) - ls) ** 2
+                out.append(np.where(ok, q, np.nan))
+            self._draw_sq_cache = out
+        return self._draw_sq_cache
+
+    def noise_sq(self) -> np.ndarray:
+        """Per-sample squared log residual of a perfect simulator (mean over the draws that are
+        valid there; the EMVA 1288 prediction where none is)."""
+        if getattr(self, "_noise_sq", None) is None:
+            q = np.stack(self._draw_sq())
+            import warnings
+
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # all draws invalid: NaN
+                n = np.nanmean(q, axis=0)
+            rel = self.noise_sigma(self.base_sim) / np.clip(self.base_sim, 1e-12, None)
+            self._noise_sq = np.where(np.isfinite(n), n, rel**2)
+        return self._noise_sq
+
+    def predicted_noise_floor(self) -> float:
+        """The EMVA 1288 floor ``rms(sigma_y / mu_y)`` (temporal noise and DSNU only)."""
         sim = self.base_sim
         rel = self.noise_sigma(sim) / np.clip(sim, 1e-12, None)
         return float(np.sqrt((rel[self.mask] ** 2).mean()))
+
+    def noise_floor(self, part: str = "all") -> float:
+        """rms log residual of the simulator's own noisy captures against its mean
+        (:meth:`noise_draws`) over the valid samples of ``part``."""
+        m = self.part(part)
+        return float(np.sqrt(self.noise_sq()[m].mean())) if m.any() else 0.0
+
+    def excess_test(self, sim: np.ndarray, part: str = "all") -> dict:
+        """Is the squared gap above the measured floor? Ratio estimate of the excess per sample,
+        ``e = sum(d^2 - n^2) / N``, with its standard error from the spread of the per-tile sums
+        (tiles are much larger than the demosaicing's noise correlation, so they are close to
+        independent): ``z = e / se``. The test accounts for the number of pixels through the
+        number of tiles; ``excess_rel = e / floor^2``. The standard error is taken under "no
+        gap": from the tile sums of the difference of two noise draws."""
+        m = self.part(part)
+        d = self.residual(sim)
+        x = np.where(m, d * d - self.noise_sq(), 0.0).sum(axis=2).ravel()
+        n = m.sum(axis=2).ravel().astype(np.float64)
+        tid = self.tiles().ravel()
+        S = np.bincount(tid, weights=x)
+        N = np.bincount(tid, weights=n)
+        q = self._draw_sq()
+        if len(q) >= 2:
+            # the spread of (draw 1 - draw 2) per tile: the tile sums' variance under no gap
+            diff = np.where(m, np.nan_to_num(q[0] - q[1]), 0.0).sum(axis=2).ravel()
+            T = np.bincount(tid, weights=diff)
+        else:
+            T = None
+        keep = N > 0
+        S, N = S[keep], N[keep]
+        k = int(keep.sum())
+        e = float(S.sum() / N.sum())
+        if T is not None:
+            # Var(d^2 - (n1^2 + n2^2) / 2) = 1.5 Var(n^2) = 0.75 Var(n1^2 - n2^2) per tile
+            se = float(np.sqrt(0.75 * (T[keep] ** 2).sum()) / N.sum())
+        else:
+            se = float(np.sqrt(((S - e * N) ** 2).sum() * k / max(k - 1, 1)) / N.sum())
+        f2 = self.noise_floor(part) ** 2
+        z = e / se if se > 0 else (math.inf if e > 0 else 0.0)
+        rel = e / f2 if f2 > 0 else math.inf
+        return {"excess": e, "z": float(z), "tiles": k, "excess_rel": float(rel),
+                "significant": bool(z >= Z_NO_GAP and rel >= NO_GAP_MARGIN)}
+
+    def explained_share(self, sim: np.ndarray, part: str = "test", base=None) -> float:
+        """Share of the excess over the floor on ``part`` that ``sim`` removes."""
+        base = self.base_sim if base is None else base
+        g0, g1, f = self.gap(base, part), self.gap(sim, part), self.noise_floor(part)
+        ex = g0**2 - f**2
+        return float((g0**2 - g1**2) / ex) if ex > 0 else 0.0
 
     # -- where ------------------------------------------------------------------------------
     def localise(self, sim: np.ndarray) -> dict:
@@ -176,6 +339,75 @@ class GapProblem:
         out["summary"] = ({"breakdown": best[0], **best[1]} if best else None)
         return out
 
+    def structure(self, sim: np.ndarray) -> dict:
+        """What kind of structure the remaining excess has: for each labelling of the samples
+        (rows, columns, channels, radius from the image centre, azimuth around the brightest
+        source, distance from the sources, signal level) the share of the excess squared
+        residual ``sum(d^2 - n^2)`` carried by the bin means of ``d`` (between-bin sum of
+        squares, less its expectation under noise). ``signal_dependent_variance`` is the share
+        of the excess whose variance (not mean) grows with the signal (a gain or read-noise
+        mismatch). Kinds carrying at least ``STRUCTURE_SHARE`` are listed in ``kinds``."""
+        from scipy import ndimage
+
+        m = self.mask
+        d = self.residual(sim)
+        n2 = self.noise_sq()
+        total = float(np.where(m, d * d - n2, 0.0).sum())
+        H, W = m.shape[:2]
+        yy, xx = np.mgrid[:H, :W]
+        labels = {"row": yy, "column": xx}
+        r = np.hypot(yy - (H - 1) / 2, xx - (W - 1) / 2)
+        labels["radial"] = np.minimum((r / (r.max() + 1e-9) * 12).astype(int), 11)
+        if self.sources.any():
+            dist = ndimage.distance_transform_edt(~self.sources)
+            labels["source_distance"] = np.digitize(dist, [2, 4, 8, 16, 32, 64, 128, 256])
+            lab, nl = ndimage.label(self.sources)
+            sizes = ndimage.sum(np.ones_like(dist), lab, index=np.arange(1, nl + 1))
+            cy, cx = ndimage.center_of_mass(lab == int(np.argmax(sizes)) + 1)
+            phi = np.mod(np.arctan2(yy - cy, xx - cx), 2 * np.pi)
+            labels["azimuthal"] = np.minimum((phi / (2 * np.pi) * 24).astype(int), 23)
+        lvl = np.log10(np.clip(self.base_sim.mean(axis=2), 1e-6, None))
+        pix = m.any(axis=2)
+        qs = np.quantile(lvl[pix], np.linspace(0, 1, 9)[1:-1]) if pix.any() else []
+        labels["signal"] = np.digitize(lvl, qs)
+        out = {"excess_sum": total}
+        if total <= 0:
+            return {**out, "kinds": [], "shares": {}}
+        shares = {}
+        dm = np.where(m, d, 0.0)
+        for key, lab in labels.items():
+            L = np.repeat(lab[:, :, None], 3, axis=2)[m].ravel()
+            v = dm[m].ravel()
+            cnt = np.bincount(L)
+            s = np.bincount(L, weights=v)
+            nn = np.bincount(L, weights=n2[m].ravel())
+            ok = cnt > 0
+            between = (s[ok] ** 2 / cnt[ok]).sum()
+            # under pure noise each bin mean carries ~ its mean noise variance
+            between -= (nn[ok] / cnt[ok]).sum()
+            shares[key] = float(min(max(between, 0.0) / total, 1.0))
+        ch = []
+        for c in range(3):
+            mc = m[:, :, c]
+            ch.append(float(np.where(mc, d[:, :, c] ** 2 - n2[:, :, c], 0).sum()))
+        tot_c = sum(max(v, 0) for v in ch)
+        shares["channel"] = float(max(ch) / tot_c - 1 / 3) * 1.5 if tot_c > 0 else 0.0
+        # signal-dependent variance: excess of d^2 over n^2 that rises with the signal level
+        L = np.repeat(labels["signal"][:, :, None], 3, axis=2)[m].ravel()
+        ex = (d * d - n2)[m].ravel()
+        cnt = np.bincount(L)
+        per = np.bincount(L, weights=ex) / np.maximum(cnt, 1)
+        mean_part = np.bincount(L, weights=dm[m].ravel()) / np.maximum(cnt, 1)
+        var_ex = per - mean_part**2
+        shares["signal_dependent_variance"] = float(
+            max(0.0, np.corrcoef(np.arange(len(var_ex)), var_ex)[0, 1]) if len(var_ex) > 2
+            and var_ex.std() > 0 else 0.0) * float(max(0.0, (var_ex * cnt).sum() / total))
+        out["shares"] = shares
+        out["kinds"] = [k for k, v in sorted(shares.items(), key=lambda kv: -kv[1])
+                        if v >= STRUCTURE_SHARE]
+        out["channel_excess"] = dict(zip("RGB", ch))
+        return out
+
     # -- which effect -------------------------------------------------------------------------
     def initial_guess(self, name: str) -> tuple[dict, set]:
         """Starting values (and parameters to hold) for an effect; overridden where the data
@@ -185,8 +417,18 @@ class GapProblem:
     fit_sweeps, fit_grid = 3, 9
     best_sim = None  # set by diagnose(): the simulation with the best explanation added
 
-    def fit_effect(self, name: str, sweeps: int | None = None, grid: int | None = None) -> dict:
-        """Fit one effect's parameters to close the gap.
+    def _fit_samples(self) -> np.ndarray:
+        idx = np.flatnonzero(self.part("fit"))
+        if idx.size > MAX_FIT_SAMPLES:
+            idx = np.sort(np.random.default_rng(12).choice(idx, MAX_FIT_SAMPLES, replace=False))
+        return idx
+
+    def fit_effect(self, name: str, sweeps: int | None = None, grid: int | None = None,
+                   base=None) -> dict:
+        """Fit one effect's parameters to close the gap **on the fit tiles only** (see
+        :meth:`part`); the gap on all valid samples (``gap_after``) and on the held-out tiles
+        (``gap_test``) are reported. ``base``: effects (``(Effect, params)``) already in the
+        simulator (default the camera's; a combination adds the effects chosen so far).
 
         An *amplitude* parameter (the output is affine in it: a reflectance, a glare amplitude,
         a diffracted share) is solved by variable projection: for each setting of the others,
@@ -203,7 +445,13 @@ class GapProblem:
         cont = [k for k, p in eff.params.items()
                 if k not in fixed and k != amp and not _is_int(p)]
         ints = [k for k, p in eff.params.items() if k not in fixed and _is_int(p)]
-        base_effects = list(self.camera.effects)
+        base_effects = list(self.camera.effects) if base is None else list(base)
+        idx = self._fit_samples()
+        lr = self.log_real.ravel()[idx]
+
+        def gap_v(v):
+            q = lr - np.log(np.clip(v, 1e-12, None))
+            return float(np.sqrt(np.mean(q * q)))
 
         def camera_with(params):
             specs = [(e.name, p) for e, p in base_effects] + [(name, params)]
@@ -214,8 +462,14 @@ class GapProblem:
         if amp is not None:
             pa = eff.params[amp]
             a_ref = float(pa.default)
-            amps = np.concatenate([[0.0], np.geomspace(max(pa.lo, a_ref * 1e-3), pa.hi, 64)])
-            sim0 = self.base_sim  # amplitude 0: the effect adds nothing
+            amps = np.concatenate([[0.0], np.geomspace(max(pa.lo, a_ref * 1e-3), pa.hi, 48)])
+            if base is None:
+                sim0 = self.base_sim  # amplitude 0: the effect adds nothing
+            else:
+                sim0 = self.simulate(Camera(self.camera.profile, gsf=self.camera.gsf,
+                                            effects=[(e.name, p) for e, p in base_effects],
+                                            convolver=self.camera.convolver))
+            s0v = sim0.ravel()[idx]
 
         def evaluate(u, ivals):
             params = dict(defaults)
@@ -224,15 +478,15 @@ class GapProblem:
             params.update(ivals)
             try:
                 if amp is None:
-                    return self.gap(self.simulate(camera_with(params))), params
+                    return gap_v(self.simulate(camera_with(params)).ravel()[idx]), params
                 params[amp] = a_ref
-                S = (self.simulate(camera_with(params)) - sim0) / a_ref
-                vals = [self.gap(np.clip(sim0 + A * S, 0.0, self.sat)) for A in amps]
+                Sv = (self.simulate(camera_with(params)).ravel()[idx] - s0v) / a_ref
+                vals = [gap_v(np.clip(s0v + A * Sv, 0.0, self.sat)) for A in amps]
                 i = int(np.argmin(vals))
                 best_a, best_v = float(amps[i]), float(vals[i])
                 # refine the amplitude between its grid neighbours
                 for A in np.linspace(amps[max(i - 1, 0)], amps[min(i + 1, len(amps) - 1)], 9):
-                    v = self.gap(np.clip(sim0 + A * S, 0.0, self.sat))
+                    v = gap_v(np.clip(s0v + A * Sv, 0.0, self.sat))
                     if v < best_v:
                         best_a, best_v = float(A), v
                 params[amp] = best_a
@@ -264,10 +518,19 @@ class GapProblem:
                 if val < best_val:
                     best_val, ivals, best_params = val, trial, prm
         params = {k: float(v) for k, v in best_params.items()}
-        return {"effect": name, "params": params, "gap_after": float(best_val),
-                "camera": camera_with(params)}
+        cam = camera_with(params)
+        sim = self.simulate(cam)
+        return {"effect": name, "params": params, "gap_after": self.gap(sim),
+                "gap_fit": self.gap(sim, "fit"), "gap_test": self.gap(sim, "test"),
+                "n_params": len(cont) + len(ints) + (amp is not None), "camera": cam,
+                "sim": sim}
 
-    def diagnose(self, candidates=None) -> dict:
+    def diagnose(self, candidates=None, combine: bool = True) -> dict:
+        """Fit every candidate on the fit tiles, rank them by the share of the excess they
+        explain on the held-out tiles (ties: by the gap on all samples), grow a combination
+        greedily and state a verdict (:func:`simgen.gap.verdict.verdict`)."""
+        from simgen.gap.verdict import verdict
+
         cands = [c for c in (candidates or DEFAULT_CANDIDATES)
                  if c not in {e.name for e, _ in self.camera.effects}]
         for c in cands:
@@ -276,28 +539,69 @@ class GapProblem:
                                  f"(one of {', '.join(sorted(EFFECTS))})")
         g0 = self.gap(self.base_sim)
         floor = self.noise_floor()
-        ranked, cameras = [], {}
-        for c in cands:
-            r = self.fit_effect(c)
-            cameras[c] = r.pop("camera")
-            r["shrink"] = 1.0 - r["gap_after"] / g0 if g0 > 0 else 0.0
-            excess = g0**2 - floor**2
-            r["explained"] = float((g0**2 - r["gap_after"] ** 2) / excess) if excess > 0 else 0.0
-            ranked.append(r)
-        ranked.sort(key=lambda r: r["gap_after"])
+        excess = g0**2 - floor**2
+        test0 = self.excess_test(self.base_sim)
+        ranked, cameras, sims = [], {}, {}
+        if test0["significant"] or not combine:
+            for c in cands:
+                r = self.fit_effect(c)
+                cameras[c] = r.pop("camera")
+                sim = r.pop("sim", None)
+                if sim is None:
+                    sim = self.simulate(cameras[c])
+                sims[c] = sim
+                r.setdefault("gap_test", self.gap(sim, "test"))
+                r["shrink"] = 1.0 - r["gap_after"] / g0 if g0 > 0 else 0.0
+                r["explained"] = float((g0**2 - r["gap_after"] ** 2) / excess) if excess > 0 \
+                    else 0.0
+                r["explained_test"] = self.explained_share(sim, "test")
+                ranked.append(r)
+        ranked.sort(key=lambda r: (-r["explained_test"], r["gap_after"]))
         best = ranked[0] if ranked else None
+        combo = None
+        if best is not None:
+            combo = {"effects": [best["effect"]], "params": [best["params"]],
+                     "explained_test": best["explained_test"], "gap_after": best["gap_after"]}
+            combo_cam, combo_sim = cameras[best["effect"]], sims[best["effect"]]
+            pool = [r["effect"] for r in ranked[1:] if r["explained_test"] > 0.02]
+            while combine and len(combo["effects"]) < MAX_COMBO and pool and \
+                    combo["explained_test"] < 0.95 and self.excess_test(combo_sim)["significant"]:
+                trials = []
+                for c in pool:
+                    r = self.fit_effect(c, base=combo_cam.effects)
+                    r["explained_test"] = self.explained_share(r["sim"], "test")
+                    trials.append(r)
+                nxt = max(trials, key=lambda r: r["explained_test"])
+                if nxt["explained_test"] < combo["explained_test"] + COMBO_GAIN:
+                    break
+                combo["effects"].append(nxt["effect"])
+                combo["params"].append(nxt["params"])
+                combo["explained_test"] = nxt["explained_test"]
+                combo["gap_after"] = nxt["gap_after"]
+                combo_cam, combo_sim = nxt["camera"], nxt["sim"]
+                pool.remove(nxt["effect"])
+            combo["shrink"] = 1.0 - combo["gap_after"] / g0 if g0 > 0 else 0.0
+        final_sim = self.base_sim if combo is None else combo_sim
         report = {
             "gap_before": g0,
             "noise_floor": floor,
+            "noise_floor_predicted": self.predicted_noise_floor(),
             "valid_pixels": int(self.mask.sum()),
+            "tile_px": self.tile_px,
+            "excess_test": test0,
             "where_before": self.localise(self.base_sim),
             "candidates": ranked,
             "best": best,
+            "combination": combo,
         }
         # the simulation with the best explanation added: simulated once, kept for reports
-        self.best_sim = None if best is None else self.simulate(cameras[best["effect"]])
+        self.best_sim = None if best is None else sims[best["effect"]]
         if best is not None:
             report["where_after"] = self.localise(self.best_sim)
+            report["where_remaining"] = self.localise(final_sim)
+            report["excess_test_after"] = self.excess_test(final_sim)
+        report["structure"] = self.structure(final_sim)
+        report["verdict"] = verdict(report)
         return report
 
 

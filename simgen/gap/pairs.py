@@ -122,7 +122,17 @@ class PairGapProblem(GapProblem):
             raise InputError(f"gap pair: only {int(self.mask.sum())} valid pixels")
 
     def simulate(self, camera: Camera) -> np.ndarray:
-        return np.clip(camera.optical_image(self.radiance), 0.0, self.sat)
+        return np.clip(self.optical(camera), 0.0, self.sat)
+
+    def noise_draws(self) -> list:
+        """Noisy "flare shots" of the simulator: quantisation and JPEG noise in code values
+        (:meth:`noise_sigma`), through the sRGB decoding."""
+        if getattr(self, "_draws", None) is None:
+            rng = np.random.default_rng(2**20)
+            sig = self.noise_sigma(self.base_sim)
+            self._draws = [np.clip(self.base_sim + sig * rng.standard_normal(sig.shape), 0, 1)
+                           for _ in range(self.noise_draw_count)]
+        return self._draws
 
     def noise_sigma(self, mean: np.ndarray) -> np.ndarray:
         """Quantisation (1/sqrt(12) code) plus JPEG noise, through d(decode)/dE of sRGB."""

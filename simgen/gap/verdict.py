@@ -1,0 +1,94 @@
+"""The verdict of a gap diagnosis, by a stated rule.
+
+Given :meth:`simgen.gap.diagnose.GapProblem.diagnose`'s report (held-out scores of every
+candidate, the greedy combination, the excess tests and the structure of what remains):
+
+1. ``no gap`` -- the excess of the squared gap over the measured noise floor is not significant:
+   one-sided ``z < Z_NO_GAP`` (3) over the interleaved tiles, or below ``NO_GAP_MARGIN`` (5 %) of
+   the floor's square (:meth:`~simgen.gap.diagnose.GapProblem.excess_test`);
+2. ``explained by X`` (``X`` one effect or a combination ``A + B``) -- the held-out explained
+   share of the best combination is at least ``EXPLAINED_SHARE`` (80 %) and, for one effect, it
+   exceeds the runner-up's by at least ``RUNNER_UP_MARGIN`` (0.15);
+3. ``partly explained by X`` -- a held-out share of at least ``PARTLY_SHARE`` (30 %), or 80 %
+   without the margin over the runner-up (then ``ambiguous_with`` names it); the remaining share
+   and where it lies are given;
+4. ``unexplained`` -- otherwise: where the excess lies (the most concentrated breakdown bins)
+   and what kind of structure it has (radial, azimuthal, row, column, channel, signal level,
+   signal-dependent variance; :meth:`~simgen.gap.diagnose.GapProblem.structure`).
+"""
+
+from __future__ import annotations
+
+
+def _where(where: dict | None) -> dict | None:
+    if not where:
+        return None
+    s = where.get("summary")
+    bins = []
+    for key in ("distance_from_sources", "signal_level", "region"):
+        for b in where.get(key) or []:
+            if b["share_of_gap"] >= 0.1 and b["concentration"] >= 1.5:
+                bins.append({"breakdown": key, "bin": b["bin"],
+                             "share_of_gap": b["share_of_gap"],
+                             "concentration": b["concentration"]})
+    bins.sort(key=lambda b: -b["concentration"])
+    return {"summary": s, "bins": bins[:5]}
+
+
+def verdict(rep: dict) -> dict:
+    from simgen.gap.diagnose import (
+        EXPLAINED_SHARE,
+        NO_GAP_MARGIN,
+        PARTLY_SHARE,
+        RUNNER_UP_MARGIN,
+        Z_NO_GAP,
+    )
+
+    rule = {"z_no_gap": Z_NO_GAP, "no_gap_margin": NO_GAP_MARGIN,
+            "explained_share": EXPLAINED_SHARE, "runner_up_margin": RUNNER_UP_MARGIN,
+            "partly_share": PARTLY_SHARE, "scored_on": "held-out tiles"}
+    t = rep["excess_test"]
+    if not t["significant"]:
+        return {"kind": "no gap", "text": f"no gap: excess over the noise floor z = {t['z']:.1f}"
+                f" over {t['tiles']} tiles, {100 * t['excess_rel']:.1f} % of the floor^2",
+                "effects": [], "explained_test": 0.0, "remaining": 0.0, "rule": rule}
+    combo = rep.get("combination")
+    cands = rep.get("candidates") or []
+    structure = rep.get("structure") or {}
+    where = _where(rep.get("where_remaining") or rep.get("where_before"))
+    share = combo["explained_test"] if combo else 0.0
+    runner = cands[1] if len(cands) > 1 else None
+    margin = share - (runner["explained_test"] if runner else 0.0)
+    out = {"effects": list(combo["effects"]) if combo else [], "explained_test": float(share),
+           "remaining": float(max(0.0, 1.0 - share)), "rule": rule,
+           "runner_up": runner["effect"] if runner else None,
+           "runner_up_explained_test": runner["explained_test"] if runner else None}
+    name = " + ".join(out["effects"])
+    single = combo is not None and len(combo["effects"]) == 1
+    if combo and share >= EXPLAINED_SHARE and (not single or margin >= RUNNER_UP_MARGIN):
+        out.update(kind="explained", text=f"explained by {name}: {100 * share:.0f} % of the "
+                   "excess on held-out pixels")
+        return out
+    if combo and share >= PARTLY_SHARE:
+        out.update(kind="partly explained", where=where,
+                   structure=structure.get("kinds", []),
+                   text=f"partly explained by {name}: {100 * share:.0f} % of the excess on "
+                   f"held-out pixels, {100 * out['remaining']:.0f} % remains")
+        if share >= EXPLAINED_SHARE and single:
+            out["ambiguous_with"] = out["runner_up"]
+            out["text"] += f" (the runner-up {out['runner_up']} explains nearly as much)"
+        if where and where.get("bins"):
+            b = where["bins"][0]
+            out["text"] += f", most in {b['breakdown']} / {b['bin']}"
+        return out
+    kinds = structure.get("kinds", [])
+    out.update(kind="unexplained", where=where, structure=kinds, effects=[],
+               best_partial=name or None,
+               text="unexplained" + (f": {', '.join(kinds)} structure" if kinds else "")
+               + (f", most in {where['bins'][0]['breakdown']} / {where['bins'][0]['bin']}"
+                  if where and where.get("bins") else ""))
+    return out
+
+
+def verdict_text(v: dict) -> str:
+    return v.get("text", v.get("kind", ""))
