@@ -1,4 +1,5 @@
-"""``simgen gap``: sim-to-real gap diagnosis (``diagnose``) and its validation (``validate``)."""
+"""``simgen gap``: sim-to-real gap diagnosis (``diagnose``, ``pair``) and its validation
+(``validate``: exit 1 when an acceptance threshold of :data:`ACCEPT` is missed)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ from simgen.camera.effects import parse_spec
 from simgen.camera.gsf import load_gsf
 from simgen.camera.profile import load_profile
 from simgen.errors import InputError
-from simgen.gap.diagnose import DEFAULT_CANDIDATES, WITHHELD, diagnose_capture, read_capture, validate
+from simgen.gap.diagnose import DEFAULT_CANDIDATES, diagnose_capture, read_capture
 from simgen.gap.report import write_diagnosis_report, write_validation_report
 
 
@@ -33,11 +34,15 @@ def register(sub) -> None:
     d.add_argument("--json", action="store_true")
     d.set_defaults(func=run_diagnose)
 
-    v = g.add_parser("validate", help="diagnose captures whose effect was withheld from the simulator")
+    v = g.add_parser("validate", help="diagnose captures whose effect was withheld from the "
+                     "simulator (random parameters, null case, out-of-registry effects, pairs)")
     v.add_argument("--camera", default="ids_ui3860cp")
-    v.add_argument("--effects", default=",".join(WITHHELD), help="effects to withhold")
-    v.add_argument("--size", default="160x96", help="WxH of the analytic test scene")
-    v.add_argument("--exposure-ms", type=float, default=30.0)
+    v.add_argument("--trials", type=int, default=10,
+                   help="random trials per registry effect and of the null case (default 10; "
+                   "half as many per out-of-registry effect and per pair)")
+    v.add_argument("--cases", help="comma-separated case labels to run (effect names, null, "
+                   "oor, pair; default all)")
+    v.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     v.add_argument("--seed", type=int, default=0)
     v.add_argument("--out", help="report directory")
     v.add_argument("--json", action="store_true")
@@ -78,31 +83,38 @@ def run_diagnose(args) -> int:
     if args.json:
         print(json.dumps(rep, indent=2))
     else:
-        b = rep["best"]
-        print(f"gap {rep['gap_before']:.4f} (noise floor {rep['noise_floor']:.4f})"
-              + (f"; best explanation: {b['effect']} -> {b['gap_after']:.4f} "
-                 f"({100 * b['shrink']:.1f} % smaller)" if b else ""))
+        print(f"gap {rep['gap_before']:.4f} (noise floor {rep['noise_floor']:.4f}); "
+              f"{rep['verdict']['text']}")
     return 0
 
 
+# acceptance thresholds of ``gap validate`` (issue 11): the exit status is 1 when one is missed
+ACCEPT = {"top1_accuracy": 0.9, "median_explained": 0.8, "null_correct": 0.9,
+          "unexplained_correct": 0.9, "pair_recall": 0.7}
+
+
 def run_validate(args) -> int:
+    from simgen.gap.validation import validate_trials
+
     prof = load_profile(args.camera)
-    w, h = _size(args.size)
-    names = [e.strip() for e in args.effects.split(",") if e.strip()]
-    for n in names:
-        if n not in WITHHELD:
-            raise InputError(f"--effects: {n!r} has no validation case (one of {', '.join(WITHHELD)})")
-    res = validate(prof, names, w, h, args.exposure_ms, args.seed, progress=not args.json)
+    if args.trials < 1:
+        raise InputError(f"--trials {args.trials}: at least 1")
+    cases = [c.strip() for c in args.cases.split(",") if c.strip()] if args.cases else None
+    res = validate_trials(prof, args.trials, args.seed, cases=cases,
+                          progress=not args.json and args.workers == 1, workers=args.workers)
+    res["acceptance"] = {k: {"threshold": t, "value": res.get(k),
+                             "met": res.get(k) is None or res[k] >= t} for k, t in ACCEPT.items()}
     if args.out:
-        write_validation_report(args.out, res, prof.name, w, h, args.exposure_ms)
+        write_validation_report(args.out, res, prof.name)
     if args.json:
         print(json.dumps(res, indent=2))
     else:
-        for r in res["rows"]:
-            print(f"{r['withheld']:14s} -> {r['identified']:14s} gap {r['gap_before']:.4f} -> "
-                  f"{r['gap_after']:.4f} (floor {r['noise_floor']:.4f})")
-        print(f"{res['identified']}/{res['total']} identified")
-    return 0 if res["identified"] == res["total"] else 1
+        for case, row in res["confusion"].items():
+            print(f"{case:16s} " + ", ".join(f"{k}: {v}" for k, v in sorted(row.items())))
+        for k, a in res["acceptance"].items():
+            val = "n/a" if a["value"] is None else f"{a['value']:.2f}"
+            print(f"{k:20s} {val} (>= {a['threshold']}) {'ok' if a['met'] else 'MISSED'}")
+    return 0 if all(a["met"] for a in res["acceptance"].values()) else 1
 
 
 def register_pair(g) -> None:
@@ -127,9 +139,7 @@ def run_pair(args) -> int:
     if args.json:
         print(json.dumps(rep, indent=2))
     else:
-        b = rep["best"]
         print(f"gap {rep['gap_before']:.4f} (floor {rep['noise_floor']:.4f}); "
-              f"{rep['spikes']['spikes']} streaks at {rep['spikes']['rotation_deg']:.0f} deg"
-              + (f"; best: {b['effect']} -> {b['gap_after']:.4f} ({100 * b['shrink']:.1f} %)"
-                 if b else ""))
+              f"{rep['spikes']['spikes']} streaks at {rep['spikes']['rotation_deg']:.0f} deg; "
+              f"{rep['verdict']['text']}")
     return 0

@@ -89,18 +89,22 @@ def diagnosis_markdown(rep: dict, camera_name: str, real, radiance, exposure_ms,
     best = rep["best"]
     md = [f"# Sim-to-real gap: {camera_name}", "",
           f"Real `{real}` vs simulation of `{radiance}` at {exposure_ms} ms.",
-          "", f"* gap (rms log ratio over {rep['valid_pixels']} valid samples): "
-          f"**{rep['gap_before']:.4f}**; noise floor {rep['noise_floor']:.4f}"]
+          "", f"**Verdict: {rep['verdict']['text']}**", "",
+          f"* gap (rms log ratio over {rep['valid_pixels']} valid samples): "
+          f"**{rep['gap_before']:.4f}**; noise floor {rep['noise_floor']:.4f} (measured from the "
+          f"simulator's own noisy captures; EMVA 1288 prediction "
+          f"{rep.get('noise_floor_predicted', float('nan')):.4f})"]
     if best:
-        md.append(f"* explained by **{best['effect']}** "
+        md.append(f"* best single candidate **{best['effect']}** "
                   f"({', '.join(f'{k}={v:.4g}' for k, v in best['params'].items())}): gap "
                   f"{best['gap_after']:.4f}, shrinks {100 * best['shrink']:.1f} %, "
                   f"{100 * best['explained']:.0f} % of the excess over the noise floor")
     md += ["", "## Where the gap lies", "", where_markdown(rep["where_before"]), "",
-           "## Candidates", "", "| effect | gap after | shrink | explained | parameters |",
-           "|---|---|---|---|---|"]
+           "## Candidates (fitted on half the tiles, ranked on the other half)", "",
+           "| effect | gap after | shrink | explained | held-out explained | parameters |",
+           "|---|---|---|---|---|---|"]
     md += [f"| {c['effect']} | {c['gap_after']:.4f} | {100 * c['shrink']:.1f} % | "
-           f"{100 * c['explained']:.0f} % | "
+           f"{100 * c['explained']:.0f} % | {100 * c.get('explained_test', 0.0):.0f} % | "
            f"{', '.join(f'{k}={v:.3g}' for k, v in c['params'].items())} |"
            for c in rep["candidates"]]
     md += ["", *[f"![{p}]({p})" for p in plot_names], ""]
@@ -119,32 +123,34 @@ def write_diagnosis_report(out, prob, rep: dict, camera_name: str, real, radianc
     return out
 
 
-def validation_markdown(res: dict, camera_name: str, width: int, height: int,
-                        exposure_ms) -> str:
-    """``validation.md`` of :func:`simgen.gap.diagnose.validate`."""
+def validation_markdown(res: dict, camera_name: str) -> str:
+    """``validation.md`` of :func:`simgen.gap.validation.validate_trials`."""
     md = [f"# Gap diagnosis validation ({camera_name})", "",
-          f"Analytic night scene {width}x{height}, {exposure_ms} ms. Each 'real' capture is "
-          "simulated with noise, CFA and the withheld effect at known parameters; the "
-          "simulator lacks the effect.", "",
-          f"**{res['identified']} / {res['total']} withheld effects identified.**", "",
-          "| withheld | identified | gap before | after | noise floor | explained | truth | fitted |",
-          "|---|---|---|---|---|---|---|---|"]
+          f"{res['n_cases']} trials ({res['trials']} per registry effect and null case): random "
+          "parameters, scenes and exposures; out-of-registry effects written outside the "
+          "registry; pairs. See `simgen.gap.validation`.", ""]
+    for k in ("top1_accuracy", "verdict_accuracy", "median_explained", "null_correct",
+              "unexplained_correct", "pair_recall"):
+        v = res.get(k)
+        md.append(f"* {k}: " + ("n/a" if v is None else f"**{v:.2f}**"))
+    md += ["", "## Confusion (withheld case -> verdict)", "", "| case | verdicts |", "|---|---|"]
+    md += [f"| {case} | {', '.join(f'{k}: {v}' for k, v in sorted(row.items()))} |"
+           for case, row in res["confusion"].items()]
+    md += ["", "## Trials", "", "| case | truth | verdict | held-out explained |", "|---|---|---|---|"]
     for r in res["rows"]:
-        md.append(f"| {r['withheld']} | {r['identified']} | {r['gap_before']:.4f} | "
-                  f"{r['gap_after']:.4f} | {r['noise_floor']:.4f} | "
-                  f"{100 * r['explained']:.0f} % | "
-                  f"{', '.join(f'{k}={v:.3g}' for k, v in r['truth'].items())} | "
-                  f"{', '.join(f'{k}={v:.3g}' for k, v in r['fitted'].items())} |")
+        truth = "; ".join(", ".join(f"{k}={v:.3g}" if isinstance(v, float) else str(v)
+                                    for k, v in t.items()) for t in r["truth"]) or "-"
+        ex = r.get("explained_test")
+        md.append(f"| {r['case']} | {truth} | {r['verdict_text']} | "
+                  f"{'-' if ex is None else f'{100 * ex:.0f} %'} |")
     return "\n".join(md) + "\n"
 
 
-def write_validation_report(out, res: dict, camera_name: str, width: int, height: int,
-                            exposure_ms) -> Path:
+def write_validation_report(out, res: dict, camera_name: str) -> Path:
     """``out/``: ``validation.md`` and ``validation.json``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    write_text(out / "validation.md",
-               validation_markdown(res, camera_name, width, height, exposure_ms))
+    write_text(out / "validation.md", validation_markdown(res, camera_name))
     write_json(out / "validation.json", res)
     return out
 
@@ -158,6 +164,7 @@ def pair_markdown(rep: dict, flare, clear, plot_names) -> str:
           f"Registered by phase correlation (shift {info['shift_px'][0]:+.2f}, "
           f"{info['shift_px'][1]:+.2f} px), exposure ratio {info['exposure_ratio']:.3f}, "
           f"{100 * info['source_fraction']:.3f} % clipped source pixels.", "",
+          f"**Verdict: {rep['verdict']['text']}**", "",
           f"* gap {rep['gap_before']:.4f} (noise floor {rep['noise_floor']:.4f})",
           f"* streaks: {sp['spikes']} spikes at {sp['rotation_deg']:.0f} deg "
           f"(comb contrast {sp['contrast']:.2f})"]

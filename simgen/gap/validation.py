@@ -1,0 +1,195 @@
+"""Validation of the gap diagnosis that can fail (``simgen gap validate``).
+
+Each trial makes a "real" capture with the camera model's full noise path (shot, read and dark
+noise, fixed patterns, CFA, demosaicing) of an analytic night scene (seed, size and exposure drawn
+per trial), with something withheld from the simulator, and diagnoses it against the simulator
+without it. Cases:
+
+* **registry effects** at random parameters drawn within :data:`TRIAL_BOUNDS` (inside the
+  registry's bounds, where the effect is visible at all); correct: ranked first (``top1``) and
+  the verdict ``explained by`` it;
+* **the null case**: nothing withheld; correct: ``no gap``;
+* **out-of-registry effects**, written here directly on the optical image and not through
+  :mod:`simgen.camera.effects` (a ring around the brightest source, a hot-pixel cluster, a column
+  gain step, random row offsets); correct: ``unexplained`` or ``partly explained`` (never
+  ``explained by`` and not ``no gap``);
+* **pairs** of registry effects; correct when both are in the verdict's combination.
+
+A confusion matrix counts withheld case against verdict.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter, defaultdict
+
+import numpy as np
+
+from simgen.camera.model import Camera
+
+TRIAL_BOUNDS = {  # kind, lo, hi: "log" / "lin" uniform, "int" inclusive
+    "ghosts": {"reflectance": ("log", 1e-3, 6e-3), "blur_px": ("lin", 1.0, 6.0),
+               "magnification": ("lin", -1.5, -0.6)},
+    "starburst": {"strength": ("log", 2e-3, 1e-2), "blades": ("int", 4, 8),
+                  "width_px": ("lin", 1.0, 2.5)},
+    "vignetting": {"strength": ("lin", 0.8, 2.5)},
+    "chromatic_gsf": {"exponent": ("lin", 2.5, 5.0)},
+    "extra_glare": {"b": ("log", 1e-3, 5e-3), "a": ("lin", 2.0, 5.0), "c": ("lin", 0.2, 0.5)},
+    "defocus": {"radius_px": ("lin", 1.2, 3.0)},
+    "blooming": {"fraction": ("lin", 0.3, 0.9)},
+}
+PAIRS = [("ghosts", "vignetting"), ("starburst", "vignetting"), ("ghosts", "starburst"),
+         ("extra_glare", "vignetting"), ("defocus", "ghosts")]
+OUT_OF_REGISTRY = ("ring", "hot_pixels", "column_step", "row_offsets")
+SIZES = ((128, 80), (144, 88))
+EXPOSURES_MS = (20.0, 30.0, 45.0)
+
+
+def draw_params(name: str, rng: np.random.Generator) -> dict:
+    out = {}
+    for k, (kind, lo, hi) in TRIAL_BOUNDS[name].items():
+        if kind == "log":
+            out[k] = float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+        elif kind == "int":
+            out[k] = float(rng.integers(lo, hi + 1))
+        else:
+            out[k] = float(rng.uniform(lo, hi))
+    return out
+
+
+def inject_out_of_registry(kind: str, optical: np.ndarray, rng: np.random.Generator
+                           ) -> np.ndarray:
+    """Written directly (not through the registry): returns a modified copy of ``optical``."""
+    img = np.array(optical, dtype=np.float64, copy=True)
+    H, W = img.shape[:2]
+    bg = float(np.median(img))
+    yy, xx = np.mgrid[:H, :W]
+    if kind == "ring":  # an annular ghost around the brightest pixel
+        cy, cx = np.unravel_index(np.argmax(img.sum(axis=2)), (H, W))
+        R = rng.uniform(0.12, 0.25) * min(H, W)
+        r = np.hypot(yy - cy, xx - cx)
+        ring = np.exp(-0.5 * ((r - R) / 1.5) ** 2)
+        img += (rng.uniform(2.0, 5.0) * bg * ring)[:, :, None]
+    elif kind == "hot_pixels":  # a cluster of hot pixels (a defect)
+        cy, cx = rng.integers(H // 4, 3 * H // 4), rng.integers(W // 4, 3 * W // 4)
+        n = int(rng.integers(20, 60))
+        ys = np.clip(cy + rng.normal(0, 3, n).round().astype(int), 0, H - 1)
+        xs = np.clip(cx + rng.normal(0, 3, n).round().astype(int), 0, W - 1)
+        img[ys, xs] += rng.uniform(5.0, 30.0, n)[:, None] * bg
+    elif kind == "column_step":  # the columns right of x0 read a different gain
+        x0 = int(rng.integers(W // 4, 3 * W // 4))
+        s = rng.choice([-1.0, 1.0]) * rng.uniform(0.15, 0.4)
+        img[:, x0:] *= 1.0 + s
+    elif kind == "row_offsets":  # a random offset per row
+        img += (rng.normal(0, 0.5, H) * bg)[:, None, None]
+        img = np.clip(img, 0.0, None)
+    else:
+        raise ValueError(kind)
+    return img
+
+
+def _case_list(trials: int) -> list[tuple[str, object]]:
+    cases = [(name, name) for name in TRIAL_BOUNDS for _ in range(trials)]
+    cases += [("null", None)] * trials
+    cases += [("oor:" + k, k) for k in OUT_OF_REGISTRY for _ in range(max(2, trials // 2))]
+    cases += [("pair", p) for p in PAIRS for _ in range(max(2, trials // 2))]
+    return cases
+
+
+def run_trial(profile, label, what, seed: int, candidates=None) -> dict:
+    from simgen.gap.diagnose import GapProblem
+    from simgen.render.analytic import night_scene
+
+    rng = np.random.default_rng([seed, 11])
+    W, H = SIZES[int(rng.integers(len(SIZES)))]
+    T = float(EXPOSURES_MS[int(rng.integers(len(EXPOSURES_MS)))])
+    rad = night_scene(W, H, seed=int(rng.integers(1 << 30)))
+    truth: list = []
+    if label == "pair":
+        truth = [(n, draw_params(n, rng)) for n in what]
+    elif label not in ("null",) and not label.startswith("oor:"):
+        truth = [(what, draw_params(what, rng))]
+    cam = Camera(profile, effects=truth)
+    opt = cam.optical_image(rad)
+    if label.startswith("oor:"):
+        opt = inject_out_of_registry(what, opt, rng)
+    real = cam.capture(opt, T, seed=int(rng.integers(1 << 30)), white_balance="none").linear
+    prob = GapProblem(rad, real, Camera(profile, effects=[]), T)
+    rep = prob.diagnose(candidates)
+    v = rep["verdict"]
+    cands = {c["effect"]: c for c in rep["candidates"]}
+    top = rep["candidates"][0]["effect"] if rep["candidates"] else None
+    names = [n for n, _ in truth]
+    row = {"case": label, "truth": [{"effect": n, **p} for n, p in truth], "size": [W, H],
+           "exposure_ms": T, "verdict": v["kind"], "verdict_effects": v.get("effects", []),
+           "verdict_text": v["text"], "top1": top, "gap_before": rep["gap_before"],
+           "noise_floor": rep["noise_floor"], "z": rep["excess_test"]["z"],
+           "structure": v.get("structure")}
+    if label == "null":
+        row["correct"] = v["kind"] == "no gap"
+    elif label.startswith("oor:"):
+        row["correct"] = v["kind"] in ("unexplained", "partly explained")
+    elif label == "pair":
+        row["correct"] = set(names) <= set(v.get("effects", []))
+    else:
+        row["explained_test"] = cands[what]["explained_test"] if what in cands else 0.0
+        row["top1_correct"] = top == what
+        row["correct"] = v["kind"] == "explained" and v.get("effects") == [what]
+    return row
+
+
+def _verdict_label(row) -> str:
+    if row["verdict"] in ("no gap", "unexplained"):
+        return row["verdict"]
+    return ("explained: " if row["verdict"] == "explained" else "partly: ") + \
+        " + ".join(row["verdict_effects"])
+
+
+def validate_trials(profile, trials: int = 10, seed: int = 0, candidates=None,
+                    cases=None, progress: bool = False, workers: int = 1) -> dict:
+    """Run the validation (see the module docstring); ``cases`` restricts the case labels
+    (e.g. ``["null", "ghosts"]``)."""
+    todo = [(lab, what) for lab, what in _case_list(trials)
+            if cases is None or lab in cases or lab.split(":")[0] in cases]
+    args = [(profile, lab, what, seed * 100003 + i, candidates) for i, (lab, what) in
+            enumerate(todo)]
+    if workers > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(workers) as pool:
+            rows = list(pool.map(_run, args))
+    else:
+        it = args
+        if progress:
+            from tqdm import tqdm
+
+            it = tqdm(args, desc="gap validate", unit="trial")
+        rows = [_run(a) for a in it]
+    conf: dict = defaultdict(Counter)
+    for r in rows:
+        conf[r["case"]][_verdict_label(r)] += 1
+    reg = [r for r in rows if r["case"] in TRIAL_BOUNDS]
+    nul = [r for r in rows if r["case"] == "null"]
+    oor = [r for r in rows if r["case"].startswith("oor:")]
+    par = [r for r in rows if r["case"] == "pair"]
+
+    def frac(xs, key="correct"):
+        return float(np.mean([x[key] for x in xs])) if xs else None
+
+    per_effect = {n: {"top1": frac([r for r in reg if r["case"] == n], "top1_correct"),
+                      "verdict_correct": frac([r for r in reg if r["case"] == n]),
+                      "median_explained": float(np.median([r["explained_test"] for r in reg
+                                                           if r["case"] == n]))}
+                  for n in TRIAL_BOUNDS if any(r["case"] == n for r in reg)}
+    return {"camera": profile.id, "trials": trials, "seed": seed, "n_cases": len(rows),
+            "top1_accuracy": frac(reg, "top1_correct"),
+            "verdict_accuracy": frac(reg),
+            "median_explained": float(np.median([r["explained_test"] for r in reg]))
+            if reg else None,
+            "null_correct": frac(nul), "unexplained_correct": frac(oor), "pair_recall": frac(par),
+            "per_effect": per_effect,
+            "confusion": {k: dict(v) for k, v in conf.items()}, "rows": rows}
+
+
+def _run(a):
+    return run_trial(*a)

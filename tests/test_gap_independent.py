@@ -1,0 +1,115 @@
+"""Gap diagnosis against captures whose effect is injected by code written here, not through
+``simgen.camera.effects``: the diagnosis must name the effect with a held-out explained share of
+at least 80 %, give "no gap" when nothing is withheld, and never "explained by" for an effect
+outside the registry."""
+
+import json
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from simgen.camera.model import Camera
+from simgen.camera.profile import load_profile
+from simgen.cli import main
+from simgen.gap.diagnose import GapProblem
+from simgen.render.analytic import night_scene
+
+W, H, T = 128, 80, 30.0
+
+
+@pytest.fixture(scope="module")
+def scene():
+    prof = load_profile("ids_ui3860cp")
+    rad = night_scene(W, H, seed=7)
+    opt = Camera(prof, effects=[]).optical_image(rad)  # the simulator's optics, nothing added
+    return prof, rad, opt
+
+
+def _capture(prof, opt, seed=5):
+    return Camera(prof, effects=[]).capture(opt, T, seed=seed, white_balance="none").linear
+
+
+def _cos4(opt, prof, strength):
+    """Natural vignetting by hand: cos^(4 s) of the field angle, f in image pixels from the
+    profile's focal length and the image width."""
+    f_px = prof.focal_length_px(W)
+    y = np.arange(H)[:, None] - (H - 1) / 2
+    x = np.arange(W)[None, :] - (W - 1) / 2
+    cos_t = f_px / np.sqrt(f_px**2 + x**2 + y**2)
+    return opt * (cos_t ** (4 * strength))[:, :, None]
+
+
+def _point_ghost(opt, reflectance, sigma):
+    """A ghost mirrored through the image centre (m = -1: a 180 degree rotation of the frame),
+    Gaussian-blurred with scipy (not cv2), scaled by the double-bounce reflectance."""
+    g = opt[::-1, ::-1, :]
+    g = np.stack([ndimage.gaussian_filter(g[:, :, c], sigma, mode="constant")
+                  for c in range(3)], 2)
+    return opt + reflectance * g
+
+
+def _diagnose(prof, rad, real):
+    prob = GapProblem(rad, real, Camera(prof, effects=[]), T)
+    return prob.diagnose(["vignetting", "ghosts", "starburst", "extra_glare", "defocus"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,inject", [
+    ("vignetting", lambda opt, prof: _cos4(opt, prof, 1.3)),
+    ("ghosts", lambda opt, prof: _point_ghost(opt, 2.5e-3, 3.0)),
+])
+def test_independently_injected_effect_is_named(scene, name, inject):
+    prof, rad, opt = scene
+    rep = _diagnose(prof, rad, _capture(prof, inject(opt, prof)))
+    v = rep["verdict"]
+    assert v["kind"] == "explained", v["text"]
+    assert v["effects"] == [name]
+    assert rep["candidates"][0]["effect"] == name
+    assert v["explained_test"] >= 0.8
+
+
+def test_null_capture_is_no_gap(scene):
+    """A capture made by the camera model itself with nothing withheld: the measured floor
+    covers its noise (demosaiced R/B, fixed patterns), so the verdict is "no gap"."""
+    prof, rad, opt = scene
+    for seed in (1, 2, 3):
+        prob = GapProblem(rad, _capture(prof, opt, seed), Camera(prof, effects=[]), T)
+        rep = prob.diagnose()
+        assert rep["verdict"]["kind"] == "no gap", rep["verdict"]["text"]
+        assert rep["candidates"] == [] and rep["best"] is None
+        # the measured floor sits at the gap; the EMVA 1288 prediction misses the CFA part
+        assert rep["noise_floor"] == pytest.approx(rep["gap_before"], rel=0.1)
+
+
+@pytest.mark.slow
+def test_row_offsets_are_unexplained_with_row_structure(scene):
+    prof, rad, opt = scene
+    rng = np.random.default_rng(3)
+    bg = float(np.median(opt))
+    real = _capture(prof, np.clip(opt + (0.4 * bg * rng.standard_normal(H))[:, None, None], 0, None))
+    rep = _diagnose(prof, rad, real)
+    v = rep["verdict"]
+    assert v["kind"] == "unexplained", v["text"]
+    assert "row" in v["structure"]
+
+
+@pytest.mark.slow
+def test_column_gain_step_is_not_explained(scene):
+    prof, rad, opt = scene
+    img = opt.copy()
+    img[:, 80:] *= 1.3
+    v = _diagnose(prof, rad, _capture(prof, img))["verdict"]
+    assert v["kind"] in ("unexplained", "partly explained"), v["text"]
+    assert "column" in v["structure"]
+
+
+def test_validate_cli_null_case(capsys):
+    rc = main(["gap", "validate", "--trials", "2", "--cases", "null", "--json"])
+    res = json.loads(capsys.readouterr().out)
+    for key in ("top1_accuracy", "median_explained", "null_correct", "unexplained_correct",
+                "pair_recall", "confusion"):
+        assert key in res
+    assert res["null_correct"] == 1.0
+    assert res["confusion"] == {"null": {"no gap": 2}}
+    assert rc == 0
