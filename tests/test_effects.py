@@ -153,7 +153,8 @@ def test_parse_spec():
     assert parse_spec("vignetting:strength=2") == ("vignetting", {"strength": "2"})
     name, vals = parse_spec("ghosts:reflectance=1e-3, blur_px=4")
     assert name == "ghosts" and vals == {"reflectance": "1e-3", "blur_px": "4"}
-    assert resolve(name, vals)[1] == {"reflectance": 1e-3, "blur_px": 4.0, "magnification": -1.0}
+    assert resolve(name, vals)[1] == {"reflectance": 1e-3, "blur_px": 4.0, "magnification": -1.0,
+                                      "shape": 0.0}
 
 
 @pytest.mark.parametrize("spec,match", [
@@ -184,3 +185,55 @@ def test_glare_free_drops_glare_effects_keeps_others():
     f_px = prof.focal_length_px(30)
     r = math.hypot(5 - 9.5, 5 - 14.5)
     assert free[5, 5, 0] == pytest.approx(1000.0 * (f_px**2 / (f_px**2 + r * r)) ** 2, rel=1e-9)
+
+
+def test_new_effects_registered_with_sources():
+    for name in ("chromatic_starburst", "contamination", "row_fpn", "column_fpn"):
+        assert name in EFFECTS
+        assert "(" in (EFFECTS[name].apply.__doc__ or "") or name in ("row_fpn", "column_fpn")
+    assert "shape" in EFFECTS["ghosts"].params and EFFECTS["ghosts"].params["shape"].default == 0
+
+
+def test_ghost_shape_conserves_energy_and_disk_is_flat():
+    ctx = EffectContext(width=64, height=64)
+    img = np.zeros((64, 64, 3))
+    img[20, 20] = 1.0
+    eff, _ = resolve("ghosts")
+    gauss = eff.apply(img, ctx, reflectance=1.0, blur_px=3.0, magnification=-1.0, shape=0.0) - img
+    disk = eff.apply(img, ctx, reflectance=1.0, blur_px=3.0, magnification=-1.0, shape=1.0) - img
+    assert gauss.sum() == pytest.approx(3.0, rel=1e-6) and disk.sum() == pytest.approx(3.0, rel=1e-6)
+    # the disk (R = 6) is flat inside: the ghost of (20, 20) sits at (43, 43)
+    assert disk[43, 43, 0] == pytest.approx(disk[43, 46, 0], rel=1e-6)
+    assert gauss[43, 43, 0] > 1.5 * gauss[43, 46, 0]
+
+
+def test_chromatic_starburst_red_spikes_reach_further():
+    ctx = EffectContext(width=96, height=96)
+    img = np.zeros((96, 96, 3))
+    img[48, 48] = 1.0
+    eff, p = resolve("chromatic_starburst", {"blades": 4, "strength": 0.01, "length_px": 10})
+    out = eff.apply(img, ctx, **p) - img
+    assert out.sum(axis=(0, 1)) == pytest.approx([0.01] * 3, rel=5e-3)  # less what leaves the frame
+    far = out[48, 48 + 30]  # along the 0-degree spike
+    assert far[0] > far[1] > far[2] > 0
+
+
+def test_line_fpn_is_a_fixed_offset_per_line():
+    ctx = EffectContext(width=10, height=8)
+    e = np.full((8, 10), 100.0)
+    col = resolve("column_fpn")[0].apply(e, ctx, sigma_e=5.0, seed=1)
+    assert np.allclose(col - col[0], 0) and col[0].std() > 1
+    row = resolve("row_fpn")[0].apply(e, ctx, sigma_e=5.0, seed=1)
+    assert np.allclose(row - row[:, :1], 0)
+    again = resolve("row_fpn")[0].apply(e, ctx, sigma_e=5.0, seed=1)
+    assert np.array_equal(row, again)
+
+
+def test_contamination_adds_a_wide_uneven_veil():
+    ctx = EffectContext(width=64, height=48)
+    img = np.zeros((48, 64, 3))
+    img[24, 32] = 100.0
+    eff, p = resolve("contamination", {"amount": 0.1, "radius_px": 10})
+    veil = eff.apply(img, ctx, **p) - img
+    assert veil[24, 45, 1] > 0 and veil[24, 45, 1] < veil[24, 36, 1]
+    assert veil.sum() == pytest.approx(100.0 * 3 * 0.1, rel=0.6)

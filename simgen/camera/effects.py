@@ -163,12 +163,17 @@ register(Effect("chromatic_gsf", "gsf",
 # ghost reflections
 
 
-def _ghosts(img, ctx: EffectContext, reflectance, blur_px, magnification):
+def _ghosts(img, ctx: EffectContext, reflectance, blur_px, magnification, shape=0.0):
     """Ghost images from double reflections between lens surfaces: a copy of the image mirrored
     through the optical centre with magnification ``m`` (``m = -1``: point reflection), blurred
     (defocused) and scaled by the double-bounce reflectance (product of two surface
     reflectances, ~1e-4 for 1 % AR coatings). After Hullin et al., "Physically-based real-time
-    lens flare rendering", ACM TOG 30(4), 2011 (paraxial ghost model)."""
+    lens flare rendering", ACM TOG 30(4), 2011 (paraxial ghost model).
+
+    ``shape`` sets the blur's form from a Gaussian of standard deviation ``blur_px`` (0, the
+    default) to a uniform disk of the same rms radius (``R = 2 blur_px``; 1): a defocused ghost
+    is the image of the aperture, a disk in geometric optics (Hullin et al. 2011, sec. 4), and
+    softer where aberrations and diffraction round it off."""
     import cv2
 
     if reflectance == 0:
@@ -186,7 +191,13 @@ def _ghosts(img, ctx: EffectContext, reflectance, blur_px, magnification):
         # energy conservation: a magnified ghost spreads its flux over m^2 the area
         g /= m * m
         if blur_px > 0:
-            g = cv2.GaussianBlur(g, (0, 0), blur_px)
+            gb = cv2.GaussianBlur(g, (0, 0), blur_px) if shape < 1 else 0.0
+            if shape > 0:
+                disk = cv2.filter2D(g, -1, pillbox_kernel(min(2.0 * blur_px, 0.5 * max(h, w))),
+                                    borderType=cv2.BORDER_CONSTANT)
+                g = (1.0 - shape) * gb + shape * disk
+            else:
+                g = gb
         out[:, :, c] = g
     out = src + reflectance * out
     return out if img.ndim == 3 else out[:, :, 0]
@@ -195,7 +206,8 @@ def _ghosts(img, ctx: EffectContext, reflectance, blur_px, magnification):
 register(Effect("ghosts", "irradiance",
                 {"reflectance": Param(1e-4, 0.0, 0.05, "double-bounce reflectance", amplitude=True),
                  "blur_px": Param(8.0, 0.0, 200.0, "Gaussian defocus of the ghost (pixels)"),
-                 "magnification": Param(-1.0, -4.0, -0.05, "ghost magnification (negative)")},
+                 "magnification": Param(-1.0, -4.0, -0.05, "ghost magnification (negative)"),
+                 "shape": Param(0.0, 0.0, 1.0, "blur shape: 0 Gaussian ... 1 uniform disk")},
                 _ghosts, "ghost reflections", is_glare=True))
 
 
@@ -345,3 +357,133 @@ register(Effect("starburst", "irradiance",
                  "rotation_deg": Param(0.0, 0.0, 180.0, "spike orientation"),
                  "falloff": Param(2.0, 0.0, 3.0, "decay exponent along a spike")},
                 _starburst, "aperture diffraction spikes", is_glare=True))
+
+
+# ---------------------------------------------------------------------------------------------
+# chromatic starburst
+
+
+def _chromatic_starburst(img, ctx: EffectContext, strength, blades, width_px, rotation_deg,
+                         falloff, length_px):
+    """Diffraction spikes whose length and width grow with wavelength: the Fraunhofer pattern
+    of an aperture scales as ``lambda / D`` (Born & Wolf, *Principles of Optics*, sec. 8.5;
+    Goodman, *Introduction to Fourier Optics*, 3rd ed., sec. 4.2), so channel ``c``'s spikes are
+    those of green stretched by ``lambda_c / lambda_G``: FWHM ``width_px * s_c`` and an
+    exponential length envelope ``exp(-r / (length_px * s_c))``. Each channel's kernel sums to
+    ``strength`` (the share of the flux in spikes)."""
+    from simgen.camera.convolve import Convolver
+    from simgen.camera.gsf import KernelGSF
+
+    if strength == 0:
+        return img
+    H, W = img.shape[:2]
+    lam = np.asarray(ctx.wavelength_nm, dtype=np.float64)
+    key = ("chromatic_starburst", H, W, strength, int(blades), width_px, rotation_deg, falloff,
+           length_px, tuple(lam))
+    if key not in _STARBURST:
+        _STARBURST.clear()
+        dy = np.arange(-(H - 1), H)[:, None].astype(np.float64)
+        dx = np.arange(-(W - 1), W)[None, :].astype(np.float64)
+        r = np.hypot(dy, dx)
+        ks = []
+        for c in range(3):
+            sc = lam[c] / lam[1]
+            k = starburst_kernel(H, W, 1.0, int(blades), width_px * sc, rotation_deg, falloff)
+            k = k * np.exp(-r / (length_px * sc))
+            ks.append(k * (strength / max(k.sum(), 1e-300)))
+        _STARBURST[key] = (KernelGSF(np.stack(ks, 2), file=f"chromatic_starburst{key[1:9]}"),
+                           Convolver(max_cached=1))
+    gsf, conv = _STARBURST[key]
+    return img + np.clip(conv(img, gsf), 0.0, None)
+
+
+register(Effect("chromatic_starburst", "irradiance",
+                {"strength": Param(1e-3, 0.0, 0.1, "share of flux diffracted into spikes",
+                                   amplitude=True),
+                 "blades": Param(6, 3, 18, "aperture blades"),
+                 "width_px": Param(1.5, 0.3, 12.0, "FWHM of a green spike (pixels)"),
+                 "rotation_deg": Param(0.0, 0.0, 180.0, "spike orientation"),
+                 "falloff": Param(1.0, 0.0, 3.0, "decay exponent along a spike"),
+                 "length_px": Param(40.0, 2.0, 2000.0, "green spike length (1/e, pixels)")},
+                _chromatic_starburst, "diffraction spikes scaling with wavelength",
+                is_glare=True))
+
+
+# ---------------------------------------------------------------------------------------------
+# lens contamination veil
+
+
+def _smooth_field(h: int, w: int, scale_px: float, seed: int) -> np.ndarray:
+    """Zero-mean, unit-std random field low-passed at ``scale_px`` (seeded)."""
+    import cv2
+
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 9358]))
+    f = cv2.GaussianBlur(rng.standard_normal((h, w)), (0, 0), max(scale_px, 0.5))
+    return (f - f.mean()) / (f.std() + 1e-12)
+
+
+def _contamination(img, ctx: EffectContext, amount, radius_px, irregularity, seed):
+    """Scatter by dust, grease or dirt on the front element: a wide veil, the image blurred by a
+    broad kernel (Gaussian, ``radius_px``) scaled by ``amount`` and modulated by a smooth
+    irregular transmission pattern (contrast ``irregularity``): dirt on a lens scatters light
+    over large angles and is out of focus, so it adds a low-frequency, spatially uneven haze (Gu,
+    Ramamoorthi, Belhumeur & Nayar, "Removing image artifacts due to dirty camera lenses and
+    thin occluders", ACM TOG 28(5), 2009; veiling glare, ISO 9358:1994)."""
+    import cv2
+
+    if amount == 0:
+        return img
+    h, w = img.shape[:2]
+    mod = 1.0 + irregularity * _smooth_field(h, w, max(h, w) / 8, seed)
+    mod = np.clip(mod, 0.0, None)
+    src = img if img.ndim == 3 else img[:, :, None]
+    veil = np.stack([cv2.GaussianBlur(src[:, :, c].astype(np.float64), (0, 0), radius_px,
+                                      borderType=cv2.BORDER_CONSTANT)
+                     for c in range(src.shape[2])], 2) * mod[:, :, None]
+    out = src + amount * veil
+    return out if img.ndim == 3 else out[:, :, 0]
+
+
+register(Effect("contamination", "irradiance",
+                {"amount": Param(0.02, 0.0, 1.0, "share of the flux scattered into the veil",
+                                 amplitude=True),
+                 "radius_px": Param(40.0, 2.0, 400.0, "veil width (Gaussian sigma, pixels)"),
+                 "irregularity": Param(0.5, 0.0, 1.0, "contrast of the dirt pattern"),
+                 "seed": Param(0, 0, 1e6, "seed of the dirt pattern (not fitted)")},
+                _contamination, "lens contamination veil (dust, dirt)", is_glare=True))
+
+
+# ---------------------------------------------------------------------------------------------
+# row and column fixed-pattern noise
+
+
+def _line_fpn(e, ctx: EffectContext, sigma_e, seed, axis):
+    """A fixed offset per row (``axis=0``) or column (``axis=1``), Gaussian with ``sigma_e``
+    electrons, seeded: the row/column FPN of CMOS sensors with per-column amplifiers and ADCs
+    or row-wise reset (EMVA 1288 Release 4.0, sec. 8.3, "spatial variances of rows and
+    columns"; El Gamal & Eltoukhy, "CMOS image sensors", IEEE Circuits & Devices 21(3), 2005)."""
+    if sigma_e == 0:
+        return e
+    n = e.shape[axis]
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 1288, axis]))
+    off = sigma_e * rng.standard_normal(n)
+    shape = [1] * e.ndim
+    shape[axis] = n
+    return e + off.reshape(shape).astype(e.dtype if np.issubdtype(e.dtype, np.floating)
+                                         else np.float64)
+
+
+def _row_fpn(e, ctx, sigma_e, seed):
+    return _line_fpn(e, ctx, sigma_e, seed, 0)
+
+
+def _column_fpn(e, ctx, sigma_e, seed):
+    return _line_fpn(e, ctx, sigma_e, seed, 1)
+
+
+for _name, _fn, _what in (("row_fpn", _row_fpn, "row"), ("column_fpn", _column_fpn, "column")):
+    register(Effect(_name, "electrons",
+                    {"sigma_e": Param(1.0, 0.0, 100.0, f"std of the {_what} offsets (electrons)",
+                                      amplitude=True),
+                     "seed": Param(0, 0, 1e6, "seed of the pattern (not fitted)")},
+                    _fn, f"{_what} fixed-pattern offset noise"))

@@ -39,7 +39,9 @@ from simgen.errors import InputError
 DEFAULT_CANDIDATES = ("vignetting", "chromatic_gsf", "ghosts", "blooming", "defocus",
                       "extra_glare", "starburst")
 # parameters left at their defaults while fitting (discrete or nuisance)
-_FIXED = {"blooming": ("passes",), "starburst": ("rotation_deg",)}
+_FIXED = {"blooming": ("passes",), "starburst": ("rotation_deg",),
+          "chromatic_starburst": ("rotation_deg",), "contamination": ("seed",),
+          "row_fpn": ("seed",), "column_fpn": ("seed",)}
 
 
 def _bin_shares(sq: np.ndarray, labels: np.ndarray, names: list[str]) -> list[dict]:
