@@ -17,7 +17,13 @@ reports its share of the squared gap and its concentration (share of gap / share
 the simulator uses: nothing is implemented twice) is added to the simulator and its parameters are
 fitted: amplitude parameters by variable projection, the others by coordinate descent on
 shrinking grids (log-scaled where a parameter spans decades), integers by enumeration.
-Candidates are ranked by the gap that remains; *how far it shrinks* is
+Each candidate is fitted on one half of the valid samples (a checkerboard of interleaved
+tiles, :meth:`GapProblem.part`) and scored on the other (``explained_test``); candidates are
+ranked on that held-out share, a combination grows greedily while it rises by ``COMBO_GAIN``,
+and :mod:`simgen.gap.verdict` states the verdict (``no gap`` / ``explained by`` / ``partly
+explained by`` / ``unexplained``). The noise floor is *measured* from the simulator's own noisy
+captures (:meth:`GapProblem.noise_draws`), which carry the demosaiced R/B noise and the fixed
+patterns the EMVA 1288 prediction misses. *How far it shrinks* is
 ``1 - gap_after / gap_before`` and the share of the excess over the noise floor that is explained,
 ``(gap_before^2 - gap_after^2) / (gap_before^2 - floor^2)``.
 
