@@ -41,6 +41,8 @@ import numpy as np
 from simgen.camera.effects import EFFECTS, resolve
 from simgen.camera.model import Camera
 from simgen.errors import InputError
+from simgen.gap.verdict import COMBO_GAIN, MAX_COMBO, NO_GAP_MARGIN, Z_NO_GAP
+from simgen.gap.where import localise, structure
 
 DEFAULT_CANDIDATES = ("vignetting", "chromatic_gsf", "ghosts", "blooming", "defocus",
                       "extra_glare", "starburst")
@@ -50,32 +52,6 @@ _FIXED = {"blooming": ("passes",), "starburst": ("rotation_deg",),
           "row_fpn": ("seed",), "column_fpn": ("seed",)}
 
 
-def _bin_shares(sq: np.ndarray, labels: np.ndarray, names: list[str]) -> list[dict]:
-    total = sq.sum()
-    n = labels.size
-    out = []
-    for i, name in enumerate(names):
-        sel = labels == i
-        cnt = int(sel.sum())
-        if cnt == 0:
-            continue
-        share = float(sq[sel].sum() / total) if total > 0 else 0.0
-        frac = cnt / n
-        out.append({"bin": name, "pixels": cnt, "share_of_gap": share,
-                    "concentration": share / frac if frac > 0 else 0.0,
-                    "rms_log": float(np.sqrt(sq[sel].mean()))})
-    return out
-
-
-# verdict rule (stated; see the module docstring)
-Z_NO_GAP = 3.0  # one-sided z of the excess over the measured floor, over independent tiles
-NO_GAP_MARGIN = 0.05  # ... or an excess below 5 % of the floor's square (gap < 1.025 x floor)
-EXPLAINED_SHARE = 0.8  # held-out share of the excess for "explained by"
-RUNNER_UP_MARGIN = 0.15  # ... and at least this much more than the runner-up's
-PARTLY_SHARE = 0.3  # held-out share for "partly explained by"
-COMBO_GAIN = 0.1  # a further effect joins the combination when it adds this much
-MAX_COMBO = 3
-STRUCTURE_SHARE = 0.2  # a structure is reported when it carries this share of the excess
 MAX_FIT_SAMPLES = 150_000  # fit on a fixed random subset of the fit tiles beyond this
 
 
@@ -291,130 +267,14 @@ class GapProblem:
         ex = g0**2 - f**2
         return float((g0**2 - g1**2) / ex) if ex > 0 else 0.0
 
-    # -- where ------------------------------------------------------------------------------
+    # -- where (simgen.gap.where) -------------------------------------------------------------
     def localise(self, sim: np.ndarray) -> dict:
-        from scipy import ndimage
-
-        d = self.residual(sim)
-        m = self.mask
-        sq = d**2
-        H, W = m.shape[:2]
-        pix = m.any(axis=2)
-        sq_pix = np.where(m, sq, 0).sum(axis=2) / np.maximum(m.sum(axis=2), 1)
-        out = {}
-        if self.sources.any():
-            dist = ndimage.distance_transform_edt(~self.sources)
-            edges = [0, 4, 16, 64, 256, math.inf]
-            names = [f"{a}-{b} px" if b != math.inf else f">{a} px" for a, b in zip(edges, edges[1:])]
-            lab = np.digitize(dist, edges[1:-1])
-            out["distance_from_sources"] = _bin_shares(sq_pix[pix], lab[pix], names)
-            # azimuthal structure around the brightest source (spikes, ghosts)
-            cy, cx = ndimage.center_of_mass(self.sources)
-            yy, xx = np.mgrid[:H, :W]
-            phi = np.mod(np.degrees(np.arctan2(yy - cy, xx - cx)), 360)
-            ring = pix & (dist > 4)
-            nb = 24
-            lab_a = (phi // (360 / nb)).astype(int)
-            az = _bin_shares(sq_pix[ring], lab_a[ring], [f"{i * 15}-{i * 15 + 15} deg"
-                                                         for i in range(nb)])
-            rms = np.array([a["rms_log"] for a in az]) if az else np.zeros(1)
-            out["azimuthal_anisotropy"] = float(rms.std() / (rms.mean() + 1e-12))
-        lvl = np.log10(np.clip(sim.mean(axis=2), 1e-6, None))
-        q = np.quantile(lvl[pix], [0.25, 0.5, 0.75]) if pix.any() else [0, 0, 0]
-        lab = np.digitize(lvl, q)
-        out["signal_level"] = _bin_shares(sq_pix[pix], lab[pix],
-                                          ["darkest 25 %", "25-50 %", "50-75 %", "brightest 25 %"])
-        gy = np.minimum((np.arange(H) * 3) // H, 2)[:, None]
-        gx = np.minimum((np.arange(W) * 3) // W, 2)[None, :]
-        lab = (gy * 3 + gx)
-        rows, cols = ("top", "middle", "bottom"), ("left", "centre", "right")
-        out["region"] = _bin_shares(sq_pix[pix], lab[pix], [f"{r}-{c}" for r in rows for c in cols])
-        chans = []
-        for c, name in enumerate("RGB"):
-            mc = m[:, :, c]
-            chans.append({"channel": name, "rms_log": float(np.sqrt(sq[:, :, c][mc].mean()))
-                          if mc.any() else 0.0,
-                          "mean_log_ratio": float(d[:, :, c][mc].mean()) if mc.any() else 0.0})
-        out["channel"] = chans
-        out["mean_log_ratio"] = float(d[m].mean())
-        # the most concentrated bin across the breakdowns: "where the gap lies"
-        best = None
-        for key in ("distance_from_sources", "signal_level", "region"):
-            for b in out.get(key, []):
-                if b["share_of_gap"] >= 0.1 and (best is None or b["concentration"] >
-                                                 best[1]["concentration"]):
-                    best = (key, b)
-        out["summary"] = ({"breakdown": best[0], **best[1]} if best else None)
-        return out
+        """Where the residual gap lies (:func:`simgen.gap.where.localise`)."""
+        return localise(self, sim)
 
     def structure(self, sim: np.ndarray) -> dict:
-        """What kind of structure the remaining excess has: for each labelling of the samples
-        (rows, columns, channels, radius from the image centre, azimuth around the brightest
-        source, distance from the sources, signal level) the share of the excess squared
-        residual ``sum(d^2 - n^2)`` carried by the bin means of ``d`` (between-bin sum of
-        squares, less its expectation under noise). ``signal_dependent_variance`` is the share
-        of the excess whose variance (not mean) grows with the signal (a gain or read-noise
-        mismatch). Kinds carrying at least ``STRUCTURE_SHARE`` are listed in ``kinds``."""
-        from scipy import ndimage
-
-        m = self.mask
-        d = self.residual(sim)
-        n2 = self.noise_sq()
-        total = float(np.where(m, d * d - n2, 0.0).sum())
-        H, W = m.shape[:2]
-        yy, xx = np.mgrid[:H, :W]
-        labels = {"row": yy, "column": xx}
-        r = np.hypot(yy - (H - 1) / 2, xx - (W - 1) / 2)
-        labels["radial"] = np.minimum((r / (r.max() + 1e-9) * 12).astype(int), 11)
-        if self.sources.any():
-            dist = ndimage.distance_transform_edt(~self.sources)
-            labels["source_distance"] = np.digitize(dist, [2, 4, 8, 16, 32, 64, 128, 256])
-            lab, nl = ndimage.label(self.sources)
-            sizes = ndimage.sum(np.ones_like(dist), lab, index=np.arange(1, nl + 1))
-            cy, cx = ndimage.center_of_mass(lab == int(np.argmax(sizes)) + 1)
-            phi = np.mod(np.arctan2(yy - cy, xx - cx), 2 * np.pi)
-            labels["azimuthal"] = np.minimum((phi / (2 * np.pi) * 24).astype(int), 23)
-        lvl = np.log10(np.clip(self.base_sim.mean(axis=2), 1e-6, None))
-        pix = m.any(axis=2)
-        qs = np.quantile(lvl[pix], np.linspace(0, 1, 9)[1:-1]) if pix.any() else []
-        labels["signal"] = np.digitize(lvl, qs)
-        out = {"excess_sum": total}
-        if total <= 0:
-            return {**out, "kinds": [], "shares": {}}
-        shares = {}
-        dm = np.where(m, d, 0.0)
-        for key, lab in labels.items():
-            L = np.repeat(lab[:, :, None], 3, axis=2)[m].ravel()
-            v = dm[m].ravel()
-            cnt = np.bincount(L)
-            s = np.bincount(L, weights=v)
-            nn = np.bincount(L, weights=n2[m].ravel())
-            ok = cnt > 0
-            between = (s[ok] ** 2 / cnt[ok]).sum()
-            # under pure noise each bin mean carries ~ its mean noise variance
-            between -= (nn[ok] / cnt[ok]).sum()
-            shares[key] = float(min(max(between, 0.0) / total, 1.0))
-        ch = []
-        for c in range(3):
-            mc = m[:, :, c]
-            ch.append(float(np.where(mc, d[:, :, c] ** 2 - n2[:, :, c], 0).sum()))
-        tot_c = sum(max(v, 0) for v in ch)
-        shares["channel"] = float(max(ch) / tot_c - 1 / 3) * 1.5 if tot_c > 0 else 0.0
-        # signal-dependent variance: excess of d^2 over n^2 that rises with the signal level
-        L = np.repeat(labels["signal"][:, :, None], 3, axis=2)[m].ravel()
-        ex = (d * d - n2)[m].ravel()
-        cnt = np.bincount(L)
-        per = np.bincount(L, weights=ex) / np.maximum(cnt, 1)
-        mean_part = np.bincount(L, weights=dm[m].ravel()) / np.maximum(cnt, 1)
-        var_ex = per - mean_part**2
-        shares["signal_dependent_variance"] = float(
-            max(0.0, np.corrcoef(np.arange(len(var_ex)), var_ex)[0, 1]) if len(var_ex) > 2
-            and var_ex.std() > 0 else 0.0) * float(max(0.0, (var_ex * cnt).sum() / total))
-        out["shares"] = shares
-        out["kinds"] = [k for k, v in sorted(shares.items(), key=lambda kv: -kv[1])
-                        if v >= STRUCTURE_SHARE]
-        out["channel_excess"] = dict(zip("RGB", ch))
-        return out
+        """What structure the remaining excess has (:func:`simgen.gap.where.structure`)."""
+        return structure(self, sim)
 
     # -- which effect -------------------------------------------------------------------------
     def initial_guess(self, name: str) -> tuple[dict, set]:
@@ -668,48 +528,3 @@ def diagnose_capture(profile, radiance: np.ndarray, real: np.ndarray, exposure_m
     rep.update(camera=profile.id, radiance=str(radiance_path), real=str(real_path),
                exposure_ms=exposure_ms)
     return prob, rep
-
-
-WITHHELD = {
-    "ghosts": {"reflectance": 2e-3, "blur_px": 4.0, "magnification": -1.0},
-    "starburst": {"strength": 5e-3, "blades": 6, "width_px": 1.5},
-    "vignetting": {"strength": 1.5},
-    "chromatic_gsf": {"exponent": 3.0},
-    "extra_glare": {"b": 2e-3, "a": 3.0, "c": 0.3},
-    "defocus": {"radius_px": 2.0},
-}
-
-
-def validate(profile, effects=None, width: int = 160, height: int = 96, exposure_ms: float = 30.0,
-             seed: int = 0, candidates=None, progress: bool = False) -> dict:
-    """For each effect: simulate a noisy "real" capture with it (known parameters), diagnose with
-    a simulator that lacks it, and report whether the withheld effect is identified."""
-    from simgen.render.analytic import night_scene
-
-    radiance = night_scene(width, height, seed=seed)
-    rows = []
-    items = list((effects or WITHHELD).items()) if isinstance(effects or WITHHELD, dict) else \
-        [(e, WITHHELD[e]) for e in effects]
-    it = items
-    if progress:
-        from tqdm import tqdm
-
-        it = tqdm(items, desc="gap validate", unit="effect")
-    for name, truth in it:
-        real_cam = Camera(profile, effects=[(name, truth)])
-        real = real_cam.expose(radiance, exposure_ms, seed=seed, white_balance="none").linear
-        sim_cam = Camera(profile, effects=[])
-        prob = GapProblem(radiance, real, sim_cam, exposure_ms)
-        rep = prob.diagnose(candidates)
-        best = rep["best"]
-        rows.append({"withheld": name, "truth": truth, "identified": best["effect"],
-                     "correct": best["effect"] == name, "gap_before": rep["gap_before"],
-                     "gap_after": best["gap_after"], "shrink": best["shrink"],
-                     "explained": best["explained"], "noise_floor": rep["noise_floor"],
-                     "fitted": best["params"],
-                     "runner_up": rep["candidates"][1]["effect"] if len(rep["candidates"]) > 1
-                     else None,
-                     "where": rep["where_before"].get("summary")})
-    n_ok = sum(r["correct"] for r in rows)
-    return {"camera": profile.id, "size": [width, height], "exposure_ms": exposure_ms,
-            "identified": n_ok, "total": len(rows), "rows": rows}

@@ -19,6 +19,15 @@ candidate, the greedy combination, the excess tests and the structure of what re
 
 from __future__ import annotations
 
+# verdict rule (stated; see the module docstring)
+Z_NO_GAP = 3.0  # one-sided z of the excess over the measured floor, over independent tiles
+NO_GAP_MARGIN = 0.05  # ... or an excess below 5 % of the floor's square (gap < 1.025 x floor)
+EXPLAINED_SHARE = 0.8  # held-out share of the excess for "explained by"
+RUNNER_UP_MARGIN = 0.15  # ... and at least this much more than the runner-up's
+PARTLY_SHARE = 0.3  # held-out share for "partly explained by"
+COMBO_GAIN = 0.1  # a further effect joins the combination when it adds this much
+MAX_COMBO = 3
+
 
 def _where(where: dict | None) -> dict | None:
     if not where:
@@ -36,14 +45,6 @@ def _where(where: dict | None) -> dict | None:
 
 
 def verdict(rep: dict) -> dict:
-    from simgen.gap.diagnose import (
-        EXPLAINED_SHARE,
-        NO_GAP_MARGIN,
-        PARTLY_SHARE,
-        RUNNER_UP_MARGIN,
-        Z_NO_GAP,
-    )
-
     rule = {"z_no_gap": Z_NO_GAP, "no_gap_margin": NO_GAP_MARGIN,
             "explained_share": EXPLAINED_SHARE, "runner_up_margin": RUNNER_UP_MARGIN,
             "partly_share": PARTLY_SHARE, "scored_on": "held-out tiles"}
