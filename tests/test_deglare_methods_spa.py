@@ -212,15 +212,26 @@ def test_published_camera_gsf_through_the_camera_model():
     res = spa_estimate(cap.linear, gsf, saturation=sat)
     for centre, R in truth:
         assert match(res.sources, centre, 1).integrated == pytest.approx(R * k[1], rel=0.10)
-    # without the scene-glare step the scene's stray light is attributed to the sources
+    # Re-specified (issue 9): this used to assert that the scene-glare step cuts the error at
+    # exposure 1 by 40 %. That error was the overestimate of the old "maximise the explained
+    # stray light" programme; the quantile fit has none to cut here. At exposure 1 the first
+    # source barely clips (its radiance < 2 x the clip-level content of its 13-px footprint):
+    # it cannot be told from a clipped surface, is classed as one and held at |F| s / g(0),
+    # which for a barely clipping source is within a factor 2 below its truth by construction.
     cap1 = cam.expose(X, 1.0, ideal=True, tf="linear")
     k1 = np.asarray(cap1.meta["dn_per_unit_radiance"])[1]
     with_sg = spa_estimate(cap1.linear, gsf, saturation=sat)
     without = spa_estimate(cap1.linear, gsf, saturation=sat, scene_glare=False)
     centre, R = truth[0]
-    e_with = abs(match(with_sg.sources, centre, 1).integrated / (R * k1) - 1)
-    e_without = abs(match(without.sources, centre, 1).integrated / (R * k1) - 1)
-    assert e_with < 0.6 * e_without, (e_with, e_without)
+    for r in (with_sg, without):
+        src = match(r.sources, centre, 1)
+        assert not src.is_source
+        assert src.integrated == pytest.approx(src.clip_content)
+        assert 0.5 * R * k1 <= src.integrated <= R * k1
+    # the other source there is far above its clip content: a source, within 10 %
+    centre, R = truth[1]
+    src = match(with_sg.sources, centre, 1)
+    assert src.is_source and src.integrated == pytest.approx(R * k1, rel=0.10)
 
 
 def test_scene_glare_point_sums_match_the_fft_convolution():

@@ -112,7 +112,8 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
     probs = {c: _ChannelProblem(
         img[:, :, c], blurred_n[:, :, c] * norm[c], mask[:, :, c], float(levels[c]), gsf, c, W,
         (dy, dx), blur_sigma_px, max_components, ring_points, tol, lam, direct_budget,
-        max(int(max_layers), 1)) for c in range(C) if mask[:, :, c].any()}
+        max(int(max_layers), 1), central_value(gsf, H, W, c))
+        for c in range(C) if mask[:, :, c].any()}
     results = {c: p.solve(final=not scene_glare) for c, p in probs.items()}
     if scene_glare:
         # 3b. the scene's own stray light: the scene is the unsaturated pixels where the first

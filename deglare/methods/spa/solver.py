@@ -1,89 +1,90 @@
 """The constrained solver of spa (step 3 of Algorithm 1 of Alam, Kaleem and Kelouwani (2024)),
-independent of images: ``min sum_D h(vals - A x)  s.t.  A x <= vals + tau, x >= 0`` with ``h``
-the one-sided Huber loss, by a linear programme (HiGHS) then an active set of exact
-inequality-constrained least-squares steps (Lawson & Hanson 1974, ch. 23: LSI -> LDP -> NNLS).
+independent of images::
+
+    min_{x, v}  ||Y(D) - A_D x - v||_1 + lam ||v||_1   s.t.   A x <= Y + tau,   0 <= x <= ub,
+                                                           v >= 0
+
+This is the paper's step 3 (``v = (G*X_u)(D) >= 0`` the scene's own light at the dark points,
+penalised by ``lam``) with the data misfit in the L1 norm instead of L2. Eliminating ``v``: a
+positive residual ``r`` costs ``min(1, lam) r``, a negative one ``-r``; that is the check loss of
+quantile regression (Koenker and Bassett 1978, "Regression quantiles", Econometrica 46(1)) at
+quantile ``q = min(1, lam) / (1 + min(1, lam))``. Why L1: on rendered scenes the dark-channel
+prior fails at most dark points (most of their light is the scene's own, a positive
+contamination of unknown size); the L2 fit is pulled up by it, the quantile fit is a robust
+*lower envelope* of the stray light (the issue's suggested alternative), exact when the prior
+holds. Default ``lam = 1/3``: ``q = 0.25``.
+
+Lambda limits: ``lam -> 0`` makes positive residuals free: the answer explains as much stray
+light as the constraints allow (the old "maximise the explained stray light" linear programme);
+``lam >= 1`` is least absolute deviations (the median).
+
+The problem is a linear programme in ``(x, r+, r-)`` (``A_D x + r+ - r- = Y(D)``), solved
+exactly by HiGHS (Huangfu and Hall 2018, "Parallelizing the dual revised simplex method", Math.
+Prog. Comp. 10; ``scipy.optimize.linprog(method="highs")``); ``x = 0`` is always feasible
+(``A >= 0``, ``Y + tau >= 0``) and the cost is bounded below, so HiGHS ends at an optimum. The
+status is reported, never assumed: ``"optimal"`` when HiGHS reports an optimum and every
+non-exceedance row holds within ``FEAS_TOL`` (relative), else the failure.
+
+:func:`_lsi` (Lawson & Hanson 1974, ch. 23: LSI -> LDP -> NNLS) is kept for small exact
+inequality-constrained least-squares problems.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy import linalg, optimize
+from scipy import linalg, optimize, sparse
 
-from simgen.errors import InputError
+FEAS_TOL = 1e-6  # a row holds when A x <= b + FEAS_TOL (1 + |b|) (scaled units)
+DEFAULT_LAM = 1.0 / 3.0  # the check loss's quantile 0.25: a robust lower envelope
 
 
-def _solve(A, vals, tau, nd, sigma_blur, tol, lam, huber=True):
-    """min sum_D h(vals - A x) s.t. A x <= vals + tau, x >= 0 (h: one-sided Huber, see doc)."""
+def _solve(A, vals, tau, nd, sigma_blur, tol, lam):
+    """Solve the problem of the module docstring; returns ``(x, info)`` with ``info`` the HiGHS
+    status, iterations, the quantile used and the largest scaled constraint violation."""
     yD = vals[:nd]
     m = max(float(np.median(np.abs(yD))), 1e-12)
-    thr = (0.5 * lam if lam is not None else max(3.0 * sigma_blur, tol * m)) / m
-    thr = max(thr, 1e-9)
+    n = A.shape[1]
+    q = _quantile(lam)
+    if n == 0:
+        return np.zeros(0), {"status": "optimal", "iterations": 0, "quantile": q,
+                             "max_violation": 0.0}
     colmax = np.maximum(A.max(axis=0), 1e-300)
     As = A / colmax / m
     ys, ts = vals / m, tau / m
     ts = np.maximum(ts, -ys)  # noise can take a capture below -tau: keep x = 0 feasible
+    b = ys + ts
     ADs, yDs = As[:nd], ys[:nd]
-    # each constraint alone bounds each variable (A >= 0): x_j <= min_i (y_i + t_i) / A_ij
+    # each constraint alone bounds each variable (A >= 0): x_j <= min_i b_i / A_ij
     with np.errstate(divide="ignore"):
-        ub = np.where(As > 0, (ys + ts)[:, None] / As, np.inf).min(axis=0)
-    bounds = [(0.0, float(min(b, 1e12))) for b in ub]
+        ub = np.where(As > 0, b[:, None] / As, np.inf).min(axis=0)
+    ub = np.minimum(ub, 1e12)
+    # variables (x, r+, r-): A_D x + r+ - r- = y_D, r+- >= 0; cost q r+ + (1 - q) r-
+    I = sparse.identity(nd, format="csr")
+    A_eq = sparse.hstack([sparse.csr_matrix(ADs), I, -I], format="csr")
+    A_ub = sparse.hstack([sparse.csr_matrix(As), sparse.csr_matrix((As.shape[0], 2 * nd))],
+                         format="csr")
+    cost = np.concatenate([np.zeros(n), np.full(nd, q), np.full(nd, 1.0 - q)])
+    bounds = [(0.0, float(u)) for u in ub] + [(0.0, None)] * (2 * nd)
+    res = optimize.linprog(cost, A_ub=A_ub, b_ub=b, A_eq=A_eq, b_eq=yDs, bounds=bounds,
+                           method="highs")
+    if res.status != 0 or res.x is None:
+        # cannot happen for this problem (x = 0 is feasible, the cost is bounded below);
+        # reported, and the feasible x = 0 returned
+        return np.zeros(n), {"status": f"failed: {res.message}", "iterations": int(res.nit),
+                             "quantile": q, "max_violation": 0.0}
+    x = np.clip(res.x[:n], 0.0, ub)
+    viol = float(np.max((As @ x - b) / (1 + np.abs(b)), initial=0.0))
+    status = "optimal" if viol <= FEAS_TOL else "infeasible-answer"
+    return x / colmax, {"status": status, "iterations": int(res.nit), "quantile": q,
+                        "max_violation": max(viol, 0.0), "objective": float(res.fun)}
 
-    def f(x):
-        r = yDs - ADs @ x
-        q = np.where(r <= thr, r * r, 2 * thr * r - thr * thr)
-        return float(q.sum())
 
-    def grad(x):
-        r = yDs - ADs @ x
-        d = np.where(r <= thr, 2 * r, 2 * thr)
-        return -(ADs.T @ d)
-
-    # 1. the lam -> inf limit, a linear programme (HiGHS): maximise the explained stray light
-    lp = optimize.linprog(-ADs.sum(axis=0), A_ub=As, b_ub=ys + ts, bounds=bounds,
-                          method="highs")
-    if lp.status != 0:
-        raise InputError(f"spa: the source-radiance estimate failed ({lp.message})")
-    x_lp = np.maximum(lp.x, 0.0)
-    if not huber:
-        return x_lp / colmax, "linprog"
-    # 2. the Huber objective from there: active set on the Huber pieces (rows within the
-    #    threshold quadratic, the others linear), each step a least-squares problem with linear
-    #    inequality constraints solved exactly (Lawson & Hanson 1974, ch. 23: LSI -> LDP -> NNLS)
-    n = A.shape[1]
-    G = np.vstack([As, -np.eye(n), np.eye(n)])
-    h = np.concatenate([ys + ts, np.zeros(n), np.minimum(ub, 1e12)])
-    x, status = x_lp, "linprog"
-    fx = f(x)
-    quad_prev = None
-    for _ in range(20):
-        r = yDs - ADs @ x
-        quad = r <= thr
-        if quad_prev is not None and np.array_equal(quad, quad_prev):
-            break
-        quad_prev = quad
-        c = -2.0 * thr * ADs[~quad].sum(axis=0)
-        # constraints near binding at the current point first; the rest checked afterwards
-        slack = h - G @ x
-        cand = slack <= 0.5 * (np.abs(h) + 1e-12)
-        xn = None
-        for _ in range(4):
-            xn = _lsi(ADs[quad], yDs[quad], c, G[cand], h[cand])
-            if xn is None:
-                break
-            viol = G @ xn > h + 1e-9 * (1 + np.abs(h))
-            if not (viol & ~cand).any():
-                break
-            cand |= viol
-        if xn is None:
-            break
-        xn = np.maximum(xn, 0.0)
-        if np.any(As @ xn > ys + ts + 1e-7 * (1 + np.abs(ys))):
-            break
-        fn = f(xn)
-        if fn >= fx - 1e-12 * abs(fx):
-            break
-        x, fx, status = xn, fn, "huber"
-    return np.maximum(x, 0.0) / colmax, status
+def _quantile(lam):
+    """The quantile of the check loss: ``min(1, lam) / (1 + min(1, lam))`` (``lam`` relative to
+    the clip level; default ``DEFAULT_LAM``)."""
+    lam = DEFAULT_LAM if lam is None else float(lam)
+    w = min(max(lam, 0.0), 1.0)
+    return w / (1.0 + w)
 
 
 def _lsi(E, f, c, G, h):

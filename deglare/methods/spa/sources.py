@@ -19,6 +19,8 @@ from deglare.methods.spa.glare import _Kernel
 from deglare.methods.spa.solver import _solve
 
 SCENE_UNCERTAINTY = 0.25  # relative uncertainty of the scene's own glare removed at D
+SOURCE_FACTOR = 2.0  # a source needs at least twice the clip-level radiance of its footprint
+CLASSIFY_ROUNDS = 4
 _IMMERKAER = np.array([[1.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 1.0]])
 
 
@@ -36,6 +38,9 @@ class SourceEstimate:
     merged: bool = False  # True: the group of the smallest components sharing one radiance
     label_ids: tuple = ()  # component labels (of this channel's labelling) in the group
     layers: tuple = ()  # (threshold_px, area_px, radiance per pixel) of each nested layer
+    is_source: bool = True  # False: an extended clipped surface, held at s / g(0)
+    fitted: float = 0.0  # integrated radiance the stray light asked for (before classing)
+    clip_content: float = 0.0  # |footprint| s / g(0): the radiance the clipped capture holds
 
     @property
     def integrated(self) -> float:
@@ -47,7 +52,8 @@ class _ChannelProblem:
     """One channel's source-radiance problem: basis at D and the ring, data, tolerances."""
 
     def __init__(self, y, yb, sat, s, gsf, c, W, dark_yx, blur_sigma, max_components,
-                 ring_points, tol, lam, direct_budget, max_layers):
+                 ring_points, tol, lam, direct_budget, max_layers, g0=1.0):
+        self.g0 = float(g0)
         self._build(y, yb, sat, s, gsf, c, W, dark_yx, blur_sigma, max_components, ring_points,
                     tol, lam, direct_budget, max_layers)
 
@@ -103,8 +109,13 @@ class _ChannelProblem:
                         for sy, sx in shells if sy.size]
                 thr = [t for t, (sy, _) in zip(thr, shells) if sy.size]
                 comps.append((ids, False, thr, feet, core))
-        cols = []
-        for _, merged, _, feet, core in comps:
+        cols, owner, wint, first = [], [], [], []
+        for gi, (_, merged, _, feet, core) in enumerate(comps):
+            first.append(len(cols))
+            owner.extend([gi] * (len(feet) + (0 if merged else 1)))
+            wint.extend(sum(f.fy.size for f in feet[i:]) for i in range(len(feet)))
+            if not merged:
+                wint.append(1.0)
             shell_cols = [f.glare_at(py, px, kern) / s for f in feet]
             # layer j = union of shells j.. (inside out cumulative sums)
             acc = np.zeros(py.size)
@@ -119,7 +130,45 @@ class _ChannelProblem:
         self.__dict__.update(y=y, sat=sat, s=s, c=c, kern=kern, labels=labels, comps=comps,
                              py=py, px=px, nd=nd, vals=vals, tau=tau, sigma=sigma,
                              sigma_blur=sigma_blur, tol=tol, lam=lam, A=A, ry=ry,
-                             direct_budget=direct_budget)
+                             direct_budget=direct_budget, owner=np.asarray(owner),
+                             wint=np.asarray(wint, dtype=np.float64), first=np.asarray(first),
+                             comp_area=np.array([sum(f.fy.size for f in comp[3])
+                                                 for comp in comps], dtype=np.float64))
+
+    def _classify_fit(self, vals, tau):
+        """Fit all components, class each as source or surface (module docstring), fix the
+        surfaces at the clip-level radiance ``s / g(0)`` and re-fit the sources alone; repeat
+        until the classes are stable (at most ``CLASSIFY_ROUNDS``)."""
+        A, nd, s = self.A, self.nd, self.s
+        ncomp = len(self.comps)
+        surface_level = s / self.g0
+        clip_content = self.comp_area * surface_level
+        src = np.ones(ncomp, bool)
+        x = np.zeros(A.shape[1])
+        R = np.zeros(ncomp)
+        for _ in range(CLASSIFY_ROUNDS):
+            cols = src[self.owner]
+            surf0 = np.zeros(A.shape[1], bool)
+            surf0[self.first[~src]] = True  # layer 0 (the whole footprint) of each surface
+            fixed = A[:, surf0].sum(axis=1) * surface_level  # the surfaces' glare, known
+            v = vals - fixed
+            t = np.maximum(tau, -v)  # a surface at the clip level never breaks a constraint
+            xs, qinfo = _solve(A[:, cols], v, t, nd, self.sigma_blur, self.tol, self.lam)
+            x = np.zeros(A.shape[1])
+            x[cols] = xs
+            R = np.bincount(self.owner, weights=self.wint * x, minlength=ncomp)
+            new = src & (R >= SOURCE_FACTOR * clip_content)
+            if np.array_equal(new, src):
+                break
+            src = new
+        x[surf0] = surface_level
+        R = np.where(src, R, clip_content)
+        info = {"solver": qinfo["status"], "solver_info": qinfo,
+                "sources": int(src.sum()), "surfaces": int(ncomp - src.sum()),
+                "constraint_violation": float(np.max(A[:, cols] @ xs - (v + t), initial=0.0)),
+                "prior_outlier_share": float(np.mean(
+                    (v[:nd] - A[:nd, cols] @ xs) > max(3 * self.sigma_blur, self.tol)))}
+        return x, src, R, info
 
     def solve(self, offset=None, final=True):
         """Solve with ``offset`` (input units, at the points) removed from the data first.
@@ -137,8 +186,7 @@ class _ChannelProblem:
             off = np.maximum(np.asarray(offset, dtype=np.float64), 0.0) / s
             vals = np.maximum(vals - off, 0.0)
             tau = tau + SCENE_UNCERTAINTY * off
-        x, status = _solve(A, vals, tau, self.nd, self.sigma_blur, self.tol, self.lam,
-                           huber=final)
+        x, is_src, R, sinfo = self._classify_fit(vals, tau)
         sources, j = [], 0
         plane = np.zeros(y.shape, dtype=np.float64)
         sy, sx = np.nonzero(sat)
@@ -164,10 +212,12 @@ class _ChannelProblem:
                     on_s += xc * kern(sy - core[0], sx - core[1])
             centroid = (float(np.mean(np.concatenate([f.fy for f in feet]))),
                         float(np.mean(np.concatenate([f.fx for f in feet]))))
+            gi = len(sources)
             sources.append(SourceEstimate(c, -1 if merged else ids[0], areas[0], centroid, core,
                                           xl[0], xc, merged, tuple(ids),
-                                          tuple(zip(thr, areas, xl))))
+                                          tuple(zip(thr, areas, xl)), bool(is_src[gi]),
+                                          float(R[gi]), float(areas[0]) * s / self.g0))
         info = {"channel": c, "saturated_px": int(sy.size), "components": int(labels.max()),
                 "unknowns": int(A.shape[1]), "ring_points": int(ry.size), "noise_rel": sigma,
-                "solver": status, "fill": "direct" if direct else "fft"}
+                "fill": "direct" if direct else "fft", **sinfo}
         return sources, info, plane, on_s
