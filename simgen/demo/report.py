@@ -8,6 +8,7 @@ Images handed in are encoded RGB (uint8, or float in [0, 1]); everything written
 from __future__ import annotations
 
 import html
+import math
 import re
 from pathlib import Path
 
@@ -114,6 +115,64 @@ def contact_sheet(rows: list, columns: list, tile_width: int = 320, row_labels=N
 
 def save_contact_sheet(path, rows, columns, **kw) -> Path:
     return write_png(path, contact_sheet(rows, columns, **kw))
+
+
+def glare_map(glare_dn: np.ndarray, lo_dn: float, hi_dn: float, bar_px: int = 14) -> np.ndarray:
+    """The glare alone (``glare - glare-free`` linear DN, H x W, luminance-weighted) as a
+    log-scale colour map (viridis) from ``lo_dn`` to ``hi_dn``, with a colour bar along the
+    bottom labelled in DN at each decade (uint8 RGB, H x W x 3)."""
+    import cv2
+    from matplotlib import colormaps
+
+    lo, hi = math.log10(lo_dn), math.log10(hi_dn)
+    v = np.log10(np.clip(np.asarray(glare_dn, np.float64), lo_dn, hi_dn))
+    t = (v - lo) / (hi - lo)
+    cmap = colormaps["viridis"]
+    img = (cmap(t)[..., :3] * 255.0 + 0.5).astype(np.uint8)
+    h, w = img.shape[:2]
+    bar_px = min(bar_px, max(4, h // 6))
+    ramp = (cmap(np.linspace(0.0, 1.0, w))[:, :3] * 255.0 + 0.5).astype(np.uint8)
+    img[h - bar_px:] = ramp[None, :, :]
+    for dec in range(math.ceil(lo), math.floor(hi) + 1):
+        x = int(round((dec - lo) / (hi - lo) * (w - 1)))
+        img[h - bar_px:h - bar_px // 2, max(0, x - 0):x + 1] = 255
+        cv2.putText(img, f"1e{dec}", (min(max(0, x + 2), w - 24), h - 3),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.28, (255, 255, 255), 1, cv2.LINE_AA)
+    return img
+
+
+def radial_profile(image: np.ndarray, centre_yx, bin_px: float = 1.0) -> tuple:
+    """Mean of ``image`` (H x W) in rings of width ``bin_px`` around ``centre_yx``: returns
+    ``(r, mean)`` with ``r`` the ring centres in pixels (rings without pixels are dropped)."""
+    h, w = image.shape
+    yy, xx = np.indices((h, w))
+    r = np.hypot(yy - centre_yx[0], xx - centre_yx[1])
+    idx = (r / bin_px).astype(int)
+    n = np.bincount(idx.ravel())
+    total = np.bincount(idx.ravel(), weights=np.asarray(image, np.float64).ravel())
+    keep = n > 0
+    rings = (np.arange(n.size) + 0.5) * bin_px
+    return rings[keep], total[keep] / n[keep]
+
+
+def plot_radial_profiles(series: dict, path, title: str = "") -> Path:
+    """Radial profiles of the glare around the brightest source: ``series`` maps a label to
+    ``(r_px, glare_dn)``; log-log axes."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for name, (r, g) in series.items():
+        ok = g > 0
+        ax.loglog(r[ok], g[ok], label=name)
+    ax.set_xlabel("distance from the brightest source (px)")
+    ax.set_ylabel("glare (glare - glare-free), DN")
+    ax.set_title(title)
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7)
+    return save_figure(fig, path)
 
 
 def save_figure(fig, path) -> Path:

@@ -20,7 +20,16 @@ from pathlib import Path
 import numpy as np
 
 from simgen.dataset.generate import generate, load_recipe
-from simgen.demo.report import md_table, overlay_labels, plot_sweeps, save_contact_sheet, write_report
+from simgen.demo.report import (
+    glare_map,
+    md_table,
+    overlay_labels,
+    plot_radial_profiles,
+    plot_sweeps,
+    radial_profile,
+    save_contact_sheet,
+    write_report,
+)
 from simgen.errors import InputError
 from simgen.io import atomic
 from simgen.paths import DATASETS_DIR
@@ -108,12 +117,27 @@ def _pick_frames(ds) -> list:
     return out
 
 
+SHEET_MAX_CLIPPED = 0.10  # an informative capture clips at most this share of its pixels
+
+
 def _sheet_rows(caps: list) -> list:
-    """Lowest exposure (no saturation), a middle one (the first 'moderate' capture if there is
-    one, else the middle of the sweep) and the highest exposure (heavy saturation)."""
-    mids = [c for c in caps[1:-1] if c.glare_level == "moderate"]
-    mid = mids[len(mids) // 2] if mids else caps[len(caps) // 2]
-    return list({c.exposure_index: c for c in (caps[0], mid, caps[-1])}.values())
+    """The informative exposures of a sweep (sorted by exposure): the recommended one, the
+    highest with at most ``SHEET_MAX_CLIPPED`` of its pixels clipped (the most of the scene with
+    little lost to saturation; it may lie below the recommended one when that one clips more),
+    and the one halfway between them. The black lowest and the washed-out highest exposures
+    appear only when nothing else qualifies."""
+    rec = next((c for c in caps if c.recommended), caps[len(caps) // 2])
+    ok = [c for c in caps if c.record["saturated_fraction"] <= SHEET_MAX_CLIPPED]
+    top = ok[-1] if ok else rec
+    lo, hi = sorted((rec.exposure_index, top.exposure_index))
+    between = [c for c in caps if lo < c.exposure_index < hi]
+    picks = [rec, top] + ([between[len(between) // 2]] if between else [])
+    return sorted({c.exposure_index: c for c in picks}.values(), key=lambda c: c.exposure_index)
+
+
+def _glare_alone(cap) -> np.ndarray:
+    """Luminance-weighted glare of a capture: ``glare - glare-free`` linear DN (H x W, >= 0)."""
+    return np.clip(luminance(cap.raw("glare")) - luminance(cap.raw("glare_free")), 0.0, None)
 
 
 def build_report(ds, out: Path, recipe) -> dict:
@@ -122,7 +146,7 @@ def build_report(ds, out: Path, recipe) -> dict:
     tf = ds.tfs[0]
     classes = ds.classes
     rows, labels = [], []
-    series, sweep_rows, level_counts = {}, [], {}
+    series, sweep_rows, level_counts, profiles = {}, [], {}, {}
     for c in ds.captures():
         key = (c.camera, c.tf, c.glare_level)
         level_counts[key] = level_counts.get(key, 0) + 1
@@ -136,8 +160,14 @@ def build_report(ds, out: Path, recipe) -> dict:
             gt = rec.uniform_gt()
             gt_labels = overlay_labels(gt, fr.objects, fr.lanes, classes)
             for c in _sheet_rows(caps):
-                rows.append([c.glare(), c.glare_free(), gt, gt_labels])
+                sat = float(c.saturation_dn)
+                rows.append([c.glare(), c.glare_free(), glare_map(_glare_alone(c), 1e-3 * sat, sat),
+                             gt, gt_labels])
                 labels.append(f"{fr.scene} | {cam} | {c.exposure_ms:g} ms | {c.glare_level}")
+            g = _glare_alone(rec)
+            src = luminance(rec.raw("glare_free"))
+            centre = np.unravel_index(int(np.argmax(src)), src.shape)
+            profiles[f"{fr.scene} / {cam} ({rec.exposure_ms:g} ms)"] = radial_profile(g, centre)
             series[f"{fr.scene} / {cam}"] = {
                 "stops": [c.record["exposure_stops"] for c in caps],
                 "saturated_fraction": [c.record["saturated_fraction"] for c in caps],
@@ -149,9 +179,11 @@ def build_report(ds, out: Path, recipe) -> dict:
                                    c.record["uniform_gt_saturated_fraction"], c.glare_level,
                                    "yes" if c.recommended else ""])
     save_contact_sheet(out / "contact_sheet.png", rows,
-                       ["glare", "glare-free (g = delta)",
+                       ["glare", "glare-free (g = delta)", "glare alone (log DN, 1e-3..1 x sat)",
                         "uniform-light GT (recommended exposure)", "labels on the GT"],
                        row_labels=labels)
+    plot_radial_profiles(profiles, out / "radial_profile.png",
+                         title="glare around the brightest source (recommended exposure)")
     plot_sweeps(series, out / "sweep.png", title=f"exposure sweeps ({tf})",
                 thresholds=ds.manifest["glare_level_rule"]["thresholds"])
 
@@ -171,11 +203,17 @@ def build_report(ds, out: Path, recipe) -> dict:
           f"bits. Each capture comes with its glare-free counterpart (g = delta, same noise "
           f"seed), the uniform-light ground truth and the linear raw.\n",
           "## Contact sheet\n",
-          "Rows: the lowest (no saturated pixel), a middle and the highest exposure of each "
-          "scene's sweep per camera; columns: glare capture, its glare-free counterpart, the "
-          "uniform-light ground truth at the recommended exposure (no saturated pixel), and the "
-          "labels (boxes, classes, lanes) drawn on it.\n",
+          "Rows: the informative exposures of each scene's sweep per camera: the recommended "
+          f"one, the highest with at most {SHEET_MAX_CLIPPED:.0%} of its pixels clipped, and "
+          "one between; columns: glare capture, its glare-free counterpart, the glare alone "
+          "(glare minus glare-free, linear DN, log scale from 1e-3 to 1 times the clip level, "
+          "colour bar at the bottom), the uniform-light ground truth at the recommended exposure "
+          "(no saturated pixel), and the labels (boxes, classes, lanes) drawn on it.\n",
           "![contact sheet](contact_sheet.png)\n",
+          "## Glare around the brightest source\n",
+          "Radial profile of the glare alone (glare minus glare-free, luminance-weighted DN) "
+          "around the brightest pixel of the glare-free capture, at the recommended exposure.\n",
+          "![radial profile](radial_profile.png)\n",
           "## Exposure sweeps\n",
           "![sweeps](sweep.png)\n",
           md_table(["scene", "camera", "#", "exposure ms", "stops", "saturated", "glare energy",
@@ -190,4 +228,5 @@ def build_report(ds, out: Path, recipe) -> dict:
                    lum_rows)]
     return {"markdown": "\n".join(md), "contact_sheet": str(out / "contact_sheet.png"),
             "sweep_plot": str(out / "sweep.png"),
+            "radial_profile": str(out / "radial_profile.png"),
             "glare_levels": {f"{k[0]}/{k[1]}/{k[2]}": v for k, v in sorted(level_counts.items())}}
