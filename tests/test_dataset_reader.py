@@ -254,9 +254,19 @@ def test_demo_report_on_the_ci_dataset(ci, tmp_path, monkeypatch):
     assert "<table>" in (out / "report.html").read_text()
     sheet = read_png(out / "contact_sheet.png")
     ds = Dataset(out / "dataset")
-    # rows: lowest, recommended, highest exposure per (scene, camera), 180-px tiles (320 wide)
-    n_rows = len({f.scene for f in ds.frames}) * len(ds.cameras) * 3
-    assert sheet.shape == (18 + 4 + n_rows * (180 + 4), 4 + 4 * (320 + 4), 3)
+    # rows: the informative exposures per (scene, camera) (the demo's rule, applied here by
+    # hand), 180-px tiles (320 wide), 5 columns (glare, glare-free, glare alone, GT, labels)
+    n_rows = 0
+    for scene in {f.scene for f in ds.frames}:
+        fr = next(f for f in ds.frames if f.scene == scene)
+        for cam in ds.cameras:
+            caps = sorted(fr.captures(camera=cam, tf=ds.tfs[0]), key=lambda c: c.exposure_index)
+            rec = next(c.exposure_index for c in caps if c.recommended)
+            ok = [c.exposure_index for c in caps if c.record["saturated_fraction"] <= 0.10]
+            top = ok[-1] if ok else rec
+            n_rows += len({rec, top}) + (1 if abs(top - rec) > 1 else 0)
+    assert sheet.shape == (18 + 4 + n_rows * (180 + 4), 4 + 5 * (320 + 4), 3)
+    assert (out / "radial_profile.png").is_file()
     assert (out / "sweep.png").is_file() and json.loads((out / "summary.json").read_text())
     # the uniform-light ground truth tile differs from the glare tile (the report shows pairs)
     c = next(ds.captures(recommended=True))
