@@ -15,7 +15,9 @@ def register(subparsers) -> None:
     p.add_argument("recipe", help="dataset recipe TOML (e.g. datasets/ci.toml)")
     p.add_argument("--out", required=True, help="output dataset directory")
     p.add_argument("--workers", type=int, default=1,
-                   help="parallel frame workers; > 1 starts a local Ray cluster (default 1)")
+                   help="parallel frame workers; > 1 starts a local Ray cluster (default 1; "
+                        "ignored with --address)")
+    add_ray_arguments(p)
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run: keep frames whose files verify")
     p.add_argument("--overwrite", action="store_true",
@@ -35,18 +37,41 @@ def register(subparsers) -> None:
     v.set_defaults(func=run_verify)
 
 
+def add_ray_arguments(p) -> None:
+    """``--address``, ``--fallback-local``, ``--connect-timeout`` (also used by deglare)."""
+    p.add_argument("--address", default=None,
+                   help="run on the Ray cluster at this address (HOST:PORT of its head, or "
+                        "'auto'; default: $RAY_ADDRESS, else no cluster). Output must be on "
+                        "storage every node mounts at the same path")
+    p.add_argument("--fallback-local", action="store_true",
+                   help="work in-process (with a warning) when Ray cannot start or the "
+                        "cluster cannot be reached (default: exit with an error)")
+    p.add_argument("--connect-timeout", type=float, default=30.0, metavar="S",
+                   help="give up starting / reaching Ray after S seconds (default 30)")
+
+
 def run_generate(args) -> int:
     from simgen.dataset.generate import generate
+    from simgen.dataset.parallel import resolve_address
 
     res = generate(args.recipe, args.out, workers=args.workers, resume=args.resume,
-                   overwrite=args.overwrite, progress=False if args.no_progress else None)
+                   overwrite=args.overwrite, progress=False if args.no_progress else None,
+                   address=resolve_address(args.address), fallback_local=args.fallback_local,
+                   connect_timeout_s=args.connect_timeout)
     if args.json:
         print(json.dumps(res.as_dict(), indent=2))
     else:
         print(f"{res.out}: {res.frames} frames ({res.rendered} rendered, {res.resumed} resumed), "
               f"{res.captures} captures, {res.files} files in {res.seconds:.1f} s "
-              f"(workers {res.workers})")
+              f"({_ran_on(res)})")
     return 0
+
+
+def _ran_on(res) -> str:
+    if res.executor != "ray":
+        return "in-process"
+    where = f"Ray cluster {res.address}" if res.address else f"local Ray, workers {res.workers}"
+    return f"{where}: {len(res.worker_pids)} worker processes on {len(res.nodes)} nodes"
 
 
 def run_verify(args) -> int:

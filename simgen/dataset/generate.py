@@ -8,21 +8,27 @@
 * :mod:`simgen.dataset.frames` -- one frame: render, labels, captures;
 * :mod:`simgen.dataset.formats` -- COCO and MOTChallenge;
 * :mod:`simgen.dataset.writer` -- output directory, resume, frame and manifest writing;
-* :mod:`simgen.dataset.parallel` -- the Ray driver (``workers > 1``).
+* :mod:`simgen.dataset.parallel` -- the Ray driver (``workers > 1`` or a cluster ``address``).
 """
 
 from __future__ import annotations
 
+import shutil
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from simgen.dataset import writer
 from simgen.dataset.frames import frame_tasks, process_frame
 from simgen.dataset.layout import MANIFEST_NAME
 from simgen.dataset.manifest import sha256_file
-from simgen.dataset.parallel import RayUnavailable, run_ray
+from simgen.dataset.parallel import (
+    DEFAULT_CONNECT_TIMEOUT_S,
+    DEFAULT_MAX_RETRIES,
+    RayUnavailable,
+    run_ray,
+)
 from simgen.dataset.plan import DEFAULT_GLARE_LEVELS, glare_level
 from simgen.dataset.recipe import Recipe, load_recipe, parse_recipe
 from simgen.errors import InputError
@@ -45,21 +51,35 @@ class GenerateResult:
     workers: int
     manifest_sha256: str
     executor: str = "in-process"  # "ray" when a Ray cluster rendered the frames
+    address: str | None = None  # the Ray cluster connected to (None: local)
+    worker_pids: list = field(default_factory=list)  # processes that rendered frames (Ray)
+    nodes: list = field(default_factory=list)  # Ray node ids that rendered frames
 
     def as_dict(self) -> dict:
         return {"out": str(self.out), "frames": self.frames, "rendered": self.rendered,
                 "resumed": self.resumed, "captures": self.captures, "files": self.files,
                 "seconds": round(self.seconds, 3), "workers": self.workers,
-                "manifest_sha256": self.manifest_sha256, "executor": self.executor}
+                "manifest_sha256": self.manifest_sha256, "executor": self.executor,
+                "address": self.address, "worker_pids": self.worker_pids,
+                "nodes": len(self.nodes)}
 
 
 def generate(recipe, out, workers: int = 1, resume: bool = False, overwrite: bool = False,
-             progress: bool | None = None, max_frames: int | None = None) -> GenerateResult:
+             progress: bool | None = None, max_frames: int | None = None,
+             address: str | None = None, fallback_local: bool = False,
+             connect_timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S,
+             max_retries: int = DEFAULT_MAX_RETRIES) -> GenerateResult:
     """Generate the dataset of ``recipe`` (a path or :class:`Recipe`) under ``out``.
 
-    ``workers > 1`` runs frames on a local Ray cluster (``ray.init(num_cpus=workers)``), one
-    Mitsuba per worker process; ``workers = 1`` runs in-process, as does a run whose Ray cluster
-    cannot start (a warning on stderr; :attr:`GenerateResult.executor` says which ran).
+    ``address`` (``host:port`` of a running Ray cluster's head, or ``auto``): the frames run as
+    tasks on that cluster (``out`` must be on storage every node mounts at the same path;
+    checked before the first task). Without it, ``workers > 1`` runs frames on a private local
+    Ray cluster (``ray.init(num_cpus=workers)``), one Mitsuba per worker process, and
+    ``workers = 1`` runs in-process. When Ray cannot start or the cluster cannot be reached
+    within ``connect_timeout_s``, :class:`RayUnavailable` is raised, unless ``fallback_local``
+    (then a warning on stderr and in-process work; :attr:`GenerateResult.executor` says which
+    ran). A frame task whose worker process dies is re-run up to ``max_retries`` times. The
+    manifest is assembled once, here, from the frame records: the same bytes whichever ran.
     ``resume`` keeps frames whose ``frame.json`` verifies. ``progress``: a tqdm bar on stderr
     (None: only on a terminal). ``max_frames`` stops after that many new frames without writing
     the manifest (tests).
@@ -71,7 +91,7 @@ def generate(recipe, out, workers: int = 1, resume: bool = False, overwrite: boo
         raise InputError(f"--workers {workers!r}: must be an integer >= 1")
     out = Path(out)
     tasks = frame_tasks(recipe)  # before touching the disk: nothing partial on bad input
-    writer.prepare_output(recipe, out, resume, overwrite)
+    created = writer.prepare_output(recipe, out, resume, overwrite)
 
     records, todo = [], []
     for t in tasks:
@@ -85,18 +105,25 @@ def generate(recipe, out, workers: int = 1, resume: bool = False, overwrite: boo
     bar = tqdm(total=len(tasks), initial=resumed, desc=f"generate {recipe.name}", unit="frame",
                file=sys.stderr, disable=(None if progress is None else not progress),
                dynamic_ncols=True)
-    executor = "in-process"
+    executor, placed = "in-process", {"pids": [], "nodes": []}
     try:
-        if workers > 1 and len(todo) > 1:
+        if todo and (address or (workers > 1 and len(todo) > 1)):
             def done(rec):
                 records.append(rec)
                 bar.update(1)
 
             try:
-                run_ray(todo, out, min(workers, len(todo)), done)
+                placed = run_ray(todo, out, min(workers, len(todo)), done, address=address,
+                                 timeout_s=connect_timeout_s, max_retries=max_retries)
                 executor = "ray"
             except RayUnavailable as exc:
-                print(f"warning: {exc}; generating in-process", file=sys.stderr)
+                if not fallback_local:
+                    if created and not records:  # nothing done: leave no half-made --out
+                        shutil.rmtree(out, ignore_errors=True)
+                    raise RayUnavailable(f"{exc} (--fallback-local: work in-process instead)"
+                                         ) from None
+                print(f"warning: {exc}; generating in-process (--fallback-local)",
+                      file=sys.stderr)
                 finished = {r["id"] for r in records}
                 for t in todo:
                     if t["frame_id"] not in finished:
@@ -108,11 +135,12 @@ def generate(recipe, out, workers: int = 1, resume: bool = False, overwrite: boo
                 bar.update(1)
     finally:
         bar.close()
+    extra = {"address": address, "worker_pids": placed["pids"], "nodes": placed["nodes"]}
     if len(records) < len(tasks):
         return GenerateResult(out, len(tasks), len(todo), resumed, 0, 0,
-                              time.perf_counter() - t0, workers, "", executor)
+                              time.perf_counter() - t0, workers, "", executor, **extra)
     manifest = writer.finalize(recipe, out, records)
     ncap = sum(len(f["captures"]) for f in manifest["frames"])
     return GenerateResult(out, len(tasks), len(todo), resumed, ncap, len(manifest["files"]),
                           time.perf_counter() - t0, workers, sha256_file(out / MANIFEST_NAME),
-                          executor)
+                          executor, **extra)
