@@ -353,15 +353,19 @@ def _finite(obj):
 
 def score_samples(samples, methods: list[MethodEntry], opts: Options | None = None,
                   gallery_pick: Callable | None = None, source: str = "samples",
-                  progress: Callable | None = None) -> ScoreResult:
-    """Score an iterable of :class:`Sample` with ``methods`` (see :func:`resolve_methods`)."""
+                  progress: Callable | None = None, executor: Callable | None = None
+                  ) -> ScoreResult:
+    """Score an iterable of :class:`Sample` with ``methods`` (see :func:`resolve_methods`).
+    ``executor``: where :func:`score_capture` runs (e.g. :class:`deglare.parallel.RayScorer`;
+    None: in-process)."""
     opts = opts or Options()
     runner = MethodRunner()
     rows: list[dict] = []
     best: dict = {}  # (camera, tf) -> (score, sample id, images)
     n = 0
-    for s in samples:
-        srows = score_capture(s, methods, runner, opts)
+    scored = (((s, score_capture(s, methods, runner, opts)) for s in samples)
+              if executor is None else executor(samples, methods, opts, runner))
+    for s, srows in scored:
         rows.extend(srows)
         n += 1
         if progress:
@@ -396,11 +400,13 @@ def score_samples(samples, methods: list[MethodEntry], opts: Options | None = No
 
 def score_dataset(root, methods="all", cameras=None, tfs=None, gsf=None,
                   opts: Options | None = None, exposures=None, progress=None,
-                  frames_per_sequence: int | None = None) -> ScoreResult:
-    """Score a generated dataset directory (see :func:`dataset_samples`)."""
+                  frames_per_sequence: int | None = None, executor=None) -> ScoreResult:
+    """Score a generated dataset directory (see :func:`dataset_samples`; ``executor``: see
+    :func:`score_samples`)."""
     entries = resolve_methods(methods)
     samples = dataset_samples(root, cameras, tfs, gsf, exposures, frames_per_sequence)
-    res = score_samples(samples, entries, opts, source=str(root), progress=progress)
+    res = score_samples(samples, entries, opts, source=str(root), progress=progress,
+                        executor=executor)
     if gsf is None:
         res.notes.append("methods used each camera profile's own GSF (perfect calibration)")
     return res

@@ -12,6 +12,7 @@ import json
 import sys
 from pathlib import Path
 
+from deglare import parallel
 from simgen.errors import InputError
 
 
@@ -44,6 +45,7 @@ def register(subparsers):
     p.add_argument("--no-figures", action="store_true",
                    help="write the tables and results.json only (no plots, no gallery)")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
+    parallel.add_arguments(p)  # --workers, --address, --fallback-local, --connect-timeout
     p.set_defaults(func=run)
     return p
 
@@ -70,7 +72,8 @@ def run(args) -> int:
 
     if is_dataset(src):
         res = score_dataset(src, args.methods, args.cameras, args.tfs, gsf, opts,
-                            set(args.exposures) if args.exposures else None, progress)
+                            set(args.exposures) if args.exposures else None, progress,
+                            executor=parallel.executor_from_args(args))
     else:
         if args.max_side is not None and args.max_side < 0:
             raise InputError(f"--max-side {args.max_side}: must be >= 0")
