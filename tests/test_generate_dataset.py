@@ -22,6 +22,7 @@ import pytest
 from simgen.camera.transfer import encode, quantise
 from simgen.cli import main
 from simgen.dataset.generate import generate
+from simgen.dataset.parallel import RayUnavailable
 from simgen.dataset.plan import glare_level
 from simgen.errors import InputError
 from simgen.io.exr import read_exr
@@ -254,6 +255,32 @@ def test_resume_refuses_a_different_recipe(ci, tmp_path):
     with pytest.raises(InputError, match="different recipe"):
         generate(other, out, resume=True, progress=False)
     assert main(["verify", str(out)]) == 0  # untouched
+
+
+def test_ray_that_cannot_start_errors_unless_fallback_local(ci, tmp_path, monkeypatch, capsys):
+    """``--workers 2`` when Ray cannot start (a failing or hanging ray.init): a one-line error
+    (bounded by connect_timeout_s), no half-made --out; in-process work only with
+    fallback_local, giving the same bytes."""
+    ray = pytest.importorskip("ray")
+
+    def broken(**kwargs):
+        raise RuntimeError("raylet did not start\nsee the logs")
+
+    monkeypatch.setattr(ray, "init", broken)
+    with pytest.raises(RayUnavailable, match="starting a local Ray cluster") as err:
+        generate(CI, tmp_path / "a", workers=2, progress=False)
+    assert "\n" not in str(err.value) and "--fallback-local" in str(err.value)
+    assert not (tmp_path / "a").exists()
+    monkeypatch.setattr(ray, "init", lambda **kwargs: time.sleep(60))
+    with pytest.raises(RayUnavailable, match="no answer within 0.5 s"):
+        generate(CI, tmp_path / "a", workers=2, progress=False, connect_timeout_s=0.5)
+    assert main(["generate", str(CI), "--out", str(tmp_path / "a"), "--workers", "2",
+                 "--connect-timeout", "0.5", "--no-progress"]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
+    monkeypatch.setattr(ray, "init", broken)
+    res = generate(CI, tmp_path / "b", workers=2, fallback_local=True, progress=False)
+    assert res.executor == "in-process" and "warning:" in capsys.readouterr().err
+    assert (tmp_path / "b" / "manifest.json").read_bytes() == (ci / "manifest.json").read_bytes()
 
 
 @pytest.mark.slow

@@ -89,6 +89,7 @@ def _init_bounded(ray, kwargs: dict, timeout_s: float, what: str, in_thread: boo
             raise RayUnavailable(f"{what}: no answer within {timeout_s:g} s")
     elif threading.current_thread() is threading.main_thread() and hasattr(signal, "setitimer"):
         def on_alarm(signum, frame):
+            box["fired"] = True
             raise _InitTimeout
 
         old = signal.signal(signal.SIGALRM, on_alarm)
@@ -96,10 +97,14 @@ def _init_bounded(ray, kwargs: dict, timeout_s: float, what: str, in_thread: boo
         try:
             target()
         except _InitTimeout:
-            box["error"] = TimeoutError(f"no answer within {timeout_s:g} s")
+            pass
         finally:
             signal.setitimer(signal.ITIMER_REAL, 0)
             signal.signal(signal.SIGALRM, old)
+        if box.get("fired"):  # whatever ray.init made of the interruption
+            with contextlib.suppress(Exception):
+                ray.shutdown()
+            raise RayUnavailable(f"{what}: no answer within {timeout_s:g} s")
     else:
         target()
     if "error" in box:
