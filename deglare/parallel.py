@@ -131,9 +131,9 @@ class RayScorer:
                     if isinstance(cause, SimgenError):
                         raise type(cause)(str(cause)) from None
                     raise
-                except (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError) as exc:
-                    raise RayUnavailable(f"a scoring task failed {self.max_retries + 1} times: "
-                                         f"its worker died ({exc.__class__.__name__})") from None
+                except ray.exceptions.RayError as exc:  # worker / node died past the retries
+                    raise RayUnavailable(f"a scoring task failed on Ray after {self.max_retries} "
+                                         f"retries ({exc.__class__.__name__})") from None
                 pids.add(pid)
                 nodes.add(node)
                 for name, ts in times.items():

@@ -71,7 +71,8 @@ def generate(recipe, out, workers: int = 1, resume: bool = False, overwrite: boo
              max_retries: int = DEFAULT_MAX_RETRIES) -> GenerateResult:
     """Generate the dataset of ``recipe`` (a path or :class:`Recipe`) under ``out``.
 
-    ``address`` (``host:port`` of a running Ray cluster's head, or ``auto``): the frames run as
+    ``address`` (``host:port`` of a running Ray cluster's head, or ``auto``; the CLI also takes
+    ``$RAY_ADDRESS``, this function only its argument): the frames run as
     tasks on that cluster (``out`` must be on storage every node mounts at the same path;
     checked before the first task). Without it, ``workers > 1`` runs frames on a private local
     Ray cluster (``ray.init(num_cpus=workers)``), one Mitsuba per worker process, and

@@ -220,9 +220,9 @@ def run_ray(tasks, out: Path, workers: int, on_done: Callable, address: str | No
                 if isinstance(cause, SimgenError):
                     raise type(cause)(str(cause)) from None
                 raise
-            except (ray.exceptions.WorkerCrashedError, ray.exceptions.NodeDiedError) as exc:
-                raise RayUnavailable(f"a frame task failed {max_retries + 1} times: its worker "
-                                     f"died ({exc.__class__.__name__})") from None
+            except ray.exceptions.RayError as exc:  # worker / node died past the retries
+                raise RayUnavailable(f"a frame task failed on Ray after {max_retries} retries "
+                                     f"({exc.__class__.__name__})") from None
             pids.add(pid)
             nodes.add(node)
             on_done(record)
