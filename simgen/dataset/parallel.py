@@ -15,6 +15,7 @@ once, from the frame records the tasks return.
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import secrets
 import signal
@@ -68,6 +69,14 @@ class _InitTimeout(Exception):
     pass
 
 
+class _NoSigtermNote(logging.Filter):
+    def filter(self, record):
+        return "SIGTERM handler is not set" not in record.getMessage()
+
+
+_NO_SIGTERM_NOTE = _NoSigtermNote()  # one instance: adding it again is a no-op
+
+
 def _init_bounded(ray, kwargs: dict, timeout_s: float, what: str, in_thread: bool) -> None:
     """``ray.init(**kwargs)``, given up after ``timeout_s``: in a helper thread (connecting to a
     cluster: nothing is spawned, and a hung connection attempt is simply abandoned), or in this
@@ -82,6 +91,9 @@ def _init_bounded(ray, kwargs: dict, timeout_s: float, what: str, in_thread: boo
             box["error"] = exc
 
     if in_thread:
+        # ray.init off the main thread only skips its SIGTERM handler (the default one ends the
+        # process as well): not worth a warning line
+        logging.getLogger("ray._private.worker").addFilter(_NO_SIGTERM_NOTE)
         th = threading.Thread(target=target, name="simgen-ray-init", daemon=True)
         th.start()
         th.join(timeout_s)
