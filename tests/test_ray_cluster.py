@@ -190,3 +190,52 @@ def test_score_on_the_cluster_equals_in_process(ci, cluster, tmp_path):
     b = write_report(remote, tmp_path / "ray", figures=False)["json"]
     assert _without_timings(a) == _without_timings(b)
     shutil.rmtree(tmp_path / "local")
+
+
+def test_storage_probe_names_the_node_that_cannot_see_out(tmp_path):
+    """check_shared_storage with a stand-in for the ``ray`` module whose second node mounts
+    something else at the path of --out: the run stops up front, naming that node."""
+    pytest.importorskip("ray")
+    from simgen.dataset import parallel
+    from simgen.errors import InputError
+
+    elsewhere = tmp_path / "node2-view"
+    elsewhere.mkdir()
+
+    class Task:
+        def __init__(self, fn, node=None):
+            self.fn, self.node = fn, node
+
+        def options(self, scheduling_strategy):
+            return Task(self.fn, scheduling_strategy.node_id)
+
+        def remote(self, path):
+            if self.node == "bb" * 28:  # node b sees another directory at that path
+                path = str(elsewhere / Path(path).name)
+            return self.fn(path)
+
+    class FakeRay:
+        exceptions = pytest.importorskip("ray").exceptions
+
+        @staticmethod
+        def nodes():
+            return [{"NodeID": n * 56, "Alive": True, "Resources": {"CPU": 1.0},
+                     "NodeManagerAddress": f"10.0.0.{i}"} for i, n in enumerate("ab", 1)]
+
+        @staticmethod
+        def remote(**kwargs):
+            return lambda fn: Task(fn)
+
+        @staticmethod
+        def get(values, timeout=None):
+            return values
+
+    out = tmp_path / "out"
+    out.mkdir()
+    with pytest.raises(InputError, match=r"not visible at the same path from Ray node 10\.0\.0\.2"
+                                         r".*cannot read the probe file"):
+        parallel.check_shared_storage(FakeRay, out)
+    assert not list(out.iterdir())  # the probe file is removed
+    assert parallel.check_shared_storage(
+        type("OneNode", (FakeRay,), {"nodes": staticmethod(lambda: FakeRay.nodes()[:1])}),
+        out) == 1
