@@ -19,7 +19,10 @@ reported apart (``startup_s``, ``warmup_s``), not in the throughput: they are pa
 Reported: ``frames_per_minute`` of each, ``scaling_efficiency`` = 2-worker throughput / (2 x
 1-worker throughput) (target >= 0.8) and ``ray_overhead`` = 1-worker Ray time / in-process time
 (target <= 1.10), all measured in the same run. On a 2-core machine the driver, the raylet and
-any other work share the two cores with the two workers (``load_average`` is reported).
+any other work share the two cores with the two workers: ``load_average`` and, per run,
+``cores_used`` (CPU seconds of the frame work / wall seconds) say how much the workers got;
+``scaling_efficiency_per_core_used`` rescales the efficiency by the cores actually obtained
+(a diagnostic, not the target).
 
 Usage: ``python benchmarks/scale.py [--json] [--frames N] [--size WxH] [--spp N] [--rounds R]``.
 """
@@ -133,8 +136,12 @@ def measure(warm: list, timed: list, root: Path, rounds: int) -> dict:
     for k in ("ray_1", "ray_2"):
         out[k].update(startup_s=startup, warmup_s=warm_s, worker_pids=sorted(pids[k]))
     for k, ts in times.items():
-        out[k].update(seconds=min(ts), median_s=float(sorted(ts)[len(ts) // 2]),
-                      rounds_s=[round(t, 3) for t in ts], cpu_s=round(min(cpu[k]), 3))
+        best = min(range(len(ts)), key=ts.__getitem__)
+        # cores_used: CPU seconds of the frame work / wall seconds of the best round (2 workers
+        # on an otherwise idle 2-core machine: close to 2; less: other work took the cores)
+        out[k].update(seconds=ts[best], median_s=float(sorted(ts)[len(ts) // 2]),
+                      rounds_s=[round(t, 3) for t in ts], cpu_s=round(cpu[k][best], 3),
+                      cores_used=round(cpu[k][best] / ts[best], 2))
     return out
 
 
@@ -167,6 +174,10 @@ def main(argv=None) -> int:
     res["ray_overhead"] = round(res["ray_1"]["seconds"] / res["in_process"]["seconds"], 3)
     # the same ratio on CPU seconds of the frame work (insensitive to other load on the machine)
     res["ray_overhead_cpu"] = round(res["ray_1"]["cpu_s"] / res["in_process"]["cpu_s"], 3)
+    # the 2-worker efficiency if the cores the workers actually got had been theirs alone
+    res["scaling_efficiency_per_core_used"] = round(
+        res["scaling_efficiency"] * 2 * res["ray_1"]["cores_used"] / res["ray_2"]["cores_used"],
+        3)
     res["targets"] = {"scaling_efficiency": ">= 0.8", "ray_overhead": "<= 1.10"}
     res["meets_targets"] = res["scaling_efficiency"] >= 0.8 and res["ray_overhead"] <= 1.10
     res["load_average_after"] = [round(v, 2) for v in os.getloadavg()]
@@ -181,7 +192,7 @@ def main(argv=None) -> int:
             extra = (f" (cluster start {r['startup_s']:.1f} s, warm-up {r['warmup_s']:.1f} s)"
                      if "startup_s" in r else f" (warm-up {r['warmup_s']:.1f} s)")
             print(f"  {k:>10}: {r['frames_per_minute']:7.1f} frames/min, {r['seconds']:.2f} s "
-                  f"(median {r['median_s']:.2f} s){extra}")
+                  f"(median {r['median_s']:.2f} s, {r['cores_used']} cores used){extra}")
         print(f"  scaling_efficiency {res['scaling_efficiency']} (target >= 0.8), "
               f"ray_overhead {res['ray_overhead']} (target <= 1.10; on CPU seconds "
               f"{res['ray_overhead_cpu']})")
