@@ -26,38 +26,8 @@ from simgen.dataset.parallel import (
     DEFAULT_MAX_RETRIES,
     RayUnavailable,
     ray_session,
-    resolve_address,
 )
 from simgen.errors import SimgenError
-
-
-def add_arguments(p) -> None:
-    """``--workers``, ``--address``, ``--fallback-local``, ``--connect-timeout`` of a parser."""
-    from simgen.cli.generate import add_ray_arguments
-
-    p.add_argument("--workers", type=int, default=1,
-                   help="score on a local Ray cluster of N workers when N > 1 (default 1: "
-                        "in-process; ignored with --address)")
-    add_ray_arguments(p)
-
-
-def executor_from_args(args):
-    """A :class:`RayScorer` when ``args`` ask for Ray (``--address`` / ``$RAY_ADDRESS`` or
-    ``--workers > 1``), else None (in-process)."""
-    address = resolve_address(getattr(args, "address", None))
-    workers = getattr(args, "workers", 1) or 1
-    if workers < 1:
-        from simgen.errors import InputError
-
-        raise InputError(f"--workers {workers}: must be >= 1")
-    if not address and workers <= 1:
-        return None
-    dataset = {"root": os.path.abspath(args.dataset), "cameras": args.cameras, "tfs": args.tfs,
-               "exposures": set(args.exposures) if args.exposures else None}
-    return RayScorer(address=address, workers=workers, dataset=dataset,
-                     fallback_local=getattr(args, "fallback_local", False),
-                     connect_timeout_s=getattr(args, "connect_timeout",
-                                               DEFAULT_CONNECT_TIMEOUT_S))
 
 
 class RayScorer:

@@ -9,10 +9,13 @@ the reference). Writes ``REPORT/report.md``, ``report.html``, ``results.json``, 
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 
 from deglare import parallel
+from simgen.cli.options import add_ray_arguments
+from simgen.dataset.parallel import DEFAULT_CONNECT_TIMEOUT_S, resolve_address
 from simgen.errors import InputError
 
 
@@ -45,7 +48,7 @@ def register(subparsers):
     p.add_argument("--no-figures", action="store_true",
                    help="write the tables and results.json only (no plots, no gallery)")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
-    parallel.add_arguments(p)  # --workers, --address, --fallback-local, --connect-timeout
+    add_ray_options(p)  # --workers, --address, --fallback-local, --connect-timeout
     p.set_defaults(func=run)
     return p
 
@@ -73,7 +76,7 @@ def run(args) -> int:
     if is_dataset(src):
         res = score_dataset(src, args.methods, args.cameras, args.tfs, gsf, opts,
                             set(args.exposures) if args.exposures else None, progress,
-                            executor=parallel.executor_from_args(args))
+                            executor=ray_executor(args))
     else:
         if args.max_side is not None and args.max_side < 0:
             raise InputError(f"--max-side {args.max_side}: must be >= 0")
@@ -118,3 +121,28 @@ def _load_gsf_arg(value: str):
     except SimgenError as exc:
         raise InputError(f"--gsf {value}: neither a GSF file nor a camera profile ({exc})"
                          ) from None
+
+
+def add_ray_options(p) -> None:
+    """``--workers``, ``--address``, ``--fallback-local``, ``--connect-timeout`` of a parser."""
+    p.add_argument("--workers", type=int, default=1,
+                   help="score on a local Ray cluster of N workers when N > 1 (default 1: "
+                        "in-process; ignored with --address)")
+    add_ray_arguments(p)
+
+
+def ray_executor(args):
+    """A :class:`deglare.parallel.RayScorer` when ``args`` ask for Ray (``--address`` / ``$RAY_ADDRESS`` or
+    ``--workers > 1``), else None (in-process)."""
+    address = resolve_address(getattr(args, "address", None))
+    workers = getattr(args, "workers", 1) or 1
+    if workers < 1:
+        raise InputError(f"--workers {workers}: must be >= 1")
+    if not address and workers <= 1:
+        return None
+    dataset = {"root": os.path.abspath(args.dataset), "cameras": args.cameras, "tfs": args.tfs,
+               "exposures": set(args.exposures) if args.exposures else None}
+    return parallel.RayScorer(address=address, workers=workers, dataset=dataset,
+                              fallback_local=getattr(args, "fallback_local", False),
+                              connect_timeout_s=getattr(args, "connect_timeout",
+                                                        DEFAULT_CONNECT_TIMEOUT_S))

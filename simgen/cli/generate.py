@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import sys
 
+from simgen.cli.options import add_ray_arguments
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -35,19 +37,6 @@ def register(subparsers) -> None:
     v.add_argument("--no-labels", action="store_true", help="checksums and presence only")
     v.add_argument("--json", action="store_true", help="print a JSON report")
     v.set_defaults(func=run_verify)
-
-
-def add_ray_arguments(p) -> None:
-    """``--address``, ``--fallback-local``, ``--connect-timeout`` (also used by deglare)."""
-    p.add_argument("--address", default=None,
-                   help="run on the Ray cluster at this address (HOST:PORT of its head, or "
-                        "'auto'; default: $RAY_ADDRESS, else no cluster). Output must be on "
-                        "storage every node mounts at the same path")
-    p.add_argument("--fallback-local", action="store_true",
-                   help="work in-process (with a warning) when Ray cannot start or the "
-                        "cluster cannot be reached (default: exit with an error)")
-    p.add_argument("--connect-timeout", type=float, default=30.0, metavar="S",
-                   help="give up starting / reaching Ray after S seconds (default 30)")
 
 
 def run_generate(args) -> int:
