@@ -179,7 +179,8 @@ def test_lsi_solver_matches_a_general_nlp_solver():
 
 @pytest.mark.slow
 def test_lambda_limits_and_the_dark_channel_assumption(disks):
-    """lam -> 0 (least squares) and lam -> inf (the LP) bracket the default; a scene without
+    """lam -> 0 (quantile -> 0: as much stray light as the constraints allow) and lam = 1e3
+    (the median, least absolute deviations) bracket the default (quantile 0.25); a scene without
     dark pixels breaks the prior's assumption and the scene's own glare is then attributed to
     the sources (a larger overestimate)."""
     X, truth, Y, res = disks

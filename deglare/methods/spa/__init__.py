@@ -1,7 +1,7 @@
 """Saturated-pixel-aware glare reduction (the paper's Algorithm 1, "spa").
 
-The paper: Alam, Kaleem and Kelouwani (2024). Modules: :mod:`~deglare.methods.spa.estimate` (the algorithm,
-:func:`spa` / :func:`spa_estimate`), :mod:`~deglare.methods.spa.dark_points` (step 1),
+The paper: Alam, Kaleem and Kelouwani (2024). Modules: :mod:`~deglare.methods.spa.estimate` (the
+algorithm, :func:`spa` / :func:`spa_estimate`), :mod:`~deglare.methods.spa.dark_points` (step 1),
 :mod:`~deglare.methods.spa.footprints` (step 2's layers), :mod:`~deglare.methods.spa.sources`
 (one channel's problem, step 3), :mod:`~deglare.methods.spa.solver` (its constrained solver),
 :mod:`~deglare.methods.spa.glare` (glare sums of the sampled GSF).
@@ -33,27 +33,39 @@ cut at ``s``); Algorithm 1 estimates ``X_s`` from the stray light it leaves in t
    and a point fails for extended ones (a tunnel exit); the layers span both, and the
    non-exceedance constraints next to the footprint choose among them. Components beyond the
    ``max_components - 1`` largest share one uniform radiance (their glare is minor).
-3. Solve ``min_{x, c >= 0, v >= 0} ||Y(D) - (G*X_s)(D) - v||_2^2 + lam * ||v||_1`` with
-   ``v = (G*X_u)(D)`` subject to ``Y - G*X_s >= -tau`` on ``D`` and on the ring of ``U`` pixels
-   bordering ``S`` (the paper's ``Y_u - G*(X_s + X~_u) >= 0`` with the unsaturated radiance at its
-   least admissible value, 0; ``X_u(D) >= 0`` makes ``v >= 0``). The optimal ``v`` is
-   ``max(0, r - lam/2)`` for the residual ``r``, so ``v`` is eliminated exactly and the objective
-   becomes the one-sided Huber loss of ``r`` in the few unknowns ``(x, c)``. Solved in two steps:
-   the ``lam -> inf`` limit, a linear programme (maximise the explained stray light, HiGHS
-   ``linprog``), then the Huber objective by an active set on its pieces, each step an exact
-   least-squares problem with inequality constraints (Lawson & Hanson 1974, ch. 23, LSI -> LDP
-   -> ``scipy.optimize.nnls``), accepted only while it lowers the objective and stays feasible.
+3. Solve, per channel, ``min_{x, c >= 0} sum_{p in D} rho_q(Y(p) - (G*X_s)(p))`` subject to
+   ``(G*X_s)(p) <= Y(p) + tau(p)`` on ``D`` and on the ring of ``U`` pixels bordering ``S``
+   (:mod:`~deglare.methods.spa.solver`). This is the paper's step 3 (the scene's own light at
+   ``D``, ``v = (G*X_u)(D) >= 0``, penalised by ``lam``, with the paper's
+   ``Y_u - G*(X_s + X~_u) >= 0`` at the least admissible ``X~_u = 0``) with the data misfit
+   in the L1 norm: eliminating ``v`` gives the check loss ``rho_q`` of quantile regression
+   (Koenker and Bassett 1978) at ``q = min(1, lam) / (1 + min(1, lam))``; the default
+   ``lam = 1/3`` is ``q = 0.25``, a robust *lower envelope* of the stray light (on rendered
+   scenes most light at ``D`` is the scene's own, a positive contamination the L2 fit follows).
+   ``lam -> 0`` (``q -> 0``): positive residuals are free, the answer explains as much stray
+   light as the constraints allow; ``lam >= 1``: least absolute deviations (the median). The
+   problem is one linear programme solved exactly by HiGHS (``scipy.optimize.linprog``); its
+   status, iterations and largest scaled constraint violation are recorded per channel in
+   ``info["channels"][c]["solver_info"]`` (``"solver"``: ``"optimal"`` or the failure,
+   ``"constraint_violation"``, ``"prior_outlier_share"``: the share of ``D`` whose light the
+   fit leaves to the scene, a measure of how far the dark-channel prior fails there).
    ``tau = tol * Y + 3 sigma`` with ``sigma`` the noise at ``D`` (Immerkaer's second-difference
-   estimator, scaled as shot noise for brighter points); the default ``lam`` is
-   ``2 * max(3 sigma, tol * median Y(D))`` (relative to ``s``): residuals within the noise are
-   fitted in least squares, larger ones are scene content and cost linearly.
+   estimator, scaled as shot noise for brighter points).
+   Sources and surfaces (:mod:`~deglare.methods.spa.sources`): a saturated component is a glare
+   *source* only if its halo asks for more light than its clipped capture holds: its fitted
+   integrated radiance is at least ``SOURCE_FACTOR`` (2) times the clip-level content of its
+   footprint, ``|F| s / g(0)``. The others are extended clipped *surfaces*, held at ``s / g(0)``
+   (the radiance that just clips), with their glare subtracted as known, and the sources are
+   re-fitted without them until the classes are stable (at most 4 rounds). The classes are
+   decided per channel, so a coloured light can be a source in one channel and a surface in
+   another (a hue shift that is not yet corrected).
    The scene's own stray light (``scene_glare``): the prior attributes all light at ``D`` to
-   the sources, but the scene glares too (``v``); after a first solve, the pixels whose source
-   glare (the estimate as point sources) is below ``scene_fraction`` of the capture are taken as
+   the sources, but the scene glares too; after a first solve, the pixels whose source glare
+   (the estimate as point sources) is below ``scene_fraction`` of the capture are taken as
    scene with radiance ``Y / g(0)``, their glare at the points (direct sums, the 3 x 3
-   neighbouring 16-px blocks exactly, farther blocks at their centroids) is removed from the data
-   with its uncertainty (``SCENE_UNCERTAINTY`` = 25 %) added to ``tau``, and step 3 is solved
-   again. On the published camera GSFs this halves the overestimate when the sources barely clip.
+   neighbouring 16-px blocks exactly, farther blocks at their centroids) is removed from the
+   data with its uncertainty (``SCENE_UNCERTAINTY`` = 25 %) added to ``tau``, and step 3 is
+   solved again.
    The paper's third constraint ``((G*X_s) + Y_u) deconv G >= 0`` (a non-negative output) equals
    the non-exceedance constraint to first order in the glare fraction, because the inverse of
    ``G = p1 delta + k`` is ``(delta - k/p1)/p1 + O(k^2)``; it is not imposed separately.
@@ -67,7 +79,8 @@ Guard (a choice the paper does not face): when more than ``max_saturated_fractio
 pixels clip, the saturated set is the scene itself rather than a few light sources, and the
 dark-channel estimate of their stray light has no basis (measured on the demo's heavy-saturation
 captures, 57 % clipped: the estimate ruined the frame, PSNR 20.5 dB against 24.0 for the input);
-``S`` then stays at the clip level and spa is Wiener on the clipped capture.
+``S`` then stays at the clip level and spa is Wiener on the clipped capture. The 50 % rests on
+one measured failure, not on a derived criterion.
 
 The basis ``(G * 1[S_k])(p)`` is summed directly at the few hundred/thousand points ``p`` of
 ``D`` and the ring (exact); when ``points x saturated pixels`` exceeds ``direct_budget`` the

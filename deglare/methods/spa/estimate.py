@@ -42,7 +42,10 @@ PARAMS = {
                       "count as scene (default 0.1)",
     "ring_points": "U pixels bordering S used as constraints (default 800)",
     "tol": "relative tolerance of the non-exceedance constraint (default 0.02)",
-    "lam": "L1 weight on (G*X_u)(D), relative to the clip level (default: from the noise)",
+    "lam": "weight of the scene's own light at D (L1, relative to the data misfit): the fit is "
+           "the quantile min(1, lam) / (1 + min(1, lam)) regression of Y(D); default 1/3 = "
+           "quantile 0.25, a robust lower envelope; -> 0: as much stray light as the "
+           "constraints allow; >= 1: the median",
     "direct_budget": "largest points x pixels for the exact direct-sum basis (default 3e7)",
 }
 
