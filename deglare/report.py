@@ -38,6 +38,37 @@ def _fmt(v) -> str:
     return f"{v:.4g}"
 
 
+def _trend(cell) -> str:
+    return cell if isinstance(cell, str) else cell.get("trend", "n/a")
+
+
+def _signed(v) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "n/a"
+    if isinstance(v, float) and math.isinf(v):
+        return "+inf" if v > 0 else "-inf"
+    return ("+" if v > 0 else "") + _fmt(v) if v != 0 else "0"
+
+
+def cell_text(cell) -> str:
+    """A summary cell: the call, the difference (method - input), its 95 % interval and the
+    number of paired units (captures or frames) it rests on."""
+    if isinstance(cell, str):
+        return SYMBOL[cell]
+    t = cell.get("trend", "n/a")
+    n = cell.get("n", 0)
+    unit = cell.get("unit", "captures")
+    if t == "n/a" and (cell.get("diff") is None or _nan(cell.get("diff"))):
+        return f"n/a (n={n})"
+    lo, hi = cell.get("ci95", [None, None])
+    return (f"{SYMBOL[t]} {_signed(cell.get('diff'))} [{_signed(lo)}, {_signed(hi)}] "
+            f"n={n}{'' if unit == 'captures' else ' ' + unit}")
+
+
+def _nan(v) -> bool:
+    return v is None or (isinstance(v, float) and math.isnan(v))
+
+
 def _tasks(res: ScoreResult):
     return REAL_TABLE_TASKS if res.kind == "real" else TABLE_TASKS
 
@@ -49,16 +80,28 @@ def _blocks(res: ScoreResult, link_prefix: str = "", heading: int = 2) -> list:
     b = [("p", f"Source: `{res.source}`. Methods: {', '.join(res.methods)} "
                f"(`{BASELINE}` = the unprocessed capture, the baseline). "
                f"{len(res.rows)} scored (capture, method) pairs.")]
-    for n in res.notes:
+    if res.detector:
+        b.append(("p", f"Detector: `{res.detector}`."))
+    for n in res.notes + res.run_notes:
         b.append(("p", f"Note: {n}."))
     tasks = _tasks(res)
     b.append(("h", h, "Summary: up / level / down against the input"))
-    b.append(("p", "Each cell compares a method's mean (or pooled) score with the unprocessed "
-                   "input's on the same captures: up = better, down = worse, level = within "
-                   "max(metric tolerance, 1 % of the input's value); n/a = not measurable here "
-                   "(e.g. no stereo pair, no lane found)."))
+    if res.kind == "real":
+        b.append(("p", "Each cell compares a method's mean score with the unprocessed input's on "
+                       "the same photos: up = better, down = worse, level = within max(metric "
+                       "tolerance, 1 % of the input's value); n/a = not measurable."))
+    else:
+        b.append(("p", "Each cell compares a method with the unprocessed input on the same "
+                       "captures of that glare level (tracking: the same frames): the "
+                       "difference method - input, its 95 % paired bootstrap interval "
+                       "(1000 resamples of the captures or frames, the pooled metrics "
+                       "recomputed on each) and n, the number of paired units. up / down: the "
+                       "interval excludes 0 (better / worse; for RMSE lower is better), level: "
+                       "it contains 0, n/a: nothing to measure (no labelled object, no "
+                       "detection, no stereo pair, fewer than 3 units) -- never a perfect "
+                       "score from empty sets."))
     shown = [t for t, _ in tasks
-             if any(c.get(t, "n/a") != "n/a" for per_m in res.table.values()
+             if any(_trend(c.get(t, "n/a")) != "n/a" for per_m in res.table.values()
                     for c in per_m.values())]
     hidden = [t for t, _ in tasks if t not in shown]
     if hidden:
@@ -68,13 +111,14 @@ def _blocks(res: ScoreResult, link_prefix: str = "", heading: int = 2) -> list:
             continue
         b.append(("h", h + 1, f"Glare level: {level}"))
         hdr = ["method"] + shown
-        rows = [[m] + [SYMBOL[per_m[m].get(t, "n/a")] for t in shown] for m in per_m]
+        rows = [[m] + [cell_text(per_m[m].get(t, "n/a")) for t in shown] for m in per_m]
         b.append(("table", hdr, rows))
     b.append(("h", h, "Mean scores per glare level"))
     keys = [k for _, k in tasks]
-    extra = [k for k in ("ssim", "residual_glare", "od_ap_ref", "lights_ap50_gt", "lane_points",
-                         "motp_ref",
-                         "depth_rmse_gt", "mota_gt", "lane_rmse_gt", "od_union_iou_gt")
+    extra = [k for k in ("ssim", "residual_glare", "od_map_gt", "od_ap50_vehicle",
+                         "od_ap50_person", "od_ap50_traffic_sign", "od_ap50_traffic_light",
+                         "od_ap50_ref", "od_union_iou_ref", "seg_mask_iou", "motp_gt",
+                         "mota_ref", "depth_rmse_ref", "lane_rmse_ref", "lane_points")
              if k not in keys and any(k in a for a in res.by_level)]
     keys = keys + extra
     keys = [k for k in keys if any(k in a for a in res.by_level)]
@@ -87,8 +131,11 @@ def _blocks(res: ScoreResult, link_prefix: str = "", heading: int = 2) -> list:
             for a in res.by_level:
                 if a["glare_level"] == lv and a["method"] == m:
                     rows.append([lv, m, str(a["n"]), str(a.get("failed", 0))]
-                                + [_fmt(a.get(k)) for k in keys])
+                                + [_with_n(a, k) for k in keys])
     b.append(("table", hdr, rows))
+    b.append(("p", "Each value is followed by the count it rests on: captures where it is "
+                   "defined (per-capture means), labelled objects (AP), matched objects (OR), "
+                   "labelled boxes in the tracked frames (MOTA, IDF1), matches (MOTP)."))
     b.append(("p", "Metrics: " + "; ".join(f"`{k}` = {METRICS[k][3]} "
                                           f"({'higher' if METRICS[k][1] else 'lower'} is better)"
                                           for k in keys) + "."))
@@ -121,6 +168,12 @@ def _blocks(res: ScoreResult, link_prefix: str = "", heading: int = 2) -> list:
         b.append(("table", ["method", "median ms per image"],
                   [[m, _fmt(v)] for m, v in sorted(res.timing_ms.items())]))
     return b
+
+
+def _with_n(a: dict, k: str) -> str:
+    v = _fmt(a.get(k))
+    n = a.get(f"n_{k}")
+    return v if n is None else f"{v} ({n})"
 
 
 def _plot_metrics(res: ScoreResult) -> list[str]:
@@ -296,6 +349,9 @@ def write_report(res: ScoreResult, out_dir, title: str | None = None,
     atomic.write_json(out / "results.json", res.to_json())
     paths.update(markdown=out / "report.md", html=out / "report.html",
                  json=out / "results.json")
+    if hasattr(res, "timing_json"):
+        atomic.write_json(out / "timing.json", res.timing_json())
+        paths["timing"] = out / "timing.json"
     return paths
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections import defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -15,13 +16,25 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from deglare.dataset_samples import dataset_samples
+from deglare.metrics import bootstrap as boot
 from deglare.metrics import cdp as cdp_m
 from deglare.metrics import depth as depth_m
 from deglare.metrics import detection as det_m
 from deglare.metrics import image as img_m
 from deglare.metrics import lanes as lane_m
 from deglare.metrics import tracking as trk_m
-from deglare.protocol import BASELINE, GLARE_LEVELS, METRICS, TABLE_TASKS, trend
+from deglare.perception.groups import GROUPS, label_group
+from deglare.protocol import (
+    BASELINE,
+    BOOT_SEED,
+    GLARE_LEVELS,
+    METRICS,
+    MIN_UNITS,
+    N_BOOT,
+    POOLED,
+    SIGNIFICANCE,
+    TABLE_TASKS,
+)
 from deglare.runner import MethodEntry, MethodRunner, resolve_methods
 from deglare.samples import Sample
 from simgen.errors import InputError, SimgenError
@@ -32,50 +45,162 @@ from simgen.errors import InputError, SimgenError
 
 @dataclass
 class Options:
-    """What to compute. ``hog`` runs the HOG pedestrian detector (needs >= 128 px rows after
-    ``hog_upscale``); ``perception`` False limits scoring to the image metrics."""
+    """What to compute. ``perception`` False limits scoring to the image metrics; ``detector`` is
+    a name for :func:`deglare.perception.load_detector` or a callable detector; ``reference``
+    also scores the paper's protocol (the same algorithms on the method's output for the
+    uniform-light capture: twice the work)."""
 
     perception: bool = True
-    hog: bool = True
-    hog_upscale: float | None = None  # None: enlarge small images to 160 rows (at most 2x;
-    # images under 64 rows have no pedestrian HOG's 64x128 window can find: skipped)
-    hog_scale: float = 1.2  # HOG pyramid step (OpenCV's default 1.05 is 3-4x slower)
+    detector: object = "default"
+    reference: bool = True
+    min_height_px: float = 12.0  # labelled objects smaller than this are ignored (not scored)
+    det_score: float = 0.5  # detections at least this confident: union IoU, reference "labels"
+    track_score: float = 0.5  # detections the tracker is given
     dark_quantile: float = 0.3
     sgbm_disparities: int = 64
     depth_max_m: float = 80.0  # depth RMSE over reference depths <= 80 m (the KITTI cap, Geiger
     # et al. CVPR 2012 / Eigen et al. NIPS 2014): far pixels have sub-pixel disparities
     track_iou: float = 0.3
     mot_iou: float = 0.5
-    min_gt_area_px: float = 16.0  # labelled boxes smaller than this are not scored (a 1x1 px
-    # distant tail light is no detection target); CDP uses every object with >= 16 pixels
+    n_boot: int = N_BOOT
+    seed: int = BOOT_SEED
 
 
-def _hog(enc, opts: Options):
-    h = enc.shape[0]
-    up = opts.hog_upscale or min(2.0, max(1.0, 160.0 / h))
-    if h * up < 128:
-        return None
-    b, sc = det_m.detect_pedestrians_hog(enc, upscale=up, scale=opts.hog_scale)
-    return b, sc
+def _slug(group: str) -> str:
+    return group.replace(" ", "_")
 
 
-def _detections(enc, sat_mask, opts: Options, hog: bool = True) -> dict:
-    """Detector outputs on one encoded image."""
-    out = {}
-    out["od"] = det_m.detect_objects_mser(enc, exclude=sat_mask)
-    if opts.hog and hog:
-        r = _hog(enc, opts)
-        if r is not None:
-            out["ped"] = r
-    out["lanes"] = lane_m.detect_lane_points(enc)
-    out["lights"] = det_m.detect_lights(enc, threshold=0.9, min_area=1)
+def _group_objects(lab, min_height: float) -> dict:
+    """Per detector group: labelled boxes to score, boxes to ignore (too small), track ids."""
+    out = {g: {"gt": [], "ignore": [], "tracks": [], "ids": []} for g in GROUPS}
+    if lab is None:
+        return out
+    for o in lab.objects:
+        g = label_group(lab.classes.get(int(o["class_id"]), ""))
+        if g is None:
+            continue
+        b = [float(v) for v in o["bbox"]]
+        if b[3] >= min_height:
+            out[g]["gt"].append(b)
+            out[g]["tracks"].append((int(o.get("track_id", o.get("id", 0))), b))
+            out[g]["ids"].append(int(o.get("id", 0)))
+        else:
+            out[g]["ignore"].append(b)
     return out
 
 
+def _split(dets) -> dict:
+    """Detector output -> per group (boxes, scores, masks or None)."""
+    out = {}
+    for g in GROUPS:
+        ds = [d for d in dets if d["class_name"] == g]
+        out[g] = (det_m.as_boxes([d["bbox"] for d in ds]),
+                  np.asarray([d["score"] for d in ds], np.float64),
+                  [d.get("mask") for d in ds])
+    return out
+
+
+def _drop_ignored(boxes, scores, ignore, iou=0.5):
+    ign = det_m.as_boxes(ignore)
+    if not len(ign) or not len(boxes):
+        return boxes, scores
+    keep = det_m.box_iou(boxes, ign).max(axis=1) < iou
+    return boxes[keep], scores[keep]
+
+
+def _seg_iou(split, objs, lab):
+    """(sum of mask IoUs, matches) of the detections with masks against the instance masks."""
+    if lab is None or lab.instance is None:
+        return None
+    tot, n, any_mask = 0.0, 0, False
+    for g in GROUPS:
+        b, sc, masks = split[g]
+        if not any(m is not None for m in masks) or not objs[g]["gt"]:
+            continue
+        any_mask = True
+        iou = det_m.box_iou(b, objs[g]["gt"])
+        taken = set()
+        for i in np.argsort(-sc, kind="mergesort"):
+            cand = [(iou[i, j], j) for j in range(iou.shape[1]) if j not in taken]
+            if not cand or masks[i] is None:
+                continue
+            v, j = max(cand)
+            if v < 0.5:
+                continue
+            taken.add(j)
+            gm = lab.instance == objs[g]["ids"][j]
+            dm = np.asarray(masks[i], bool)
+            u = np.count_nonzero(gm | dm)
+            tot += np.count_nonzero(gm & dm) / u if u else 0.0
+            n += 1
+    return (tot, n) if any_mask else None
+
+
+def _perception(dets, ref, objs, shape, lab, opts: Options) -> tuple[dict, dict]:
+    """Per-capture values and pooled records of one method's detections (``ref``: the
+    reference's detections, or None)."""
+    row, ev = {}, {"od": {}, "od_ref": {}, "tracks": {}}
+    sp = _split(dets)
+    for g in GROUPS:
+        b, sc, _ = sp[g]
+        ev["od"][g] = det_m.match_image(b, sc, objs[g]["gt"], objs[g]["ignore"],
+                                        det_m.COCO_IOU_THRESHOLDS)
+        tb, ts = _drop_ignored(b[sc >= opts.track_score], sc[sc >= opts.track_score],
+                               objs[g]["ignore"])
+        ev["tracks"][g] = tb
+    gt_all = [(g, bb) for g in GROUPS for bb in objs[g]["gt"]]
+    ign_all = [bb for g in GROUPS for bb in objs[g]["ignore"]]
+    # recognition: detections on ignored objects are left out, as in OD
+    keep = [d for d in dets if not ign_all or det_m.box_iou([d["bbox"]], ign_all).max() < 0.5]
+    rc = det_m.recognition_counts([d["bbox"] for d in keep], [d["score"] for d in keep],
+                                  [d["class_name"] for d in keep], [bb for _, bb in gt_all],
+                                  [g for g, _ in gt_all])
+    ev["or"] = rc
+    row["or_matched"] = rc["matched"]
+    seg = _seg_iou(sp, objs, lab)
+    if seg is not None:
+        ev["seg"] = {"sum": seg[0], "n": seg[1]}
+    if ref is not None:
+        rp = _split(ref)
+        for g in GROUPS:
+            b, sc, _ = sp[g]
+            rb, rs, _ = rp[g]
+            ev["od_ref"][g] = det_m.match_image(b, sc, rb[rs >= opts.det_score],
+                                                iou_thresholds=(0.5,))
+            rtb, _ = _drop_ignored(rb[rs >= opts.track_score], rs[rs >= opts.track_score],
+                                   objs[g]["ignore"])
+            ev["tracks"].setdefault("ref", {})[g] = rtb
+        conf = [d["bbox"] for d in dets if d["score"] >= opts.det_score]
+        rconf = [d["bbox"] for d in ref if d["score"] >= opts.det_score]
+        row["od_union_iou_ref"] = det_m.union_iou(conf, rconf, shape)
+    return row, ev
+
+
+def _load_detector(opts: Options):
+    if callable(opts.detector):
+        return opts.detector
+    from deglare.perception import load_detector
+
+    return load_detector(str(opts.detector))
+
+
+def _detect(detector, image, name) -> list:
+    from deglare.perception import check_detections
+
+    dets = detector(image)
+    if dets and isinstance(dets[0], dict) and any("mask" in d for d in dets):
+        masks = [d.get("mask") for d in dets]
+        out = check_detections(dets, name)
+        for d, m in zip(out, masks):
+            d["mask"] = m
+        return out
+    return check_detections(dets, name)
+
+
 def score_capture(s: Sample, methods: list[MethodEntry], runner: MethodRunner,
-                  opts: Options) -> list[dict]:
-    """Rows (one per method) of per-capture metrics and the raw detections needed for pooled
-    metrics (``_dets`` keys, removed before reporting)."""
+                  opts: Options, detector=None) -> list[dict]:
+    """Rows (one per method) of per-capture metrics and the records needed for pooled metrics
+    and the bootstrap (``_eval`` / ``_gt`` keys, removed before reporting)."""
     gf_lin = s.load("linear", "glare_free", "")
     gf_enc = s.load("encoded", "glare_free", "")
     glare_lin = s.load("linear", "glare", "")
@@ -84,15 +209,11 @@ def score_capture(s: Sample, methods: list[MethodEntry], runner: MethodRunner,
     dark = img_m.dark_region_mask(gf_lin, opts.dark_quantile, exclude=sat)
     shape = gf_enc.shape[:2]
     lab = s.labels
-    objs = [o for o in lab.objects if o["bbox"][2] * o["bbox"][3] >= opts.min_gt_area_px] \
-        if lab else []
-    gt_boxes = det_m.as_boxes([o["bbox"] for o in objs])
-    ped_ids = lab.pedestrian_ids() if lab else set()
-    gt_ped = det_m.as_boxes([o["bbox"] for o in objs if int(o["class_id"]) in ped_ids])
-    light_ids = lab.light_ids() if lab else set()
-    gt_lights = det_m.as_boxes([o["bbox"] for o in (lab.objects if lab else [])
-                                if int(o["class_id"]) in light_ids])
+    objs = _group_objects(lab, opts.min_height_px)
     gt_lanes = lane_m.lane_points_from_polylines(lab.lanes) if lab and lab.lanes else None
+    if opts.perception and detector is None:
+        detector = _load_detector(opts)
+    det_name = str(getattr(detector, "name", opts.detector))
     patches = []
     if opts.perception and lab is not None and lab.instance is not None:
         y_gf = img_m.luminance(gf_lin)
@@ -107,12 +228,13 @@ def score_capture(s: Sample, methods: list[MethodEntry], runner: MethodRunner,
                "exposure_ms": s.exposure_ms, "exposure_stops": s.exposure_stops, "tf": s.tf,
                "glare_level": s.glare_level, "method": m.name, "stage": m.stage,
                "saturated_fraction": float(sat.mean())}
+        gt = {"tracks": {g: objs[g]["tracks"] for g in GROUPS}}
         try:
             out_lin, out_enc = runner.run(m, s, "glare")
         except SimgenError as exc:  # the method refused this input: recorded, not fatal
             row["error"] = str(exc)
-            row["_dets"] = {}
-            row["_gt"] = {}
+            row["_eval"] = {}
+            row["_gt"] = gt
             rows.append(row)
             continue
         row["psnr_db"] = img_m.psnr_encoded(out_enc, gf_enc)
@@ -120,135 +242,226 @@ def score_capture(s: Sample, methods: list[MethodEntry], runner: MethodRunner,
         row["log_rmse"] = img_m.log_radiance_rmse(out_lin, gf_lin, unsat,
                                                   floor=1e-3 * s.saturation_dn)
         row["residual_glare"] = img_m.residual_glare(out_lin, gf_lin, glare_lin, dark)["fraction"]
-        dets = {}
-        try:
-            ref_enc = runner.run(m, s, "uniform_gt")[1] if opts.perception else None
-        except SimgenError as exc:
-            row["error"] = f"on the uniform-light reference: {exc}"
+        ev = {}
+        if opts.perception:
             ref_enc = None
-        if ref_enc is not None:
-            # HOG only where a pedestrian could be found: frames without labels, or with a
-            # labelled pedestrian (it is the slowest detector; elsewhere both sides are empty)
-            hog = lab is None or bool(ped_ids & {int(o["class_id"]) for o in lab.objects})
-            d_test = _detections(out_enc, sat, opts, hog)
-            d_ref = _detections(ref_enc, None, opts, hog)
-            dets = {"test": d_test, "ref": d_ref}
-            row["od_union_iou_ref"] = det_m.union_iou(d_test["od"][0], d_ref["od"][0], shape)
-            if lab is not None:
-                row["od_union_iou_gt"] = det_m.union_iou(d_test["od"][0], gt_boxes, shape)
-            if "ped" in d_test:
-                row["ped_union_iou_ref"] = det_m.union_iou(d_test["ped"][0], d_ref["ped"][0],
-                                                           shape)
-            lr = lane_m.lane_point_rmse(d_test["lanes"], d_ref["lanes"])
-            row["lane_rmse_ref"] = lr["rmse_px"]
-            row["lane_points"] = lr["n_detected"]
-            row["lane_points_ref"] = lr["n_reference"]
-            if gt_lanes is not None and len(gt_lanes):
-                row["lane_rmse_gt"] = lane_m.lane_point_rmse(d_test["lanes"], gt_lanes)["rmse_px"]
-            if s.stereo and lab is not None and lab.focal_px and lab.baseline_m:
+            if opts.reference:
                 try:
-                    _, r_enc = runner.run(m, s, "glare", "_right")
-                    _, rr_enc = runner.run(m, s, "uniform_gt", "_right")
-                except (KeyError, SimgenError):
-                    r_enc = None
-                if r_enc is not None:
-                    nd = min(opts.sgbm_disparities, max(16, (shape[1] // 3) // 16 * 16))
-                    z = depth_m.depth_from_disparity(
-                        depth_m.stereo_disparity(out_enc, r_enc, nd), lab.focal_px,
-                        lab.baseline_m)
-                    zr = depth_m.depth_from_disparity(
-                        depth_m.stereo_disparity(ref_enc, rr_enc, nd), lab.focal_px,
-                        lab.baseline_m)
-                    row["depth_rmse_ref"] = depth_m.depth_rmse(
-                        z, zr, max_depth_m=opts.depth_max_m)["rmse_m"]
-                    if lab.depth_m is not None:
-                        row["depth_rmse_gt"] = depth_m.depth_rmse(
-                            z, lab.depth_m, max_depth_m=opts.depth_max_m)["rmse_m"]
+                    ref_enc = runner.run(m, s, "uniform_gt")[1]
+                except SimgenError as exc:
+                    row["error"] = f"on the uniform-light reference: {exc}"
+            dets = _detect(detector, out_enc, det_name)
+            ref = _detect(detector, ref_enc, det_name) if ref_enc is not None else None
+            prow, ev = _perception(dets, ref, objs, shape, lab, opts)
+            row.update(prow)
+            lanes = lane_m.detect_lane_points(out_enc)
+            row["lane_points"] = int(len(lanes))
+            if gt_lanes is not None and len(gt_lanes):
+                row["lane_rmse_gt"] = lane_m.lane_point_rmse(lanes, gt_lanes)["rmse_px"]
+            if ref_enc is not None:
+                row["lane_rmse_ref"] = lane_m.lane_point_rmse(
+                    lanes, lane_m.detect_lane_points(ref_enc))["rmse_px"]
+            if s.stereo and lab is not None and lab.focal_px and lab.baseline_m:
+                row.update(_depth(m, s, runner, out_enc, ref_enc, lab, shape, opts))
             if patches:
                 y = img_m.luminance(out_lin)
                 vals = [cdp_m.cdp(y[om], y[bm], nominal_contrast=c0) for om, bm, c0 in patches]
                 vals = [v for v in vals if np.isfinite(v)]
                 row["cdp"] = float(np.mean(vals)) if vals else math.nan
         row["time_ms"] = (time.perf_counter() - t0) * 1e3
-        row["_dets"] = dets
-        row["_gt"] = {"boxes": gt_boxes, "ped": gt_ped, "lights": gt_lights,
-                      "tracks": [(int(o["track_id"]), o["bbox"]) for o in objs]}
+        row["_eval"] = ev
+        row["_gt"] = gt
         rows.append(row)
     return rows
 
 
-# --------------------------------------------------------------------------------------------
-# pooled metrics and aggregation
-
-
-def _coco_pair(rows, det_key, gt_key):
-    gts, dts, refs = [], [], []
-    for r in rows:
-        d = r["_dets"]
-        if det_key not in d.get("test", {}):
-            continue
-        b, sc = d["test"][det_key]
-        dts.append({"boxes": b, "scores": sc})
-        rb, _ = d["ref"][det_key]
-        refs.append({"boxes": rb})
-        gts.append({"boxes": r["_gt"][gt_key]})
-    return gts, dts, refs
-
-
-def pooled_metrics(rows: list[dict], seq_results: list[dict]) -> dict:
-    """AP over the frames in ``rows``; MOTA / MOTP pooled over ``seq_results``."""
+def _depth(m, s, runner, out_enc, ref_enc, lab, shape, opts) -> dict:
     out = {}
-    if any(r.get("_dets") for r in rows):
-        gts, dts, refs = _coco_pair(rows, "od", "boxes")
-        if dts:
-            g = det_m.coco_ap(gts, dts)
-            out["od_ap_gt"], out["od_ap50_gt"] = g["AP"], g["AP50"]
-            out["od_ap_ref"] = det_m.coco_ap(refs, dts)["AP"]
-        gts, dts, _ = _coco_pair(rows, "ped", "ped")
-        if dts:
-            out["ped_ap_gt"] = det_m.coco_ap(gts, dts)["AP"]
-        gts, dts, _ = _coco_pair(rows, "lights", "lights")
-        if dts:
-            out["lights_ap50_gt"] = det_m.coco_ap(gts, dts)["AP50"]
-    for key in ("ref", "gt"):
-        res = [sr[key] for sr in seq_results if sr.get(key)]
-        n_gt = sum(r["n_gt"] for r in res)
-        if n_gt:
-            err = sum(r["misses"] + r["false_positives"] + r["id_switches"] for r in res)
-            out[f"mota_{key}"] = 1.0 - err / n_gt
-            nm = sum(r["matches"] for r in res)
-            out[f"motp_{key}"] = (sum(r["motp"] * r["matches"] for r in res if r["matches"])
-                                  / nm) if nm else math.nan
-    out.pop("motp_gt", None)
+    try:
+        _, r_enc = runner.run(m, s, "glare", "_right")
+        rr_enc = runner.run(m, s, "uniform_gt", "_right")[1] if ref_enc is not None else None
+    except (KeyError, SimgenError):
+        return out
+    nd = min(opts.sgbm_disparities, max(16, (shape[1] // 3) // 16 * 16))
+    z = depth_m.depth_from_disparity(depth_m.stereo_disparity(out_enc, r_enc, nd),
+                                     lab.focal_px, lab.baseline_m)
+    if lab.depth_m is not None:
+        out["depth_rmse_gt"] = depth_m.depth_rmse(z, lab.depth_m,
+                                                  max_depth_m=opts.depth_max_m)["rmse_m"]
+    if rr_enc is not None:
+        zr = depth_m.depth_from_disparity(depth_m.stereo_disparity(ref_enc, rr_enc, nd),
+                                          lab.focal_px, lab.baseline_m)
+        out["depth_rmse_ref"] = depth_m.depth_rmse(z, zr, max_depth_m=opts.depth_max_m)["rmse_m"]
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# pooled metrics: statistics of weighted units (see deglare.metrics.bootstrap)
+
+_OD_KEYS = {f"od_ap50_{_slug(g)}": g for g in GROUPS}
+
+
+def _map_stat(groups, key="od", threshold_index=0):
+    """mAP over ``groups`` of capture units (the ``_eval`` of rows); groups without a labelled
+    object in a resample are left out of that resample's mean."""
+
+    def stat(units, w):
+        vals = []
+        for g in groups:
+            recs = [u[key][g] for u in units]
+            vals.append(det_m.pooled_ap(recs, w, threshold_index))
+        v = np.asarray(vals)
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return np.nanmean(v, axis=0) if len(v) else np.full(len(w), np.nan)
+
+    return stat
+
+
+def _or_stat(units, w):
+    return boot.ratio_stat("correct", "matched")([u["or"] for u in units], w)
+
+
+def _seg_stat(units, w):
+    return boot.ratio_stat("sum", "n")([u.get("seg", {"sum": 0.0, "n": 0}) for u in units], w)
+
+
+def _mota_stat(units, w):
+    err = np.asarray([u["misses"] + u["false_positives"] + u["id_switches"] for u in units],
+                     np.float64)
+    ngt = np.asarray([u["n_gt"] for u in units], np.float64)
+    e, n = w @ err, w @ ngt
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(n > 0, 1.0 - e / np.where(n > 0, n, 1.0), np.nan)
+
+
+def _idf1_stat(units, w):
+    idtp = np.asarray([u["idtp"] for u in units], np.float64)
+    den = np.asarray([u["n_gt"] + u["n_hyp"] for u in units], np.float64)
+    a, d = w @ idtp, w @ den
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(d > 0, 2.0 * a / np.where(d > 0, d, 1.0), np.nan)
+
+
+def _groups_with_gt(units, key="od"):
+    return [g for g in GROUPS if sum(u[key][g]["n_gt"] for u in units) > 0]
+
+
+def capture_statistic(metric: str, units: list):
+    """``(stat, count)`` of a pooled per-capture metric over capture units (``_eval`` dicts);
+    ``count`` is what the value rests on (labelled objects, matches)."""
+    units = [u for u in units if u]
+    if not units:
+        return None, 0
+    if metric in ("od_map50_gt", "od_map_gt"):
+        gs = _groups_with_gt(units)
+        return _map_stat(gs, "od", 0 if metric == "od_map50_gt" else None), \
+            sum(u["od"][g]["n_gt"] for u in units for g in gs)
+    if metric in _OD_KEYS:
+        g = _OD_KEYS[metric]
+        return _map_stat([g], "od", 0), sum(u["od"][g]["n_gt"] for u in units)
+    if metric == "od_ap50_ref":
+        if not all(u.get("od_ref") for u in units):
+            return None, 0
+        gs = _groups_with_gt(units, "od_ref")
+        return _map_stat(gs, "od_ref", 0), sum(u["od_ref"][g]["n_gt"] for u in units
+                                                 for g in gs)
+    if metric == "or_accuracy":
+        return _or_stat, sum(u["or"]["matched"] for u in units)
+    if metric == "seg_mask_iou":
+        if not any("seg" in u for u in units):
+            return None, 0
+        return _seg_stat, sum(u.get("seg", {"n": 0})["n"] for u in units)
+    raise KeyError(metric)
+
+
+def frame_statistic(metric: str):
+    return {"mota_gt": _mota_stat, "idf1_gt": _idf1_stat, "mota_ref": _mota_stat}[metric]
+
+
+def _value(stat, units) -> float:
+    if stat is None or not units:
+        return math.nan
+    return float(stat(units, np.ones((1, len(units))))[0])
+
+
+def pooled_metrics(rows: list[dict], frame_units: list[dict]) -> dict:
+    """Pooled metrics of the captures in ``rows`` and the tracked frames ``frame_units`` (see
+    :func:`track_sequences`), each with its count ``n_<metric>``."""
+    out = {}
+    units = [r["_eval"] for r in rows if r.get("_eval")]
+    if units:
+        for k in ("od_map50_gt", "od_map_gt", *_OD_KEYS, "od_ap50_ref", "or_accuracy",
+                  "seg_mask_iou"):
+            stat, n = capture_statistic(k, units)
+            if stat is not None:
+                out[k], out[f"n_{k}"] = _value(stat, units), n
+    for k in ("mota_gt", "idf1_gt", "mota_ref"):
+        fu = [f[k] for f in frame_units if k in f]
+        if fu:
+            out[k] = _value(frame_statistic(k), fu)
+            out[f"n_{k}"] = sum(u["n_gt"] for u in fu)
+    gtu = [f["mota_gt"] for f in frame_units if "mota_gt" in f]
+    nm = sum(u["matches"] for u in gtu)
+    if nm:
+        out["motp_gt"] = sum(u["overlap"] for u in gtu) / nm
+        out["n_motp_gt"] = nm
     return out
 
 
 def track_sequences(rows: list[dict], opts: Options) -> list[dict]:
-    """SORT over each (sequence, camera, tf, exposure, method) of the object detections; CLEAR
-    MOT against the reference tracks (same tracker on the uniform-light outputs) and the labels.
-    """
+    """SORT over each (sequence, camera, tf, exposure, method) of the detector's confident boxes,
+    per group; CLEAR MOT and IDF1 against the labelled tracks (and, with a reference, against the
+    same tracker on the uniform-light outputs). Returns one unit per tracked frame:
+    ``{"key": capture key, "method", "glare_level", "mota_gt": counts, "idf1_gt": counts,
+    "mota_ref": counts}`` (counts summed over the groups)."""
     groups = defaultdict(list)
     for r in rows:
-        if r.get("_dets"):
+        if r.get("_eval"):
             groups[(r["sequence"], r["camera"], r["tf"], r["exposure_index"],
                     r["method"])].append(r)
     out = []
-    for (seq, cam, tf, ei, meth), rs in groups.items():
+    for (_seq, _cam, _tf, _ei, meth), rs in sorted(groups.items(), key=lambda kv: kv[0]):
         rs = sorted(rs, key=lambda r: r["frame_index"])
         if len(rs) < 2:
             continue
-        hyp = trk_m.track_sequence([r["_dets"]["test"]["od"][0] for r in rs],
-                                   iou_threshold=opts.track_iou)
-        ref = trk_m.track_sequence([r["_dets"]["ref"]["od"][0] for r in rs],
-                                   iou_threshold=opts.track_iou)
-        res = {"sequence": seq, "camera": cam, "tf": tf, "exposure_index": ei, "method": meth,
-               "glare_level": max((r["glare_level"] for r in rs), key=_level_rank),
-               "ref": trk_m.clear_mot(ref, hyp, opts.mot_iou)}
-        gt = [r["_gt"]["tracks"] for r in rs]
-        if any(gt):
-            res["gt"] = trk_m.clear_mot(gt, hyp, opts.mot_iou)
-        out.append(res)
+        units = [{"key": _key(r), "method": meth, "glare_level": r["glare_level"]} for r in rs]
+        acc = [defaultdict(float) for _ in rs]
+        acc_i = [defaultdict(float) for _ in rs]
+        acc_r = [defaultdict(float) for _ in rs]
+        has_ref = all("ref" in r["_eval"]["tracks"] for r in rs)
+        for g in GROUPS:
+            hyp = _track([r["_eval"]["tracks"][g] for r in rs], opts)
+            gt = [r["_gt"]["tracks"][g] for r in rs]
+            mot = trk_m.clear_mot(gt, hyp, opts.mot_iou)
+            idf = trk_m.idf1(gt, hyp, opts.mot_iou)
+            for i, pf in enumerate(mot["per_frame"]):
+                for k, v in pf.items():
+                    acc[i][k] += v
+                acc_i[i]["idtp"] += idf["per_frame_idtp"][i]
+                acc_i[i]["n_gt"] += pf["n_gt"]
+                acc_i[i]["n_hyp"] += pf["n_hyp"]
+            if has_ref:
+                ref = _track([r["_eval"]["tracks"]["ref"][g] for r in rs], opts)
+                mr = trk_m.clear_mot(ref, hyp, opts.mot_iou)
+                for i, pf in enumerate(mr["per_frame"]):
+                    for k, v in pf.items():
+                        acc_r[i][k] += v
+        for i, u in enumerate(units):
+            u["mota_gt"] = dict(acc[i])
+            u["idf1_gt"] = dict(acc_i[i])
+            if has_ref:
+                u["mota_ref"] = dict(acc_r[i])
+        out.extend(units)
     return out
+
+
+def _track(frames, opts):
+    return trk_m.track_sequence(frames, iou_threshold=opts.track_iou)
+
+
+def _key(r) -> tuple:
+    return (r["frame_id"], r["camera"], r["exposure_index"], r["tf"])
 
 
 def _level_rank(level):
@@ -260,47 +473,107 @@ def _mean(vals):
     return float(np.mean(v)) if v else math.nan
 
 
-def aggregate(rows: list[dict], seq_results: list[dict], keys: tuple) -> list[dict]:
-    """Mean of the per-capture metrics and the pooled metrics per group of ``keys``."""
+def aggregate(rows: list[dict], frame_units: list[dict], keys: tuple) -> list[dict]:
+    """Mean of the per-capture metrics and the pooled metrics per group of ``keys``, with the
+    count of each (``n_<metric>``: captures where the metric is defined, or what a pooled metric
+    rests on)."""
     groups = defaultdict(list)
     for r in rows:
         groups[tuple(r[k] for k in keys)].append(r)
-    sgroups = defaultdict(list)
-    for sr in seq_results:
-        if all(k in sr for k in keys):
-            sgroups[tuple(sr[k] for k in keys)].append(sr)
+    fgroups = defaultdict(list)
+    if frame_units:
+        rkey = {(_key(r), r["method"]): r for r in rows}
+        for f in frame_units:
+            r = rkey.get((f["key"], f["method"]))
+            if r is not None:
+                fgroups[tuple(r[k] for k in keys)].append(f)
     out = []
     for gk, rs in groups.items():
         a = dict(zip(keys, gk))
         a["n"] = len(rs)
         a["failed"] = sum(1 for r in rs if "error" in r)
         for name in METRICS:
+            if name in POOLED:
+                continue
             vals = [r[name] for r in rs if name in r]
             if vals:
                 a[name] = _mean(vals)
-        for extra in ("exposure_ms", "exposure_stops", "time_ms", "saturated_fraction"):
+                a[f"n_{name}"] = sum(1 for v in vals if v is not None and not np.isnan(v))
+        for extra in ("exposure_ms", "exposure_stops", "saturated_fraction"):
             vals = [r.get(extra) for r in rs if r.get(extra) is not None]
             if vals:
                 a[extra] = _mean(vals)
-        a.update(pooled_metrics(rs, sgroups.get(gk, [])))
+        a.update(pooled_metrics(rs, fgroups.get(gk, [])))
         out.append(a)
     return out
 
 
-def summary_table(by_level: list[dict], methods: list[str], tasks=TABLE_TASKS) -> dict:
-    """``{glare_level: {method: {task: trend}}}`` against the ``input`` baseline."""
-    idx = {(a["glare_level"], a["method"]): a for a in by_level}
+def compare(metric: str, rows_m: list, rows_b: list, frames_m: list, frames_b: list,
+            n_boot: int = N_BOOT, seed: int = 0) -> dict:
+    """Paired bootstrap of ``metric`` (method rows / frames against the baseline's) over the
+    units both have: captures (per-capture metrics, AP, OR) or tracked frames (MOTA, IDF1).
+    Returns the :func:`deglare.metrics.bootstrap.paired_bootstrap` result plus ``unit``,
+    ``count`` (what the pooled values rest on) and ``trend``."""
+    higher = METRICS[metric][1]
+    if POOLED.get(metric) == "frames":
+        fb = {f["key"]: f for f in frames_b if metric in f}
+        pairs = [(f[metric], fb[f["key"]][metric]) for f in frames_m
+                 if metric in f and f["key"] in fb]
+        ua, ub = [p[0] for p in pairs], [p[1] for p in pairs]
+        stat, unit = frame_statistic(metric), "frames"
+        count = sum(u["n_gt"] for u in ub)
+    elif metric in POOLED:
+        rb = {_key(r): r for r in rows_b if r.get("_eval")}
+        pairs = [(r["_eval"], rb[_key(r)]["_eval"]) for r in rows_m
+                 if r.get("_eval") and _key(r) in rb]
+        ua, ub = [p[0] for p in pairs], [p[1] for p in pairs]
+        stat, count = capture_statistic(metric, ub)
+        unit = "captures"
+        if stat is None:
+            ua = ub = []
+    else:
+        rb = {_key(r): r.get(metric) for r in rows_b}
+        pairs = [(r[metric], rb[_key(r)]) for r in rows_m
+                 if _finite_or_inf(r.get(metric)) and _finite_or_inf(rb.get(_key(r)))]
+        ua, ub = [p[0] for p in pairs], [p[1] for p in pairs]
+        stat, unit, count = boot.mean_stat, "captures", len(pairs)
+    res = boot.paired_bootstrap(stat, ua, ub, n_boot, seed) if ua else \
+        boot.paired_bootstrap(boot.mean_stat, [], [], n_boot, seed)
+    res.update(unit=unit, count=int(count), metric=metric,
+               trend=boot.call(res, higher, MIN_UNITS))
+    return res
+
+
+def _finite_or_inf(v) -> bool:
+    return v is not None and not (isinstance(v, float) and math.isnan(v))
+
+
+def summary_table(rows: list[dict], frame_units: list[dict], methods: list[str],
+                  tasks=TABLE_TASKS, n_boot: int = N_BOOT, seed: int = BOOT_SEED) -> dict:
+    """``{glare_level: {method: {task: cell}}}``: each cell the paired bootstrap comparison of
+    :func:`compare` of the method with the ``input`` baseline on that level's units."""
+    by_lm = defaultdict(list)
+    for r in rows:
+        by_lm[(r["glare_level"], r["method"])].append(r)
+    fr_lm = defaultdict(list)
+    lvl = {(_key(r), r["method"]): r["glare_level"] for r in rows}
+    for f in frame_units:
+        lv = lvl.get((f["key"], f["method"]))
+        if lv is not None:
+            fr_lm[(lv, f["method"])].append(f)
     table = {}
     for level in GLARE_LEVELS:
-        base = idx.get((level, BASELINE))
-        if base is None:
+        if (level, BASELINE) not in by_lm:
             continue
         table[level] = {}
         for m in methods:
-            if m == BASELINE or (level, m) not in idx:
+            if m == BASELINE or (level, m) not in by_lm:
                 continue
-            a = idx[(level, m)]
-            table[level][m] = {t: trend(a.get(k), base.get(k), k) for t, k in tasks}
+            table[level][m] = {
+                t: compare(k, by_lm[(level, m)], by_lm[(level, BASELINE)], fr_lm[(level, m)],
+                           fr_lm[(level, BASELINE)], n_boot,
+                           boot.cell_seed(seed, level, m, k))
+                for t, k in tasks}
     return table
 
 
@@ -321,19 +594,32 @@ class ScoreResult:
     by_exposure: list
     by_level: list
     table: dict
-    seq_results: list = field(default_factory=list)
+    seq_results: list = field(default_factory=list)  # tracked frames (counts per frame)
     gallery: list = field(default_factory=list)  # [{"title", "images": [(label, encoded)]}]
     timing_ms: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
+    detector: str | None = None
+    run_notes: list = field(default_factory=list)  # notes with wall-clock times (not in JSON)
 
     def to_json(self) -> dict:
+        """Every number, without wall-clock times (those are in :meth:`timing_json`): the same
+        data and options give the same document byte for byte."""
+        from simgen.io.atomic import to_jsonable
+
+        rows = [{k: v for k, v in r.items() if k != "time_ms"} for r in self.rows]
+        return _finite(to_jsonable({
+            "kind": self.kind, "source": self.source, "methods": self.methods,
+            "detector": self.detector, "significance": SIGNIFICANCE,
+            "table": self.table, "by_level": self.by_level, "by_exposure": self.by_exposure,
+            "rows": rows, "tracking": self.seq_results, "notes": self.notes}))
+
+    def timing_json(self) -> dict:
         from simgen.io.atomic import to_jsonable
 
         return _finite(to_jsonable({
-            "kind": self.kind, "source": self.source, "methods": self.methods,
-            "table": self.table, "by_level": self.by_level, "by_exposure": self.by_exposure,
-            "rows": self.rows, "tracking": self.seq_results, "timing_ms": self.timing_ms,
-            "notes": self.notes}))
+            "method_median_ms": self.timing_ms, "notes": self.run_notes,
+            "rows": [{k: r.get(k) for k in ("frame_id", "camera", "exposure_index", "tf",
+                                             "method", "time_ms")} for r in self.rows]}))
 
 
 def _finite(obj):
@@ -346,7 +632,7 @@ def _finite(obj):
         return obj
     if isinstance(obj, dict):
         return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list):
+    if isinstance(obj, (list, tuple)):
         return [_finite(v) for v in obj]
     return obj
 
@@ -357,11 +643,12 @@ def score_samples(samples, methods: list[MethodEntry], opts: Options | None = No
     """Score an iterable of :class:`Sample` with ``methods`` (see :func:`resolve_methods`)."""
     opts = opts or Options()
     runner = MethodRunner()
+    detector = _load_detector(opts) if opts.perception else None
     rows: list[dict] = []
     best: dict = {}  # (camera, tf) -> (score, sample id, images)
     n = 0
     for s in samples:
-        srows = score_capture(s, methods, runner, opts)
+        srows = score_capture(s, methods, runner, opts, detector)
         rows.extend(srows)
         n += 1
         if progress:
@@ -383,15 +670,34 @@ def score_samples(samples, methods: list[MethodEntry], opts: Options | None = No
                                 f"({s.glare_level} glare)", imgs)
     if not rows:
         raise InputError(f"{source}: nothing to score (no capture matched)")
-    seq = track_sequences(rows, opts) if opts.perception else []
-    by_exp = aggregate(rows, seq, ("tf", "exposure_index", "method"))
-    by_level = aggregate(rows, seq, ("glare_level", "method"))
+    frames = track_sequences(rows, opts) if opts.perception else []
+    by_exp = aggregate(rows, frames, ("tf", "exposure_index", "method"))
+    by_level = aggregate(rows, frames, ("glare_level", "method"))
     names = [m.name for m in methods]
-    table = summary_table(by_level, names)
+    table = summary_table(rows, frames, names, n_boot=opts.n_boot, seed=opts.seed)
     timing = {k: float(np.median(v)) for k, v in runner.times_ms.items() if v}
     gallery = [{"title": t, "images": im} for (_s, t, im) in best.values()]
-    return ScoreResult("dataset", source, names, _strip(rows), by_exp, by_level, table, seq,
-                       gallery, timing)
+    notes = []
+    det_name = None
+    if opts.perception:
+        det_name = str(getattr(detector, "name", opts.detector))
+        notes.append(f"detector: {det_name}; labelled objects under {opts.min_height_px:g} px "
+                     f"tall are ignored; the tracker takes detections with score >= "
+                     f"{opts.track_score:g}")
+        if not any(r.get("_eval", {}).get("seg") for r in rows):
+            notes.append("segmentation (SEG): n/a, the detector gives no masks")
+        if not opts.reference:
+            notes.append("reference comparisons (the paper's protocol: the same algorithm on the "
+                         "method's output for the uniform-light capture) not scored")
+    res = ScoreResult("dataset", source, names, _strip(rows), by_exp, by_level, table,
+                      [_strip_frame(f) for f in frames], gallery, timing, notes, det_name)
+    return res
+
+
+def _strip_frame(f):
+    return {"frame_id": f["key"][0], "camera": f["key"][1], "exposure_index": f["key"][2],
+            "tf": f["key"][3], "method": f["method"], "glare_level": f["glare_level"],
+            **{k: f[k] for k in ("mota_gt", "idf1_gt", "mota_ref") if k in f}}
 
 
 def score_dataset(root, methods="all", cameras=None, tfs=None, gsf=None,
@@ -404,5 +710,3 @@ def score_dataset(root, methods="all", cameras=None, tfs=None, gsf=None,
     if gsf is None:
         res.notes.append("methods used each camera profile's own GSF (perfect calibration)")
     return res
-
-

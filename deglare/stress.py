@@ -14,15 +14,17 @@ from simgen.dataset.reader import Dataset
 
 
 def stress_test_markdown(dataset_dir, out_dir, methods="all", cameras=None, tfs=None,
-                         frames_per_sequence: int | None = 1, perception: bool = True,
-                         gsf=None) -> str:
+                         frames_per_sequence: int | None = None, perception: bool = True,
+                         gsf=None, detector="default", reference: bool = False,
+                         exposures=None) -> str:
     """Score every method across the exposure sweep of ``dataset_dir``, write the plots, the
     gallery and a full report under ``out_dir/deglare/`` and return a Markdown section for the
     demo report (links relative to ``out_dir``).
 
     To keep the demo short it scores, by default, the dataset's first camera, every transfer
-    function, every exposure, and the first ``frames_per_sequence`` frame(s) of each sequence
-    (tracking needs at least 2); pass ``cameras`` / ``frames_per_sequence=None`` for all.
+    function, every exposure and every frame (tracking needs the sequences), against the exact
+    labels only (``reference=False``: the uniform-light reference comparisons of the paper's
+    protocol would double the work); pass ``cameras`` / ``frames_per_sequence`` to change it.
     """
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
@@ -31,12 +33,13 @@ def stress_test_markdown(dataset_dir, out_dir, methods="all", cameras=None, tfs=
         cams = ds.cameras or sorted({c.camera for f in ds.frames for c in f.captures()})
         cameras = cams[:1]
     res = score_dataset(dataset_dir, methods, cameras=cameras, tfs=tfs, gsf=gsf,
-                        opts=Options(perception=perception),
-                        frames_per_sequence=frames_per_sequence)
-    res.notes.append(f"stress test subset: cameras {', '.join(cameras)}; "
-                     + (f"first {frames_per_sequence} frames per sequence; "
-                        if frames_per_sequence else "")
-                     + f"scored in {time.perf_counter() - t0:.1f} s")
+                        opts=Options(perception=perception, detector=detector,
+                                     reference=reference),
+                        exposures=exposures, frames_per_sequence=frames_per_sequence)
+    res.notes.append(f"stress test subset: cameras {', '.join(cameras)}"
+                     + (f"; first {frames_per_sequence} frames per sequence"
+                        if frames_per_sequence else ""))
+    res.run_notes.append(f"scored in {time.perf_counter() - t0:.1f} s")
     sub = out_dir / "deglare"
     write_report(res, sub, title="deglare stress test")
     return markdown_section(res, sub, link_prefix="deglare/")

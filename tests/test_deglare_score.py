@@ -59,6 +59,24 @@ def _shift(img, d):
     return out
 
 
+def blob_detector(image):
+    """A test detector: filled bright blobs (luminance above the midpoint of the image's median
+    and 99th percentile) at least 6 px tall are vehicles, scored by their mean luminance."""
+    import cv2
+
+    y = image[..., :3].mean(axis=2)
+    med, top = np.percentile(y, [50, 99])
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(
+        (y > med + 0.5 * (top - med)).astype(np.uint8), 8)
+    out = []
+    for i in range(1, n):
+        x, yy, w, h, a = stats[i]
+        if h >= 6 and w >= 6 and a >= 0.8 * w * h and top > med:
+            out.append({"bbox": [float(x), float(yy), float(w), float(h)],
+                        "score": float(y[lab == i].mean()), "class_name": "vehicle"})
+    return out
+
+
 def _enc(lin, tf):
     return dequantise(quantise(encode(np.clip(lin / SAT, 0, 1), tf), 8), 8).astype(np.float32)
 
@@ -117,7 +135,8 @@ def scored():
                MethodEntry("oracle", oracle, "encoded"),
                MethodEntry("veil", veil, "encoded"),
                MethodEntry("identity", identity, "linear")]
-    res = score_samples(samples, methods, Options(hog=False), source="synthetic")
+    res = score_samples(samples, methods, Options(detector=blob_detector, min_height_px=6),
+                        source="synthetic")
     return res, samples, calls
 
 
@@ -158,7 +177,7 @@ def test_identity_linear_method_reproduces_the_input_encoding(scored):
     for a, b in zip(_rows(res, BASELINE), _rows(res, "identity")):
         assert a["frame_id"] == b["frame_id"] and a["tf"] == b["tf"]
         assert b["psnr_db"] == pytest.approx(a["psnr_db"], rel=1e-12)
-        assert b["od_union_iou_ref"] == pytest.approx(a["od_union_iou_ref"])
+        assert b["od_union_iou_ref"] == pytest.approx(a["od_union_iou_ref"], nan_ok=True)
     # linear-stage outputs are cached across TFs: one call per (frame, exposure, kind, view)
     n_frames, n_exp = 3, len(EXPOSURES)
     assert calls["n"] == n_frames * n_exp * 4  # glare, uniform_gt, left and right
@@ -168,10 +187,21 @@ def test_summary_table_trends(scored):
     res, _, _ = scored
     t = res.table
     assert set(t) == {"low", "moderate", "high"}
-    assert t["high"]["oracle"]["image (PSNR)"] == "up"
-    assert t["high"]["veil"]["image (PSNR)"] == "down"
-    assert t["high"]["identity"]["image (PSNR)"] == "level"
-    assert t["low"]["veil"]["CDP"] == "down"
+    assert t["high"]["oracle"]["image (PSNR)"]["trend"] == "up"
+    assert t["high"]["veil"]["image (PSNR)"]["trend"] == "down"
+    # identity reproduces the input exactly: every difference is 0, every cell level
+    for task, cell in t["high"]["identity"].items():
+        assert cell["trend"] in ("level", "n/a"), task
+        assert cell["trend"] == "n/a" or cell["ci95"] == [0.0, 0.0]
+    assert t["high"]["identity"]["OD (mAP50)"]["trend"] == "level"
+    assert t["low"]["veil"]["CDP"]["trend"] == "down"
+    # every up / down rests on an interval that excludes 0, and on >= 3 units
+    for per_m in t.values():
+        for cells in per_m.values():
+            for c in cells.values():
+                if c["trend"] in ("up", "down"):
+                    lo, hi = c["ci95"]
+                    assert (lo > 0 or hi < 0) and c["n"] >= 3
 
 
 def test_pooled_tracking_and_ap(scored):
@@ -179,8 +209,14 @@ def test_pooled_tracking_and_ap(scored):
     by = {(a["glare_level"], a["method"]): a for a in res.by_level}
     for key in [("low", BASELINE), ("high", "oracle")]:
         a = by[key]
-        assert -10 <= a["mota_ref"] <= 1.0 and 0 <= a["od_ap_gt"] <= 1.0
-    assert len(res.seq_results) == len(TFS) * len(EXPOSURES) * 4  # one sequence each
+        assert -10 <= a["mota_ref"] <= 1.0 and 0 <= a["od_map50_gt"] <= 1.0
+        assert 0 <= a["idf1_gt"] <= 1.0 and a["n_mota_gt"] == 3 * 2 * 2  # frames x TFs x objects
+    # one unit per tracked frame: frames x TFs x exposures x methods
+    assert len(res.seq_results) == 3 * len(TFS) * len(EXPOSURES) * 4
+    # the oracle's output is the glare-free image: the blob detector finds both boxes exactly
+    assert by[("high", "oracle")]["od_map50_gt"] == pytest.approx(1.0)
+    assert by[("high", "oracle")]["or_accuracy"] == pytest.approx(1.0)
+    assert by[("high", "oracle")]["mota_gt"] == pytest.approx(1.0)
     # the oracle's output on the glare capture is the glare-free image, its reference the
     # uniform-light image: the two differ only by the (clipped) source, so detections agree
     # far better than the glare input's
@@ -203,7 +239,9 @@ def test_report_files(scored, tmp_path):
         assert (tmp_path / "rep" / "plots" / f"{task}.png").stat().st_size > 1000
     assert (tmp_path / "rep" / "gallery" / "00.png").is_file()
     doc = json.loads(paths["json"].read_text())
-    assert doc["table"]["high"]["oracle"]["image (PSNR)"] == "up"
+    assert doc["table"]["high"]["oracle"]["image (PSNR)"]["trend"] == "up"
+    assert "n=" in md and "[+" in md  # intervals and counts in the summary
+    assert "time_ms" not in json.dumps(doc) and (tmp_path / "rep" / "timing.json").is_file()
     assert any(r["psnr_db"] == "inf" for r in doc["rows"])  # JSON-safe infinities
     sec = markdown_section(res, tmp_path / "rep", link_prefix="deglare/")
     assert "](deglare/plots/image.png)" in sec and sec.startswith("## deglare stress test")
@@ -258,7 +296,8 @@ def test_dataset_reader_round_trip(tmp_path):
         assert b.stereo and b.labels.focal_px == FOCAL
         assert [o["bbox"] for o in b.labels.objects] == [o["bbox"] for o in a.labels.objects]
         assert b.labels.classes == {1: "car"} and b.labels.objects[1]["track_id"] == 2
-    res = score_samples(read, [MethodEntry(BASELINE, None, "none")], Options())
+    res = score_samples(read, [MethodEntry(BASELINE, None, "none")],
+                        Options(detector=blob_detector))
     assert len(res.rows) == len(samples)
     with pytest.raises(InputError, match="manifest.json"):
         list(dataset_samples(tmp_path))
@@ -322,22 +361,39 @@ def test_real_unpaired_photos_no_reference(tmp_path, monkeypatch, shared_data):
     assert all(0 < r["clipped_fraction"] < 0.1 for r in res.rows)
 
 
-def test_cli_scores_a_dataset_with_registry_methods(tmp_path, capsys):
+def test_cli_scores_a_dataset_with_registry_methods(tmp_path, capsys, monkeypatch):
     from deglare.cli import main
 
+    (tmp_path / "mydet.py").write_text(
+        "def detect(image):\n"
+        "    return [{'bbox': [30.0, 10.0, 14.0, 12.0], 'score': 0.9, 'class_name': 'vehicle'}]\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
     samples = [s for s in make_samples(n_frames=1) if s.tf == "gamma"]
     _write_dataset(tmp_path / "ds", samples)
     rc = main(["score", str(tmp_path / "ds"), "--methods", "unsharp", "--out",
-               str(tmp_path / "rep"), "--json", "--no-hog", "--no-figures"])
+               str(tmp_path / "rep"), "--json", "--no-reference", "--no-figures",
+               "--detector", "mydet:detect"])
     assert rc == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["methods"] == ["input", "unsharp"] and len(doc["rows"]) == 2 * len(samples)
+    assert doc["detector"] == "mydet:detect"
+    # one of the two labelled cars found in every capture: AP50 1/2 (precision 1 up to recall
+    # 1/2), recognition exact
+    (a,) = [a for a in doc["by_level"] if a["method"] == "input" and a["glare_level"] == "low"]
+    assert a["od_ap50_vehicle"] == pytest.approx(0.5, abs=0.01) and a["or_accuracy"] == 1.0
     assert (tmp_path / "rep" / "report.html").is_file()
     # a method that is not registered: one-line error, exit 2, nothing written
     rc = main(["score", str(tmp_path / "ds"), "--methods", "nope", "--out",
                str(tmp_path / "rep2")])
     assert rc == 2 and "nope" in capsys.readouterr().err
     assert not (tmp_path / "rep2").exists()
+    # a bad detector: one-line error naming it, exit 2, nothing written
+    for bad in ("onnx:" + str(tmp_path / "missing.onnx"), "nosuchmodule:fn"):
+        rc = main(["score", str(tmp_path / "ds"), "--detector", bad, "--out",
+                   str(tmp_path / "rep3")])
+        err = capsys.readouterr().err
+        assert rc == 2 and bad.split(":")[-1] in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "rep3").exists()
 
 
 @pytest.mark.slow

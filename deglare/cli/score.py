@@ -35,7 +35,12 @@ def register(subparsers):
     p.add_argument("--out", required=True, help="report directory")
     p.add_argument("--no-perception", action="store_true",
                    help="image metrics only (skip detection, lanes, depth, tracking, CDP)")
-    p.add_argument("--no-hog", action="store_true", help="skip the HOG pedestrian detector")
+    p.add_argument("--detector", default="default",
+                   help="object detector: default (the shipped model), acf:MODEL_DIR, "
+                        "onnx:PATH.onnx, ultralytics:PATH.pt or module:function")
+    p.add_argument("--no-reference", action="store_true",
+                   help="score against the labels only (skip the paper's uniform-light "
+                        "reference comparisons: half the work)")
     p.add_argument("--tf", default="srgb",
                    help="real photos: transfer function that linearises them (default srgb)")
     p.add_argument("--max-side", type=int, default=512,
@@ -61,7 +66,12 @@ def run(args) -> int:
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a directory")
     gsf = _load_gsf_arg(args.gsf) if args.gsf else None
-    opts = Options(perception=not args.no_perception, hog=not args.no_hog)
+    opts = Options(perception=not args.no_perception, detector=args.detector,
+                   reference=not args.no_reference)
+    if opts.perception and is_dataset(src):
+        from deglare.perception import load_detector
+
+        opts.detector = load_detector(args.detector)  # a bad name: one-line error, nothing run
     quiet = args.json or not sys.stderr.isatty()
 
     def progress(n, s):
@@ -88,7 +98,8 @@ def run(args) -> int:
     for level, per_m in res.table.items():
         print(f"glare level {level}:")
         for m, cells in per_m.items():
-            print(f"  {m:>16}: " + ", ".join(f"{t} {v}" for t, v in cells.items()))
+            print(f"  {m:>16}: " + ", ".join(
+                f"{t} {v if isinstance(v, str) else v['trend']}" for t, v in cells.items()))
     for n in res.notes:
         print(f"note: {n}")
     print(f"report: {paths['markdown']} and {paths['html']}")

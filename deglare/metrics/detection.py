@@ -10,10 +10,21 @@ Metrics
   is compared by intersection over union with the union of the reference boxes (the same
   detector run on the uniform-light ground truth, or the exact labels). The paper gives the
   measure only in words; we rasterise each union on the pixel grid (a box covers the pixels
-  ``round(x) <= col < round(x + w)``, likewise rows) and define the IoU of two empty unions as 1
-  (both agree that nothing is there). The mean is over images.
+  ``round(x) <= col < round(x + w)``, likewise rows). The IoU of two empty unions is undefined
+  (NaN): an image where neither side finds anything says nothing about the detector, and scoring
+  it 1 made detectors that find nothing look perfect. The mean is over the images where it is
+  defined.
 * :func:`coco_ap` -- COCO detection AP (AP@[.5:.95], AP50, AP75, AR@100) via pycocotools (Lin et
   al., "Microsoft COCO: common objects in context", ECCV 2014; 101-point interpolated precision).
+* :func:`match_image` and :func:`pooled_ap` -- the same AP split in two: the per-image greedy
+  matching of COCOeval (detections by descending score, each to the unmatched ground-truth box of
+  highest IoU >= the threshold, at most 100 detections per image), done once per image, and the
+  accumulation over images with a weight per image. Pooling weighted records reproduces
+  pycocotools' AP (the tests check it) and lets a bootstrap recompute AP on thousands of
+  resamples of images without rematching.
+* :func:`recognition_counts` -- the recognition score: each labelled object is matched
+  (class-agnostic, IoU >= 0.5) to the highest-scoring detection that overlaps it; the class of
+  that detection is right or wrong.
 
 Detectors
 ---------
@@ -86,19 +97,19 @@ def union_mask(boxes, shape) -> np.ndarray:
 
 def union_iou(boxes_test, boxes_ref, shape) -> float:
     """IoU of the union of ``boxes_test`` with the union of ``boxes_ref`` on an ``shape`` grid;
-    1.0 when both are empty."""
+    ``nan`` when both are empty."""
     a = union_mask(boxes_test, shape)
     b = union_mask(boxes_ref, shape)
     u = np.count_nonzero(a | b)
     if u == 0:
-        return 1.0
+        return float("nan")  # neither side found anything: not a score (never 1.0)
     return float(np.count_nonzero(a & b) / u)
 
 
 def mean_union_iou(pairs, shape) -> float:
     """Mean over images of :func:`union_iou`; ``pairs`` is a sequence of ``(boxes_test,
-    boxes_ref)``; ``nan`` for no images."""
-    vals = [union_iou(t, r, shape) for t, r in pairs]
+    boxes_ref)``; images where both are empty are left out; ``nan`` when none is left."""
+    vals = [v for v in (union_iou(t, r, shape) for t, r in pairs) if not np.isnan(v)]
     return float(np.mean(vals)) if vals else float("nan")
 
 
@@ -173,6 +184,111 @@ def coco_ap(ground_truth, detections, shape=None, categories=None) -> dict:
     out.update(AP=_m(prec), AP50=_m(prec[np.isclose(iou, 0.5)]),
                AP75=_m(prec[np.isclose(iou, 0.75)]), AR100=_m(rec))
     return out
+
+
+COCO_IOU_THRESHOLDS = tuple(np.round(np.linspace(0.5, 0.95, 10), 2))
+COCO_RECALL_THRESHOLDS = np.linspace(0.0, 1.0, 101)
+
+
+def match_image(det_boxes, det_scores, gt_boxes, ignore_boxes=(), iou_thresholds=(0.5,),
+                ignore_iou: float = 0.5, max_det: int = 100) -> dict:
+    """COCOeval's matching of one image and one category.
+
+    Detections overlapping an ignored box (``IoU >= ignore_iou``; e.g. objects too small to
+    score) are removed first, then the ``max_det`` highest-scoring ones are matched greedily, in
+    descending score order, each to the not yet matched ground-truth box of highest IoU (at least
+    the threshold), separately for every threshold. Returns ``{"scores": (D,), "tp": (D, T) bool,
+    "n_gt": int}`` (detections sorted by descending score).
+    """
+    db, gb = as_boxes(det_boxes), as_boxes(gt_boxes)
+    ds = np.asarray(det_scores, np.float64).reshape(-1)
+    ign = as_boxes(ignore_boxes)
+    if len(ign) and len(db):
+        keep = box_iou(db, ign).max(axis=1) < ignore_iou
+        db, ds = db[keep], ds[keep]
+    order = np.argsort(-ds, kind="mergesort")[:max_det]
+    db, ds = db[order], ds[order]
+    thr = np.asarray(iou_thresholds, np.float64)
+    tp = np.zeros((len(db), len(thr)), bool)
+    if len(db) and len(gb):
+        iou = box_iou(db, gb)
+        for t, th in enumerate(thr):
+            taken = np.zeros(len(gb), bool)
+            for i in range(len(db)):
+                cand = np.where(taken, -1.0, iou[i])
+                j = int(np.argmax(cand))
+                if cand[j] >= min(th, 1 - 1e-10):
+                    taken[j] = True
+                    tp[i, t] = True
+    return {"scores": ds, "tp": tp, "n_gt": int(len(gb))}
+
+
+def pooled_ap(records, weights=None, threshold_index=None) -> np.ndarray:
+    """COCO AP of :func:`match_image` records pooled over images, with image weights.
+
+    ``weights``: ``B x n`` (one row per weighting of the ``n`` images, e.g. bootstrap counts;
+    default one row of ones). ``threshold_index``: the IoU thresholds (columns of the records'
+    ``tp``) to average; default all. Returns ``(B,)``: the mean over thresholds of the 101-point
+    interpolated precision, ``nan`` where the weighted number of ground-truth boxes is 0.
+    """
+    n = len(records)
+    w = np.ones((1, n)) if weights is None else np.atleast_2d(np.asarray(weights, np.float64))
+    n_gt = np.asarray([r["n_gt"] for r in records], np.float64)
+    npos = w @ n_gt if n else np.zeros(len(w))
+    out = np.full(len(w), np.nan)
+    if not n:
+        return out
+    scores = np.concatenate([r["scores"] for r in records])
+    n_thr = records[0]["tp"].shape[1]
+    tps = np.concatenate([r["tp"].reshape(-1, n_thr) for r in records], axis=0)
+    img = np.repeat(np.arange(n), [len(r["scores"]) for r in records])
+    cols = range(n_thr) if threshold_index is None else np.atleast_1d(threshold_index)
+    has = npos > 0
+    if scores.size == 0:
+        out[has] = 0.0
+        return out
+    order = np.argsort(-scores, kind="mergesort")
+    tps, img = tps[order], img[order]
+    wd = w[:, img]
+    acc = np.zeros(len(w))
+    for t in cols:
+        tpc = np.cumsum(wd * tps[:, t], axis=1)
+        fpc = np.cumsum(wd * ~tps[:, t], axis=1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rec = tpc / np.where(has, npos, 1.0)[:, None]
+            tot = tpc + fpc
+            prec = np.where(tot > 0, tpc / np.where(tot > 0, tot, 1.0), 0.0)
+        env = np.maximum.accumulate(prec[:, ::-1], axis=1)[:, ::-1]
+        d = env.shape[1]
+        for b in range(len(w)):
+            idx = np.searchsorted(rec[b], COCO_RECALL_THRESHOLDS, side="left")
+            acc[b] += np.where(idx < d, env[b, np.minimum(idx, d - 1)], 0.0).mean()
+    out[has] = acc[has] / len(cols)
+    return out
+
+
+def recognition_counts(det_boxes, det_scores, det_classes, gt_boxes, gt_classes,
+                       iou_threshold: float = 0.5) -> dict:
+    """Class accuracy on matched detections: each labelled object, in turn, takes the
+    highest-scoring detection of any class not yet taken that overlaps it by ``IoU >=
+    iou_threshold`` (greedy over detections by descending score, as :func:`match_image` but
+    class-agnostic). Returns ``{"matched", "correct"}`` counts."""
+    db, gb = as_boxes(det_boxes), as_boxes(gt_boxes)
+    if not len(db) or not len(gb):
+        return {"matched": 0, "correct": 0}
+    ds = np.asarray(det_scores, np.float64).reshape(-1)
+    dc, gc = list(det_classes), list(gt_classes)
+    iou = box_iou(db, gb)
+    taken = np.zeros(len(gb), bool)
+    matched = correct = 0
+    for i in np.argsort(-ds, kind="mergesort"):
+        cand = np.where(taken, -1.0, iou[i])
+        j = int(np.argmax(cand))
+        if cand[j] >= iou_threshold:
+            taken[j] = True
+            matched += 1
+            correct += int(dc[i] == gc[j])
+    return {"matched": matched, "correct": correct}
 
 
 def to_uint8(encoded) -> np.ndarray:

@@ -15,8 +15,18 @@ then match the rest by the Hungarian algorithm on the distance ``1 - IoU``; a ne
 object whose last correspondence was another hypothesis is a mismatch (ID switch).
 ``MOTA = 1 - (misses + false positives + mismatches) / ground-truth objects`` (eq. 2) and MOTP
 is the mean matched overlap (IoU) -- the overlap form of eq. 1 used for boxes; the distance form
-reported by py-motmetrics is ``1 - MOTP`` here. Correspondences are computed here, so
-motmetrics (whose 1.4 release calls ``np.asfarray``, gone in NumPy 2) is not needed.
+reported by py-motmetrics is ``1 - MOTP`` here. Per-frame error counts are returned too
+(``per_frame``), so that MOTA can be pooled over any subset of frames (e.g. a bootstrap).
+
+:func:`idf1`: identification F1 (Ristani, Solera, Zou, Cucchiara, Tomasi, "Performance measures
+and a data set for multi-target, multi-camera tracking", ECCV workshops 2016): one global
+one-to-one assignment of ground-truth identities to hypothesis identities maximising the number
+of frames where an assigned pair overlaps by ``IoU >= threshold`` (IDTP), by the Hungarian
+algorithm; ``IDF1 = 2 IDTP / (ground-truth boxes + hypothesis boxes)``. The IDTP of each frame
+is returned as well (the assignment is global, its per-frame counts add up).
+
+Correspondences are computed here, so motmetrics (whose 1.4 release calls ``np.asfarray``, gone
+in NumPy 2) is not needed.
 """
 
 from __future__ import annotations
@@ -151,7 +161,9 @@ def clear_mot(gt_frames, hyp_frames, iou_threshold: float = 0.5) -> dict:
     last: dict = {}  # object id -> hypothesis id of its most recent correspondence
     misses = fps = switches = matches = n_gt = 0
     overlap = 0.0
+    per_frame = []
     for gt, hyp in zip(gt_frames, hyp_frames):
+        before = (misses, fps, switches, matches, overlap)
         oids = [o for o, _ in gt]
         hids = [h for h, _ in hyp]
         n_gt += len(oids)
@@ -189,8 +201,47 @@ def clear_mot(gt_frames, hyp_frames, iou_threshold: float = 0.5) -> dict:
                 overlap += iou[i, j]
         misses += len(oids) - len(used_o)
         fps += len(hids) - len(used_h)
+        per_frame.append({"n_gt": len(oids), "misses": misses - before[0],
+                          "false_positives": fps - before[1],
+                          "id_switches": switches - before[2], "matches": matches - before[3],
+                          "overlap": float(overlap - before[4]), "n_hyp": len(hids)})
     mota = 1.0 - (misses + fps + switches) / n_gt if n_gt else float("nan")
     motp = overlap / matches if matches else float("nan")
     return {"mota": float(mota), "motp": float(motp), "misses": misses,
             "false_positives": fps, "id_switches": switches, "matches": matches,
-            "n_gt": n_gt}
+            "n_gt": n_gt, "per_frame": per_frame}
+
+
+def idf1(gt_frames, hyp_frames, iou_threshold: float = 0.5) -> dict:
+    """IDF1 of a hypothesis sequence against a ground-truth sequence (same format as
+    :func:`clear_mot`). Returns ``{"idf1", "idtp", "n_gt", "n_hyp", "per_frame_idtp"}``;
+    ``idf1`` is ``nan`` when both sequences are empty."""
+    if len(gt_frames) != len(hyp_frames):
+        from simgen.errors import InputError
+
+        raise InputError(f"idf1: {len(gt_frames)} ground-truth frames but "
+                         f"{len(hyp_frames)} hypothesis frames")
+    oids = sorted({o for fr in gt_frames for o, _ in fr})
+    hids = sorted({h for fr in hyp_frames for h, _ in fr})
+    oi, hi = {o: i for i, o in enumerate(oids)}, {h: j for j, h in enumerate(hids)}
+    n_gt = sum(len(fr) for fr in gt_frames)
+    n_hyp = sum(len(fr) for fr in hyp_frames)
+    hits = np.zeros((len(oids), len(hids)))
+    frame_hits = []
+    for gt, hyp in zip(gt_frames, hyp_frames):
+        pairs = []
+        if gt and hyp:
+            iou = box_iou([b for _, b in gt], [b for _, b in hyp])
+            for a, b in zip(*np.nonzero(iou >= iou_threshold)):
+                pairs.append((oi[gt[a][0]], hi[hyp[b][0]]))
+                hits[pairs[-1]] += 1
+        frame_hits.append(pairs)
+    assign = set()
+    if hits.size:
+        rows, cols = linear_sum_assignment(-hits)
+        assign = {(int(r), int(c)) for r, c in zip(rows, cols) if hits[r, c] > 0}
+    per_frame = [sum(1 for p in pairs if p in assign) for pairs in frame_hits]
+    idtp = int(sum(per_frame))
+    den = n_gt + n_hyp
+    return {"idf1": 2.0 * idtp / den if den else float("nan"), "idtp": idtp, "n_gt": n_gt,
+            "n_hyp": n_hyp, "per_frame_idtp": per_frame}
