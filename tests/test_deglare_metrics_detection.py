@@ -6,10 +6,7 @@ import pytest
 from deglare.metrics.detection import (
     box_iou,
     coco_ap,
-    detect_lights,
-    detect_objects_edges,
     detect_objects_mser,
-    detect_pedestrians_hog,
     mean_union_iou,
     nms,
     union_iou,
@@ -32,12 +29,13 @@ def test_union_iou_of_known_box_sets():
     # union of unions: 175 + 200 - 100 = 275
     assert union_mask(test, shape).sum() == 175
     assert union_iou(test, ref, shape) == pytest.approx(100 / 275)
-    assert union_iou([], [], shape) == 1.0
+    assert np.isnan(union_iou([], [], shape))  # nothing on either side: no score, never 1.0
     assert union_iou(test, [], shape) == 0.0
     # boxes overlapping each other are merged, not double counted
     assert union_iou([[0, 0, 10, 10], [0, 0, 10, 10]], [[0, 0, 10, 10]], shape) == 1.0
     m = mean_union_iou([(test, ref), ([], [])], shape)
-    assert m == pytest.approx((100 / 275 + 1.0) / 2)
+    assert m == pytest.approx(100 / 275)  # the empty pair is left out
+    assert np.isnan(mean_union_iou([([], [])], shape))
     # boxes leaving the image are clipped to it
     assert union_mask([[45, 45, 10, 10]], shape).sum() == 25
 
@@ -74,29 +72,6 @@ def test_nms_keeps_best_of_overlapping():
     assert list(keep) == [1, 2]
 
 
-def test_detect_lights_finds_two_blobs():
-    img = np.zeros((40, 60, 3))
-    img[5:9, 10:14] = 1.0
-    img[20:30, 40:45] = 0.95
-    img[35, 5] = 1.0  # a single hot pixel is below min_area
-    boxes, scores = detect_lights(img, threshold=0.9, min_area=4)
-    got = sorted(map(tuple, boxes.astype(int).tolist()))
-    assert got == [(10, 5, 4, 4), (40, 20, 5, 10)]
-    assert sorted(scores) == [16, 50]
-
-
-def test_detect_objects_edges_box_of_a_square_and_glare_veil():
-    img = np.full((120, 160, 3), 0.1)
-    img[40:80, 60:100] = 0.6
-    boxes, _ = detect_objects_edges(img)
-    assert len(boxes) == 1
-    x, y, w, h = boxes[0]
-    assert abs(x - 60) <= 2 and abs(y - 40) <= 2 and abs(w - 40) <= 4 and abs(h - 40) <= 4
-    # a strong veil compressing the contrast below the Canny threshold removes the detection
-    veiled = 0.9 + 0.05 * img
-    assert len(detect_objects_edges(veiled)[0]) == 0
-
-
 def test_detect_objects_mser_finds_known_boxes_and_loses_them_under_a_veil():
     img = np.full((120, 160, 3), 0.1)
     img[30:60, 20:50] = 0.6  # bright object (900 px < max_area_frac * 19200)
@@ -118,8 +93,3 @@ def test_detect_objects_mser_finds_known_boxes_and_loses_them_under_a_veil():
     assert (20, 30, 30, 30) not in got and (100, 80, 40, 20) in got
 
 
-def test_hog_detector_runs_and_rejects_flat_image():
-    boxes, scores = detect_pedestrians_hog(np.full((160, 96, 3), 0.5))
-    assert boxes.shape == (0, 4) and scores.shape == (0,)
-    # a tiny image below the 64x128 window returns nothing instead of failing
-    assert len(detect_pedestrians_hog(np.zeros((50, 50, 3)))[0]) == 0

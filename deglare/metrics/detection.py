@@ -1,4 +1,4 @@
-"""Object detection: detectors that run offline on a CPU and the metrics that score them.
+"""Object detection metrics, and the classical detector of real-photo scoring.
 
 Boxes are COCO ``[x, y, w, h]`` in pixels (float), arrays of shape ``(N, 4)``.
 
@@ -28,24 +28,15 @@ Metrics
 
 Detectors
 ---------
-* :func:`detect_pedestrians_hog` -- OpenCV's pretrained HOG + linear SVM people detector (Dalal
-  and Triggs, "Histograms of oriented gradients for human detection", CVPR 2005;
-  ``cv2.HOGDescriptor_getDefaultPeopleDetector``, a 64x128 window), with non-maximum suppression.
-* :func:`detect_lights` -- bright-blob detector for light sources (lamps, headlamps, the tunnel
-  exit): luminance threshold + 8-connected components (the first stage of classical night-time
-  vehicle-lamp detectors, e.g. O'Malley, Jones, Glavin, "Rear-lamp vehicle detection and tracking
-  in low-exposure color video for night conditions", IEEE T-ITS 11(2), 2010).
-* :func:`detect_objects_mser` -- the category-agnostic classical object detector the scorer
-  uses: maximally stable extremal regions (Matas, Chum, Urban, Pajdla, "Robust wide-baseline
-  stereo from maximally stable extremal regions", BMVC 2002; ``cv2.MSER_create``) of the
-  luminance, their bounding boxes, ranked by the region's contrast with its surroundings, with
-  NMS. Vehicles, signs, poles and pedestrians at night are regions brighter or darker than their
-  surround; a glare veil compresses that contrast below MSER's stability step and they vanish.
-* :func:`detect_objects_edges` -- an alternative category-agnostic detector: Canny edges
-  (Canny, IEEE PAMI 8(6), 1986) closed morphologically into blobs whose bounding boxes are the
-  detections, scored by edge density. Veiling glare lowers local contrast and so removes edges:
-  the detector is as glare-sensitive as the task it stands for. Lights are not objects here:
-  pixels of the ``exclude`` mask (e.g. clipped sources) are removed first.
+The scorer's detector is a trained one (:mod:`deglare.perception`, ``deglare score --detector``);
+the HOG pedestrian, bright-blob light and Canny-blob object detectors that stood in for it are
+gone. One classical detector is kept:
+
+* :func:`detect_objects_mser` -- the category-agnostic classical object detector of real-photo
+  scoring (:mod:`deglare.real`: photos without labels, where no class can be checked):
+  maximally stable extremal regions (Matas, Chum, Urban, Pajdla, "Robust wide-baseline stereo
+  from maximally stable extremal regions", BMVC 2002; ``cv2.MSER_create``) of the luminance,
+  their bounding boxes, ranked by the region's contrast with its surroundings, with NMS.
 """
 
 from __future__ import annotations
@@ -315,112 +306,6 @@ def nms(boxes, scores, iou_threshold: float = 0.4) -> np.ndarray:
         ious = box_iou(b[i:i + 1], b[order[1:]])[0]
         order = order[1:][ious <= iou_threshold]
     return np.asarray(keep, dtype=int)
-
-
-_HOG = None
-
-
-def _hog():
-    global _HOG
-    if _HOG is None:
-        import cv2
-
-        _HOG = cv2.HOGDescriptor()
-        _HOG.setSVMDetector(cv2.HOGDescriptor_getDefaultPeopleDetector())
-    return _HOG
-
-
-def detect_pedestrians_hog(encoded, upscale: float = 1.0, hit_threshold: float = 0.0,
-                           win_stride: int = 8, scale: float = 1.05,
-                           nms_iou: float = 0.4) -> tuple[np.ndarray, np.ndarray]:
-    """OpenCV's default HOG people detector on an encoded RGB image in [0, 1] (or uint8).
-
-    ``upscale`` > 1 enlarges the image first so that people smaller than the 64x128 window are
-    found (boxes are returned in the original pixel coordinates). Returns ``(boxes (N,4),
-    scores (N,))`` after NMS at ``nms_iou``.
-    """
-    import cv2
-
-    img = to_uint8(encoded)
-    if img.ndim == 3 and img.shape[2] == 3:
-        img = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
-    elif img.ndim == 3:
-        img = img[..., 0]
-    if upscale != 1.0:
-        img = cv2.resize(img, None, fx=upscale, fy=upscale, interpolation=cv2.INTER_LINEAR)
-    if img.shape[0] < 128 or img.shape[1] < 64:
-        return np.zeros((0, 4)), np.zeros(0)
-    rects, weights = _hog().detectMultiScale(img, hitThreshold=hit_threshold,
-                                             winStride=(win_stride, win_stride),
-                                             padding=(8, 8), scale=scale)
-    rects = np.asarray(rects, dtype=np.float64).reshape(-1, 4) / upscale
-    weights = np.asarray(weights, dtype=np.float64).reshape(-1)
-    if len(rects) == 0:
-        return np.zeros((0, 4)), np.zeros(0)
-    keep = nms(rects, weights, nms_iou)
-    return rects[keep], weights[keep]
-
-
-def detect_lights(encoded, threshold: float = 0.9, min_area: int = 4
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """Bright blobs (luminance >= ``threshold`` of the encoded range) as boxes; scores are the
-    blob areas in pixels. Returns ``(boxes, scores)``."""
-    import cv2
-
-    y = luminance(np.asarray(encoded, dtype=np.float64))
-    m = (y >= threshold).astype(np.uint8)
-    n, _, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
-    boxes, scores = [], []
-    for i in range(1, n):
-        x, yy, w, h, area = stats[i]
-        if area >= min_area:
-            boxes.append([x, yy, w, h])
-            scores.append(float(area))
-    return as_boxes(boxes), np.asarray(scores, dtype=float)
-
-
-def detect_objects_edges(encoded, low: float = 0.08, high: float = 0.2, close_px: int = 5,
-                         min_area_frac: float = 5e-4, max_area_frac: float = 0.25,
-                         min_outline: float = 0.5, exclude=None
-                         ) -> tuple[np.ndarray, np.ndarray]:
-    """Category-agnostic classical detector: Canny edges -> morphological closing with a
-    ``close_px`` square -> connected components -> bounding boxes.
-
-    ``low``/``high`` are the Canny hysteresis thresholds as fractions of the encoded range (the
-    luminance is pre-smoothed with a 5x5 Gaussian against sensor noise). Components whose box
-    covers less than ``min_area_frac`` or more than ``max_area_frac`` of the image, or whose
-    outline coverage (edge pixels of the component / box perimeter ``2 (w + h)``) is below
-    ``min_outline``, are dropped: an object's silhouette has about one edge pixel per perimeter
-    pixel, a cluster of noise edges far fewer. ``exclude`` (H x W bool) masks pixels (e.g.
-    clipped lights) before edge detection. Returns ``(boxes, scores)`` with the outline coverage
-    as the score.
-    """
-    import cv2
-
-    y = luminance(np.asarray(encoded, dtype=np.float64))
-    y8 = np.clip(np.rint(y * 255.0), 0, 255).astype(np.uint8)
-    y8 = cv2.GaussianBlur(y8, (5, 5), 0)
-    edges = cv2.Canny(y8, int(low * 255), int(high * 255), L2gradient=True) > 0
-    if exclude is not None:
-        ex = cv2.dilate(np.asarray(exclude, np.uint8), np.ones((5, 5), np.uint8)) > 0
-        edges &= ~ex
-    k = np.ones((close_px, close_px), np.uint8)
-    blobs = cv2.morphologyEx(edges.astype(np.uint8), cv2.MORPH_CLOSE, k)
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(blobs, connectivity=8)
-    total = y.shape[0] * y.shape[1]
-    boxes, scores = [], []
-    for i in range(1, n):
-        x, yy, w, h, _area = stats[i]
-        a = w * h
-        if not (min_area_frac * total <= a <= max_area_frac * total):
-            continue
-        n_edge = np.count_nonzero(edges[yy:yy + h, x:x + w] & (lab[yy:yy + h, x:x + w] == i))
-        cover = n_edge / (2.0 * (w + h))
-        if cover < min_outline:
-            continue
-        boxes.append([x, yy, w, h])
-        scores.append(float(min(cover, 1.0)))
-    return as_boxes(boxes), np.asarray(scores, dtype=float)
 
 
 def detect_objects_mser(encoded, delta: int = 5, min_area_frac: float = 3e-4,
