@@ -47,7 +47,7 @@ def _signed(v) -> str:
         return "n/a"
     if isinstance(v, float) and math.isinf(v):
         return "+inf" if v > 0 else "-inf"
-    return ("+" if v > 0 else "") + _fmt(v) if v != 0 else "0"
+    return f"{v:+.3g}" if v != 0 else "0"
 
 
 def cell_text(cell) -> str:
@@ -61,8 +61,10 @@ def cell_text(cell) -> str:
     if t == "n/a" and (cell.get("diff") is None or _nan(cell.get("diff"))):
         return f"n/a (n={n})"
     lo, hi = cell.get("ci95", [None, None])
-    return (f"{SYMBOL[t]} {_signed(cell.get('diff'))} [{_signed(lo)}, {_signed(hi)}] "
-            f"n={n}{'' if unit == 'captures' else ' ' + unit}")
+    what = {"captures": "", "frames": " frames"}.get(unit, f" {unit}")
+    count = cell.get("count")
+    extra = f", {count} obj" if count is not None and count != n else ""
+    return f"{SYMBOL[t]} {_signed(cell.get('diff'))} [{_signed(lo)}, {_signed(hi)}] n={n}{what}{extra}"
 
 
 def _nan(v) -> bool:

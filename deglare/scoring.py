@@ -184,6 +184,18 @@ def _load_detector(opts: Options):
     return load_detector(str(opts.detector))
 
 
+def detector_name(detector, opts: Options) -> str:
+    """A stable name of the detector (its ``name``, a function's qualified name, or the name it
+    was loaded by): no memory address, so ``results.json`` does not change between runs."""
+    name = getattr(detector, "name", None)
+    if name:
+        return str(name)
+    if not callable(opts.detector):
+        return str(opts.detector)
+    mod, qn = getattr(detector, "__module__", None), getattr(detector, "__qualname__", None)
+    return f"{mod}:{qn}" if mod and qn else type(detector).__name__
+
+
 def _detect(detector, image, name) -> list:
     from deglare.perception import check_detections
 
@@ -213,7 +225,7 @@ def score_capture(s: Sample, methods: list[MethodEntry], runner: MethodRunner,
     gt_lanes = lane_m.lane_points_from_polylines(lab.lanes) if lab and lab.lanes else None
     if opts.perception and detector is None:
         detector = _load_detector(opts)
-    det_name = str(getattr(detector, "name", opts.detector))
+    det_name = detector_name(detector, opts) if opts.perception else ""
     patches = []
     if opts.perception and lab is not None and lab.instance is not None:
         y_gf = img_m.luminance(gf_lin)
@@ -400,12 +412,12 @@ def pooled_metrics(rows: list[dict], frame_units: list[dict]) -> dict:
         fu = [f[k] for f in frame_units if k in f]
         if fu:
             out[k] = _value(frame_statistic(k), fu)
-            out[f"n_{k}"] = sum(u["n_gt"] for u in fu)
+            out[f"n_{k}"] = int(sum(u["n_gt"] for u in fu))
     gtu = [f["mota_gt"] for f in frame_units if "mota_gt" in f]
     nm = sum(u["matches"] for u in gtu)
     if nm:
         out["motp_gt"] = sum(u["overlap"] for u in gtu) / nm
-        out["n_motp_gt"] = nm
+        out["n_motp_gt"] = int(nm)
     return out
 
 
@@ -515,13 +527,13 @@ def compare(metric: str, rows_m: list, rows_b: list, frames_m: list, frames_b: l
     Returns the :func:`deglare.metrics.bootstrap.paired_bootstrap` result plus ``unit``,
     ``count`` (what the pooled values rest on) and ``trend``."""
     higher = METRICS[metric][1]
-    if POOLED.get(metric) == "frames":
+    if POOLED.get(metric) == "frames":  # counts: labelled boxes in the frames
         fb = {f["key"]: f for f in frames_b if metric in f}
         pairs = [(f[metric], fb[f["key"]][metric]) for f in frames_m
                  if metric in f and f["key"] in fb]
         ua, ub = [p[0] for p in pairs], [p[1] for p in pairs]
         stat, unit = frame_statistic(metric), "frames"
-        count = sum(u["n_gt"] for u in ub)
+        count = int(sum(u["n_gt"] for u in ub))
     elif metric in POOLED:
         rb = {_key(r): r for r in rows_b if r.get("_eval")}
         pairs = [(r["_eval"], rb[_key(r)]["_eval"]) for r in rows_m
@@ -680,7 +692,7 @@ def score_samples(samples, methods: list[MethodEntry], opts: Options | None = No
     notes = []
     det_name = None
     if opts.perception:
-        det_name = str(getattr(detector, "name", opts.detector))
+        det_name = detector_name(detector, opts)
         notes.append(f"detector: {det_name}; labelled objects under {opts.min_height_px:g} px "
                      f"tall are ignored; the tracker takes detections with score >= "
                      f"{opts.track_score:g}")
