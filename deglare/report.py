@@ -167,8 +167,9 @@ def _blocks(res: ScoreResult, link_prefix: str = "", heading: int = 2) -> list:
                    for m, rs in errs.items()]))
     if res.timing_ms:
         b.append(("h", h, "Method run time"))
-        b.append(("table", ["method", "median ms per image"],
-                  [[m, _fmt(v)] for m, v in sorted(res.timing_ms.items())]))
+        b.append(("table", ["method", "median ms per image", "n (calls)"],
+                  [[m, _fmt(v), str(res.timing_n.get(m, "n/a"))]
+                   for m, v in sorted(res.timing_ms.items())]))
     return b
 
 

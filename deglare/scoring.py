@@ -612,6 +612,7 @@ class ScoreResult:
     notes: list = field(default_factory=list)
     detector: str | None = None
     run_notes: list = field(default_factory=list)  # notes with wall-clock times (not in JSON)
+    timing_n: dict = field(default_factory=dict)  # method -> number of timed calls
 
     def to_json(self) -> dict:
         """Every number, without wall-clock times (those are in :meth:`timing_json`): the same
@@ -629,7 +630,8 @@ class ScoreResult:
         from simgen.io.atomic import to_jsonable
 
         return _finite(to_jsonable({
-            "method_median_ms": self.timing_ms, "notes": self.run_notes,
+            "method_median_ms": self.timing_ms, "method_calls": self.timing_n,
+            "notes": self.run_notes,
             "rows": [{k: r.get(k) for k in ("frame_id", "camera", "exposure_index", "tf",
                                              "method", "time_ms")} for r in self.rows]}))
 
@@ -702,7 +704,8 @@ def score_samples(samples, methods: list[MethodEntry], opts: Options | None = No
             notes.append("reference comparisons (the paper's protocol: the same algorithm on the "
                          "method's output for the uniform-light capture) not scored")
     res = ScoreResult("dataset", source, names, _strip(rows), by_exp, by_level, table,
-                      [_strip_frame(f) for f in frames], gallery, timing, notes, det_name)
+                      [_strip_frame(f) for f in frames], gallery, timing, notes, det_name,
+                      timing_n={k: len(v) for k, v in runner.times_ms.items() if v})
     return res
 
 
