@@ -68,13 +68,14 @@ class RayScorer:
                                      ) from None
             import sys
 
-            from deglare.scoring import score_capture
+            from deglare.scoring import detector_for, score_capture
 
             print(f"warning: {exc}; scoring in-process (--fallback-local)", file=sys.stderr)
             self.executor = "in-process"
+            detector = detector_for(opts) if opts.perception else None
             for g in groups:
                 for s in g:
-                    yield s, score_capture(s, methods, runner, opts)
+                    yield s, score_capture(s, methods, runner, opts, detector)
             return
         try:
             self.executor = "ray"
@@ -133,6 +134,18 @@ def _dataset_samples(spec: dict) -> dict:
     return _DATASETS[spec["token"]]
 
 
+_DETECTORS: dict = {}  # per worker process: the detector each name loads to, loaded once
+
+
+def _worker_detector(opts):
+    from deglare.scoring import detector_for
+
+    key = opts.detector if isinstance(opts.detector, str) else id(opts.detector)
+    if key not in _DETECTORS:
+        _DETECTORS[key] = detector_for(opts)
+    return _DETECTORS[key]
+
+
 def _score_group(samples, methods, opts, cwd, threads, dataset=None):
     """Score the samples of one (frame, camera, exposure) in a Ray worker (``samples``: keys
     into ``dataset`` when given)."""
@@ -157,7 +170,8 @@ def _score_group(samples, methods, opts, cwd, threads, dataset=None):
             index = _dataset_samples(dataset)
             samples = [index[k] for k in samples]
         runner = MethodRunner()
-        rows = [score_capture(s, methods, runner, opts) for s in samples]
+        detector = _worker_detector(opts) if opts.perception else None
+        rows = [score_capture(s, methods, runner, opts, detector) for s in samples]
     finally:
         with contextlib.suppress(OSError):
             os.chdir(here)

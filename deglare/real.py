@@ -18,10 +18,11 @@ import numpy as np
 from deglare.metrics import detection as det_m
 from deglare.metrics import image as img_m
 from deglare.metrics import lanes as lane_m
+from deglare.pooling import aggregate
 from deglare.protocol import BASELINE, REAL_TABLE_TASKS, trend
 from deglare.runner import MethodRunner, resolve_methods
 from deglare.samples import Sample
-from deglare.scoring import Options, ScoreResult, aggregate
+from deglare.scoring import Options, ScoreResult
 from simgen.errors import InputError
 from simgen.io.png import read_png
 
