@@ -25,9 +25,9 @@ from simgen.dataset.parallel import (
     DEFAULT_CONNECT_TIMEOUT_S,
     DEFAULT_MAX_RETRIES,
     RayUnavailable,
+    get_result,
     ray_session,
 )
-from simgen.errors import SimgenError
 
 
 class RayScorer:
@@ -95,16 +95,7 @@ class RayScorer:
                 refs = [remote.remote(g, mref, oref, cwd, threads) for g in groups]
             pids, nodes = set(), set()
             for g, ref in zip(groups, refs):
-                try:
-                    rows, times, pid, node = ray.get(ref)
-                except ray.exceptions.RayTaskError as exc:
-                    cause = getattr(exc, "cause", None)
-                    if isinstance(cause, SimgenError):
-                        raise type(cause)(str(cause)) from None
-                    raise
-                except ray.exceptions.RayError as exc:  # worker / node died past the retries
-                    raise RayUnavailable(f"a scoring task failed on Ray after {self.max_retries} "
-                                         f"retries ({exc.__class__.__name__})") from None
+                rows, times, pid, node = get_result(ray, ref, "scoring", self.max_retries)
                 pids.add(pid)
                 nodes.add(node)
                 for name, ts in times.items():

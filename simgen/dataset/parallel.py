@@ -197,6 +197,22 @@ def _read_probe(path: str) -> str:
         return f"cannot read the probe file: {exc.strerror or exc}"
 
 
+def get_result(ray, ref, what: str, max_retries: int):
+    """``ray.get(ref)`` of one task: a :class:`SimgenError` raised in the task is raised again
+    as itself (bad input stays a one-line error); a task that died past its retries (worker or
+    node lost) becomes :class:`RayUnavailable`."""
+    try:
+        return ray.get(ref)
+    except ray.exceptions.RayTaskError as exc:
+        cause = getattr(exc, "cause", None)
+        if isinstance(cause, SimgenError):
+            raise type(cause)(str(cause)) from None
+        raise
+    except ray.exceptions.RayError as exc:  # worker / node died past the retries
+        raise RayUnavailable(f"a {what} task failed on Ray after {max_retries} retries "
+                             f"({exc.__class__.__name__})") from None
+
+
 def run_ray(tasks, out: Path, workers: int, on_done: Callable, address: str | None = None,
             threads: int | None = None, timeout_s: float = DEFAULT_CONNECT_TIMEOUT_S,
             max_retries: int = DEFAULT_MAX_RETRIES) -> dict:
@@ -225,16 +241,7 @@ def run_ray(tasks, out: Path, workers: int, on_done: Callable, address: str | No
         pending = [remote.remote(t, str(out), threads) for t in tasks]
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
-            try:
-                record, pid, node = ray.get(done[0])
-            except ray.exceptions.RayTaskError as exc:
-                cause = getattr(exc, "cause", None)
-                if isinstance(cause, SimgenError):
-                    raise type(cause)(str(cause)) from None
-                raise
-            except ray.exceptions.RayError as exc:  # worker / node died past the retries
-                raise RayUnavailable(f"a frame task failed on Ray after {max_retries} retries "
-                                     f"({exc.__class__.__name__})") from None
+            record, pid, node = get_result(ray, done[0], "frame", max_retries)
             pids.add(pid)
             nodes.add(node)
             on_done(record)

@@ -97,15 +97,7 @@ def _instance_key(name: str) -> str:
 def build(recipe: dict, frame_index: int = 0, seed: int = 0,
           lateral_offset_m: float = 0.0) -> SceneDescription:
     """The file scene at frame ``frame_index`` (a static scene; the camera moves)."""
-    fps = recipe["camera"]["fps"]
-    t = frame_index / fps
-    desc = SceneDescription(scene="file", time_s=t, fps=fps,
-                            uniform_fill_cd_m2=recipe["render"]["uniform_fill_cd_m2"],
-                            max_depth=recipe["render"]["max_depth"],
-                            spectral=recipe["render"]["spectral"],
-                            denoiser=recipe["render"]["denoiser"])
-    desc.camera = R.camera_pose(recipe, t, lateral_offset_m)
-    desc.ego_velocity_mps = (recipe["camera"]["speed_mps"], 0.0, 0.0)
+    desc = R.new_description(recipe, "file", frame_index, lateral_offset_m)
     rules = recipe.get("emitters") or DEFAULT_EMITTERS
     classes = recipe.get("classes") or {}
     inst_of = {}

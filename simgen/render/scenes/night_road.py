@@ -42,16 +42,9 @@ def build(recipe: dict, frame_index: int = 0, seed: int = 0,
           lateral_offset_m: float = 0.0) -> SceneDescription:
     """Night-road scene at frame ``frame_index`` of the layout drawn from ``seed``."""
     nr, rd = recipe["night_road"], recipe["road"]
-    fps = recipe["camera"]["fps"]
-    t = frame_index / fps
     rng = R.seed_rng(seed, "night_road")
-    desc = SceneDescription(scene="night_road", time_s=t, fps=fps,
-                            uniform_fill_cd_m2=recipe["render"]["uniform_fill_cd_m2"],
-                            max_depth=recipe["render"]["max_depth"],
-                            spectral=recipe["render"]["spectral"],
-                            denoiser=recipe["render"]["denoiser"])
-    desc.camera = R.camera_pose(recipe, t, lateral_offset_m)
-    desc.ego_velocity_mps = (recipe["camera"]["speed_mps"], 0.0, 0.0)
+    desc = R.new_description(recipe, "night_road", frame_index, lateral_offset_m)
+    t = desc.time_s
     cam_x = desc.camera.position[0]
     x0, x1 = -50.0, rd["length_m"]
     hw = R.half_width(recipe)

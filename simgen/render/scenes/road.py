@@ -53,6 +53,23 @@ def ego_x(recipe: dict, t: float) -> float:
     return recipe["camera"]["speed_mps"] * t
 
 
+def new_description(recipe: dict, scene: str, frame_index: int,
+                    lateral_offset_m: float = 0.0) -> SceneDescription:
+    """The :class:`SceneDescription` every builder starts from: time ``frame_index / fps``, the
+    recipe's render settings, the camera pose (shifted right by ``lateral_offset_m`` for the
+    stereo view) and the ego velocity."""
+    fps = recipe["camera"]["fps"]
+    t = frame_index / fps
+    desc = SceneDescription(scene=scene, time_s=t, fps=fps,
+                            uniform_fill_cd_m2=recipe["render"]["uniform_fill_cd_m2"],
+                            max_depth=recipe["render"]["max_depth"],
+                            spectral=recipe["render"]["spectral"],
+                            denoiser=recipe["render"]["denoiser"])
+    desc.camera = camera_pose(recipe, t, lateral_offset_m)
+    desc.ego_velocity_mps = (recipe["camera"]["speed_mps"], 0.0, 0.0)
+    return desc
+
+
 def camera_pose(recipe: dict, t: float, lateral_offset_m: float = 0.0) -> CameraPose:
     """Ego camera at the centre of lane ``camera.lane`` (plus ``lateral_offset_m`` to the right,
     used for the right camera of a stereo pair), ``camera.height_m`` above the road, pitched

@@ -33,16 +33,9 @@ def build(recipe: dict, frame_index: int = 0, seed: int = 0,
     """Tunnel scene at frame ``frame_index`` (time ``frame_index / camera.fps``) of the layout
     drawn from ``seed``. ``lateral_offset_m`` shifts the camera to the right (stereo)."""
     tu, rd = recipe["tunnel"], recipe["road"]
-    fps = recipe["camera"]["fps"]
-    t = frame_index / fps
     rng = R.seed_rng(seed, "tunnel")
-    desc = SceneDescription(scene="tunnel", time_s=t, fps=fps,
-                            uniform_fill_cd_m2=recipe["render"]["uniform_fill_cd_m2"],
-                            max_depth=recipe["render"]["max_depth"],
-                            spectral=recipe["render"]["spectral"],
-                            denoiser=recipe["render"]["denoiser"])
-    desc.camera = R.camera_pose(recipe, t, lateral_offset_m)
-    desc.ego_velocity_mps = (recipe["camera"]["speed_mps"], 0.0, 0.0)
+    desc = R.new_description(recipe, "tunnel", frame_index, lateral_offset_m)
+    t = desc.time_s
     x0, x1 = -ENTRANCE_BACK, tu["exit_distance_m"]
     hw = R.half_width(recipe)
     yw = hw + rd["shoulder_m"]  # wall position
