@@ -1,15 +1,23 @@
-"""The default detector: sliding windows over aggregated channel features (:mod:`.channels`),
-one linear model (logistic regression) per class group and aspect ratio, an exact image pyramid
-and greedy non-maximum suppression per group.
+"""The default detector: a two-stage sliding-window detector over aggregated channel features
+(:mod:`.channels`) with an exact image pyramid and greedy non-maximum suppression per group.
 
-A :class:`WindowModel` scores every window of ``win_h x win_w`` cells of a channel map by
-correlation with its weight map (``cv2.filter2D`` per channel), so one pyramid level costs a few
-filters. The object fills the window's inner ``obj_h x obj_w`` cells (``pad`` cells of context on
-each side); a window at cell ``(x, y)`` of the level with scale ``s`` reports the box of height
-``obj_h * SHRINK / s`` and width ``aspect`` times that, centred on the inner cells.
+Stage 1, per class group and aspect ratio, is a linear :class:`WindowModel` (logistic
+regression): it scores every window of ``win_h x win_w`` cells of a channel map by correlation
+with its weight map (``cv2.filter2D`` per channel), so one pyramid level costs a few filters.
+The object fills the window's inner ``obj_h x obj_w`` cells (``pad`` cells of context on each
+side); a window at cell ``(x, y)`` of the level with scale ``s`` proposes the box of height
+``obj_h * SHRINK / s`` and width ``aspect`` times that, centred on the inner cells. Its local
+maxima above the model's ``cand_threshold`` are the candidates.
+
+Stage 2 (:mod:`.boost`, optional per model) re-scores each candidate with gradient-boosted
+depth-2 trees on the candidate's window channels plus its stage-1 logit and log box height
+(:func:`window_features`), and regresses its box (four boosted regressors of the centre offset
+and log size, relative to the proposed box). A model without stage 2 reports the stage-1 logit
+and box.
 
 Model files (:meth:`AcfDetector.save` / :func:`load_acf`): ``model.json`` (the configuration,
-the training record: recipe, seed, metrics) and ``model.npz`` (weights ``w<i>``, float32).
+the training record: recipe, seed, metrics) and ``model.npz`` (weights ``w<i>``, stage-2 trees
+``c<i>_*`` and box regressors ``r<i>_<k>_*``, float32 / int32).
 """
 
 from __future__ import annotations
@@ -24,7 +32,9 @@ from deglare.perception.channels import N_CHANNELS, SHRINK, channels
 from deglare.perception.groups import GROUPS
 from simgen.errors import InputError
 
-FORMAT = "deglare-acf-1"
+FORMAT = "deglare-acf-2"
+FORMATS = ("deglare-acf-1", "deglare-acf-2")  # readable
+TREE_KEYS = ("feat", "thr", "leaf")
 MODEL_JSON = "model.json"
 MODEL_NPZ = "model.npz"
 
@@ -40,6 +50,9 @@ class WindowModel:
     pad: int = 1
     weights: np.ndarray | None = None  # (win_h, win_w, N_CHANNELS) float32
     bias: float = 0.0
+    cand_threshold: float | None = None  # stage-1 logit below which no candidate (None: global)
+    stage2: dict | None = None  # boosted trees {"feat", "thr", "leaf", "base"} on window_features
+    boxreg: list | None = None  # 4 boosted regressors of (dx / w, dy / h, log w', log h')
 
     @property
     def win_w(self) -> int:
@@ -51,7 +64,34 @@ class WindowModel:
 
     def config(self) -> dict:
         return {"group": self.group, "obj_w": self.obj_w, "obj_h": self.obj_h,
-                "aspect": self.aspect, "pad": self.pad, "bias": self.bias}
+                "aspect": self.aspect, "pad": self.pad, "bias": self.bias,
+                "cand_threshold": self.cand_threshold,
+                "stage2": None if self.stage2 is None else {"base": self.stage2["base"],
+                                                            "trees": len(self.stage2["feat"])},
+                "boxreg": None if self.boxreg is None else [
+                    {"base": r["base"], "trees": len(r["feat"])} for r in self.boxreg]}
+
+    @property
+    def n_features(self) -> int:
+        return self.win_h * self.win_w * N_CHANNELS + 2
+
+    def rescore(self, feats: np.ndarray, logits: np.ndarray, boxes: np.ndarray,
+                scores: bool = True, regress: bool = True):
+        """Stage 2 on candidates: ``(logits, boxes)`` (unchanged where the model has none, or
+        where ``scores`` / ``regress`` is False)."""
+        from deglare.perception.boost import predict_trees
+
+        if scores and self.stage2 is not None:
+            logits = predict_trees(feats, **self.stage2)
+        if regress and self.boxreg is not None and len(boxes):
+            t = np.stack([predict_trees(feats, **r) for r in self.boxreg], axis=1)
+            t[:, 2:] = np.clip(t[:, 2:], -1.0, 1.0)
+            w, h = boxes[:, 2], boxes[:, 3]
+            cx = boxes[:, 0] + w / 2 + t[:, 0] * w
+            cy = boxes[:, 1] + h / 2 + t[:, 1] * h
+            nw, nh = w * np.exp(t[:, 2]), h * np.exp(t[:, 3])
+            boxes = np.stack([cx - nw / 2, cy - nh / 2, nw, nh], axis=1)
+        return logits, boxes
 
     def score_map(self, chans: np.ndarray) -> np.ndarray:
         """Logit of every window of ``chans`` (``(Hc - win_h + 1, Wc - win_w + 1)``)."""
@@ -78,6 +118,22 @@ class WindowModel:
         return np.stack([cx - w / 2, cy - h / 2, w, h], axis=1)
 
 
+def window_features(chans: np.ndarray, ys, xs, m: WindowModel, logits, box_h) -> np.ndarray:
+    """Stage-2 features of the windows of ``m`` at cells ``(xs, ys)`` of one level's channels:
+    the window's channels (``win_h x win_w x N_CHANNELS``, row-major), the stage-1 logit and
+    the log of the proposed box height in pixels; ``(K, m.n_features)`` float32."""
+    ys, xs = np.asarray(ys, int), np.asarray(xs, int)
+    k = len(ys)
+    if k == 0:
+        return np.zeros((0, m.n_features), np.float32)
+    dy = np.arange(m.win_h)[None, :, None]
+    dx = np.arange(m.win_w)[None, None, :]
+    win = chans[ys[:, None, None] + dy, xs[:, None, None] + dx]  # (K, win_h, win_w, C)
+    extra = np.stack([np.asarray(logits, np.float32),
+                      np.log(np.maximum(np.asarray(box_h, np.float32), 1.0))], axis=1)
+    return np.concatenate([win.reshape(k, -1).astype(np.float32), extra], axis=1)
+
+
 def _sigmoid(x):
     return 1.0 / (1.0 + np.exp(-np.asarray(x, np.float64)))
 
@@ -101,16 +157,16 @@ def pyramid_scales(shape, min_height_px: float, models, step_per_octave: int = 4
     return out
 
 
-def level(image: np.ndarray, s: float):
+def level(image: np.ndarray, s: float, clean: bool = False):
     """Channels of ``image`` resized by ``s``; returns ``(chans, sx, sy)`` with the exact scale
-    factors of the resized image."""
+    factors of the resized image (``clean``: ``image`` is already finite float32 in [0, 1])."""
     import cv2
 
     h, w = image.shape[:2]
     nh, nw = max(SHRINK, int(round(h * s))), max(SHRINK, int(round(w * s)))
     interp = cv2.INTER_LINEAR if s > 1 else cv2.INTER_AREA
     img = cv2.resize(image, (nw, nh), interpolation=interp) if (nh, nw) != (h, w) else image
-    ch = channels(img)
+    ch = channels(img, clean=clean)
     return ch, nw / w, nh / h
 
 
@@ -168,16 +224,16 @@ class AcfDetector:
     def groups(self) -> tuple:
         return tuple(g for g in GROUPS if any(m.group == g for m in self.models))
 
-    def candidates(self, image, threshold=None):
-        """Every window above ``threshold`` (local maxima per level) before NMS:
-        ``(boxes (N, 4), logits (N,), model index (N,))``."""
+    def stage1(self, image, threshold=None):
+        """Stage-1 candidates (local maxima per level of the linear score above the model's
+        ``cand_threshold``, at most ``per_level`` per model and level): per model index
+        ``(boxes (K, 4), logits (K,), stage-2 features (K, n_features))``."""
         import cv2
 
         img = as_float_image(image)
-        thr = self.threshold if threshold is None else threshold
-        boxes, logits, which = [], [], []
+        per: dict = {}
         for s in pyramid_scales(img.shape, self.min_height_px, self.models, self.step_per_octave):
-            ch, sx, sy = level(img, s)
+            ch, sx, sy = level(img, s, clean=True)
             for mi, m in enumerate(self.models):
                 # object heights this level stands for: obj_h * SHRINK / s
                 if m.obj_h * SHRINK / s < self.min_height_px * 0.99:
@@ -185,6 +241,8 @@ class AcfDetector:
                 sm = m.score_map(ch)
                 if sm.size == 0:
                     continue
+                thr = threshold if threshold is not None else (
+                    self.threshold if m.cand_threshold is None else m.cand_threshold)
                 peak = cv2.dilate(sm, np.ones((3, 3), np.uint8))
                 ys, xs = np.nonzero((sm >= peak) & (sm > thr))
                 if ys.size == 0:
@@ -193,9 +251,28 @@ class AcfDetector:
                 if v.size > self.per_level:
                     top = np.argpartition(-v, self.per_level)[:self.per_level]
                     ys, xs, v = ys[top], xs[top], v[top]
-                boxes.append(m.boxes_at(xs, ys, sx, sy))
-                logits.append(v.astype(np.float64))
-                which.append(np.full(v.size, mi, int))
+                b = m.boxes_at(xs, ys, sx, sy)
+                v = v.astype(np.float64)
+                f = window_features(ch, ys, xs, m, v, b[:, 3])
+                per.setdefault(mi, []).append((b, v, f))
+        return {mi: tuple(np.concatenate(a) for a in zip(*parts)) for mi, parts in per.items()}
+
+    def candidates(self, image, threshold=None):
+        """Every candidate window before NMS, re-scored and re-boxed by stage 2 where the model
+        has one (box regression only for logits above ``self.threshold``): ``(boxes (N, 4),
+        logits (N,), model index (N,))``."""
+        boxes, logits, which = [], [], []
+        for mi, (b, v, f) in sorted(self.stage1(image, threshold).items()):
+            m = self.models[mi]
+            if m.stage2 is not None:
+                v = m.rescore(f, v, b, regress=False)[0]
+                keep = v > self.threshold
+                b, v, f = b[keep], v[keep], f[keep]
+            if m.boxreg is not None and len(b):
+                b = m.rescore(f, v, b, scores=False)[1]
+            boxes.append(b)
+            logits.append(v)
+            which.append(np.full(v.size, mi, int))
         if not boxes:
             return np.zeros((0, 4)), np.zeros(0), np.zeros(0, int)
         return np.concatenate(boxes), np.concatenate(logits), np.concatenate(which)
@@ -240,12 +317,34 @@ class AcfDetector:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         buf = _io.BytesIO()
-        np.savez_compressed(buf, **{f"w{i}": m.weights.astype(np.float32)
-                                    for i, m in enumerate(self.models)})
+        arrays = {}
+        for i, m in enumerate(self.models):
+            arrays[f"w{i}"] = m.weights.astype(np.float32)
+            if m.stage2 is not None:
+                for k in TREE_KEYS:
+                    arrays[f"c{i}_{k}"] = m.stage2[k]
+            for j, r in enumerate(m.boxreg or []):
+                for k in TREE_KEYS:
+                    arrays[f"r{i}_{j}_{k}"] = r[k]
+        np.savez_compressed(buf, **arrays)
         write_bytes(out / MODEL_NPZ, buf.getvalue())
         doc = {**self.config(), "record": self.record}
         write_bytes(out / MODEL_JSON, (json.dumps(doc, indent=1) + "\n").encode())
         return out
+
+
+def _read_trees(z, prefix: str, meta: dict, n_features: int) -> dict:
+    feat = np.asarray(z[prefix + "feat"], np.int32)
+    thr = np.asarray(z[prefix + "thr"], np.float32)
+    leaf = np.asarray(z[prefix + "leaf"], np.float32)
+    t = int(meta["trees"])
+    if feat.shape != (t, 3) or thr.shape != (t, 3) or leaf.shape != (t, 4):
+        raise ValueError(f"trees {prefix}*: shapes {feat.shape} {thr.shape} {leaf.shape}, "
+                         f"expected ({t}, 3) (t, 3) ({t}, 4)")
+    if t and (feat.min() < 0 or feat.max() >= n_features or not np.isfinite(leaf).all()
+              or np.isnan(thr).any()):
+        raise ValueError(f"trees {prefix}*: feature index or value out of range")
+    return {"feat": feat, "thr": thr, "leaf": leaf, "base": float(meta["base"])}
 
 
 def load_acf(model_dir, name: str | None = None) -> AcfDetector:
@@ -258,8 +357,8 @@ def load_acf(model_dir, name: str | None = None) -> AcfDetector:
             raise InputError(f"{p}: detector model file missing")
     try:
         doc = json.loads(pj.read_text())
-        if doc.get("format") != FORMAT:
-            raise ValueError(f"format {doc.get('format')!r}, expected {FORMAT!r}")
+        if doc.get("format") not in FORMATS:
+            raise ValueError(f"format {doc.get('format')!r}, expected one of {FORMATS}")
         if int(doc.get("shrink", SHRINK)) != SHRINK or int(doc.get("channels")) != N_CHANNELS:
             raise ValueError("feature layout differs from this version's channels")
         with np.load(pn) as z:
@@ -275,6 +374,15 @@ def load_acf(model_dir, name: str | None = None) -> AcfDetector:
                 if m.group not in GROUPS:
                     raise ValueError(f"unknown group {m.group!r}")
                 m.weights = w
+                ct = mc.get("cand_threshold")
+                m.cand_threshold = None if ct is None else float(ct)
+                if mc.get("stage2"):
+                    m.stage2 = _read_trees(z, f"c{i}_", mc["stage2"], m.n_features)
+                if mc.get("boxreg"):
+                    if len(mc["boxreg"]) != 4:
+                        raise ValueError(f"model {i}: boxreg needs 4 regressors")
+                    m.boxreg = [_read_trees(z, f"r{i}_{j}_", r, m.n_features)
+                                for j, r in enumerate(mc["boxreg"])]
                 models.append(m)
     except (ValueError, KeyError, TypeError, OSError) as exc:
         raise InputError(f"{d}: malformed detector model ({exc})") from None
@@ -294,11 +402,12 @@ def default_models() -> list:
         WindowModel("vehicle", obj_w=6, obj_h=4, aspect=1.4),
         WindowModel("vehicle", obj_w=4, obj_h=5, aspect=0.75),
         WindowModel("person", obj_w=2, obj_h=6, aspect=0.38),
+        WindowModel("person", obj_w=3, obj_h=6, aspect=0.55),
         WindowModel("traffic sign", obj_w=2, obj_h=6, aspect=0.33),
         WindowModel("traffic sign", obj_w=4, obj_h=5, aspect=0.75),
         WindowModel("traffic light", obj_w=1, obj_h=6, aspect=0.1),
     ]
 
 
-__all__ = ["AcfDetector", "WindowModel", "load_acf", "default_models", "pyramid_scales",
+__all__ = ["AcfDetector", "WindowModel", "window_features", "load_acf", "default_models", "pyramid_scales",
            "level", "as_float_image", "nms_per_group"]

@@ -17,15 +17,17 @@ _NORM_RADIUS = 5
 _NORM_CONST = 0.005
 
 
-def channels(image: np.ndarray) -> np.ndarray:
+def channels(image: np.ndarray, clean: bool = False) -> np.ndarray:
     """``(H // SHRINK, W // SHRINK, N_CHANNELS)`` float32 channel map of an encoded RGB image in
-    [0, 1] (float) or uint8; a grey image is taken as R = G = B."""
+    [0, 1] (float) or uint8; a grey image is taken as R = G = B. ``clean``: the image is
+    already finite float32 in [0, 1] (skips the clean-up)."""
     import cv2
 
     img = np.asarray(image)
     if img.dtype == np.uint8:
         img = img.astype(np.float32) / 255.0
-    img = np.clip(np.nan_to_num(img.astype(np.float32)), 0.0, 1.0)
+    if not (clean and img.dtype == np.float32):
+        img = np.clip(np.nan_to_num(img.astype(np.float32)), 0.0, 1.0)
     if img.ndim == 2:
         img = np.repeat(img[:, :, None], 3, axis=2)
     img = img[:, :, :3]

@@ -211,10 +211,30 @@ def fit_logistic(X, y, l2: float = 1e-2, maxiter: int = 400):
 def train_detector(frames, seed: int = 0, rounds: int = 2, n_random: int = 40, n_hard: int = 15,
                    min_train_height: float = 10.0, max_occlusion: float = 0.6,
                    l2: float = 1e-2, max_images: int | None = None,
-                   negative_images: int = 96, log=None) -> AcfDetector:
-    """Train the default detector on the recommended-exposure glare-free and uniform-light
+                   negative_images: int = 96, stage2: bool = True, mine_images: int = 200,
+                   n_trees: int = 256, reg_trees: int = 64, log=None) -> AcfDetector:
+    """Train the default detector: stage 1 (:func:`train_stage1`), then, with ``stage2``, the
+    boosted re-scoring and box regression (:func:`train_stage2`) on the stage-1 candidates of
+    ``mine_images`` training images."""
+    t0 = time.perf_counter()
+    det = train_stage1(frames, seed=seed, rounds=rounds, n_random=n_random, n_hard=n_hard,
+                       min_train_height=min_train_height, max_occlusion=max_occlusion, l2=l2,
+                       max_images=max_images, negative_images=negative_images, log=log)
+    if stage2:
+        train_stage2(det, frames, seed=seed, mine_images=mine_images, n_trees=n_trees,
+                     reg_trees=reg_trees, log=log)
+    det.record["train_seconds"] = round(time.perf_counter() - t0, 1)
+    return det
+
+
+def train_stage1(frames, seed: int = 0, rounds: int = 2, n_random: int = 40, n_hard: int = 15,
+                 min_train_height: float = 10.0, max_occlusion: float = 0.6,
+                 l2: float = 1e-2, max_images: int | None = None,
+                 negative_images: int = 96, log=None) -> AcfDetector:
+    """Train the linear stage 1 on the recommended-exposure glare-free and uniform-light
     captures of ``frames``: positives from all of them (or ``max_images``), negatives from a
-    seeded choice of ``negative_images``. ``log(str)`` receives progress lines."""
+    seeded choice of ``negative_images``. Each model's ``cand_threshold`` is the 2nd
+    percentile of its training positives' logits. ``log(str)`` receives progress lines."""
     t0 = time.perf_counter()
     say = log or (lambda s: None)
     rng = np.random.default_rng(seed)
@@ -285,9 +305,128 @@ def train_detector(frames, seed: int = 0, rounds: int = 2, n_random: int = 40, n
                             "train_fpr@0": float((z[y == 0] > 0).mean()) if len(N) else 0.0})
         say(f"round {r}: negatives " + ", ".join(str(sum(len(a) for a in n)) for n in neg)
             + f" ({time.perf_counter() - t0:.0f} s)")
+    for i, m in enumerate(models):
+        z = np.array(pos[i]) @ m.weights.ravel().astype(np.float64) + m.bias
+        m.cand_threshold = float(np.percentile(z, 2.0))
     det.record = {"seed": int(seed), "rounds": rounds, "n_random": n_random, "n_hard": n_hard,
                   "min_train_height": min_train_height, "max_occlusion": max_occlusion,
                   "l2": l2, "training_images": len(images), "negative_images": len(neg_src),
                   "training_frames": len(frames),
                   "train_seconds": round(time.perf_counter() - t0, 1), "history": history}
+    return det
+
+
+# ------------------------------------------------------------------------------------ stage 2
+
+
+def candidate_samples(det: AcfDetector, image, objs, rng, max_neg: int = 80,
+                      reg_iou: float = 0.3, min_height: float = 8.0) -> dict:
+    """Stage-1 candidates of one training image, per model index: ``(features, boxes, best
+    IoU, regression targets (K, 4), refs, all)`` where ``refs`` are the objects of the model's
+    group at least ``min_height`` px tall (the targets are towards the best-overlapping one) and
+    ``all`` every object of the group. Candidates with IoU < ``reg_iou`` with every object are
+    subsampled to ``max_neg`` (half the highest stage-1 logits, half random)."""
+    from deglare.metrics.detection import box_iou
+
+    out = {}
+    for mi, (boxes, logits, F) in det.stage1(image).items():
+        m = det.models[mi]
+        refs = np.array([b for g, b, _ in objs if g == m.group and b[3] >= min_height])
+        refs = refs.reshape(-1, 4)
+        allg = np.array([b for g, b, _ in objs if g == m.group]).reshape(-1, 4)
+        iou = box_iou(boxes, refs) if len(refs) else np.zeros((len(boxes), 0))
+        best = iou.max(axis=1) if iou.shape[1] else np.zeros(len(boxes))
+        arg = iou.argmax(axis=1) if iou.shape[1] else np.zeros(len(boxes), int)
+        any_iou = box_iou(boxes, allg).max(axis=1) if len(allg) else np.zeros(len(boxes))
+        near = np.flatnonzero(any_iou >= reg_iou)
+        negs = np.flatnonzero(any_iou < reg_iou)
+        if len(negs) > max_neg:
+            hard = negs[np.argsort(-logits[negs], kind="stable")[:max_neg // 2]]
+            rest = np.setdiff1d(negs, hard)
+            negs = np.concatenate([hard, rng.choice(rest, max_neg - len(hard), replace=False)])
+        keep = np.concatenate([near, negs])
+        t = np.zeros((len(keep), 4))
+        if len(refs):
+            g = refs[arg[keep]]
+            b = boxes[keep]
+            t[:, 0] = (g[:, 0] + g[:, 2] / 2 - b[:, 0] - b[:, 2] / 2) / b[:, 2]
+            t[:, 1] = (g[:, 1] + g[:, 3] / 2 - b[:, 1] - b[:, 3] / 2) / b[:, 3]
+            t[:, 2] = np.log(np.maximum(g[:, 2], 1.0) / b[:, 2])
+            t[:, 3] = np.log(np.maximum(g[:, 3], 1.0) / b[:, 3])
+        out[mi] = (F[keep], boxes[keep], best[keep], t, refs, allg)
+    return out
+
+
+def train_stage2(det: AcfDetector, frames, seed: int = 0, mine_images: int = 200,
+                 n_trees: int = 256, reg_trees: int = 64, max_neg: int = 80,
+                 max_samples: int = 40000, pos_iou: float = 0.5, neg_iou: float = 0.4,
+                 reg_iou: float = 0.5, label_regressed: bool = False,
+                 log=None) -> AcfDetector:
+    """Box regression and boosted re-scoring of every model of ``det`` (in place), trained on
+    the stage-1 candidates (:func:`candidate_samples`) of a seeded choice of ``mine_images``
+    training images. The regressors are fitted first (candidates with IoU >= ``reg_iou``);
+    the classifier's labels: positive at IoU >= ``pos_iou`` with an object of the group,
+    negative below ``neg_iou`` with every object of it, the rest left out, for the proposed
+    boxes (or, with ``label_regressed``, the regressed ones)."""
+    from deglare.metrics.detection import box_iou
+    from deglare.perception.boost import fit_trees
+
+    t0 = time.perf_counter()
+    say = log or (lambda s: None)
+    rng = np.random.default_rng(seed + 1)
+    images = list(training_images(frames))
+    pick = np.sort(rng.choice(len(images), min(mine_images, len(images)), replace=False))
+    per: dict = {}
+    for n, i in enumerate(pick):
+        img, objs, _ = images[i]
+        for mi, smp in candidate_samples(det, as_float_image(img), objs, rng, max_neg,
+                                         min(reg_iou, neg_iou)).items():
+            per.setdefault(mi, []).append(smp)
+        if (n + 1) % 50 == 0:
+            say(f"stage 2: mined {n + 1}/{len(pick)} images ({time.perf_counter() - t0:.0f} s)")
+    hist = []
+    for mi, m in enumerate(det.models):
+        if mi not in per:
+            continue
+        parts = per[mi]
+        X = np.concatenate([p[0] for p in parts])
+        best = np.concatenate([p[2] for p in parts])
+        T = np.concatenate([p[3] for p in parts])
+        R = best >= reg_iou
+        if R.sum() >= 50:
+            m.boxreg = [fit_trees(X[R], np.clip(T[R, k], -1.0, 1.0), None, "squared",
+                                  n_trees=reg_trees, seed=seed + 10 * mi + k + 1)
+                        for k in range(4)]
+        # labels of the regressed boxes
+        y = []
+        for F, b, _, _, refs, allg in parts:
+            rb = m.rescore(F, np.zeros(len(F)), b, scores=False)[1] if label_regressed else b
+            ri = box_iou(rb, refs).max(axis=1) if len(refs) and len(rb) else np.zeros(len(rb))
+            ai = box_iou(rb, allg).max(axis=1) if len(allg) and len(rb) else np.zeros(len(rb))
+            y.append(np.where(ri >= pos_iou, 1.0, np.where(ai < neg_iou, 0.0, np.nan)))
+        y = np.concatenate(y)
+        ok = np.isfinite(y)
+        Xc, yc = X[ok], y[ok]
+        if len(Xc) > max_samples:  # keep every positive, subsample negatives
+            negi = np.flatnonzero(yc == 0)
+            drop = rng.choice(negi, min(len(negi), len(Xc) - max_samples), replace=False)
+            keep = np.setdiff1d(np.arange(len(Xc)), drop)
+            Xc, yc = Xc[keep], yc[keep]
+        npos, nneg = int(yc.sum()), int((1 - yc).sum())
+        if npos < 20 or nneg < 20:
+            say(f"stage 2: model {mi} ({m.group}) has {npos} positives, {nneg} negatives; "
+                "no re-scoring")
+        else:
+            w = np.where(yc > 0, 0.5 / npos, 0.5 / nneg)
+            m.stage2 = fit_trees(Xc, yc, w, "logistic", n_trees=n_trees, seed=seed + 10 * mi)
+        hist.append({"model": mi, "group": m.group, "positives": npos, "negatives": nneg,
+                     "regression": int(R.sum()), "ignored": int((~ok).sum())})
+        say(f"stage 2: model {mi} {m.group}@{m.aspect:.2f}: {npos} pos, {nneg} neg, "
+            f"{int(R.sum())} box targets ({time.perf_counter() - t0:.0f} s)")
+    det.record.update({"stage2": {"mine_images": int(len(pick)), "n_trees": n_trees,
+                                  "reg_trees": reg_trees, "max_neg": max_neg,
+                                  "pos_iou": pos_iou, "neg_iou": neg_iou, "reg_iou": reg_iou,
+                                  "label_regressed": label_regressed,
+                                  "seconds": round(time.perf_counter() - t0, 1),
+                                  "models": hist}})
     return det
