@@ -1,7 +1,9 @@
-"""Benchmark of the default detector: inference milliseconds per frame, against the old MSER
-object detector (:func:`deglare.metrics.detection.detect_objects_mser`) measured in the same
-run (``acf_over_mser``), and the training time recorded with the shipped model (or measured
-anew with ``--train DATASET``).
+"""Benchmark of the default detector: inference milliseconds per frame, against two baselines
+measured in the same run: the old MSER object detector
+(:func:`deglare.metrics.detection.detect_objects_mser`, ``acf_over_mser``) and the shipped
+model's linear stage 1 alone (the previous, single-stage detector design,
+``acf_over_stage1``); and the training time recorded with the shipped model (or measured anew
+with ``--train DATASET``).
 
     python benchmarks/detector.py [--json] [--size 480x270] [--repeat 3] [--train DATASET]
 
@@ -58,8 +60,14 @@ def main(argv=None) -> int:
     det = load_detector("default")
     acf_ms = _time(det, img, args.repeat)
     mser_ms = _time(detect_objects_mser, img, args.repeat)
+    lin = load_detector("default")
+    for m in lin.models:
+        m.stage2 = m.boxreg = None
+    lin_ms = _time(lin, img, args.repeat)
     res = {"size": f"{W}x{H}", "acf_ms_per_frame": round(acf_ms, 1),
-           "mser_ms_per_frame": round(mser_ms, 1), "acf_over_mser": round(acf_ms / mser_ms, 2),
+           "stage1_ms_per_frame": round(lin_ms, 1), "mser_ms_per_frame": round(mser_ms, 1),
+           "acf_over_stage1": round(acf_ms / lin_ms, 2),
+           "acf_over_mser": round(acf_ms / mser_ms, 2),
            "train_seconds_recorded": det.record.get("train_seconds"),
            "training_images_recorded": det.record.get("training_images")}
     if args.train:

@@ -100,17 +100,39 @@ def bootstrap_diff(rec_a, rec_b, group: str, n_boot: int = 200, seed: int = 0) -
             "n_boot": len(ds), "excludes_0": bool(len(ds) > 0 and (hi < 0 or lo > 0))}
 
 
+def records_to_json(records, digits: int = 1) -> list:
+    """Image records (:func:`image_record`) as JSON lists (boxes rounded to ``digits``)."""
+    def arr(a, d):
+        return np.round(np.asarray(a, float), d).tolist()
+
+    return [{g: {"gt": arr(r[g]["gt"], digits), "det": arr(r[g]["det"], digits),
+                 "scores": arr(r[g]["scores"], 5)} for g in GROUPS} for r in records]
+
+
+def records_from_json(doc) -> list:
+    """Inverse of :func:`records_to_json`."""
+    return [{g: {"gt": as_boxes(r[g]["gt"]), "det": as_boxes(r[g]["det"]),
+                 "scores": np.asarray(r[g]["scores"], float)} for g in GROUPS} for r in doc]
+
+
 def evaluate(detector, frames, min_height: float = 12.0, n_boot: int = 200, seed: int = 0,
-             glare_groups=("vehicle", "person", "traffic sign")) -> dict:
+             glare_groups=("vehicle", "person", "traffic sign"), records: dict | None = None
+             ) -> dict:
     """Held-out evaluation: glare-free AP50 per group at the recommended exposure, and the
-    paired glare effect on the high-glare captures among them."""
+    paired glare effect on the high-glare captures among them. A ``records`` dict receives the
+    per-capture image records (``captures``, ``glare_free``, ``high``, ``glare``)."""
     caps = evaluation_captures(frames)
     free = run_detector(detector, caps, "glare_free", min_height)
     out = {"captures": len(caps), "frames": len(frames), "min_height_px": min_height,
            "glare_free": summarise(free)}
     hi = [i for i, c in enumerate(caps) if c.glare_level == "high"]
+    if records is not None:
+        records.update({"captures": [f"{c.frame.id} {c.camera} {c.tf} e{c.exposure_index}"
+                                     for c in caps], "glare_free": free, "high": hi})
     if hi:
         glare = run_detector(detector, [caps[i] for i in hi], "glare", min_height)
+        if records is not None:
+            records["glare"] = glare
         free_hi = [free[i] for i in hi]
         out["high_glare"] = {"captures": len(hi), "glare": summarise(glare),
                              "glare_free": summarise(free_hi),

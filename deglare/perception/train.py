@@ -68,13 +68,22 @@ def frame_objects(frame) -> list:
     return out
 
 
-def training_images(frames, kinds=("glare_free", "uniform_gt")):
-    """Yield ``(image, objects, tag)`` for the recommended-exposure captures of ``frames``."""
+def training_images(frames, kinds=("glare_free", "uniform_gt"), brighter: float = 0.0):
+    """Yield ``(image, objects, tag)`` for the recommended-exposure captures of ``frames``
+    (each of ``kinds``) and, with ``brighter > 0``, the glare-free captures up to ``brighter``
+    stops over the recommended exposure (an exposure augmentation)."""
     for f in frames:
         objs = frame_objects(f)
-        for c in f.captures(recommended=True):
-            for k in kinds:
-                yield c.encoded(k), objs, f"{f.id} {c.camera} {c.tf} {k}"
+        for c in f.captures():
+            stops = float(c.record.get("exposure_stops", 0.0))
+            if c.recommended:
+                ks = kinds
+            elif 0.0 < stops <= brighter:
+                ks = ("glare_free",)
+            else:
+                continue
+            for k in ks:
+                yield c.encoded(k), objs, f"{f.id} {c.camera} {c.tf} e{c.exposure_index} {k}"
 
 
 def _assign(models, group, box):
@@ -212,17 +221,20 @@ def train_detector(frames, seed: int = 0, rounds: int = 2, n_random: int = 40, n
                    min_train_height: float = 10.0, max_occlusion: float = 0.6,
                    l2: float = 1e-2, max_images: int | None = None,
                    negative_images: int = 96, stage2: bool = True, mine_images: int = 200,
-                   n_trees: int = 256, reg_trees: int = 64, log=None) -> AcfDetector:
+                   n_trees: int = 256, reg_trees: int = 64, brighter: float = 2.0,
+                   log=None) -> AcfDetector:
     """Train the default detector: stage 1 (:func:`train_stage1`), then, with ``stage2``, the
     boosted re-scoring and box regression (:func:`train_stage2`) on the stage-1 candidates of
-    ``mine_images`` training images."""
+    ``mine_images`` glare-free training images; both stages also see the glare-free captures
+    up to ``brighter`` stops over the recommended exposure."""
     t0 = time.perf_counter()
     det = train_stage1(frames, seed=seed, rounds=rounds, n_random=n_random, n_hard=n_hard,
                        min_train_height=min_train_height, max_occlusion=max_occlusion, l2=l2,
-                       max_images=max_images, negative_images=negative_images, log=log)
+                       max_images=max_images, negative_images=negative_images,
+                       brighter=brighter, log=log)
     if stage2:
         train_stage2(det, frames, seed=seed, mine_images=mine_images, n_trees=n_trees,
-                     reg_trees=reg_trees, log=log)
+                     reg_trees=reg_trees, brighter=brighter, log=log)
     det.record["train_seconds"] = round(time.perf_counter() - t0, 1)
     return det
 
@@ -230,7 +242,8 @@ def train_detector(frames, seed: int = 0, rounds: int = 2, n_random: int = 40, n
 def train_stage1(frames, seed: int = 0, rounds: int = 2, n_random: int = 40, n_hard: int = 15,
                  min_train_height: float = 10.0, max_occlusion: float = 0.6,
                  l2: float = 1e-2, max_images: int | None = None,
-                 negative_images: int = 96, log=None) -> AcfDetector:
+                 negative_images: int = 96, brighter: float = 0.0,
+                 log=None) -> AcfDetector:
     """Train the linear stage 1 on the recommended-exposure glare-free and uniform-light
     captures of ``frames``: positives from all of them (or ``max_images``), negatives from a
     seeded choice of ``negative_images``. Each model's ``cand_threshold`` is the 2nd
@@ -240,7 +253,7 @@ def train_stage1(frames, seed: int = 0, rounds: int = 2, n_random: int = 40, n_h
     rng = np.random.default_rng(seed)
     models = default_models()
     det = AcfDetector(models=models)
-    images = list(training_images(frames))
+    images = list(training_images(frames, brighter=brighter))
     if max_images is not None and len(images) > max_images:
         pick = np.sort(rng.choice(len(images), max_images, replace=False))
         images = [images[i] for i in pick]
@@ -310,7 +323,8 @@ def train_stage1(frames, seed: int = 0, rounds: int = 2, n_random: int = 40, n_h
         m.cand_threshold = float(np.percentile(z, 2.0))
     det.record = {"seed": int(seed), "rounds": rounds, "n_random": n_random, "n_hard": n_hard,
                   "min_train_height": min_train_height, "max_occlusion": max_occlusion,
-                  "l2": l2, "training_images": len(images), "negative_images": len(neg_src),
+                  "l2": l2, "training_images": len(images), "brighter_stops": brighter,
+                  "negative_images": len(neg_src),
                   "training_frames": len(frames),
                   "train_seconds": round(time.perf_counter() - t0, 1), "history": history}
     return det
@@ -361,20 +375,23 @@ def train_stage2(det: AcfDetector, frames, seed: int = 0, mine_images: int = 200
                  n_trees: int = 256, reg_trees: int = 64, max_neg: int = 80,
                  max_samples: int = 40000, pos_iou: float = 0.5, neg_iou: float = 0.4,
                  reg_iou: float = 0.5, label_regressed: bool = False,
-                 log=None) -> AcfDetector:
+                 brighter: float = 0.0, log=None) -> AcfDetector:
     """Box regression and boosted re-scoring of every model of ``det`` (in place), trained on
     the stage-1 candidates (:func:`candidate_samples`) of a seeded choice of ``mine_images``
-    training images. The regressors are fitted first (candidates with IoU >= ``reg_iou``);
-    the classifier's labels: positive at IoU >= ``pos_iou`` with an object of the group,
-    negative below ``neg_iou`` with every object of it, the rest left out, for the proposed
-    boxes (or, with ``label_regressed``, the regressed ones)."""
+    glare-free training images (recommended exposure and up to ``brighter`` stops over it: the
+    classifier learns the kind of image it is evaluated on, not the uniform-light ones).
+
+    The regressors are fitted first (candidates with IoU >= ``reg_iou``). The classifier's
+    labels: positive at IoU >= ``pos_iou`` with an object of the group, negative below
+    ``neg_iou`` with every object of it, the rest left out; of the proposed boxes (or, with
+    ``label_regressed``, of the regressed ones)."""
     from deglare.metrics.detection import box_iou
     from deglare.perception.boost import fit_trees
 
     t0 = time.perf_counter()
     say = log or (lambda s: None)
     rng = np.random.default_rng(seed + 1)
-    images = list(training_images(frames))
+    images = list(training_images(frames, kinds=("glare_free",), brighter=brighter))
     pick = np.sort(rng.choice(len(images), min(mine_images, len(images)), replace=False))
     per: dict = {}
     for n, i in enumerate(pick):
@@ -423,7 +440,8 @@ def train_stage2(det: AcfDetector, frames, seed: int = 0, mine_images: int = 200
                      "regression": int(R.sum()), "ignored": int((~ok).sum())})
         say(f"stage 2: model {mi} {m.group}@{m.aspect:.2f}: {npos} pos, {nneg} neg, "
             f"{int(R.sum())} box targets ({time.perf_counter() - t0:.0f} s)")
-    det.record.update({"stage2": {"mine_images": int(len(pick)), "n_trees": n_trees,
+    det.record.update({"stage2": {"mine_images": int(len(pick)), "brighter_stops": brighter,
+                                  "n_trees": n_trees,
                                   "reg_trees": reg_trees, "max_neg": max_neg,
                                   "pos_iou": pos_iou, "neg_iou": neg_iou, "reg_iou": reg_iou,
                                   "label_regressed": label_regressed,
