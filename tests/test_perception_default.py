@@ -95,5 +95,6 @@ def test_acceptance_heldout():
     ap = {g: v["AP50"] for g, v in res["glare_free"].items()}
     assert ap["vehicle"] >= 0.5
     assert ap["person"] >= 0.3 and ap["traffic sign"] >= 0.3
-    eff = res["high_glare"]["effect"]["vehicle"]
-    assert eff["diff"] < 0 and eff["ci95"][1] < 0
+    for g in ("vehicle", "person", "traffic sign"):
+        eff = res["high_glare"]["effect"][g]
+        assert eff["diff"] < 0 and eff["ci95"][1] < 0, (g, eff)

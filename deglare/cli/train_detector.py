@@ -23,16 +23,16 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
     p.add_argument("--holdout-every", type=int, default=4,
                    help="hold out every K-th sequence of each scene (default 4)")
-    p.add_argument("--negative-images", type=int, default=96,
-                   help="images mined for negatives (default 96)")
+    p.add_argument("--negative-images", type=int, default=64,
+                   help="images mined for stage-1 negatives (default 64)")
     p.add_argument("--rounds", type=int, default=2, help="hard-negative rounds (default 2)")
-    p.add_argument("--mine-images", type=int, default=200,
-                   help="images whose stage-1 candidates train stage 2 (default 200)")
+    p.add_argument("--mine-images", type=int, default=600,
+                   help="glare-free images whose stage-1 candidates train stage 2 (default 600)")
     p.add_argument("--brighter", type=float, default=2.0,
                    help="also train on glare-free captures up to this many stops over the "
                         "recommended exposure (default 2; 0: recommended only)")
-    p.add_argument("--trees", type=int, default=256,
-                   help="boosted trees of each stage-2 classifier (default 256)")
+    p.add_argument("--trees", type=int, default=384,
+                   help="boosted trees of each stage-2 classifier (default 384)")
     p.add_argument("--bootstrap", type=int, default=200,
                    help="bootstrap resamples of the glare effect (default 200)")
     p.add_argument("--json", action="store_true", help="machine-readable output")

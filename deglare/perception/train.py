@@ -4,7 +4,8 @@ dataset's exact labels.
 Data. Sequences are split by scene: every ``holdout_every``-th sequence of each scene (the 4th,
 8th, ...) is held out for evaluation and never seen in training. Training images are the
 glare-free and the uniform-light captures at the recommended exposure of the training frames,
-for every camera and transfer function of the set.
+for every camera and transfer function of the set, and the glare-free captures up to
+``brighter`` stops over the recommended exposure.
 
 Samples. Positives: each labelled object of a group at least ``min_train_height`` px tall and
 at most ``max_occlusion`` occluded, assigned to the group's window model of the nearest aspect
@@ -15,7 +16,12 @@ level whose box overlaps no object of the model's group (IoU < 0.3, objects of e
 
 Classifier: L2-regularised logistic regression on the standardised features, positives and
 negatives weighted equally in total, fitted with L-BFGS (scipy); the standardisation is folded
-into the weight map. Everything is seeded: the same dataset and seed give the same model.
+into the weight map.
+
+Stage 2 (:func:`train_stage2`): the stage-1 candidates of the glare-free training images,
+labelled by IoU with the objects, train per window model a boosted depth-2 tree classifier and
+four boosted box regressors (:mod:`deglare.perception.boost`). Everything is seeded: the same
+dataset and seed give the same model.
 """
 
 from __future__ import annotations
@@ -220,8 +226,8 @@ def fit_logistic(X, y, l2: float = 1e-2, maxiter: int = 400):
 def train_detector(frames, seed: int = 0, rounds: int = 2, n_random: int = 40, n_hard: int = 15,
                    min_train_height: float = 10.0, max_occlusion: float = 0.6,
                    l2: float = 1e-2, max_images: int | None = None,
-                   negative_images: int = 96, stage2: bool = True, mine_images: int = 200,
-                   n_trees: int = 256, reg_trees: int = 64, brighter: float = 2.0,
+                   negative_images: int = 64, stage2: bool = True, mine_images: int = 600,
+                   n_trees: int = 384, reg_trees: int = 64, brighter: float = 2.0,
                    log=None) -> AcfDetector:
     """Train the default detector: stage 1 (:func:`train_stage1`), then, with ``stage2``, the
     boosted re-scoring and box regression (:func:`train_stage2`) on the stage-1 candidates of
