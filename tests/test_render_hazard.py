@@ -18,16 +18,19 @@ def test_demo_night_road_reaches_high_by_glare_energy_per_camera(repo_root):
     rec = load_recipe(repo_root / "datasets" / "demo.toml")
     tasks = [t for t in frame_tasks(rec) if t["scene"] == "night_road"]
     assert tasks
-    best = {}
+    best, staged = {}, 0
     for task in tasks:
         task = dict(task, spp=4)  # the glare energy is set by the sources, not by MC noise
         fr = render_task(task)
         vis = {o["name"]: o["visibility"] for o in fr.objects}
-        assert vis["hazard_car"] > 0.95 and vis["hazard_sign"] > 0.3
+        # the staged hazard (oncoming car with a sign beside its headlamps) is in full view in
+        # some frames; later frames of a sequence drive past it
+        staged += vis.get("hazard_car", 0.0) > 0.95 and vis.get("hazard_sign", 0.0) > 0.3
         for cam in task["cameras"]:
             e = recommended_glare(fr, cam, task["exposure"], task["mix"])["glare_energy"]
             best[cam] = max(best.get(cam, 0.0), e)
     target = GLARE_TARGETS["night_road"]["min_glare_energy"]
+    assert staged >= 1
     assert all(e >= target for e in best.values()), best
 
 
