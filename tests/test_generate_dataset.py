@@ -261,7 +261,7 @@ def test_ray_that_cannot_start_errors_unless_fallback_local(ci, tmp_path, monkey
     """``--workers 2`` when Ray cannot start (a failing or hanging ray.init): a one-line error
     (bounded by connect_timeout_s), no half-made --out; in-process work only with
     fallback_local, giving the same bytes."""
-    ray = pytest.importorskip("ray")
+    import ray
 
     def broken(**kwargs):
         raise RuntimeError("raylet did not start\nsee the logs")

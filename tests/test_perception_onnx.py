@@ -2,15 +2,12 @@
 YOLO-format predictions; decoding, letterbox mapping, class mapping and NMS are the real code."""
 
 import numpy as np
+import onnx  # the test extra installs onnx and onnxruntime (scripts/setup.sh)
 import pytest
+from onnx import TensorProto, helper, numpy_helper
 
-onnx = pytest.importorskip("onnx")
-pytest.importorskip("onnxruntime")
-
-from onnx import TensorProto, helper, numpy_helper  # noqa: E402
-
-from deglare.perception import load_detector  # noqa: E402
-from simgen.errors import InputError  # noqa: E402
+from deglare.perception import load_detector
+from simgen.errors import InputError
 
 
 def _model(path, table, names=None, size=64):

@@ -29,7 +29,7 @@ CI = REPO / "datasets" / "ci.toml"
 @pytest.fixture(scope="module")
 def cluster():
     """A head node and a second node (one CPU each), as separate processes; stopped after."""
-    ray = pytest.importorskip("ray")
+    import ray
     from ray.cluster_utils import Cluster
 
     # the nodes' worker processes import this tree (in CI the package is installed anyway)
@@ -189,13 +189,14 @@ def test_score_on_the_cluster_equals_in_process(ci, cluster, tmp_path):
     a = write_report(local, tmp_path / "local", figures=False)["json"]
     b = write_report(remote, tmp_path / "ray", figures=False)["json"]
     assert _without_timings(a) == _without_timings(b)
+    # wall-clock times live in timing.json: results.json itself is the same byte for byte
+    assert Path(a).read_bytes() == Path(b).read_bytes()
     shutil.rmtree(tmp_path / "local")
 
 
 def test_storage_probe_names_the_node_that_cannot_see_out(tmp_path):
     """check_shared_storage with a stand-in for the ``ray`` module whose second node mounts
     something else at the path of --out: the run stops up front, naming that node."""
-    pytest.importorskip("ray")
     from simgen.dataset import parallel
     from simgen.errors import InputError
 
@@ -215,7 +216,7 @@ def test_storage_probe_names_the_node_that_cannot_see_out(tmp_path):
             return self.fn(path)
 
     class FakeRay:
-        exceptions = pytest.importorskip("ray").exceptions
+        import ray.exceptions as exceptions
 
         @staticmethod
         def nodes():
