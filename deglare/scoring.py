@@ -360,13 +360,27 @@ def _finite(obj):
     return obj
 
 
+GALLERY_MAX_CLIPPED = 0.10  # an informative gallery capture clips at most this share
+
+
+def gallery_score(sample: Sample, row: dict) -> tuple:
+    """How informative a capture is for the gallery (larger is better; one capture is shown per
+    sequence, camera and TF): a first frame, then at most ``GALLERY_MAX_CLIPPED`` of its pixels
+    clipped, then the highest exposure among those (the most of the scene with little lost to
+    saturation); when every capture clips more, the least clipped."""
+    sat = row["saturated_fraction"]
+    ok = sat <= GALLERY_MAX_CLIPPED
+    return (sample.frame_index == 0, ok, sample.exposure_index if ok else -sat)
+
+
 def score_samples(samples, methods: list[MethodEntry], opts: Options | None = None,
                   gallery_pick: Callable | None = None, source: str = "samples",
                   progress: Callable | None = None, executor: Callable | None = None
                   ) -> ScoreResult:
     """Score an iterable of :class:`Sample` with ``methods`` (see :func:`resolve_methods`).
-    ``executor``: where :func:`score_capture` runs (e.g. :class:`deglare.parallel.RayScorer`;
-    None: in-process)."""
+    ``gallery_pick(sample, row) -> comparable``: which capture of each sequence, camera and TF
+    the gallery shows (the largest; default :func:`gallery_score`). ``executor``: where
+    :func:`score_capture` runs (e.g. :class:`deglare.parallel.RayScorer`; None: in-process)."""
     opts = opts or Options()
     runner = MethodRunner()
     detector = detector_for(opts) if opts.perception else None
@@ -380,9 +394,8 @@ def score_samples(samples, methods: list[MethodEntry], opts: Options | None = No
         n += 1
         if progress:
             progress(n, s)
-        key = (s.camera, s.tf)
-        # gallery: per camera and TF, the most saturated capture of a first frame
-        score = (s.frame_index == 0, srows[0]["saturated_fraction"])
+        key = (s.sequence, s.camera, s.tf)
+        score = (gallery_pick or gallery_score)(s, srows[0])
         if key not in best or score > best[key][0]:
             imgs = [("glare input", s.load("encoded", "glare", "")),
                     ("glare-free", s.load("encoded", "glare_free", "")),
