@@ -12,10 +12,15 @@ For every capture of a dataset (frame x camera x exposure x transfer function) a
   on the encoded capture (``saturation = 1``); their output is decoded for the linear metrics.
   Linear-stage results do not depend on the TF, so they are computed once per exposure and
   encoded for every TF (:class:`deglare.runner.MethodRunner`).
-* **Image metrics** against the glare-free counterpart (same camera, exposure and noise seed,
-  GSF = delta): PSNR and SSIM of the encoded images; log10-luminance RMSE on pixels unsaturated
-  in the glare capture; residual glare (mean excess luminance left in the darkest 30 % of the
-  glare-free capture, as a fraction of the input's excess).
+* **Image metrics** against two references. (1) The glare-free counterpart (same camera,
+  exposure and noise seed, GSF = delta): PSNR and SSIM of the encoded images; log10-luminance
+  RMSE on pixels unsaturated in the glare capture; residual glare (mean excess luminance left in
+  the darkest 30 % of the glare-free capture, as a fraction of the input's excess). (2) The
+  noise-free glare-free reference (the expected DN of the glare-free capture, no noise, fixed
+  pattern, CFA or quantisation; :data:`REFERENCES`): the same PSNR, SSIM and log-RMSE, keys
+  ``*_ideal``, the reference encoded and quantised as the camera writes a capture. The shared
+  noise of (1) favours leaving the input untouched (deconvolution amplifies noise the reference
+  shares); (2) does not. Datasets without the noise-free file give no ``*_ideal`` keys.
 * **Perception metrics** of one detector (``deglare score --detector NAME``, resolved by
   :func:`deglare.perception.load_detector`; default ``default``, the model trained on the
   generator's exact labels) run on the method's output, scored against the exact labels:
@@ -93,11 +98,24 @@ SIGNIFICANCE = ("paired percentile bootstrap of (method - input) over captures (
                 "level when it contains 0, n/a when undefined or n < 3")
 GLARE_LEVELS = layout.GLARE_LEVELS  # the dataset's levels, lowest first
 
+# the two references of the image metrics: metric-key suffix -> what it is
+REFERENCES = {
+    "": "the glare-free capture (same noise seed as the glare capture)",
+    "_ideal": "the noise-free glare-free reference (expected DN: no noise, fixed pattern, CFA)",
+}
+
 # metric name -> (task, higher_is_better, absolute tolerance of "level", description)
 METRICS = {
-    "psnr_db": ("image", True, 0.1, "PSNR vs glare-free, encoded (dB)"),
-    "ssim": ("image", True, 0.005, "SSIM vs glare-free, encoded"),
-    "log_rmse": ("image", False, 0.005, "log10-luminance RMSE on unsaturated pixels (decades)"),
+    "psnr_db": ("image", True, 0.1, "PSNR vs the glare-free capture (same noise), encoded (dB)"),
+    "ssim": ("image", True, 0.005, "SSIM vs the glare-free capture (same noise), encoded"),
+    "log_rmse": ("image", False, 0.005, "log10-luminance RMSE vs the glare-free capture (same "
+                                        "noise) on unsaturated pixels (decades)"),
+    "psnr_db_ideal": ("image", True, 0.1, "PSNR vs the noise-free glare-free reference, "
+                                          "encoded (dB)"),
+    "ssim_ideal": ("image", True, 0.005, "SSIM vs the noise-free glare-free reference, encoded"),
+    "log_rmse_ideal": ("image", False, 0.005, "log10-luminance RMSE vs the noise-free "
+                                              "glare-free reference on unsaturated pixels "
+                                              "(decades)"),
     "residual_glare": ("image", False, 0.01, "residual glare fraction in dark regions"),
     "od_map50_gt": ("detection", True, 0.01, "mean over groups of COCO AP50 vs labels"),
     "od_map_gt": ("detection", True, 0.01, "mean over groups of COCO AP@[.5:.95] vs labels"),
@@ -135,6 +153,8 @@ METRICS = {
 TABLE_TASKS = (
     ("image (PSNR)", "psnr_db"),
     ("image (log RMSE)", "log_rmse"),
+    ("image (PSNR vs noise-free)", "psnr_db_ideal"),
+    ("image (log RMSE vs noise-free)", "log_rmse_ideal"),
     ("OD (mAP50)", "od_map50_gt"),
     ("OR (class accuracy)", "or_accuracy"),
     ("OT (MOTA)", "mota_gt"),

@@ -16,7 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-from deglare.protocol import BASELINE, GLARE_LEVELS, METRICS, REAL_TABLE_TASKS, TABLE_TASKS
+from deglare.protocol import (
+    BASELINE,
+    GLARE_LEVELS,
+    METRICS,
+    REAL_TABLE_TASKS,
+    REFERENCES,
+    TABLE_TASKS,
+)
 from deglare.scoring import ScoreResult
 from simgen.io import atomic
 
@@ -102,6 +109,13 @@ def _blocks(res: ScoreResult, link_prefix: str = "", heading: int = 2) -> list:
                        "it contains 0, n/a: nothing to measure (no labelled object, no "
                        "detection, no stereo pair, fewer than 3 units) -- never a perfect "
                        "score from empty sets."))
+    if res.kind != "real":
+        b.append(("p", "References of the image columns: `image (PSNR)` and `image (log RMSE)` "
+                       "(keys `psnr_db`, `ssim`, `log_rmse`, `residual_glare`) are against "
+                       f"{REFERENCES['']}; `image (PSNR vs noise-free)` and `image (log RMSE "
+                       "vs noise-free)` (keys `psnr_db_ideal`, `ssim_ideal`, `log_rmse_ideal`) "
+                       f"against {REFERENCES['_ideal']}. The shared noise of the first favours "
+                       "leaving the input untouched; the second does not."))
     shown = [t for t, _ in tasks
              if any(_trend(c.get(t, "n/a")) != "n/a" for per_m in res.table.values()
                     for c in per_m.values())]
@@ -117,7 +131,7 @@ def _blocks(res: ScoreResult, link_prefix: str = "", heading: int = 2) -> list:
         b.append(("table", hdr, rows))
     b.append(("h", h, "Mean scores per glare level"))
     keys = [k for _, k in tasks]
-    extra = [k for k in ("ssim", "residual_glare", "od_map_gt", "od_ap50_vehicle",
+    extra = [k for k in ("ssim", "ssim_ideal", "residual_glare", "od_map_gt", "od_ap50_vehicle",
                          "od_ap50_person", "od_ap50_traffic_sign", "od_ap50_traffic_light",
                          "od_ap50_ref", "od_union_iou_ref", "seg_mask_iou", "motp_gt",
                          "mota_ref", "depth_rmse_ref", "lane_rmse_ref", "lane_points")

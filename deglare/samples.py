@@ -12,9 +12,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from simgen.dataset.layout import CAPTURE_KINDS
+from simgen.dataset.layout import CAPTURE_KINDS, GLARE_FREE_IDEAL
 
 KINDS = CAPTURE_KINDS  # the dataset's capture kinds
+# the noise-free glare-free reference (linear domain only; absent from older datasets)
+IDEAL_KIND = GLARE_FREE_IDEAL
 PEDESTRIAN_NAMES = ("pedestrian", "person", "people", "walker")
 LIGHT_WORDS = ("light", "lamp", "headlamp", "headlight")  # class names containing these
 
@@ -43,7 +45,8 @@ class Labels:
 @dataclass
 class Sample:
     """One capture to score. ``load(domain, kind, view)`` returns an ``H x W x 3`` float array:
-    ``domain`` "linear" (DN above black) or "encoded" ([0, 1]), ``kind`` in :data:`KINDS`,
+    ``domain`` "linear" (DN above black) or "encoded" ([0, 1]), ``kind`` in :data:`KINDS`
+    (or :data:`IDEAL_KIND`, linear only),
     ``view`` "" (left) or "_right" (stereo). Missing data raises ``KeyError``."""
 
     frame_id: str

@@ -27,7 +27,7 @@ from deglare.protocol import (
     SIGNIFICANCE,
 )
 from deglare.runner import MethodEntry, MethodRunner, resolve_methods
-from deglare.samples import Sample
+from deglare.samples import IDEAL_KIND, Sample
 from simgen.errors import InputError, SimgenError
 
 # --------------------------------------------------------------------------------------------
@@ -197,6 +197,17 @@ def _detect(detector, image, name) -> list:
     return check_detections(dets, name)
 
 
+def noise_free_reference(s: Sample) -> tuple:
+    """(linear DN, encoded) of the sample's noise-free glare-free reference (the expected DN of
+    the glare-free capture), encoded as the camera writes a capture (:meth:`Sample.encode`), so
+    an output equal to it scores PSNR = inf; (None, None) when the sample has none."""
+    try:
+        lin = s.load("linear", IDEAL_KIND, "")
+    except KeyError:
+        return None, None
+    return lin, s.encode(lin)
+
+
 def score_capture(s: Sample, methods: list[MethodEntry], runner: MethodRunner,
                   opts: Options, detector=None) -> list[dict]:
     """Rows (one per method) of per-capture metrics and the records needed for pooled metrics
@@ -204,6 +215,7 @@ def score_capture(s: Sample, methods: list[MethodEntry], runner: MethodRunner,
     gf_lin = s.load("linear", "glare_free", "")
     gf_enc = s.load("encoded", "glare_free", "")
     glare_lin = s.load("linear", "glare", "")
+    ideal_lin, ideal_enc = noise_free_reference(s)
     sat = s.saturated()
     unsat = ~sat
     dark = img_m.dark_region_mask(gf_lin, opts.dark_quantile, exclude=sat)
@@ -242,6 +254,12 @@ def score_capture(s: Sample, methods: list[MethodEntry], runner: MethodRunner,
         row["log_rmse"] = img_m.log_radiance_rmse(out_lin, gf_lin, unsat,
                                                   floor=1e-3 * s.saturation_dn)
         row["residual_glare"] = img_m.residual_glare(out_lin, gf_lin, glare_lin, dark)["fraction"]
+        if ideal_lin is not None:  # the same image metrics against the noise-free reference
+            row["psnr_db_ideal"] = img_m.psnr_encoded(out_enc, ideal_enc)
+            row["ssim_ideal"] = (img_m.ssim_encoded(out_enc, ideal_enc) if min(shape) >= 7
+                                 else math.nan)
+            row["log_rmse_ideal"] = img_m.log_radiance_rmse(out_lin, ideal_lin, unsat,
+                                                            floor=1e-3 * s.saturation_dn)
         ev = {}
         if opts.perception:
             ref_enc = None

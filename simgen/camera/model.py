@@ -235,6 +235,16 @@ class Camera:
                         s.saturation_dn)
         return np.repeat(dn[:, :, None], 3, axis=2) if s.mono else dn
 
+    def expected_linear(self, optical: np.ndarray, exposure_ms: float, glare_free: bool = False,
+                        white_balance=None) -> np.ndarray:
+        """The expected linear capture (float32 DN above black, H x W x 3) in the colour space
+        of :meth:`capture`'s ``linear``: :meth:`mean_linear` (no shot/dark/read noise, no fixed
+        pattern, no CFA, no quantisation; dark-current mean, electron effects and clips kept)
+        times the white-balance gains. The noise-free counterpart of a capture."""
+        gains = self._gains(white_balance)
+        mean = self.mean_linear(optical, exposure_ms, glare_free=glare_free)
+        return (mean * gains[None, None, :]).astype(np.float32)
+
     def _gains(self, white_balance) -> np.ndarray:
         if white_balance is None:
             wb = self.profile.white_balance

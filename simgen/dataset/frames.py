@@ -129,7 +129,8 @@ def _captures(fr, fdir: Path, task: dict) -> list[dict]:
 
     Per camera: one optical image (GSF convolution) per radiance map serves the whole sweep;
     per exposure one sensor capture per kind (glare, glare-free, uniform-light), stored as
-    linear DN (``raw_*.exr``) and encoded with every transfer function from that linear capture.
+    linear DN (``raw_*.exr``) and encoded with every transfer function from that linear capture,
+    plus the noise-free glare-free reference (:meth:`Camera.expected_linear`, linear DN only).
     """
     views = {"": (fr.mix(task["mix"]["glare"]), fr.mix(task["mix"]["uniform"]))}
     if fr.stereo is not None:
@@ -153,9 +154,12 @@ def _captures(fr, fdir: Path, task: dict) -> list[dict]:
         for e_i, t in enumerate(exposures):
             caps = {kind: cam.capture(opt, t, tf="linear", bits=16, seed=seed, glare_free=free)
                     for kind, (opt, free) in optical.items()}
-            files = writer.write_raw_captures(
-                fdir, cam_name, e_i, {k: caps[k].linear for k in layout.CAPTURE_KINDS},
-                mosaic=caps[glare].raw)
+            linear = {k: caps[k].linear for k in layout.CAPTURE_KINDS}
+            for suffix in views:  # the noise-free glare-free reference of each view
+                linear[layout.GLARE_FREE_IDEAL + suffix] = cam.expected_linear(
+                    optical[glare_free + suffix][0], t, glare_free=True)
+            files = writer.write_raw_captures(fdir, cam_name, e_i, linear,
+                                              mosaic=caps[glare].raw)
             g, f, u = (caps[k] for k in layout.CAPTURE_KINDS)
             st = glare_statistics(cam.mean_linear(optical[glare][0], t),
                                   cam.mean_linear(optical[glare_free][0], t, glare_free=True),

@@ -21,6 +21,11 @@ Dataset layout (``DIR``)::
         stereo/...                      the right camera's render/ and labels/ (stereo only)
         captures/<camera>/e<ii>/raw_glare.exr, raw_glare_free.exr, raw_uniform_gt.exr
                                         linear DN after black-level subtraction (R,G,B)
+        captures/<camera>/e<ii>/raw_glare_free_ideal.exr
+                                        the noise-free glare-free reference: the expected DN of
+                                        the glare-free capture (camera model mean: no shot, dark
+                                        or read noise, no fixed pattern, no CFA or quantisation;
+                                        white balanced like raw_glare_free.exr; R,G,B float32)
         captures/<camera>/e<ii>/raw_mosaic_glare.png
                                         the glare capture's sensor data (uint16 DN with black)
         captures/<camera>/e<ii>/<tf>/glare.png, glare_free.png, uniform_gt.png
@@ -28,7 +33,8 @@ Dataset layout (``DIR``)::
                                         glare_right.png, ... for stereo
 
 A capture record's ``files`` maps keys to paths relative to the frame directory: the encoded
-kinds (``glare``, ``glare_free_right``, ...), the linear ones (``raw_<kind>``), the mosaic
+kinds (``glare``, ``glare_free_right``, ...), the linear ones (``raw_<kind>``, with the
+linear-only ``raw_glare_free_ideal`` and, for stereo, ``raw_glare_free_ideal_right``), the mosaic
 (``raw_mosaic_glare``) and ``raw`` (the glare capture's linear file again).
 """
 
@@ -39,6 +45,9 @@ FRAME_RECORD_NAME = "frame.json"
 RECIPE_COPY_NAME = "recipe.toml"
 
 CAPTURE_KINDS = ("glare", "glare_free", "uniform_gt")
+# the noise-free glare-free reference: stored as linear DN only (``raw_<kind>.exr``), no codes
+GLARE_FREE_IDEAL = "glare_free_ideal"
+LINEAR_ONLY_KINDS = (GLARE_FREE_IDEAL,)
 GLARE_LEVELS = ("low", "moderate", "high")
 RIGHT = "_right"  # the suffix of the right (stereo) camera's capture kinds
 VIEWS = ("", RIGHT)

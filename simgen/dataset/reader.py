@@ -7,6 +7,7 @@ optional PyTorch ``Dataset`` adapter (torch is imported only when the adapter is
 >>> for cap in ds.captures(camera="ids_ui3860cp", tf="gamma", glare_level="high"):
 ...     x, y = cap.glare(), cap.glare_free()    # H x W x 3 float32 encoded in [0, 1]
 ...     raw = cap.raw()                         # H x W x 3 float32 linear DN (glare capture)
+...     ref = cap.glare_free_ideal()            # noise-free glare-free reference, linear DN
 ...     boxes = cap.labels["objects"]           # COCO annotations of the frame
 
 ``verify_dataset(root)`` (:mod:`simgen.dataset.verify`, re-exported here) checks a dataset
@@ -259,8 +260,16 @@ class Capture:
         return self.encoded("uniform_gt")
 
     def raw(self, kind: str = "glare") -> np.ndarray:
-        """Linear capture: float32 DN above black level, demosaiced and white balanced."""
+        """Linear capture: float32 DN above black level, demosaiced and white balanced.
+        ``kind`` also takes ``glare_free_ideal`` (the noise-free reference, linear only)."""
         return _read_exr(self._path(layout.raw_key(kind)))
+
+    def glare_free_ideal(self, view: str = "") -> np.ndarray:
+        """The noise-free glare-free reference: the expected linear DN of the glare-free capture
+        (float32, H x W x 3, white balanced like :meth:`raw`; no shot, dark or read noise, no
+        fixed pattern, CFA or quantisation). ``view``: "" or "_right". Datasets written before
+        it existed lack it: :meth:`has` (``linear=True``) tells."""
+        return self.raw(layout.GLARE_FREE_IDEAL + view)
 
     def raw_mosaic(self) -> np.ndarray:
         """The glare capture's sensor data (uint16 DN with black level; Bayer mosaic for CFA
