@@ -272,3 +272,38 @@ def test_demo_report_on_the_ci_dataset(ci, tmp_path, monkeypatch):
     c = next(ds.captures(recommended=True))
     assert not np.array_equal(c.glare(), c.uniform_gt())
     assert read_exr(c.paths["raw_glare"]).shape[2] == 3
+
+
+def test_reader_exposes_the_noise_free_reference(ci):
+    """Every capture stores the noise-free glare-free reference (linear only, float32 EXR, in
+    the frame record and the manifest checksums); it is smooth where the capture is noisy, and
+    ``deglare`` scores dataset captures against both references."""
+    from deglare.dataset_samples import dataset_samples
+    from deglare.runner import MethodEntry
+    from deglare.scoring import Options, score_samples
+
+    ds = Dataset(ci)
+    man = json.loads((ci / "manifest.json").read_text())
+    for fr in ds.frames:
+        for cap in fr.captures():
+            assert cap.has("glare_free_ideal", linear=True)
+            assert not cap.has("glare_free_ideal")  # no encoded codes of it
+            rel = cap.record["files"]["raw_glare_free_ideal"]
+            assert f"{fr.record['dir']}/{rel}" in man["files"]
+    cap = ds.frames[0].captures(tf="gamma")[0]
+    ref = cap.glare_free_ideal()
+    assert ref.dtype == np.float32 and ref.shape == cap.raw("glare_free").shape
+    np.testing.assert_array_equal(ref, read_exr(cap.paths["raw_glare_free_ideal"]))
+    assert cap.paths["raw_glare_free_ideal"].stat().st_size < 2 * cap.paths[
+        "raw_glare_free"].stat().st_size
+    # the noise-free image has no pixel-to-pixel noise: its row differences are smaller
+    noisy = cap.raw("glare_free").astype(np.float64)
+    assert np.abs(np.diff(ref.astype(np.float64), axis=1)).mean() < np.abs(
+        np.diff(noisy, axis=1)).mean()
+    samples = list(dataset_samples(ci, cameras=[cap.camera], tfs=["gamma"], exposures={0}))
+    res = score_samples(samples, [MethodEntry("input", None, "none")],
+                        Options(perception=False), source=str(ci))
+    for r in res.rows:
+        for key in ("psnr_db", "ssim", "log_rmse", "psnr_db_ideal", "ssim_ideal",
+                    "log_rmse_ideal"):
+            assert np.isfinite(r[key]), key

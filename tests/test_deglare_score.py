@@ -439,3 +439,69 @@ def test_run_stage_dispatch():
     assert seen == [8.0, 1.0]
     with pytest.raises(InputError, match="stage"):
         run_stage(f, "raw", image)
+
+
+def _with_noise_free_reference(samples, lookup):
+    """Samples whose glare and glare-free captures share noise (same seed) and which carry the
+    noise-free glare-free reference (the synthetic camera's exact glare-free image)."""
+    import dataclasses
+
+    out = []
+    for i, s in enumerate(samples):
+        rng = np.random.default_rng(i)
+        noise = rng.normal(0.0, 8.0, (H, W, 3)).astype(np.float32)
+        lin = {k: s.load("linear", k, "") for k in ("glare", "glare_free", "uniform_gt")}
+        ideal = lin["glare_free"]
+        lin = {k: np.clip(v + noise, 0, SAT).astype(np.float32) for k, v in lin.items()}
+        lin["glare_free_ideal"] = ideal
+        ns = dataclasses.replace(s, stereo=False, labels=None)
+        enc = {k: ns.encode(v) for k, v in lin.items() if k != "glare_free_ideal"}
+        lookup[lin["glare"].tobytes()] = ideal
+
+        def load(domain, kind, view, lin=lin, enc=enc):
+            if view:
+                raise KeyError(view)
+            return (lin if domain == "linear" else enc)[kind]
+
+        out.append(dataclasses.replace(ns, load=load))
+    return out
+
+
+def test_scores_against_both_references(tmp_path):
+    """Rows carry the image metrics against the same-noise glare-free capture and against the
+    noise-free reference; an output equal to the noise-free reference scores PSNR = inf and
+    log-RMSE = 0 against it (but not against the noisy capture); the report names both."""
+    lookup = {}
+    samples = _with_noise_free_reference([s for s in make_samples(n_frames=2)
+                                          if s.tf == "gamma"], lookup)
+
+    def noise_free(image, gsf, *, saturation):
+        return lookup[np.asarray(image, np.float32).tobytes()]
+
+    methods = [MethodEntry(BASELINE, None, "none"), MethodEntry("noise_free", noise_free, "linear")]
+    res = score_samples(samples, methods, Options(perception=False), source="synthetic")
+    keys = ("psnr_db", "ssim", "log_rmse", "psnr_db_ideal", "ssim_ideal", "log_rmse_ideal")
+    for r in res.rows:
+        assert all(k in r for k in keys)
+    for s in samples:
+        (row,) = _rows(res, BASELINE, frame_id=s.frame_id, exposure_index=s.exposure_index)
+        ref = s.encode(s.load("linear", "glare_free_ideal", ""))
+        mse = np.mean((s.load("encoded", "glare", "").astype(np.float64) - ref) ** 2)
+        assert row["psnr_db_ideal"] == pytest.approx(10 * np.log10(1.0 / mse), rel=1e-9)
+    for r in _rows(res, "noise_free"):
+        assert r["psnr_db_ideal"] == math.inf and r["log_rmse_ideal"] == 0.0
+        assert r["ssim_ideal"] == pytest.approx(1.0)
+        assert np.isfinite(r["psnr_db"]) and r["log_rmse"] > 0  # the capture's noise remains
+    cell = res.table["high"]["noise_free"]
+    assert {"image (PSNR)", "image (PSNR vs noise-free)", "image (log RMSE vs noise-free)"} <= set(
+        cell)
+    md = markdown_section(res, tmp_path)
+    assert "noise-free glare-free reference" in md and "same noise seed" in md
+    assert "image (PSNR vs noise-free)" in md and "`psnr_db_ideal`" in md
+
+
+def test_samples_without_the_noise_free_reference_have_no_ideal_keys(scored):
+    res, _, _ = scored
+    assert not any("psnr_db_ideal" in r for r in res.rows)
+    assert all(c["trend"] == "n/a" for per_m in res.table.values() for cells in per_m.values()
+               for t, c in cells.items() if "noise-free" in t)

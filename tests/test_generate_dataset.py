@@ -349,3 +349,62 @@ def test_stereo_relative_sweep_linear_12_bit(tmp_path):
         assert codes.shape == (28, 48, 3) and codes.max() <= 4095
         assert c.codes("glare").max() <= 4095 and c.paths["uniform_gt_right"].is_file()
     assert caps[-1].codes("glare").max() == 4095  # 8x the recommended exposure clips
+
+
+def test_noise_free_reference_is_the_expected_dn_of_the_glare_free_capture(ci, manifest):
+    """``raw_glare_free_ideal.exr`` equals the camera model's noise-free mean computed here by
+    hand from the stored renders (profiles without effects; glare-free = delta GSF): per channel
+    gains_c * min(min(k_c L / K + dark_e, full_well) * K, saturation), k_c = DN per radiance."""
+    from simgen.camera.model import Camera
+    from simgen.camera.profile import load_profile
+    from simgen.dataset.reader import Dataset
+
+    ds = Dataset(ci)
+    fr = ds.frames[0]
+    scene = fr.mix(manifest["recipe"]["mix"]["glare"]).astype(np.float64)
+    for c in fr.captures(tf="gamma")[::3]:
+        prof = load_profile(c.camera)
+        assert not prof.effects
+        s = prof.sensor
+        k = Camera(prof).dn_per_unit_radiance(c.exposure_ms)
+        assert k == pytest.approx(c.record["dn_per_unit_radiance"], rel=1e-9)
+        e = scene * (k / s.conversion_gain_dn_per_e) + s.dark_current_e_per_s * c.exposure_ms * 1e-3
+        want = np.minimum(np.minimum(e, s.full_well_e) * s.conversion_gain_dn_per_e,
+                          s.saturation_dn) * np.asarray(c.record["white_balance_gains"])
+        got = c.glare_free_ideal().astype(np.float64)
+        assert got.shape == want.shape
+        np.testing.assert_allclose(got, want, rtol=2e-5, atol=1e-3)
+        # the same-noise capture scatters around it (shot + read noise, demosaicing)
+        noisy = c.raw("glare_free").astype(np.float64)
+        assert not np.array_equal(noisy, got)
+        assert abs(np.median(noisy - got)) < 0.05 * max(np.median(got), 1.0) + 3.0
+
+
+def test_expected_linear_is_the_mean_of_many_noisy_captures():
+    """The noise-free reference (:meth:`Camera.expected_linear`) against the mean of N noisy
+    captures (N seeds) of a flat patch per channel. Tolerance derived from the noise model: the
+    grand mean over N captures and the P/4 sites of a Bayer channel has standard deviation
+    g_c K sqrt((mu_e + dark_e + read^2 + 1/(12 K^2)) / (N P / 4)), plus the fixed pattern's
+    spatial mean (PRNU mu_e / sqrt(P/4), DSNU / sqrt(P/4)) that seeds do not average out;
+    6 sigma of their sum."""
+    from simgen.camera.model import Camera
+    from simgen.camera.profile import load_profile
+
+    prof = load_profile("ids_ui3860cp")
+    cam = Camera(prof)
+    s = prof.sensor
+    t = 2.0
+    k = cam.dn_per_unit_radiance(t)
+    optical = np.ones((32, 32, 3)) * (0.3 * s.saturation_dn / k)[None, None, :]
+    want = cam.expected_linear(optical, t, glare_free=True)
+    n, p = 48, 32 * 32 / 4
+    mean = np.mean([cam.capture(optical, t, tf="linear", bits=16, seed=i, glare_free=True).linear
+                    for i in range(n)], axis=0)
+    gains = np.asarray(prof.wb_gains)
+    kk = s.conversion_gain_dn_per_e
+    mu_e = want[0, 0] / gains / kk
+    var_e = mu_e + s.read_noise_e ** 2 + 1 / (12 * kk ** 2)
+    sigma = gains * kk * (np.sqrt(var_e / (n * p)) + (s.prnu * mu_e + s.dsnu_e) / np.sqrt(p))
+    grand = mean.reshape(-1, 3).mean(axis=0)
+    np.testing.assert_array_less(np.abs(grand - want[0, 0]), 6 * sigma)
+    assert np.allclose(want, want[0, 0])  # flat and noise-free
