@@ -8,24 +8,90 @@ Poisson image ``Y = crop(G * X)``, by the multiplicative EM iteration
 where ``G`` convolves with the GSF and crops to the frame and ``G^T`` is its adjoint (correlation
 with the GSF, i.e. the conjugate spectrum, restricted to the frame). ``G^T 1`` accounts for the
 light that leaves the frame (the lens hood): with it the iteration keeps ``X >= 0`` and conserves
-flux, ``sum(G X) = sum(Y)`` over the frame after every step. Clipped pixels are used as they are
-(no saturation handling), so RL is a linear-stage baseline like Wiener.
+flux, ``sum(G X) = sum(Y)`` over the frame after every step (from any ``X >= 0``). Clipped pixels
+are used as they are (no saturation handling), so RL is a linear-stage baseline like Wiener.
+
+Start (default ``start="wiener"``): ``X0 = max(Wiener(Y), start_floor * Y)``, the Wiener estimate
+of :mod:`deglare.methods.wiener` (one transform pair), floored at a fraction of the capture so that
+it is positive wherever ``Y > 0`` (EM never leaves a zero). The EM fixed point does not depend on
+the start; it only saves the slow early steps. ``start="capture"`` is the classical ``X0 = Y``.
+
+Acceleration (default on): Biggs & Andrews (1997), "Acceleration of iterative image restoration
+algorithms", Applied Optics 36(8):1766-1775, the first-order vector extrapolation of their
+section 3 (as in MATLAB's ``deconvlucy``). Each EM step is applied to the predicted point
+``P_k = max(X_k + a_k (X_k - X_{k-1}), 0)`` instead of ``X_k``, with
+``a_k = <g_{k-1}, g_{k-2}> / <g_{k-2}, g_{k-2}>`` clipped to ``[0, 1]``, where
+``g_k = EM(P_k) - P_k`` (``a = 0``, a plain step, for the first two).
+
+``iterations`` counts EM steps (each at the extrapolated point when accelerated); the output is
+the result of the last one, so flux conservation and non-negativity hold as for the plain
+iteration (``iterations=0`` returns ``X0``). The default, 3 accelerated steps from the Wiener
+start, reaches a higher Poisson log-likelihood than 20 plain steps from ``X0 = Y`` (the previous
+default), tested in ``tests/test_deglare_rl_acceleration.py``.
+
+Cost: each EM step is two pruned transform pairs (``G X`` and ``G^T`` of the ratio), i.e. about
+two Wiener filterings; ``G^T 1`` and the kernel spectra are cached per GSF and frame size, so the
+default costs about 7 Wiener filterings.
 """
 
 from __future__ import annotations
 
+from collections import OrderedDict
+
 import numpy as np
 
-from deglare.methods.common import as_image, gsf_channel, irfft_crop, require_gsf, rfft_stack
-from simgen.camera.convolve import kernel_spectrum
+from deglare.methods.common import as_image, gsf_channel, require_gsf, wiener_deconvolve
+from simgen.camera.convolve import WORKERS, forward, inverse, kernel_spectrum
 
-PARAMS = {"iterations": "number of EM iterations (default 20)",
+PARAMS = {"iterations": "number of EM steps (each at the extrapolated point when accelerated; "
+                        "default 3)",
+          "accelerate": "Biggs-Andrews (1997) vector extrapolation (default true; false: plain "
+                        "EM steps)",
+          "start": "'wiener' (default: the Wiener estimate, floored) or 'capture' (X0 = Y)",
+          "start_floor": "floor of the Wiener start, relative to the capture (default 1e-3)",
           "eps": "floor of the predicted capture in the ratio, relative to its mean (default 1e-6)"}
 
+_ops: OrderedDict = OrderedDict()
 
-def richardson_lucy(image, gsf, *, saturation=None, iterations: int = 20,
-                    eps: float = 1e-6) -> np.ndarray:
-    """Linear stage: ``iterations`` Richardson-Lucy steps from ``X0 = Y``; float32 out."""
+
+def _operators(gsf, H: int, W: int, C: int):
+    """Per-channel spectra ``G``, ``conj(G)`` and ``1 / G^T 1`` on the frame (C, H, W) (cached)."""
+    key = (gsf.cache_key(), H, W, C)
+    hit = _ops.get(key)
+    if hit is not None:
+        _ops.move_to_end(key)
+        return hit
+    chans = [gsf_channel(gsf, c) for c in range(C)]
+    uniq = {k: kernel_spectrum(gsf, H, W, k) for k in set(chans)}
+    conj = {k: np.conj(s) for k, s in uniq.items()}
+    G = [uniq[k] for k in chans]
+    Gc = [conj[k] for k in chans]
+    ones = np.ones((C, H, W))
+    spec = forward(np.moveaxis(ones, 0, 2), WORKERS)
+    for c in range(C):
+        spec[c] *= Gc[c]
+    norm = inverse(spec, H, W, WORKERS)
+    inv_norm = 1.0 / np.maximum(norm, 1e-12)
+    _ops[key] = (G, Gc, inv_norm)
+    while len(_ops) > 2:
+        _ops.popitem(last=False)
+    return _ops[key]
+
+
+def _apply(x: np.ndarray, spectra, H: int, W: int) -> np.ndarray:
+    """``crop(F^-1[spectra * F[x]])`` of a (C, H, W) array -> (C, H, W) float64 (a view)."""
+    X = forward(np.moveaxis(x, 0, 2), WORKERS)
+    for c in range(X.shape[0]):
+        X[c] *= spectra[c]
+    return inverse(X, H, W, WORKERS)
+
+
+def richardson_lucy(image, gsf, *, saturation=None, iterations: int = 3,
+                    accelerate: bool = True, eps: float = 1e-6, start: str = "wiener",
+                    start_floor: float = 1e-3) -> np.ndarray:
+    """Linear stage: ``iterations`` Richardson-Lucy EM steps from ``X0`` (the floored Wiener
+    estimate, or ``Y`` with ``start="capture"``), Biggs-Andrews accelerated unless ``accelerate``
+    is false; float32 out."""
     img = as_image(image, "richardson_lucy")
     H, W, C = img.shape
     require_gsf(gsf, "richardson_lucy", C)
@@ -34,16 +100,60 @@ def richardson_lucy(image, gsf, *, saturation=None, iterations: int = 20,
         from simgen.errors import InputError
 
         raise InputError(f"richardson_lucy: iterations = {iterations} must be >= 0")
-    y = np.maximum(img, 0.0)
-    G = np.stack([kernel_spectrum(gsf, H, W, gsf_channel(gsf, c)) for c in range(C)])
-    Gc = np.conj(G)
-    norm = irfft_crop(rfft_stack(np.ones((H, W, C))) * Gc, H, W)  # G^T 1 on the frame
-    norm = np.maximum(norm, 1e-12)
+    accelerate = _as_bool(accelerate)
+    if start not in ("wiener", "capture"):
+        from simgen.errors import InputError
+
+        raise InputError(f"richardson_lucy: start = {start!r} must be 'wiener' or 'capture'")
+    start_floor = float(start_floor)
+    if not (0.0 < start_floor <= 1.0):
+        from simgen.errors import InputError
+
+        raise InputError(f"richardson_lucy: start_floor = {start_floor} must be in (0, 1]")
+    y = np.ascontiguousarray(np.moveaxis(np.maximum(img, 0.0), 2, 0))  # (C, H, W)
     floor = eps * max(float(y.mean()), 1e-300)
-    x = y.copy()
-    for _ in range(iterations):
-        pred = irfft_crop(rfft_stack(x) * G, H, W)
-        ratio = y / np.maximum(pred, floor)
-        x *= irfft_crop(rfft_stack(ratio) * Gc, H, W) / norm
-        np.maximum(x, 0.0, out=x)  # FFT round-off only
-    return x.astype(np.float32)
+    if start == "wiener":
+        w = np.moveaxis(wiener_deconvolve(img, gsf, 1e-4), 2, 0)
+        x = np.maximum(w, start_floor * y)  # strictly positive where Y > 0 (EM keeps zeros)
+    else:
+        x = y
+    if iterations == 0:
+        return np.moveaxis(x, 0, 2).astype(np.float32)
+    G, Gc, inv_norm = _operators(gsf, H, W, C)
+    x_prev = None              # X_{k-1}; x is X_k, the current estimate
+    g1 = g2 = None             # g_{k-1}, g_{k-2}
+    for k in range(iterations):
+        p = x
+        if accelerate and g2 is not None:
+            a = float(np.vdot(g1, g2)) / (float(np.vdot(g2, g2)) + 1e-300)
+            a = min(max(a, 0.0), 1.0)
+            if a > 0.0:
+                p = x - x_prev
+                p *= a
+                p += x
+                np.maximum(p, 0.0, out=p)
+        pred = _apply(p, G, H, W)
+        np.maximum(pred, floor, out=pred)
+        ratio = np.divide(y, pred)
+        x_new = _apply(ratio, Gc, H, W)
+        x_new *= inv_norm
+        x_new *= p
+        np.maximum(x_new, 0.0, out=x_new)  # FFT round-off only
+        if accelerate and k < iterations - 1:
+            g = x_new - p
+            g2, g1 = g1, g
+        x_prev, x = x, x_new
+    return np.moveaxis(x, 0, 2).astype(np.float32)
+
+
+def _as_bool(v) -> bool:
+    if isinstance(v, str):
+        s = v.strip().lower()
+        if s in ("1", "true", "yes", "on"):
+            return True
+        if s in ("0", "false", "no", "off"):
+            return False
+        from simgen.errors import InputError
+
+        raise InputError(f"richardson_lucy: accelerate = {v!r} must be true or false")
+    return bool(v)
