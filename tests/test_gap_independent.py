@@ -113,3 +113,18 @@ def test_validate_cli_null_case(capsys):
     assert res["null_correct"] == 1.0
     assert res["confusion"] == {"null": {"no gap": 2}}
     assert rc == 0
+
+
+def test_validation_ring_is_visible_on_the_signal_it_crosses():
+    """The out-of-registry ring is scaled to the signal it lies on: crossing a bright source's
+    halo it still changes that halo by a visible share (at the background level it was ~0.02 %,
+    and the correct verdict was "no gap")."""
+    from simgen.gap.validation import inject_out_of_registry
+
+    prof = load_profile("ids_ui3860cp")
+    for seed in range(6):
+        opt = Camera(prof, effects=[]).optical_image(night_scene(W, H, seed=seed))
+        out = inject_out_of_registry("ring", opt, np.random.default_rng(seed))
+        added = (out - opt).sum(axis=2)
+        on = added > 0.5 * added.max()
+        assert np.median(added[on] / opt.sum(axis=2)[on]) > 0.5

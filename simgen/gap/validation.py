@@ -69,7 +69,10 @@ def inject_out_of_registry(kind: str, optical: np.ndarray, rng: np.random.Genera
         R = rng.uniform(0.12, 0.25) * min(H, W)
         r = np.hypot(yy - cy, xx - cx)
         ring = np.exp(-0.5 * ((r - R) / 1.5) ** 2)
-        img += (rng.uniform(2.0, 5.0) * bg * ring)[:, :, None]
+        # relative to the signal it lies on: a ring crossing a bright source's halo at a few
+        # times the *background* level changes that halo by ~0.02 % and is invisible
+        level = max(bg, float(np.median(img[ring > 0.5])))
+        img += (rng.uniform(2.0, 5.0) * level * ring)[:, :, None]
     elif kind == "hot_pixels":  # a cluster of hot pixels (a defect)
         cy, cx = rng.integers(H // 4, 3 * H // 4), rng.integers(W // 4, 3 * W // 4)
         n = int(rng.integers(20, 60))
