@@ -1,7 +1,12 @@
-"""Shared pytest fixtures (keep minimal)."""
+"""Shared pytest fixtures and helpers (keep minimal)."""
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +14,34 @@ import pytest
 
 REPO = Path(__file__).resolve().parent.parent
 SHARED_DATA = REPO.parent / "shared" / "data"
+
+
+def interior(mask: np.ndarray) -> np.ndarray:
+    """Pixels whose 3x3 neighbourhood is inside ``mask`` (fully covered by one surface)."""
+    m = mask.copy()
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            m &= np.roll(np.roll(mask, dy, 0), dx, 1)
+    m[0, :] = m[-1, :] = m[:, 0] = m[:, -1] = False
+    return m
+
+
+def generate_and_kill_after_first_frame(recipe, out: Path, env=None) -> subprocess.Popen:
+    """Run ``simgen generate RECIPE --out OUT`` in a subprocess and SIGKILL it as soon as the
+    first frame record is on disk (polled a bounded number of times, no wall-clock limit)."""
+    proc = subprocess.Popen([sys.executable, "-m", "simgen.cli", "generate", str(recipe),
+                             "--out", str(out), "--no-progress"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, cwd=REPO, env=env)
+    try:
+        for _ in range(30_000):  # poll (at most ~10 min) until the first frame is on disk
+            if proc.poll() is not None or list(out.glob("*/frames/*/frame.json")):
+                break
+            time.sleep(0.02)
+        assert proc.poll() is None, "generator finished before it could be killed"
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=60)
+    return proc
 
 
 @pytest.fixture

@@ -7,17 +7,15 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
 import signal
-import subprocess
-import sys
 import time
 import tomllib
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import generate_and_kill_after_first_frame
 
 from simgen.camera.transfer import encode, quantise
 from simgen.cli import main
@@ -290,18 +288,7 @@ def test_sigkill_then_resume_with_ray_equals_uninterrupted_run(ci, tmp_path, cap
     uninterrupted in-process run -- which also shows that the same recipe and seed give
     identical checksums across two independent runs."""
     out = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "simgen.cli", "generate", str(CI), "--out",
-                             str(out), "--no-progress"], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, cwd=REPO)
-    try:
-        for _ in range(30_000):  # poll (at most ~10 min) until the first frame is on disk
-            if proc.poll() is not None or list(out.glob("*/frames/*/frame.json")):
-                break
-            time.sleep(0.02)
-        assert proc.poll() is None, "generator finished before it could be killed"
-        os.kill(proc.pid, signal.SIGKILL)
-    finally:
-        proc.wait(timeout=60)
+    proc = generate_and_kill_after_first_frame(CI, out)
     assert proc.returncode == -signal.SIGKILL
     assert not (out / "manifest.json").exists()
     assert main(["verify", str(out)]) == 2  # incomplete: no manifest

@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
 import socket
 import subprocess
 import sys
@@ -17,6 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import generate_and_kill_after_first_frame
 
 from simgen.cli import main
 from simgen.dataset.generate import generate
@@ -137,19 +137,7 @@ def test_worker_killed_mid_task_is_retried(ci, cluster, tmp_path, monkeypatch):
 def test_killed_driver_resumes_on_the_cluster(ci, cluster, tmp_path, capsys):
     out = tmp_path / "killed"
     env = dict(os.environ, RAY_ADDRESS=cluster.address)  # the address from the environment
-    proc = subprocess.Popen([sys.executable, "-m", "simgen.cli", "generate", str(CI), "--out",
-                             str(out), "--no-progress"], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, cwd=REPO, env=env)
-    try:
-        deadline = time.monotonic() + 300
-        while time.monotonic() < deadline:
-            if proc.poll() is not None or list(out.glob("*/frames/*/frame.json")):
-                break
-            time.sleep(0.02)
-        assert proc.poll() is None, "generator finished before it could be killed"
-        os.kill(proc.pid, signal.SIGKILL)
-    finally:
-        proc.wait(timeout=60)
+    generate_and_kill_after_first_frame(CI, out, env)
     assert not (out / "manifest.json").exists()
     time.sleep(1.0)  # Ray ends the dead driver's tasks
     capsys.readouterr()

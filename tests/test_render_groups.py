@@ -3,6 +3,7 @@ variant selection and the spectral mode."""
 
 import numpy as np
 import pytest
+from conftest import interior
 
 from simgen.errors import InputError
 from simgen.render.renderer import render_description, render_frame, select_variant
@@ -18,16 +19,6 @@ EMPTY = {"traffic": {"cars": 0, "buses": 0, "trucks": 0, "pedestrians": 0, "sign
 @pytest.fixture(scope="module")
 def variant():
     return select_variant()
-
-
-def _interior(mask):
-    """Pixels whose 3x3 neighbourhood is inside ``mask`` (fully covered by one surface)."""
-    m = mask.copy()
-    for dy in (-1, 0, 1):
-        for dx in (-1, 0, 1):
-            m &= np.roll(np.roll(mask, dy, 0), dx, 1)
-    m[0, :] = m[-1, :] = m[:, 0] = m[:, -1] = False
-    return m
 
 
 def _lamps(names):
@@ -72,10 +63,10 @@ def test_luminance_scale_of_direct_emitters_and_uniform_truth(variant):
     fr = render_description(desc, W, H, 8, 0, 0, variant)
     names = np.array(fr.part_names + ["<none>"])[fr.part_index]
     Yg = fr.groups["glare"] @ YW
-    sky = _interior(names == "exit_portal_sky")
+    sky = interior(names == "exit_portal_sky")
     assert sky.sum() >= 4
     np.testing.assert_allclose(Yg[sky], r["tunnel"]["exit_luminance_cd_m2"], rtol=0.01)
-    lamp_px = _interior(_lamps(names))
+    lamp_px = interior(_lamps(names))
     assert lamp_px.sum() >= 2
     L = r["tunnel"]["lamp_luminance_cd_m2"]
     np.testing.assert_allclose(Yg[lamp_px], L, rtol=0.01)
@@ -83,7 +74,7 @@ def test_luminance_scale_of_direct_emitters_and_uniform_truth(variant):
                                rtol=0.01)
     # ambient has no emitter here except none: the ego headlamps are off, no traffic
     assert np.all(fr.groups["ambient"] == 0)
-    road = _interior(names == "road")
+    road = interior(names == "road")
     fill = r["render"]["uniform_fill_cd_m2"]
     # (a few road pixels far away also hold sub-pixel slivers of lane marking)
     u = fr.groups["uniform"][road]
@@ -160,9 +151,9 @@ def test_spectral_mode_keeps_the_cd_m2_scale():
     assert fr.meta["variant"] == v
     names = np.array(fr.part_names + ["<none>"])[fr.part_index]
     Yg = fr.groups["glare"] @ YW
-    sky = _interior(names == "exit_portal_sky")
+    sky = interior(names == "exit_portal_sky")
     assert np.mean(Yg[sky]) == pytest.approx(r["tunnel"]["exit_luminance_cd_m2"], rel=0.03)
-    lamp_px = _interior(_lamps(names))
+    lamp_px = interior(_lamps(names))
     assert np.mean(Yg[lamp_px]) == pytest.approx(r["tunnel"]["lamp_luminance_cd_m2"], rel=0.10)
     rgb = fr.groups["glare"][lamp_px].mean(0)
     assert rgb[0] > rgb[1] > rgb[2]  # sodium orange

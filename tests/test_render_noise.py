@@ -4,6 +4,7 @@ without denoiser; the sources (directly seen emitters) keep their luminance."""
 
 import numpy as np
 import pytest
+from conftest import interior
 
 from simgen.render import denoise as DN
 from simgen.render.renderer import render_description, select_variant
@@ -12,15 +13,6 @@ from simgen.render.scenes import build_scene
 YW = np.array([0.2126, 0.7152, 0.0722])
 W, H = 160, 90
 SPP = 144  # the demo's samples per frame (480 x 270 x 16 spp) at this size
-
-
-def _interior(mask):
-    m = mask.copy()
-    for dy in (-1, 0, 1):
-        for dx in (-1, 0, 1):
-            m &= np.roll(np.roll(mask, dy, 0), dx, 1)
-    m[0, :] = m[-1, :] = m[:, 0] = m[:, -1] = False
-    return m
 
 
 @pytest.mark.slow
@@ -40,7 +32,7 @@ def test_denoised_noise_and_mean_on_flat_regions_and_sources():
         return np.sqrt(np.mean((x[m] - y[m]) ** 2) / 2) / (0.5 * (x[m] + y[m]).mean())
 
     for part, max_noise in (("road", 0.03), ("walkway_r", 0.03), ("wall_r_lower", 0.045)):
-        m = _interior(names == part)
+        m = interior(names == part)
         assert m.sum() > 300
         assert rel(Ya, Yb, m) <= max_noise
         print(part, rel(Ya, Yb, m), rel(Y1, Y2, m), 0.5 * (Ya[m] + Yb[m]).mean() / Yr[m].mean())
@@ -49,7 +41,7 @@ def test_denoised_noise_and_mean_on_flat_regions_and_sources():
     # sources: the luminaires (small: all their pixels, edges included) and the exit sky
     lamps = (np.char.startswith(names.astype(str), "tunnel_lamp_")
              & ~np.char.startswith(names.astype(str), "tunnel_lamp_housing"))
-    sky = _interior(names == "exit_portal_sky")
+    sky = interior(names == "exit_portal_sky")
     for m in (lamps, sky):
         assert m.sum() >= 2
         assert Ya[m].sum() == pytest.approx(Yr[m].sum(), rel=0.01)
