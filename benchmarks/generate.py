@@ -48,7 +48,7 @@ def bench_size(scene: str, width: int, height: int, spp: int, cam: Camera, seed:
     radiance = fr.glare_scene()
     optical = cam.optical_image(radiance)
     # exposure series spanning no saturation .. heavy saturation (log-spaced)
-    k1 = float(np.max(optical * cam.dn_per_unit_radiance(1.0)[None, None, :]))
+    k1 = float(np.max(cam.raw_mean(optical, 1.0)))
     sat = cam.profile.sensor.saturation_dn
     exposures = np.geomspace(0.5 * sat / k1, 1e4 * sat / k1, N_SWEEP)
     cam.capture(optical, float(exposures[0]), tf="gamma", seed=1)  # warm: fixed patterns, imports

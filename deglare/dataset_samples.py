@@ -91,5 +91,7 @@ def _sample_from_capture(frame, capture, labels, gsf) -> Sample:
                   tf=capture.tf, tf_params=dict(cap.get("tf_params") or {}), bits=bits,
                   glare_level=capture.glare_level, saturation_dn=capture.saturation_dn,
                   wb_gains=tuple(cap.get("white_balance_gains", (1.0, 1.0, 1.0))), gsf=gsf,
+                  linear_white_dn=(tuple(cap["linear_white_dn"]) if cap.get("linear_white_dn")
+                                   else None),
                   labels=labels, stereo=capture.stereo, load=load,
                   saturated_loader=capture.saturated)

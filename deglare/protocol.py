@@ -7,8 +7,9 @@ For every capture of a dataset (frame x camera x exposure x transfer function) a
 
 * the method runs on the glare capture at its stage: ``linear`` methods (the paper's "glare
   reduction A") on the linear DN capture, with ``saturation`` = the clip level of each channel
-  (``saturation_dn`` times the white-balance gain); their output is encoded with the capture's
-  transfer function and quantised to its bits, as the camera would. ``encoded`` methods ("B") run
+  (the capture's ``linear_white_dn``; older datasets: ``saturation_dn`` times the white-balance
+  gain); their output is encoded with the capture's transfer function and quantised to its
+  bits, as the camera would. ``encoded`` methods ("B") run
   on the encoded capture (``saturation = 1``); their output is decoded for the linear metrics.
   Linear-stage results do not depend on the TF, so they are computed once per exposure and
   encoded for every TF (:class:`deglare.runner.MethodRunner`).

@@ -92,7 +92,7 @@ class MethodRunner:
 
         return StageInput(linear=linear, encoded=lambda: s.load("encoded", kind, view),
                           decode=s.decode, encode=s.encode,
-                          saturation=s.saturation_dn * np.asarray(s.wb_gains, np.float64),
+                          saturation=s.linear_saturation,
                           encoded_saturation=1.0, clip_encoded=True)
 
     def _timed(self, m: MethodEntry) -> Callable | None:

@@ -62,6 +62,7 @@ class Sample:
     glare_level: str
     saturation_dn: float
     wb_gains: tuple = (1.0, 1.0, 1.0)
+    linear_white_dn: tuple | None = None  # clip level of the linear capture per channel
     gsf: object = None
     labels: Labels | None = None
     stereo: bool = False
@@ -72,11 +73,20 @@ class Sample:
     def linear_key(self):
         return (self.frame_id, self.camera, self.exposure_index)
 
+    @property
+    def linear_saturation(self) -> np.ndarray:
+        """Clip level of the linear capture per channel (DN): ``linear_white_dn`` where the
+        capture records it (white balance, then a white clip, then the CCM), else the
+        saturation level times the white-balance gains."""
+        if self.linear_white_dn is not None:
+            return np.asarray(self.linear_white_dn, np.float64)
+        return self.saturation_dn * np.asarray(self.wb_gains, np.float64)
+
     def saturated(self) -> np.ndarray:
         if self.saturated_loader is not None:
             return self.saturated_loader()
         lin = self.load("linear", "glare", "")
-        lv = self.saturation_dn * np.asarray(self.wb_gains, np.float64)
+        lv = self.linear_saturation
         return (lin >= lv[None, None, :] * (1 - 1e-4)).any(axis=2)
 
 

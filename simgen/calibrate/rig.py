@@ -197,9 +197,8 @@ class RawStack:
 def exposure_series(profile, optical_peak: np.ndarray, n: int, ratio: float,
                     camera) -> list[float]:
     """``t_1`` putting the brightest noise-free raw sample at 50 % of saturation, then x ratio."""
-    k1 = camera.dn_per_unit_radiance(1.0)
     s = profile.sensor
-    peak = float((optical_peak * k1).sum() if s.mono else (optical_peak * k1).max())
+    peak = float(np.max(camera.raw_response(1.0) @ np.asarray(optical_peak, np.float64)))
     if not peak > 0:
         raise InputError("rig: the source gives no signal")
     t1 = 0.5 * s.saturation_dn / peak

@@ -34,19 +34,32 @@ def channel_map(shape: tuple[int, int], pattern: str = "RGGB") -> np.ndarray:
     return np.tile(cell, ((h + 1) // 2, (w + 1) // 2))[:h, :w]
 
 
-def mosaic(rgb: np.ndarray, pattern: str = "RGGB", gains=None, dtype=None) -> np.ndarray:
-    """Sample an ``H x W x 3`` image on the Bayer pattern -> ``H x W`` (optionally times a
-    per-channel gain, in ``dtype``): four strided copies, one per site of the 2x2 cell."""
+def mosaic(rgb: np.ndarray, pattern: str = "RGGB", gains=None, dtype=None, matrix=None
+           ) -> np.ndarray:
+    """Sample an ``H x W x 3`` image on the Bayer pattern -> ``H x W`` (in ``dtype``): four
+    strided copies, one per site of the 2x2 cell. ``gains``: times a per-channel gain;
+    ``matrix`` (3 x 3): a site of channel ``k`` takes ``sum_c matrix[k, c] rgb_c`` (the
+    channel's response to every input channel, :mod:`simgen.camera.spectral`)."""
     if pattern not in PATTERNS:
         raise InputError(f"cfa pattern {pattern!r} unknown (one of {', '.join(PATTERNS)})")
     out = np.empty(rgb.shape[:2], dtype=dtype or rgb.dtype)
     for i, ch in enumerate(pattern):
         dy, dx, c = i // 2, i % 2, _IDX[ch]
-        src = rgb[dy::2, dx::2, c]
-        if gains is None:
-            out[dy::2, dx::2] = src
+        dst = out[dy::2, dx::2]
+        if matrix is not None:
+            row = np.asarray(matrix)[c]
+            terms = [j for j in range(3) if row[j] != 0]
+            if terms == [c]:  # diagonal: one product, as ``gains``
+                np.multiply(rgb[dy::2, dx::2, c], row[c], out=dst, casting="unsafe")
+                continue
+            acc = rgb[dy::2, dx::2, 0] * row[0]
+            for j in (1, 2):
+                acc += rgb[dy::2, dx::2, j] * row[j]
+            dst[...] = acc
+        elif gains is None:
+            dst[...] = rgb[dy::2, dx::2, c]
         else:
-            np.multiply(src, gains[c], out=out[dy::2, dx::2], casting="unsafe")
+            np.multiply(rgb[dy::2, dx::2, c], gains[c], out=dst, casting="unsafe")
     return out
 
 

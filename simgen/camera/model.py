@@ -3,15 +3,17 @@ camera model").
 
 radiance -> [radiance effects] -> optics (full-size GSF convolution, :mod:`simgen.camera.convolve`)
 -> [irradiance effects, e.g. vignetting, ghosts] -> exposure (photons, :mod:`simgen.camera.sensor`)
--> electrons (QE, PRNU; optional Bayer mosaic) -> shot/dark/read noise, DSNU -> [electron
-effects, e.g. blooming] -> full-well clip -> K, black level, ADC -> black-level subtraction ->
-(demosaic, white balance) -> transfer function -> quantisation.
+-> electrons (spectral QE x CFA over the upsampled spectrum, PRNU; optional Bayer mosaic) ->
+shot noise, dark current -> [electron effects, e.g. blooming] -> full-well clip (charge) -> DSNU,
+read noise -> K, black level, ADC -> black-level subtraction -> white-level clip -> (demosaic,
+white balance, colour-correction matrix) -> transfer function -> quantisation.
 
 Glare happens before saturation. One exposure sweep = one convolution (:meth:`Camera.sweep`).
 
-``ideal=True`` gives exactly ``min(k_c * (L conv g), saturation_dn)`` per channel, with
-``k_c = dn_per_unit_radiance[c]`` (no noise, fixed pattern, CFA, white balance, quantisation or
-effect; a mono sensor sums its channels' contributions before the clip).
+``ideal=True`` gives exactly ``min(M (L conv g), saturation_dn)`` per camera channel, with
+``M = raw_response`` (DN per unit Rec.709 radiance, :mod:`simgen.camera.spectral`; diagonal
+``k_c`` for the narrow-band model) -- no noise, fixed pattern, CFA, white balance, CCM,
+quantisation or effect; a mono sensor has one row (its channels' contributions add up).
 """
 
 from __future__ import annotations
@@ -25,12 +27,8 @@ from simgen.camera.convolve import Convolver
 from simgen.camera.effects import EffectContext, resolve
 from simgen.camera.gsf import GSF, ParametricGSF
 from simgen.camera.profile import CameraProfile
-from simgen.camera.sensor import (
-    electrons_to_dn,
-    fixed_patterns,
-    photons_per_unit_radiance,
-    simulate_electrons,
-)
+from simgen.camera.sensor import electrons_to_dn, fixed_patterns, read_out, simulate_charge
+from simgen.camera.spectral import electrons_per_unit_radiance
 from simgen.camera.transfer import check_bits, encode_dn, quantise
 from simgen.errors import InputError
 from simgen.io.exr import validate_radiance
@@ -83,12 +81,29 @@ class Camera:
                              wavelength_nm=p.sensor.wavelength_nm, full_well_e=p.sensor.full_well_e,
                              pixel_scale=self.gsf.pixel_scale(width))
 
-    def dn_per_unit_radiance(self, exposure_ms: float) -> np.ndarray:
-        """Noise-free mean DN per unit input radiance, on axis, per channel (R, G, B)."""
+    def raw_response(self, exposure_ms: float) -> np.ndarray:
+        """Noise-free mean DN of each sensor channel per unit Rec.709 channel radiance, on axis
+        (channels x 3: 3 x 3, or 1 x 3 for a mono sensor): ``K P`` with ``P`` from
+        :func:`simgen.camera.spectral.electrons_per_unit_radiance` (diagonal for the
+        narrow-band model)."""
         s = self.profile.sensor
-        ppu = photons_per_unit_radiance(s.pixel_pitch_um, self.profile.f_number,
-                                        exposure_ms * 1e-3, s.wavelength_nm)
-        return s.conversion_gain_dn_per_e * np.asarray(s.qe) * ppu
+        return s.conversion_gain_dn_per_e * electrons_per_unit_radiance(
+            s, self.profile.f_number, exposure_ms * 1e-3)
+
+    def dn_per_unit_radiance(self, exposure_ms: float) -> np.ndarray:
+        """Noise-free mean DN per unit radiance, on axis, per channel (R, G, B): for spectral
+        sensitivities the response of each sensor channel to a neutral (D65-white, ``Y = 1``)
+        radiance (the row sums of :meth:`raw_response`); for the narrow-band model the
+        response to each channel's own radiance; for a mono sensor the contribution of each
+        Rec.709 channel (they add up)."""
+        m = self.raw_response(exposure_ms)
+        if self.profile.sensor.mono:
+            return m[0]
+        return m.sum(axis=1) if self.profile.sensor.spectral is not None else np.diag(m).copy()
+
+    def raw_mean(self, optical: np.ndarray, exposure_ms: float) -> np.ndarray:
+        """Noise-free mean DN of each sensor channel, before any clip (H x W x channels)."""
+        return optical @ self.raw_response(exposure_ms).T
 
     def _active(self, stage, ideal, glare_free):
         if ideal:
@@ -135,43 +150,49 @@ class Camera:
         bits = check_bits(p.bits if bits is None else bits, "bits")
         tfp = dict(p.tf_params_for(tf), **(tf_params or {}))
         H, W, _ = optical.shape
+        m_dn = self.raw_response(exposure_ms)
         k = self.dn_per_unit_radiance(exposure_ms)
         sat = s.saturation_dn
         t_s = exposure_ms * 1e-3
 
+        ccm = None
         if ideal:
-            lin = optical * k[None, None, :]
+            lin = self.raw_mean(optical, exposure_ms)
             if s.mono:
-                lin = np.repeat(lin.sum(axis=2, keepdims=True), 3, axis=2)
+                lin = np.repeat(lin, 3, axis=2)
             lin = np.minimum(lin, sat)
             saturated = (lin >= sat).any(axis=2)
             raw = np.rint(lin + s.black_level_dn).clip(0, s.max_dn).astype(np.uint16)
             gains = np.ones(3)
+            white = sat
         else:
-            g_e = (k / s.conversion_gain_dn_per_e).astype(np.float32)
+            p_e = (m_dn / s.conversion_gain_dn_per_e).astype(np.float32)
             if s.cfa:
-                mean_e = mosaic(optical, s.cfa, gains=g_e, dtype=np.float32)
+                mean_e = mosaic(optical, s.cfa, matrix=p_e, dtype=np.float32)
             elif s.mono:
-                mean_e = (optical @ g_e.astype(np.float64)).astype(np.float32)
+                mean_e = (optical @ p_e[0].astype(np.float64)).astype(np.float32)
             else:
-                mean_e = np.multiply(optical, g_e[None, None, :], dtype=np.float32)
+                mean_e = (optical @ p_e.T.astype(np.float64)).astype(np.float32)
             key = mean_e.shape
             if key not in self._fpn:
                 self._fpn = {key: fixed_patterns(s, key)}
             rng = np.random.default_rng(_seed_for(seed, exposure_ms))
-            e = simulate_electrons(mean_e, s, t_s, rng, self._fpn[key])
+            e = simulate_charge(mean_e, s, t_s, rng, self._fpn[key])
             ctx = self.context(H, W)
             for eff, params in self._active("electrons", ideal, glare_free):
                 e = eff.apply(e, ctx, **params)
+            e = read_out(e, s, rng, self._fpn[key])  # full-well clip, then DSNU + read noise
             dn = electrons_to_dn(e, s)
             del e
             raw = dn.astype(np.uint16)
             above = dn
             above -= np.float32(s.black_level_dn)
+            # the white level: every sample at or above it is saturated and clipped to it
             sat_sites = above >= sat
+            np.clip(above, 0.0, sat, out=above)
             if s.cfa:
                 saturated = sat_sites
-                lin = demosaic(np.clip(above, 0, None, out=above), s.cfa, p.demosaic)
+                lin = demosaic(above, s.cfa, p.demosaic)
                 # interpolation over- and undershoots next to clipped sources (Menon: down to
                 # -4e3 DN); an ISP clips to the white level, and so do we
                 lin = np.clip(lin, 0.0, sat, out=lin)
@@ -181,9 +202,8 @@ class Camera:
             else:
                 saturated = sat_sites.any(axis=2)
                 lin = above
-            gains = self._gains(white_balance)
-            if np.any(gains != 1.0):
-                lin = lin * gains.astype(np.float32)[None, None, :]
+            gains, ccm = self._colour(white_balance)
+            lin, white = colour_process(lin, gains, ccm, sat)
 
         lin32 = lin.astype(np.float32, copy=False)
         enc = encode_dn(lin32, sat, tf, **tfp)
@@ -211,6 +231,9 @@ class Camera:
             "saturation_dn": float(sat),
             "black_level_dn": float(s.black_level_dn),
             "white_balance_gains": [float(v) for v in gains],
+            "ccm": None if ccm is None else np.asarray(ccm).tolist(),
+            "linear_white_dn": [float(white)] * 3,
+            "raw_response_dn": [[float(v) for v in r] for r in m_dn],
             "saturated_fraction": float(saturated.mean()),
             "shape": [H, W, 3],
             "versions": package_versions(),
@@ -223,10 +246,9 @@ class Camera:
         effects (electron stage included) and the full-well/ADC clip, but without noise, fixed
         patterns, CFA, white balance or quantisation. A mono sensor's sum is replicated."""
         s = self.profile.sensor
-        k = self.dn_per_unit_radiance(exposure_ms)
-        e = optical * (k / s.conversion_gain_dn_per_e)[None, None, :]
+        e = self.raw_mean(optical, exposure_ms) / s.conversion_gain_dn_per_e
         if s.mono:
-            e = e.sum(axis=2)
+            e = e[:, :, 0]
         e = e + s.dark_current_e_per_s * exposure_ms * 1e-3
         ctx = self.context(optical.shape[0], optical.shape[1])
         for eff, params in self._active("electrons", False, glare_free):
@@ -240,23 +262,31 @@ class Camera:
         """The expected linear capture (float32 DN above black, H x W x 3) in the colour space
         of :meth:`capture`'s ``linear``: :meth:`mean_linear` (no shot/dark/read noise, no fixed
         pattern, no CFA, no quantisation; dark-current mean, electron effects and clips kept)
-        times the white-balance gains. The noise-free counterpart of a capture."""
-        gains = self._gains(white_balance)
+        processed as a capture is (:func:`colour_process`: white balance, white clip, CCM). The
+        noise-free counterpart of a capture."""
+        gains, ccm = self._colour(white_balance)
         mean = self.mean_linear(optical, exposure_ms, glare_free=glare_free)
-        return (mean * gains[None, None, :]).astype(np.float32)
+        lin, _ = colour_process(mean.astype(np.float32), gains, ccm,
+                                self.profile.sensor.saturation_dn)
+        return lin.astype(np.float32, copy=False)
 
-    def _gains(self, white_balance) -> np.ndarray:
+    def _colour(self, white_balance) -> tuple[np.ndarray, np.ndarray | None]:
+        """White-balance gains and CCM: None gives the profile's; "none" the demosaiced camera
+        RGB (no gains, no CCM); 3 gains replace the profile's gains (its CCM kept)."""
+        ccm = None if self.profile.ccm is None else np.asarray(self.profile.ccm, np.float64)
         if white_balance is None:
             wb = self.profile.white_balance
-            return np.asarray(self.profile.wb_gains if wb == "given" else (1.0, 1.0, 1.0), float)
+            if wb != "given":
+                return np.ones(3), None
+            return np.asarray(self.profile.wb_gains, float), ccm
         if isinstance(white_balance, str):
             if white_balance != "none":
                 raise InputError(f"white_balance = {white_balance!r} (none or 3 gains)")
-            return np.ones(3)
+            return np.ones(3), None
         g = np.asarray(white_balance, dtype=np.float64)
         if g.shape != (3,) or not np.all(np.isfinite(g)) or np.any(g <= 0):
             raise InputError(f"white_balance gains {white_balance!r} must be 3 positive numbers")
-        return g
+        return g, ccm
 
     # -- conveniences ----------------------------------------------------------------------
     def expose(self, radiance: np.ndarray, exposure_ms: float, *, glare_free: bool = False,
@@ -270,6 +300,27 @@ class Camera:
         optical = self.optical_image(radiance, glare_free=glare_free, ideal=ideal)
         return [self.capture(optical, t, ideal=ideal, glare_free=glare_free, **kw)
                 for t in exposures_ms]
+
+
+def colour_process(lin: np.ndarray, gains, ccm, sat: float) -> tuple[np.ndarray, float]:
+    """White balance, white clip, colour correction of demosaiced camera RGB (DN, clipped to
+    ``[0, sat]``) -> (linear output, its white level in DN).
+
+    The gains multiply each channel; the result is clipped at ``min(gains) * sat``, the level
+    every channel of a pixel saturated in all channels reaches, so saturated highlights stay
+    neutral (dcraw's highlight clipping, ``-H 0``: D. Coffin, dcraw.c, ``scale_colors``); then
+    the CCM (white preserving: ``ccm @ 1 = 1``) maps to linear Rec.709 and the result is clipped
+    to ``[0, white]`` (the output range). Without gains and CCM the input is returned."""
+    gains = np.asarray(gains, np.float64)
+    if ccm is None and np.all(gains == 1.0):
+        return lin, float(sat)
+    white = float(sat * gains.min())
+    out = lin * gains.astype(np.float32)[None, None, :]
+    np.minimum(out, np.float32(white), out=out)
+    if ccm is not None:
+        out = out @ np.asarray(ccm, np.float32).T
+        np.clip(out, 0.0, white, out=out)
+    return out, white
 
 
 def expose(radiance: np.ndarray, profile: CameraProfile, exposure_ms: float, *,

@@ -8,8 +8,11 @@ saying where the number comes from: datasheet, published measurement or "synthet
     [sensor]      pixel_pitch_um, qe = [R, G, B], wavelength_nm = [R, G, B], full_well_e,
                   conversion_gain_dn_per_e, read_noise_e, dark_current_e_per_s, dsnu_e, prnu,
                   black_level_dn, adc_bits, cfa = "RGGB" | "none", mono = false, fpn_seed
+    [sensor.spectral]  model = "gaussian" (peak_nm, sigma_nm, [peak_qe] = qe) | "table"
+                  (wavelengths_nm, qe = [[R, G, B], ...], [peak_qe] = qe): spectral
+                  sensitivities (simgen.camera.spectral; one value per list for a mono sensor)
     [processing]  demosaic = "menon2007" | "bilinear", white_balance = "given" | "none",
-                  wb_gains = [R, G, B], tf, bits, [tf_params]
+                  wb_gains = [R, G, B], [ccm = [[...], [...], [...]]], tf, bits, [tf_params]
     [gsf]         see simgen.camera.gsf
     [[effects]]   name = "...", plus parameters
     [provenance]  "sensor.full_well_e" = "..."
@@ -17,7 +20,9 @@ saying where the number comes from: datasheet, published measurement or "synthet
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
+import math
 from pathlib import Path
 
 from simgen import schema
@@ -25,6 +30,7 @@ from simgen.camera.cfa import DEMOSAIC, PATTERNS
 from simgen.camera.effects import resolve
 from simgen.camera.gsf import GSF, gsf_from_table
 from simgen.camera.sensor import SensorParams
+from simgen.camera.spectral import response_from_table
 from simgen.camera.transfer import ALLOWED_BITS, TF_NAMES
 from simgen.errors import ProfileError
 from simgen.paths import CAMERAS_DIR
@@ -43,6 +49,7 @@ class CameraProfile:
     demosaic: str = "menon2007"
     white_balance: str = "given"
     wb_gains: tuple = (1.0, 1.0, 1.0)
+    ccm: tuple | None = None  # 3 x 3, white-balanced camera RGB -> linear Rec.709 (None: identity)
     tf: str = "gamma"
     tf_params: dict = field(default_factory=dict)
     bits: int = 8
@@ -130,6 +137,13 @@ def profile_from_dict(data: dict, src: str = "profile", base_dir: Path | None = 
         mono=bool(sen.get("mono", False)),
         fpn_seed=_int(sen, "fpn_seed", s, lo=0) if "fpn_seed" in sen else 0,
     )
+    if "spectral" in sen:
+        if not isinstance(sen["spectral"], dict):
+            raise ProfileError(f"{s} field 'spectral' must be a table")
+        mono = bool(sen.get("mono", False))
+        spec = response_from_table(sen["spectral"], f"{src}: [sensor.spectral]",
+                                   1 if mono else 3, None if mono else list(sensor.qe))
+        sensor = dataclasses.replace(sensor, spectral=spec)
     if sensor.black_level_dn >= sensor.max_dn:
         raise ProfileError(f"{s} field 'black_level_dn' = {sensor.black_level_dn} >= ADC range")
     if sensor.mono and sensor.cfa:
@@ -141,6 +155,17 @@ def profile_from_dict(data: dict, src: str = "profile", base_dir: Path | None = 
     wb = proc.get("white_balance", "given")
     if wb not in ("given", "none"):
         raise ProfileError(f"{p} field 'white_balance' = {wb!r} (one of given, none)")
+    ccm = proc.get("ccm")
+    if ccm is not None:
+        ok = (isinstance(ccm, list) and len(ccm) == 3 and all(
+            isinstance(r, list) and len(r) == 3 and all(
+                isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+                for x in r) for r in ccm))
+        if not ok:
+            raise ProfileError(f"{p} field 'ccm' = {ccm!r}: expected 3 rows of 3 numbers")
+        if sensor.mono:
+            raise ProfileError(f"{p} field 'ccm': a mono sensor has no colour correction")
+        ccm = tuple(tuple(float(x) for x in r) for r in ccm)
     tf = proc.get("tf", "gamma")
     if tf not in TF_NAMES:
         raise ProfileError(f"{p} field 'tf' = {tf!r} (one of {', '.join(TF_NAMES)})")
@@ -172,6 +197,7 @@ def profile_from_dict(data: dict, src: str = "profile", base_dir: Path | None = 
         demosaic=demosaic,
         white_balance=wb,
         wb_gains=schema.triple(proc, "wb_gains", p) if "wb_gains" in proc else (1.0, 1.0, 1.0),
+        ccm=ccm,
         tf=tf,
         tf_params=dict(proc.get("tf_params", {})),
         bits=int(bits),

@@ -7,8 +7,8 @@ Per pixel and exposure (EMVA 1288 eqs. (1)-(9)):
 * dark signal ``mu_d = dark_current_e_per_s * t + DSNU offset pattern`` (electrons);
 * shot noise: the electron count is Poisson-distributed, applied **once** to photo-electrons plus
   dark-current electrons;
-* read (temporal dark) noise: Gaussian with ``sigma_d`` electrons;
-* full-well clip in electrons; digital number ``y = K * electrons + black_level``; ADC rounding
+* full-well clip of the collected charge (before readout: full well is a charge limit), then
+  DSNU offset and read noise; digital number ``y = K * electrons + black_level``; ADC rounding
   to integers (quantisation noise ``sigma_q^2 = 1/12`` DN^2) and clip to ``[0, 2**bits - 1]``.
 
 So ``mu_y = K (mu_d + eta mu_p) + black`` and ``sigma_y^2 = K^2 (sigma_d^2 + mu_e) + 1/12``, the
@@ -36,6 +36,7 @@ H_PLANCK = 6.62607015e-34  # J s (exact, SI 2019)
 C_LIGHT = 299792458.0  # m/s (exact)
 K_M = 683.0  # lm/W at 540 THz (~555 nm), SI definition of the candela
 NOISE_BANDS = 4  # row bands of the noise draw (fixed: part of the noise stream's definition)
+WHITE_LEVEL_SIGMAS = 4.0  # white level this many readout sigmas below the full-well reading
 NOISE_THREADS = int(os.environ.get("SIMGEN_NOISE_THREADS", os.cpu_count() or 1))
 
 
@@ -57,6 +58,7 @@ class SensorParams:
     cfa: str | None = None  # None/"none" (one full-resolution sample per channel) or "RGGB" etc.
     mono: bool = False
     fpn_seed: int = 0  # seeds the DSNU/PRNU patterns of this camera instance
+    spectral: object = None  # simgen.camera.spectral.SpectralResponse, or None: narrow-band qe
 
     @property
     def max_dn(self) -> int:
@@ -64,9 +66,20 @@ class SensorParams:
 
     @property
     def saturation_dn(self) -> float:
-        """Largest signal above black: full well or ADC range, whichever clips first."""
-        return float(min(self.conversion_gain_dn_per_e * self.full_well_e,
-                         self.max_dn - self.black_level_dn))
+        """The white level: the largest signal above black (DN) a capture keeps; every sample at
+        or above it is saturated and clipped to it.
+
+        Rule: ``min(K (FW - z sigma), max_dn - black)`` with ``sigma = hypot(sigma_d, DSNU)`` and
+        ``z = WHITE_LEVEL_SIGMAS`` (4). A pixel at full well reads ``K (FW + n)`` with ``n`` the
+        readout noise and offset (std ``sigma``, after the full-well clip), so it stays above
+        the white level with probability ``Phi(4) = 1 - 3.2e-5``: the saturated reading lies
+        above it and the mask stays right. Raw converters likewise clip at a white level below
+        the sensor's maximum (the DNG ``WhiteLevel`` tag, Adobe DNG Specification 1.6, 2021;
+        dcraw's ``maximum``, which it lowers to where saturated pixels really reach)."""
+        sigma = math.hypot(self.read_noise_e, self.dsnu_e)
+        fw = self.conversion_gain_dn_per_e * max(self.full_well_e - WHITE_LEVEL_SIGMAS * sigma,
+                                                 0.0)
+        return float(min(fw, self.max_dn - self.black_level_dn))
 
 
 def photons_per_unit_radiance(pixel_pitch_um: float, f_number: float, exposure_s: float,
@@ -91,16 +104,32 @@ def fixed_patterns(params: SensorParams, shape: tuple[int, ...]) -> tuple[np.nda
     return dsnu.astype(np.float32), np.clip(prnu, 0.0, None).astype(np.float32)
 
 
-def simulate_electrons(mean_photoelectrons: np.ndarray, params: SensorParams, exposure_s: float,
-                       rng: np.random.Generator, fpn: tuple | None = None,
-                       noise: bool = True) -> np.ndarray:
-    """Electrons per pixel before the full-well clip (float32).
+def _bands(shape) -> tuple[int, np.ndarray]:
+    """Row bands of a noise draw: the count depends on the shape only, never on the machine, so
+    the same seed gives the same bytes everywhere."""
+    n = max(1, min(NOISE_BANDS, shape[0] // 64)) if len(shape) >= 2 else 1
+    return n, np.linspace(0, shape[0], n + 1).astype(int)
+
+
+def _run_bands(n: int, band) -> None:
+    if n == 1:
+        band(0)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(min(n, NOISE_THREADS)) as pool:
+        list(pool.map(band, range(n)))
+
+
+def simulate_charge(mean_photoelectrons: np.ndarray, params: SensorParams, exposure_s: float,
+                    rng: np.random.Generator, fpn: tuple | None = None,
+                    noise: bool = True) -> np.ndarray:
+    """Charge collected in each pixel (electrons, float32), before the full-well clip.
 
     ``mean_photoelectrons`` is ``eta * mu_p`` per sample (the mosaic or per-channel planes).
-    With ``noise``: PRNU scales the photo-electrons, Poisson shot noise is drawn once on
-    photo-electrons plus dark-current electrons, then the DSNU offset and Gaussian read noise are
-    added (EMVA 1288 eq. (4)-(6)). Without noise the mean is returned (no fixed pattern either).
-    float32 holds every electron count exactly (integers below 2**24).
+    With ``noise``: PRNU scales the photo-electrons and Poisson shot noise is drawn once on
+    photo-electrons plus dark-current electrons (EMVA 1288 eqs. (4)-(5)). Without noise the mean
+    is returned. float32 holds every electron count exactly (integers below 2**24).
     """
     mean = np.asarray(mean_photoelectrons, dtype=np.float32)
     dark_e = np.float32(params.dark_current_e_per_s * exposure_s)
@@ -108,43 +137,70 @@ def simulate_electrons(mean_photoelectrons: np.ndarray, params: SensorParams, ex
         return mean + dark_e
     if fpn is None:
         fpn = fixed_patterns(params, mean.shape)
-    dsnu, prnu = fpn
+    prnu = fpn[1]
     out = np.empty(mean.shape, dtype=np.float32)
     # row bands drawn in parallel threads (numpy's generators release the GIL), each from its own
-    # child stream of ``rng``; the band count depends on the shape only, never on the machine, so
-    # the same seed gives the same bytes everywhere
-    n = max(1, min(NOISE_BANDS, mean.shape[0] // 64)) if mean.ndim >= 2 else 1
-    edges = np.linspace(0, mean.shape[0], n + 1).astype(int)
+    # child stream of ``rng``
+    n, edges = _bands(mean.shape)
     streams = rng.spawn(n)
 
     def band(i):
         sl = slice(edges[i], edges[i + 1])
-        r = streams[i]
         lam = mean[sl] * prnu[sl]
         lam += dark_e
-        e = out[sl]
-        e[...] = r.poisson(lam)
-        e += dsnu[sl]
-        if params.read_noise_e > 0:
-            read = r.standard_normal(lam.shape, dtype=np.float32)
-            read *= np.float32(params.read_noise_e)
-            e += read
+        out[sl] = streams[i].poisson(lam)
 
-    if n == 1:
-        band(0)
-    else:
-        from concurrent.futures import ThreadPoolExecutor
-
-        with ThreadPoolExecutor(min(n, NOISE_THREADS)) as pool:
-            list(pool.map(band, range(n)))
+    _run_bands(n, band)
     return out
+
+
+def read_out(charge: np.ndarray, params: SensorParams, rng: np.random.Generator | None = None,
+             fpn: tuple | None = None, noise: bool = True) -> np.ndarray:
+    """Readout of the collected charge (electrons-equivalent, float32, in place for float32
+    input): the **full-well clip first** -- full well is a charge limit of the pixel, reached
+    before readout (Janesick, *Photon Transfer*, SPIE 2007, ch. 9; EMVA 1288 Release 4.0,
+    sec. 2.2: the saturation capacity is a property of the charge well) -- then the DSNU offset
+    pattern and Gaussian read noise ``sigma_d`` of the readout chain (EMVA 1288 eq. (6)). A
+    saturated pixel therefore keeps the temporal variance ``sigma_d^2`` of the readout. Without
+    ``noise`` only the clip is applied."""
+    e = np.asarray(charge, dtype=np.float32)
+    e = np.minimum(e, np.float32(params.full_well_e), out=e if e is charge else None)
+    if not noise:
+        return e
+    if fpn is None:
+        fpn = fixed_patterns(params, e.shape)
+    dsnu = fpn[0]
+    n, edges = _bands(e.shape)
+    streams = rng.spawn(n)
+
+    def band(i):
+        sl = slice(edges[i], edges[i + 1])
+        e[sl] += dsnu[sl]
+        if params.read_noise_e > 0:
+            read = streams[i].standard_normal(e[sl].shape, dtype=np.float32)
+            read *= np.float32(params.read_noise_e)
+            e[sl] += read
+
+    _run_bands(n, band)
+    return e
+
+
+def simulate_electrons(mean_photoelectrons: np.ndarray, params: SensorParams, exposure_s: float,
+                       rng: np.random.Generator, fpn: tuple | None = None,
+                       noise: bool = True) -> np.ndarray:
+    """Electrons-equivalent signal per pixel at the ADC input (float32): :func:`simulate_charge`
+    then :func:`read_out` (full-well clip, DSNU, read noise)."""
+    if noise and fpn is None:
+        fpn = fixed_patterns(params, np.shape(mean_photoelectrons))
+    q = simulate_charge(mean_photoelectrons, params, exposure_s, rng, fpn, noise)
+    return read_out(q, params, rng, fpn, noise)
 
 
 def electrons_to_dn(electrons: np.ndarray, params: SensorParams, quantise: bool = True
                     ) -> np.ndarray:
-    """Full-well clip, conversion gain K, black level, ADC rounding and range clip (DN; float32
-    for float32 input, computed in place on a copy)."""
-    y = np.minimum(electrons, np.float32(params.full_well_e))
+    """Conversion gain K, black level, ADC rounding and range clip (DN; float32 for float32
+    input, computed on a copy). The full-well clip happens before, in :func:`read_out`."""
+    y = np.array(electrons, dtype=np.result_type(np.asarray(electrons).dtype, np.float32))
     y *= y.dtype.type(params.conversion_gain_dn_per_e)
     y += y.dtype.type(params.black_level_dn)
     if quantise:

@@ -185,6 +185,8 @@ def _captures(fr, fdir: Path, task: dict) -> list[dict]:
                     "saturation_dn": g.meta["saturation_dn"],
                     "black_level_dn": g.meta.get("black_level_dn"),
                     "white_balance_gains": g.meta["white_balance_gains"],
+                    "linear_white_dn": g.meta["linear_white_dn"],
+                    "ccm": g.meta["ccm"],
                     "files": tfiles})
     return records
 

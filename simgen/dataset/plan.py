@@ -118,12 +118,8 @@ def plan_exposures(spec: dict, peak_uniform: float, peak_glare: float, sat: floa
 def peak_dn_per_ms(camera, optical: np.ndarray) -> float:
     """Brightest noise-free raw sample per millisecond of exposure of an optical image.
 
-    The mean raw sample of channel ``c`` is ``k_c(t) * optical_c`` with ``k_c`` proportional to
-    the exposure time ``t`` (:meth:`simgen.camera.model.Camera.dn_per_unit_radiance`); a mono sensor
-    sums its channels.
+    The mean raw sample of sensor channel ``k`` is ``sum_c M_kc(t) optical_c`` with ``M``
+    proportional to the exposure time ``t`` (:meth:`simgen.camera.model.Camera.raw_response`;
+    diagonal for the narrow-band model, one row for a mono sensor).
     """
-    k1 = np.asarray(camera.dn_per_unit_radiance(1.0), np.float64)
-    dn = optical * k1[None, None, :]
-    if camera.profile.sensor.mono:
-        dn = dn.sum(axis=2)
-    return float(np.max(dn))
+    return float(np.max(camera.raw_mean(optical, 1.0)))

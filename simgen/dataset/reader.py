@@ -279,14 +279,17 @@ class Capture:
     def saturated(self) -> np.ndarray:
         """The glare capture's saturated pixels (H x W bool): sensor data above black at or
         over saturation where the mosaic and black level are stored, else linear DN at or over
-        the white-balanced saturation level (1e-4 relative tolerance) in any channel."""
+        its white level (``linear_white_dn``; older datasets: the white-balanced saturation
+        level) (1e-4 relative tolerance) in any channel."""
         sat = self.saturation_dn
         black = self.record.get("black_level_dn")
         if layout.MOSAIC_KEY in self.record["files"] and black is not None:
             m = (self.raw_mosaic().astype(np.float64) - float(black)) >= sat
             return m.any(axis=2) if m.ndim == 3 else m
         lin = self.raw(CAPTURE_KINDS[0]).astype(np.float32)
-        lv = sat * np.asarray(self.record.get("white_balance_gains", (1, 1, 1)), np.float64)
+        lv = np.asarray(self.record["linear_white_dn"], np.float64) if (
+            "linear_white_dn" in self.record) else (
+            sat * np.asarray(self.record.get("white_balance_gains", (1, 1, 1)), np.float64))
         return (lin >= lv[None, None, :] * (1 - 1e-4)).any(axis=2)
 
     def _path(self, key: str) -> Path:
