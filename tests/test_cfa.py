@@ -94,11 +94,22 @@ def test_white_balance_gains_from_patch_by_hand():
 
 def test_given_white_balance_makes_neutral_radiance_neutral():
     """ids_ui3860cp through its Bayer CFA + Menon, with the profile's given gains: a uniform
-    neutral (R = G = B) radiance comes out neutral, gains = (qe*lambda)_G / (qe*lambda)_c."""
+    neutral (R = G = B, the D65 white) radiance comes out neutral. The gains, by hand: the
+    profile's Gaussian sensitivities integrated over colour-science's D65 (1 nm steps) in photon
+    units, ``g_c = w_G / w_c`` with ``w_c = int D65 eta_c lambda``."""
+    import colour
+
     prof = load_profile("ids_ui3860cp")
     s = prof.sensor
-    qel = np.asarray(s.qe) * np.asarray(s.wavelength_nm)
-    np.testing.assert_allclose(prof.wb_gains, qel[1] / qel, rtol=1e-4)
+    d65 = colour.SDS_ILLUMINANTS["D65"]
+    wl = np.arange(380.0, 781.0)
+    spd = np.interp(wl, d65.wavelengths, d65.values)
+    sp = s.spectral
+    eta = np.asarray(sp.peak_qe) * np.exp(-0.5 * ((wl[:, None] - np.asarray(sp.peak_nm))
+                                                  / np.asarray(sp.sigma_nm)) ** 2)
+    w = (spd * wl) @ eta
+    qel = w / w[1]  # the camera response to white, relative to green
+    np.testing.assert_allclose(prof.wb_gains, 1.0 / qel, rtol=2e-3)
     cam = Camera(prof, gsf=ParametricGSF.delta(), effects=[])
     exposure_ms = 10.0
     k = cam.dn_per_unit_radiance(exposure_ms)
@@ -107,7 +118,7 @@ def test_given_white_balance_makes_neutral_radiance_neutral():
     cap = cam.expose(rad, exposure_ms, tf="linear", seed=3)
     means = cap.linear[4:-4, 4:-4].reshape(-1, 3).mean(axis=0)
     np.testing.assert_allclose(means / means[1], [1, 1, 1], rtol=0.01)
-    # and without white balance the channels follow qe * lambda
+    # and without white balance the channels follow the response to white
     cap = cam.expose(rad, exposure_ms, tf="linear", seed=3, white_balance="none")
     means = cap.linear[4:-4, 4:-4].reshape(-1, 3).mean(axis=0)
     np.testing.assert_allclose(means / means[1], qel / qel[1], rtol=0.01)

@@ -60,13 +60,30 @@ def hand_kernel(p1, p2, p3, p4):
     return k
 
 
-def dn_per_unit_radiance_by_hand(profile_path, exposure_ms):
-    """pi / (4 N^2) * A_pixel * t * lambda / (683 h c) * QE * K, from the profile's TOML."""
+def raw_response_by_hand(profile_path, exposure_ms):
+    """DN of each sensor channel per unit Rec.709 channel radiance, from the profile's TOML and
+    colour-science: K pi / (4 N^2) A_pixel t sum_l B_c(l) eta_k(l) l / (h c) 5 nm, with the
+    Gaussian eta_k of [sensor.spectral] and B_c = D65 x the Mallett-Yuksel 2019 primaries over
+    683 sum(D65 ybar) 5 nm (the Rec.709 -> spectrum basis)."""
+    import colour
+
     d = tomllib.loads(profile_path.read_text())
     N, s = d["optics"]["f_number"], d["sensor"]
+    sp = s["spectral"]
     area = (s["pixel_pitch_um"] * 1e-6) ** 2
-    return [math.pi / (4 * N * N) * area * exposure_ms * 1e-3 * lam * 1e-9 / (K_M * H_PLANCK * C_LIGHT)
-            * qe * s["conversion_gain_dn_per_e"] for lam, qe in zip(s["wavelength_nm"], s["qe"])]
+    wl = np.arange(380.0, 781.0, 5.0)
+    basis = colour.recovery.MSDS_BASIS_FUNCTIONS_sRGB_MALLETT2019
+    rho = np.stack([np.interp(wl, basis.wavelengths, basis.values[:, c]) for c in range(3)], 1)
+    d65 = colour.SDS_ILLUMINANTS["D65"]
+    d65 = np.interp(wl, d65.wavelengths, d65.values)
+    ybar = colour.MSDS_CMFS["CIE 1931 2 Degree Standard Observer"]
+    ybar = np.interp(wl, ybar.wavelengths, ybar.values[:, 1])
+    B = d65[:, None] * rho / (K_M * 5.0 * (d65 @ ybar))
+    eta = np.asarray(s["qe"]) * np.exp(-0.5 * ((wl[:, None] - np.asarray(sp["peak_nm"]))
+                                               / np.asarray(sp["sigma_nm"])) ** 2)
+    photons = B * (wl * 1e-9 / (H_PLANCK * C_LIGHT))[:, None]
+    geo = math.pi / (4 * N * N) * area * exposure_ms * 1e-3
+    return geo * 5.0 * s["conversion_gain_dn_per_e"] * (eta.T @ photons)
 
 
 def no_leftovers(directory, allowed=("rad.exr", "g.toml")):
@@ -118,12 +135,12 @@ def test_ideal_equals_min_k_conv_direct(tmp_path, rad_path, capsys):
     assert code == 0
     meta = json.loads((tmp_path / "ideal.exr.json").read_text())
     assert json.loads(cap.out) == meta  # --json prints the sidecar
-    k = meta["dn_per_unit_radiance"]
+    m = np.asarray(meta["raw_response_dn"])  # checked by hand in test_sidecar_keys_...
     sat = meta["saturation_dn"]
     L = read_exr(rad_path).astype(np.float64)
     kern = hand_kernel(*p)
-    ref = np.stack([np.minimum(k[c] * convolve2d(L[:, :, c], kern, mode="same"), sat)
-                    for c in range(3)], axis=2)
+    conv = np.stack([convolve2d(L[:, :, c], kern, mode="same") for c in range(3)], axis=2)
+    ref = np.minimum(conv @ m.T, sat)
     got = read_exr(out)
     assert got.dtype == np.float32 and got.shape == (H, W, 3)
     assert (ref >= sat).any() and (ref < sat).mean() > 0.9  # both regimes present
@@ -139,9 +156,9 @@ def test_glare_free_ideal_equals_k_times_radiance(tmp_path, rad_path, capsys):
     assert code == 0
     meta = json.loads((tmp_path / "free.exr.json").read_text())
     L = read_exr(rad_path).astype(np.float64)
-    k = np.asarray(meta["dn_per_unit_radiance"])
-    ref = np.minimum(L * k, meta["saturation_dn"]).astype(np.float32)
-    np.testing.assert_array_equal(read_exr(out), ref)
+    m = np.asarray(meta["raw_response_dn"])
+    ref = np.minimum(L @ m.T, meta["saturation_dn"]).astype(np.float32)
+    np.testing.assert_allclose(read_exr(out), ref, rtol=2e-7, atol=0)
     assert meta["glare_free"] is True
 
 
@@ -178,8 +195,10 @@ def test_sidecar_keys_and_photometry(tmp_path, rad_path, capsys):
     assert meta["effects"] == [{"name": "vignetting", "strength": 0.5}]
     assert {"simgen", "numpy", "scipy"} <= set(meta["versions"])
     assert len(meta["dn_per_unit_radiance"]) == 3
-    by_hand = dn_per_unit_radiance_by_hand(CAMERAS_DIR / "ids_ui3860cp.toml", 10.0)
-    np.testing.assert_allclose(meta["dn_per_unit_radiance"], by_hand, rtol=1e-12)
+    by_hand = raw_response_by_hand(CAMERAS_DIR / "ids_ui3860cp.toml", 10.0)
+    np.testing.assert_allclose(meta["raw_response_dn"], by_hand, rtol=1e-6)
+    # the response to the neutral (D65-white, Y = 1) radiance per channel
+    np.testing.assert_allclose(meta["dn_per_unit_radiance"], by_hand.sum(axis=1), rtol=1e-6)
     # IMX290 profile: 12-bit ADC, black 64: the ADC range (4031 DN) clips before K * full well
     assert meta["saturation_dn"] == min(0.27933 * 14660.0, 4095 - 64)
     png = read_png(out)

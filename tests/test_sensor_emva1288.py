@@ -57,10 +57,15 @@ def test_photometry_by_hand():
 
 
 def test_saturation_dn():
-    s = dataclasses.replace(EMVA_SENSOR, full_well_e=1000.0, conversion_gain_dn_per_e=2.0)
-    assert s.saturation_dn == 2000.0  # full well first
+    """The white level: K (FW - 6 hypot(sigma_d, DSNU)) or the ADC range, whichever is lower."""
+    s = dataclasses.replace(EMVA_SENSOR, full_well_e=1000.0, conversion_gain_dn_per_e=2.0,
+                            read_noise_e=3.0, dsnu_e=4.0)
+    assert s.saturation_dn == pytest.approx(2.0 * (1000.0 - 6 * 5.0))  # full well first
     s = dataclasses.replace(s, adc_bits=10, black_level_dn=64)
     assert s.max_dn == 1023 and s.saturation_dn == 1023 - 64  # ADC range first
+    s = dataclasses.replace(EMVA_SENSOR, full_well_e=1000.0, conversion_gain_dn_per_e=2.0,
+                            read_noise_e=0.0, dsnu_e=0.0)
+    assert s.saturation_dn == 2000.0  # no readout noise: the full-well reading itself
 
 
 def test_electrons_to_dn_by_hand():
@@ -68,10 +73,28 @@ def test_electrons_to_dn_by_hand():
                             black_level_dn=10.0, adc_bits=10)
     e = np.array([-30.0, 0.0, 1.0, 3.0, 999.0, 1000.0, 5000.0])
     dn = electrons_to_dn(e, s)
-    # K e + black, rounded half to even, clipped at the full well and to [0, 1023]
-    assert dn.tolist() == [0.0, 10.0, 10.0, 12.0, 510.0, 510.0, 510.0]
+    # K e + black, rounded half to even, clipped to [0, 1023]; the full well is not applied
+    # here (read_out clips the charge before the read noise)
+    assert dn.tolist() == [0.0, 10.0, 10.0, 12.0, 510.0, 510.0, 1023.0]
     s = dataclasses.replace(s, conversion_gain_dn_per_e=2.0)
     assert electrons_to_dn(np.array([600.0]), s).tolist() == [1023.0]
+
+
+def test_full_well_clip_before_read_noise():
+    """Charge above the full well is clipped before the readout adds DSNU and read noise: a
+    saturated pixel keeps the temporal read-noise variance and the spatial DSNU variance, and
+    reads around K * FW (not below the clip)."""
+    s = dataclasses.replace(EMVA_SENSOR, full_well_e=1000.0, read_noise_e=3.0, dsnu_e=2.0,
+                            prnu=0.0, conversion_gain_dn_per_e=1.0)
+    mean = np.full((256, 256), 5000.0)  # 5x the full well
+    fpn = fixed_patterns(s, mean.shape)
+    frames = [simulate_electrons(mean, s, 0.0, np.random.default_rng(i), fpn) for i in range(8)]
+    a = np.stack(frames)
+    temporal = a.var(axis=0, ddof=1).mean()  # per pixel over frames
+    assert temporal == pytest.approx(3.0**2, rel=0.05)
+    spatial = a.mean(axis=0).var()  # the DSNU pattern (+ read noise / 8)
+    assert spatial == pytest.approx(2.0**2 + 3.0**2 / 8, rel=0.08)
+    assert a.mean() == pytest.approx(1000.0, abs=0.1)
 
 
 def test_shot_noise_is_poisson_applied_once():

@@ -36,7 +36,7 @@ H_PLANCK = 6.62607015e-34  # J s (exact, SI 2019)
 C_LIGHT = 299792458.0  # m/s (exact)
 K_M = 683.0  # lm/W at 540 THz (~555 nm), SI definition of the candela
 NOISE_BANDS = 4  # row bands of the noise draw (fixed: part of the noise stream's definition)
-WHITE_LEVEL_SIGMAS = 4.0  # white level this many readout sigmas below the full-well reading
+WHITE_LEVEL_SIGMAS = 6.0  # white level this many readout sigmas below the full-well reading
 NOISE_THREADS = int(os.environ.get("SIMGEN_NOISE_THREADS", os.cpu_count() or 1))
 
 
@@ -70,10 +70,11 @@ class SensorParams:
         or above it is saturated and clipped to it.
 
         Rule: ``min(K (FW - z sigma), max_dn - black)`` with ``sigma = hypot(sigma_d, DSNU)`` and
-        ``z = WHITE_LEVEL_SIGMAS`` (4). A pixel at full well reads ``K (FW + n)`` with ``n`` the
-        readout noise and offset (std ``sigma``, after the full-well clip), so it stays above
-        the white level with probability ``Phi(4) = 1 - 3.2e-5``: the saturated reading lies
-        above it and the mask stays right. Raw converters likewise clip at a white level below
+        ``z = WHITE_LEVEL_SIGMAS`` (6). A pixel at full well reads ``K (FW + n)`` with ``n`` the
+        readout noise and offset (std ``sigma``, after the full-well clip), so it stays at or
+        above the white level with probability ``Phi(6) = 1 - 1e-9`` (0.02 misses in a 24 MP
+        frame saturated all over; ``z = 4`` would leave ~800): the saturated reading lies above
+        it and the mask stays right, for 0.1-0.2 % of the range. Raw converters likewise clip at a white level below
         the sensor's maximum (the DNG ``WhiteLevel`` tag, Adobe DNG Specification 1.6, 2021;
         dcraw's ``maximum``, which it lowers to where saturated pixels really reach)."""
         sigma = math.hypot(self.read_noise_e, self.dsnu_e)
