@@ -21,8 +21,8 @@ saying where the number comes from: datasheet, published measurement or "synthet
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass, field
 import math
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from simgen import schema

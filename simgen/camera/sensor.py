@@ -74,9 +74,10 @@ class SensorParams:
         readout noise and offset (std ``sigma``, after the full-well clip), so it stays at or
         above the white level with probability ``Phi(6) = 1 - 1e-9`` (0.02 misses in a 24 MP
         frame saturated all over; ``z = 4`` would leave ~800): the saturated reading lies above
-        it and the mask stays right, for 0.1-0.2 % of the range. Raw converters likewise clip at a white level below
-        the sensor's maximum (the DNG ``WhiteLevel`` tag, Adobe DNG Specification 1.6, 2021;
-        dcraw's ``maximum``, which it lowers to where saturated pixels really reach)."""
+        it and the mask stays right, for 0.1-0.2 % of the range. Raw converters likewise clip
+        at a white level below the sensor's maximum (the DNG ``WhiteLevel`` tag, Adobe DNG
+        Specification 1.6, 2021; dcraw's ``maximum``, lowered to where saturated pixels
+        really reach)."""
         sigma = math.hypot(self.read_noise_e, self.dsnu_e)
         fw = self.conversion_gain_dn_per_e * max(self.full_well_e - WHITE_LEVEL_SIGMAS * sigma,
                                                  0.0)
