@@ -193,8 +193,9 @@ def test_camera_model_capture_saturation_detected():
     X[20:24, 30:34] = 5e4
     cap = cam.expose(X, 10.0, tf="linear", seed=1)
     lv = detect_saturation_linear(cap.linear)
-    gains = np.asarray(cap.meta["white_balance_gains"])
-    np.testing.assert_allclose(lv, cap.meta["saturation_dn"] * gains, rtol=1e-4)
+    # white balance, then the white clip, then the (white-preserving) CCM: the clipped samples
+    # sit at the capture's linear white level in every channel
+    np.testing.assert_allclose(lv, cap.meta["linear_white_dn"], rtol=1e-4)
     # the detected pixels are the ones the camera model flags
     det = (cap.linear >= lv[None, None, :]).any(axis=2)
     assert det.sum() > 0 and not (det & ~cap.saturated).any()

@@ -340,8 +340,10 @@ def test_stereo_relative_sweep_linear_12_bit(tmp_path):
 
 def test_noise_free_reference_is_the_expected_dn_of_the_glare_free_capture(ci, manifest):
     """``raw_glare_free_ideal.exr`` equals the camera model's noise-free mean computed here by
-    hand from the stored renders (profiles without effects; glare-free = delta GSF): per channel
-    gains_c * min(min(k_c L / K + dark_e, full_well) * K, saturation), k_c = DN per radiance."""
+    hand from the stored renders (profiles without effects; glare-free = delta GSF): camera RGB
+    ``c = min(min(M L / K + dark_e, full_well) * K, white)`` (``M`` the DN per unit Rec.709
+    radiance, 3 x 3 from the spectral sensitivities), then ``min(gains * c, min(gains) white)``,
+    then the CCM and a clip to ``[0, min(gains) white]``."""
     from simgen.camera.model import Camera
     from simgen.camera.profile import load_profile
     from simgen.dataset.reader import Dataset
@@ -353,11 +355,20 @@ def test_noise_free_reference_is_the_expected_dn_of_the_glare_free_capture(ci, m
         prof = load_profile(c.camera)
         assert not prof.effects
         s = prof.sensor
-        k = Camera(prof).dn_per_unit_radiance(c.exposure_ms)
+        cam = Camera(prof)
+        k = cam.dn_per_unit_radiance(c.exposure_ms)
         assert k == pytest.approx(c.record["dn_per_unit_radiance"], rel=1e-9)
-        e = scene * (k / s.conversion_gain_dn_per_e) + s.dark_current_e_per_s * c.exposure_ms * 1e-3
-        want = np.minimum(np.minimum(e, s.full_well_e) * s.conversion_gain_dn_per_e,
-                          s.saturation_dn) * np.asarray(c.record["white_balance_gains"])
+        m = cam.raw_response(c.exposure_ms)
+        e = scene @ (m / s.conversion_gain_dn_per_e).T + s.dark_current_e_per_s * c.exposure_ms * 1e-3
+        want = np.minimum(np.minimum(e, s.full_well_e) * s.conversion_gain_dn_per_e, s.saturation_dn)
+        if want.shape[2] == 1:
+            want = np.repeat(want, 3, axis=2)
+        gains = np.asarray(c.record["white_balance_gains"])
+        white = s.saturation_dn * gains.min()
+        assert c.record["linear_white_dn"] == pytest.approx([white] * 3)
+        want = np.minimum(want * gains, white)
+        if c.record["ccm"] is not None:
+            want = np.clip(want @ np.asarray(c.record["ccm"]).T, 0.0, white)
         got = c.glare_free_ideal().astype(np.float64)
         assert got.shape == want.shape
         np.testing.assert_allclose(got, want, rtol=2e-5, atol=1e-3)
