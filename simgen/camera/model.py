@@ -141,7 +141,8 @@ class Camera:
                 ) -> CameraCapture:
         """Expose a sensor-plane image (from :meth:`optical_image`) for ``exposure_ms``.
 
-        ``white_balance``: None (the profile's), "none", or 3 gains.
+        ``white_balance``: None (the profile's gains and CCM), "none" (the demosaiced camera
+        RGB: no gains, no CCM), or 3 gains (with the profile's CCM).
         """
         p, s = self.profile, self.profile.sensor
         if not (exposure_ms > 0 and np.isfinite(exposure_ms)):
