@@ -155,7 +155,7 @@ def checker_delta_e(pid):
 @pytest.mark.parametrize("pid", ["canon_eos2000d", "ids_ui3860cp"])
 def test_colorchecker_delta_e_after_ccm(pid):
     before, after = checker_delta_e(pid)
-    assert after.mean() <= CCM_MEAN_DE00, after.mean()  # measured 0.84
+    assert after.mean() <= CCM_MEAN_DE00, after.mean()  # measured 0.83
     assert before.mean() > 2 * after.mean()  # the CCM is what gets it there (measured 5.9)
 
 
