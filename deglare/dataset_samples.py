@@ -53,6 +53,7 @@ def dataset_samples(root, cameras=None, tfs=None, gsf=None, exposures=None,
     if not ds.frames:
         raise InputError(f"{root}: dataset has no frames")
     gsf_cache: dict = {}
+    recipe = ds.manifest.get("recipe") or {}
     for fr in ds.frames:
         if frames_per_sequence is not None and fr.index >= frames_per_sequence:
             continue
@@ -63,10 +64,37 @@ def dataset_samples(root, cameras=None, tfs=None, gsf=None, exposures=None,
             if labels is None:
                 labels = _frame_labels(fr)
             yield _sample_from_capture(fr, cap, labels,
-                                       gsf or _profile_gsf(cap.camera, gsf_cache))
+                                       gsf or _profile_gsf(cap.camera, gsf_cache), recipe)
 
 
-def _sample_from_capture(frame, capture, labels, gsf) -> Sample:
+def _true_radiance(frame, capture, recipe: dict):
+    """A loader of the capture's unclipped glare-free radiance in its DN (float32 H x W x 3):
+    the frame's glare mix of the renders through the camera the dataset used
+    (:func:`simgen.dataset.frames.camera_for`, glare-free optics = the delta GSF) times the DN
+    per unit radiance and the white-balance gains of the capture record: the noise-free
+    glare-free reference before its clip at saturation. Raises ``KeyError`` when the dataset
+    lacks what it needs."""
+
+    def load():
+        from simgen.dataset.frames import camera_for
+
+        weights = (recipe.get("mix") or {}).get("glare")
+        k = capture.record.get("dn_per_unit_radiance")
+        if not weights or k is None:
+            raise KeyError(("true_radiance", frame.id))
+        cam = camera_for(capture.camera, recipe.get("effects"))
+        opt = cam.optical_image(frame.mix(weights), glare_free=True)
+        if cam.profile.sensor.mono:
+            opt = np.repeat((opt * np.asarray(k)).sum(axis=2, keepdims=True), 3, axis=2)
+            k = np.ones(3)
+        g = np.asarray(k, np.float64) * np.asarray(
+            capture.record.get("white_balance_gains", (1.0, 1.0, 1.0)), np.float64)
+        return (opt * g[None, None, :]).astype(np.float32)
+
+    return load
+
+
+def _sample_from_capture(frame, capture, labels, gsf, recipe=None) -> Sample:
     cap = capture.record
     bits = int(cap.get("bits", 8))
     cache: dict = {}
@@ -92,4 +120,5 @@ def _sample_from_capture(frame, capture, labels, gsf) -> Sample:
                   glare_level=capture.glare_level, saturation_dn=capture.saturation_dn,
                   wb_gains=tuple(cap.get("white_balance_gains", (1.0, 1.0, 1.0))), gsf=gsf,
                   labels=labels, stereo=capture.stereo, load=load,
-                  saturated_loader=capture.saturated)
+                  saturated_loader=capture.saturated,
+                  true_radiance=_true_radiance(frame, capture, recipe or {}))

@@ -24,6 +24,7 @@ from deglare.protocol import (
     REFERENCES,
     TABLE_TASKS,
 )
+from deglare import report_spa
 from deglare.scoring import ScoreResult
 from simgen.io import atomic
 
@@ -167,6 +168,7 @@ def _blocks(res: ScoreResult, link_prefix: str = "", heading: int = 2) -> list:
         for i, g in enumerate(res.gallery):
             b.append(("p", g["title"]))
             b.append(("img", f"{link_prefix}gallery/{i:02d}.png", g["title"]))
+    b.extend(report_spa.blocks(res, link_prefix, h, figures=bool(res.gallery or res.by_exposure)))
     errs = {}
     for r in res.rows:
         if "error" in r:
@@ -360,6 +362,8 @@ def write_report(res: ScoreResult, out_dir, title: str | None = None,
         p = out / "gallery" / f"{i:02d}.png"
         gallery_figure(g, p)
         paths[f"gallery:{i}"] = p
+    if figures:
+        paths.update(report_spa.write_figures(shown, out))
     blocks = _blocks(shown)
     atomic.write_text(out / "report.md", f"# {title}\n\n" + to_markdown(blocks))
     atomic.write_text(out / "report.html", to_html(blocks, title))

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from deglare.methods.dispatch import StageInput, run_stage
+from deglare.methods.spa.working import estimator_for
 from deglare.protocol import BASELINE
 from deglare.samples import Sample
 from simgen.errors import InputError
@@ -67,6 +68,9 @@ class MethodRunner:
         self._order: list = []
         self.max_cached = max_cached
         self.times_ms: dict = defaultdict(list)
+        # a method's result with its working (e.g. spa's SpaResult), for the report; the same
+        # keys and eviction as the linear-output cache
+        self.details: dict = {}
 
     def run(self, m: MethodEntry, s: Sample, kind: str, view: str = ""
             ) -> tuple[np.ndarray, np.ndarray]:
@@ -76,11 +80,18 @@ class MethodRunner:
             lin = self._cache.get(key)
             if lin is not None:
                 return lin, s.encode(lin)
-        lin, enc = run_stage(self._timed(m), m.stage, self._input(s, kind, view), s.gsf,
-                             m.params)
+        detail_key = key if m.stage == "linear" else None
+        lin, enc = run_stage(self._timed(m, detail_key), m.stage, self._input(s, kind, view),
+                             s.gsf, m.params)
         if m.stage == "linear":
             self._put(key, lin)
         return lin, enc
+
+    def detail(self, m: MethodEntry, s: Sample, kind: str, view: str = ""):
+        """The result with its working of the last :meth:`run` of ``m`` on this input (a
+        :class:`~deglare.methods.spa.estimate.SpaResult` for spa), or None: a method without
+        one, or not run (or evicted)."""
+        return self.details.get((m.name, kind, view, *s.linear_key))
 
     @staticmethod
     def _input(s: Sample, kind: str, view: str) -> StageInput:
@@ -95,14 +106,22 @@ class MethodRunner:
                           saturation=s.saturation_dn * np.asarray(s.wb_gains, np.float64),
                           encoded_saturation=1.0, clip_encoded=True)
 
-    def _timed(self, m: MethodEntry) -> Callable | None:
-        """``m.func`` recording the duration of each call in :attr:`times_ms`."""
+    def _timed(self, m: MethodEntry, detail_key=None) -> Callable | None:
+        """``m.func`` recording the duration of each call in :attr:`times_ms`; with
+        ``detail_key``, a method with a working estimator (spa) runs that instead (the same
+        computation) and its result is kept in :attr:`details` under the key."""
         if m.func is None:
             return None
+        est = estimator_for(m.func) if detail_key is not None else None
 
         def call(*args, **kwargs):
             t0 = time.perf_counter()
-            out = m.func(*args, **kwargs)
+            if est is None:
+                out = m.func(*args, **kwargs)
+            else:
+                res = est(*args, **kwargs)
+                self.details[detail_key] = res
+                out = res.output
             self.times_ms[m.name].append((time.perf_counter() - t0) * 1e3)
             return out
 
@@ -112,4 +131,6 @@ class MethodRunner:
         self._cache[key] = value
         self._order.append(key)
         while len(self._order) > self.max_cached:
-            self._cache.pop(self._order.pop(0), None)
+            old = self._order.pop(0)
+            self._cache.pop(old, None)
+            self.details.pop(old, None)

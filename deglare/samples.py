@@ -67,6 +67,9 @@ class Sample:
     stereo: bool = False
     load: Callable | None = None
     saturated_loader: Callable | None = None
+    # the unclipped glare-free radiance in the capture's DN (H x W x 3, white balanced): the
+    # renders through the camera profile; None when unknown (real photos, plain folders)
+    true_radiance: Callable | None = None
 
     @property
     def linear_key(self):
@@ -78,7 +81,6 @@ class Sample:
         lin = self.load("linear", "glare", "")
         lv = self.saturation_dn * np.asarray(self.wb_gains, np.float64)
         return (lin >= lv[None, None, :] * (1 - 1e-4)).any(axis=2)
-
 
     def encode(self, linear_dn: np.ndarray) -> np.ndarray:
         """Encoded values (float32 in [0, 1]) of a linear DN image as this sample's camera writes

@@ -28,6 +28,7 @@ from deglare.protocol import (
 )
 from deglare.runner import MethodEntry, MethodRunner, resolve_methods
 from deglare.samples import IDEAL_KIND, Sample
+from deglare.working import sample_working
 from simgen.errors import InputError, SimgenError
 
 # --------------------------------------------------------------------------------------------
@@ -254,6 +255,9 @@ def score_capture(s: Sample, methods: list[MethodEntry], runner: MethodRunner,
         row["log_rmse"] = img_m.log_radiance_rmse(out_lin, gf_lin, unsat,
                                                   floor=1e-3 * s.saturation_dn)
         row["residual_glare"] = img_m.residual_glare(out_lin, gf_lin, glare_lin, dark)["fraction"]
+        detail = runner.detail(m, s, "glare")
+        if detail is not None:  # spa: its working (dark points, classes, radiance, solver)
+            row["spa_working"] = sample_working(s, detail, m.params).summary
         if ideal_lin is not None:  # the same image metrics against the noise-free reference
             row["psnr_db_ideal"] = img_m.psnr_encoded(out_enc, ideal_enc)
             row["ssim_ideal"] = (img_m.ssim_encoded(out_enc, ideal_enc) if min(shape) >= 7
@@ -418,14 +422,19 @@ def score_samples(samples, methods: list[MethodEntry], opts: Options | None = No
             imgs = [("glare input", s.load("encoded", "glare", "")),
                     ("glare-free", s.load("encoded", "glare_free", "")),
                     ("uniform-light GT", s.load("encoded", "uniform_gt", ""))]
+            extra = {}
             for m in methods:
                 if m.stage != "none":
                     try:
                         imgs.append((m.name, runner.run(m, s, "glare")[1]))
                     except SimgenError:
                         imgs.append((f"{m.name} (failed)", np.zeros_like(imgs[0][1])))
+                        continue
+                    detail = runner.detail(m, s, "glare")
+                    if detail is not None:  # the overlay of spa's working
+                        extra["spa_working"] = sample_working(s, detail, m.params)
             best[key] = (score, f"{s.frame_id} {s.camera} e{s.exposure_index:02d} {s.tf} "
-                                f"({s.glare_level} glare)", imgs)
+                                f"({s.glare_level} glare)", imgs, extra)
     if not rows:
         raise InputError(f"{source}: nothing to score (no capture matched)")
     frames = track_sequences(rows, opts) if opts.perception else []
@@ -434,7 +443,7 @@ def score_samples(samples, methods: list[MethodEntry], opts: Options | None = No
     names = [m.name for m in methods]
     table = summary_table(rows, frames, names, n_boot=opts.n_boot, seed=opts.seed)
     timing = {k: float(np.median(v)) for k, v in runner.times_ms.items() if v}
-    gallery = [{"title": t, "images": im} for (_s, t, im) in best.values()]
+    gallery = [{"title": t, "images": im, **ex} for (_s, t, im, ex) in best.values()]
     notes = []
     det_name = None
     if opts.perception:

@@ -1,0 +1,205 @@
+"""Issue 9's per-glare-level acceptance rules for spa, on small full camera-model captures.
+
+The scenes are written here (numpy, no renderer): a road whose radiance is a gradient times a
+blocky texture (no black pixel, as in rendered scenes), an extended bright sign, and per level
+lamps of known radiance (low: none; moderate: two compact lamps that just clip; high: three
+bright lamps and a red light). They go through :class:`simgen.camera.model.Camera` with the
+IDS UI-3860CP profile (noise, RGGB CFA, demosaic, white balance, gamma, 8 bits) and its GSF;
+the level of each capture is the dataset's own rule (:func:`simgen.dataset.plan.glare_level`
+on :func:`~simgen.dataset.plan.glare_statistics`), asserted. Scoring goes through deglare's
+public path (:func:`deglare.scoring.score_samples`), and PSNR and log-RMSE of the input and of
+spa are recomputed here with numpy from their definitions (PSNR of the encoded images, peak
+1; RMSE of log10 Rec.709 luminance over the unsaturated pixels, floor 1e-3 x the clip level).
+
+Rules (issue 9, "Acceptance"), on the level means: at every level ``PSNR(spa) >= PSNR(input) -
+0.2 dB`` and ``logRMSE(spa) <= logRMSE(input)`` (within 5 % at low glare); moderate:
+``logRMSE(spa) <= 0.9 x logRMSE(input)``; high: ``logRMSE(spa) <= logRMSE(wiener)``. Against the
+glare-free capture with the same noise (keys ``psnr_db``, ``log_rmse``).
+"""
+
+import numpy as np
+import pytest
+
+from deglare.methods.spa import spa
+from deglare.runner import resolve_methods
+from deglare.samples import Sample
+from deglare.scoring import Options, score_samples
+from simgen.camera.model import Camera
+from simgen.camera.profile import load_profile
+from simgen.dataset.plan import glare_level, glare_statistics
+
+PROFILE = "ids_ui3860cp"
+TF = "gamma"
+SEEDS = (0, 1, 2, 3)
+LEVELS = ("low", "moderate", "high")
+REC709 = np.array([0.2126, 0.7152, 0.0722])  # ITU-R BT.709 luma weights
+SIGN = 30.0  # the sign's radiance; the exposure puts it at 60 % of the clip level
+
+
+def scene(seed: int, level: str, H: int = 120, W: int = 200) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[:H, :W]
+    base = 0.3 + 1.5 * (yy / H)[:, :, None] * np.array([1.0, 0.9, 0.8])
+    X = base * np.kron(rng.uniform(0.5, 1.5, (H // 10, W // 10, 3)), np.ones((10, 10, 1)))
+    X[50:70, 150:180] = [SIGN, SIGN, 0.93 * SIGN]
+    lamps = {"low": [], "moderate": [(30, 40, 1, 2e4), (35, 100, 1, 1.5e4)],
+             "high": [(30, 40, 2, 4e4), (35, 100, 2, 3e4), (80, 60, 1, 2e5)]}[level]
+    for cy, cx, r, L in lamps:
+        cy, cx = cy + int(rng.integers(-5, 6)), cx + int(rng.integers(-5, 6))
+        X[(yy - cy) ** 2 + (xx - cx) ** 2 <= r * r] = L
+    if level == "high":
+        X[(yy - 20) ** 2 + (xx - 160) ** 2 <= 4] = [2e4, 2e3, 1e3]  # a red signal light
+        X[50:70, 150:180] *= 2.7  # the sign clips: 1.6 x the clip level (an extended surface)
+        X[40:60, 85:115] = [150.0, 150.0, 140.0]  # a tunnel exit, 3 x the clip level
+        if seed % 2:  # lit walls clip over a third of the frame at 1.1-1.9 x the clip level
+            X[:45] = X[:45] * 0 + SIGN / 0.6 * rng.uniform(1.1, 1.9, (45, W, 1))
+    return X
+
+
+def make_sample(cam: Camera, seed: int, level: str) -> tuple[Sample, dict]:
+    X = scene(seed, level)
+    prof, sen = cam.profile, cam.profile.sensor
+    t = 0.6 * sen.saturation_dn / (SIGN * cam.dn_per_unit_radiance(1.0)[1])
+    og, of = cam.optical_image(X), cam.optical_image(X, glare_free=True)
+    g = cam.capture(og, t, tf=TF, bits=8, seed=100 + seed)
+    f = cam.capture(of, t, tf=TF, bits=8, seed=100 + seed, glare_free=True)
+    st = glare_statistics(cam.mean_linear(og, t), cam.mean_linear(of, t, glare_free=True),
+                          sen.saturation_dn, g.saturated)
+    data = {("linear", "glare"): g.linear, ("encoded", "glare"): g.encoded,
+            ("linear", "glare_free"): f.linear, ("encoded", "glare_free"): f.encoded,
+            ("encoded", "uniform_gt"): f.encoded,
+            ("linear", "glare_free_ideal"): cam.expected_linear(of, t, glare_free=True)}
+
+    def load(domain, kind, view):
+        if view or (domain, kind) not in data:
+            raise KeyError((domain, kind, view))
+        return data[(domain, kind)]
+
+    s = Sample(frame_id=f"{level}/{seed:06d}", sequence=level, frame_index=seed,
+               camera=prof.id, exposure_index=0, exposure_ms=t, exposure_stops=None, tf=TF,
+               tf_params=dict(prof.tf_params_for(TF)), bits=8,
+               glare_level=glare_level(st["saturated_fraction"], st["glare_energy"]),
+               saturation_dn=float(sen.saturation_dn), wb_gains=tuple(g.meta["white_balance_gains"]),
+               gsf=cam.gsf, load=load, saturated_loader=lambda: g.saturated,
+               true_radiance=lambda: (of * (cam.dn_per_unit_radiance(t)
+                                            * np.asarray(g.meta["white_balance_gains"]))
+                                      ).astype(np.float32))
+    return s, {"level": level, "glare": g, "free": f, "stats": st}
+
+
+@pytest.fixture(scope="module")
+def scored():
+    cam = Camera(load_profile(PROFILE))
+    made = [make_sample(cam, seed, level) for level in LEVELS for seed in SEEDS]
+    res = score_samples([s for s, _ in made], resolve_methods("wiener,spa"),
+                        Options(perception=False, reference=False, n_boot=200))
+    means = {(a["glare_level"], a["method"]): a for a in res.by_level}
+    return made, res, means
+
+
+def _psnr(a, b):
+    return 10 * np.log10(1.0 / np.mean((np.asarray(a, float) - np.asarray(b, float)) ** 2))
+
+
+def _log_rmse(a, b, mask, floor):
+    la = np.log10(np.maximum(np.asarray(a, float) @ REC709, floor))
+    lb = np.log10(np.maximum(np.asarray(b, float) @ REC709, floor))
+    return float(np.sqrt(np.mean((la - lb)[mask] ** 2)))
+
+
+def test_captures_have_the_intended_glare_levels(scored):
+    made, _, _ = scored
+    assert [s.glare_level for s, _ in made] == [lv for lv in LEVELS for _ in SEEDS], \
+        [(s.frame_id, m["stats"]) for s, m in made]
+
+
+def test_metrics_match_an_independent_computation(scored):
+    """The scorer's PSNR and log-RMSE of the input and of spa equal numpy's, per capture."""
+    made, res, _ = scored
+    rows = {(r["frame_id"], r["method"]): r for r in res.rows}
+    for s, m in made:
+        g, f = m["glare"], m["free"]
+        floor = 1e-3 * s.saturation_dn
+        unsat = ~g.saturated
+        r = rows[(s.frame_id, "input")]
+        assert r["psnr_db"] == pytest.approx(_psnr(g.encoded, f.encoded), abs=1e-9)
+        assert r["log_rmse"] == pytest.approx(_log_rmse(g.linear, f.linear, unsat, floor),
+                                              abs=1e-9)
+        out = spa(g.linear, s.gsf, saturation=s.saturation_dn * np.asarray(s.wb_gains))
+        r = rows[(s.frame_id, "spa")]
+        assert r["psnr_db"] == pytest.approx(_psnr(s.encode(out), f.encoded), abs=1e-6)
+        assert r["log_rmse"] == pytest.approx(_log_rmse(out, f.linear, unsat, floor), abs=1e-6)
+
+
+def test_spa_working_is_reported_per_capture(scored):
+    """Each spa row carries its working; the truth agrees with the noise-free reference where
+    that is unclipped, and the solver status is recorded per clipped channel."""
+    made, res, _ = scored
+    for r in (r for r in res.rows if r["method"] == "spa"):
+        w = r["spa_working"]
+        if r["glare_level"] == "low":
+            assert "note" in w  # nothing clipped: spa is Wiener
+            continue
+        assert w["dark_points"] >= 3
+        assert w["truth_check"]["median_ratio"] == pytest.approx(1.0, abs=0.01)
+        chans = [c for c in w["channels"] if c["saturated_px"]]
+        assert chans and all(c["solver"] == "optimal" for c in chans), chans
+        assert w["radiance"]["with_truth"] == len(w["components"]) > 0
+
+
+# rules that fail on main's spa (as of d7de62b) on these captures, with the measured level
+# means (4 captures per level); the spa algorithm work of issue 9 is to fix them
+MEASURED: dict = {
+    "psnr-high": "main's spa: high-glare mean PSNR 19.92 dB against the input's 21.50 (bound "
+                 "21.30); the lost dB come from the two captures whose walls clip over a third "
+                 "of the frame (issue 9: extended clipped surfaces)",
+}
+
+
+def _level(means, level, method, key):
+    return float(means[(level, method)][key])
+
+
+def _check(rule: str, value: float, bound: float, ok: bool):
+    assert ok, f"{rule}: {value:.4f} vs bound {bound:.4f}"
+
+
+@pytest.mark.parametrize("level", LEVELS)
+def test_psnr_at_least_input_minus_0p2(scored, level, request):
+    _, _, means = scored
+    v, b = _level(means, level, "spa", "psnr_db"), _level(means, level, "input", "psnr_db") - 0.2
+    _xfail_known(request, f"psnr-{level}")
+    _check(f"{level}: PSNR(spa) >= PSNR(input) - 0.2", v, b, v >= b)
+
+
+@pytest.mark.parametrize("level", LEVELS)
+def test_log_rmse_at_most_input(scored, level, request):
+    _, _, means = scored
+    slack = 1.05 if level == "low" else 1.0
+    v = _level(means, level, "spa", "log_rmse")
+    b = slack * _level(means, level, "input", "log_rmse")
+    _xfail_known(request, f"logrmse-{level}")
+    _check(f"{level}: logRMSE(spa) <= {slack} x logRMSE(input)", v, b, v <= b)
+
+
+def test_moderate_log_rmse_at_most_0p9_input(scored, request):
+    _, _, means = scored
+    v = _level(means, "moderate", "spa", "log_rmse")
+    b = 0.9 * _level(means, "moderate", "input", "log_rmse")
+    _xfail_known(request, "logrmse-moderate-0.9")
+    _check("moderate: logRMSE(spa) <= 0.9 x logRMSE(input)", v, b, v <= b)
+
+
+def test_high_log_rmse_at_most_wiener(scored, request):
+    _, _, means = scored
+    v = _level(means, "high", "spa", "log_rmse")
+    b = _level(means, "high", "wiener", "log_rmse")
+    _xfail_known(request, "logrmse-high-wiener")
+    _check("high: logRMSE(spa) <= logRMSE(wiener)", v, b, v <= b)
+
+
+def _xfail_known(request, key):
+    """Rules that fail on main's spa are expected failures (not strict: a fix turns them into
+    passes), with the numbers measured on main in the reason."""
+    if key in MEASURED:
+        request.applymarker(pytest.mark.xfail(reason=MEASURED[key], strict=False))
