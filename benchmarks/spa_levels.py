@@ -112,7 +112,9 @@ def score(root: str, cameras=None, tfs=None) -> dict:
         w = r.get("spa_working")
         if r["method"] == "spa" and isinstance(w, dict):
             for ch in w.get("channels", []):
-                st = str(ch.get("solver", "none"))
+                if not ch.get("saturated_px"):
+                    continue
+                st = str(ch.get("solver", "n/a"))
                 spa_status[st] = spa_status.get(st, 0) + 1
     return {"dataset": str(root), "captures": len({(r["frame_id"], r["camera"],
                                                      r["exposure_index"], r["tf"])
@@ -171,7 +173,9 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     from simgen.errors import SimgenError
 
-    split = (lambda s: [v.strip() for v in s.split(",") if v.strip()] if s else None)
+    def split(s):
+        return [v.strip() for v in s.split(",") if v.strip()] if s else None
+
     docs = []
     try:
         for root in a.dataset:

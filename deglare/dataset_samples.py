@@ -72,8 +72,8 @@ def _true_radiance(frame, capture, recipe: dict):
     the frame's glare mix of the renders through the camera the dataset used
     (:func:`simgen.dataset.frames.camera_for`, glare-free optics = the delta GSF) times the DN
     per unit radiance and the white-balance gains of the capture record: the noise-free
-    glare-free reference before its clip at saturation. Raises ``KeyError`` when the dataset
-    lacks what it needs."""
+    glare-free reference before its clip at saturation, less its dark-current mean (not
+    radiance). Raises ``KeyError`` when the dataset lacks what it needs."""
 
     def load():
         from simgen.dataset.frames import camera_for

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from deglare import report_spa
 from deglare.protocol import (
     BASELINE,
     GLARE_LEVELS,
@@ -24,7 +25,6 @@ from deglare.protocol import (
     REFERENCES,
     TABLE_TASKS,
 )
-from deglare import report_spa
 from deglare.scoring import ScoreResult
 from simgen.io import atomic
 

@@ -51,7 +51,7 @@ def _ratio_cell(part) -> str:
 
 def capture_table(res) -> tuple[list, list]:
     """(header, rows) of the per-capture working table."""
-    hdr = ["capture", "level", "clipped %", "|D|", "scene share at D (true, R/G/B)",
+    hdr = ["capture", "level", "clipped %", "dark points", "scene share at D (true, R/G/B)",
            "spa's prior-outlier share (R/G/B)", "sources / surfaces (R, G, B)",
            "solver (R, G, B)", "max violation", "est / true: true sources (median)",
            "est / true: classed sources", "est / true: classed surfaces",
@@ -91,20 +91,19 @@ def blocks(res, link_prefix: str = "", heading: int = 2, figures: bool = True) -
         return []
     h = heading
     b = [("h", h, "spa's working"),
-         ("p", "Per scored capture (one row per frame, camera and exposure: spa runs before "
-               "the transfer function). `|D|`: the dark pixels spa used (step 1, dark channel "
-               "prior). `scene share at D (true)`: g(0) x the sum over D of the noise-free "
-               "glare-free reference / the sum of the capture, per channel: the share of the light at D that "
-               "is the scene's own, not stray light (0 when the prior holds; noise can take it "
-               "above 1 in dark channels). `prior-outlier share`: spa's own measure, the share "
-               "of D whose light its fit leaves to the scene. `sources / surfaces`: saturated "
-               "components classed as glare sources / clipped surfaces (held at s / g(0)). "
-               "`est / true`: estimated / true integrated radiance of a component (true: the "
-               "renders through the camera profile, unclipped, summed over the component's "
-               "footprint); a component is truly a source when its true radiance is at least "
-               "2 x its clip-level content |F| s / g(0), spa's own criterion. `solver`: the "
-               "status of each channel's constrained solve; `max violation`: its largest "
-               "scaled constraint violation.")]
+         ("p", "Per scored capture (one row per frame, camera and exposure: spa runs before the "
+               "transfer function). `dark points`: the number of dark pixels D spa used (step 1, "
+               "dark channel prior). `scene share at D (true)`: g(0) x the sum over D of the noise-"
+               "free glare-free reference / the sum of the capture, per channel: the share of the "
+               "light at D that is the scene's own, not stray light (0 when the prior holds; noise "
+               "can take it above 1 in dark channels). `prior-outlier share`: spa's own measure, the"
+               " share of D whose light its fit leaves to the scene. `sources / surfaces`: saturated"
+               " components classed as glare sources / clipped surfaces (held at s / g(0)). `est / "
+               "true`: estimated / true integrated radiance of a component (true: the renders "
+               "through the camera profile, unclipped, summed over the component's footprint); a "
+               "component is truly a source when its true radiance is at least 2 x its clip-level "
+               "content |F| s / g(0), spa's own criterion. `solver`: the status of each channel's "
+               "constrained solve; `max violation`: its largest scaled constraint violation.")]
     estimates = sorted({c.get("stray_estimate") for r in caps
                         for c in r["spa_working"].get("channels") or [] if c.get("saturated_px")}
                        - {None})
