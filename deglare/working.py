@@ -9,6 +9,7 @@ import numpy as np
 
 from deglare.methods.spa.working import Working, collect
 from deglare.samples import IDEAL_KIND, Sample
+from simgen.errors import SimgenError
 
 
 def sample_working(s: Sample, result, params: dict | None = None) -> Working:
@@ -24,6 +25,6 @@ def sample_working(s: Sample, result, params: dict | None = None) -> Working:
     if s.true_radiance is not None:
         try:
             truth = s.true_radiance()
-        except KeyError:
+        except (KeyError, OSError, SimgenError):  # no renders to compute it from: no truth
             truth = None
     return collect(result, img, s.gsf, sat, params, truth=truth, ideal=ideal)

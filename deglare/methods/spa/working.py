@@ -45,9 +45,18 @@ _DARK_KEYS = ("blur_sigma_px", "margin_px", "patch_px", "dark_points", "cell_px"
 
 
 def estimator_for(func):
-    """The estimator that returns ``func``'s result with its working (a :class:`SpaResult`),
-    or None for a function without one (every method but spa)."""
-    return spa_estimate if func is spa else None
+    """The estimator that returns ``func``'s result with its working (a :class:`SpaResult`
+    whose ``output`` is ``func``'s), or None for a function without one (every method but
+    spa)."""
+    return _spa_kept if func is spa else None
+
+
+def _spa_kept(*args, **kwargs) -> SpaResult:
+    """:func:`spa_estimate` without the filled capture (a full-size float64 image a caller
+    keeping many results does not need: :func:`collect` reads ``info`` and ``sources``)."""
+    res = spa_estimate(*args, **kwargs)
+    res.filled = None
+    return res
 
 
 @dataclass
