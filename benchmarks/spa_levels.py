@@ -16,8 +16,10 @@ same noise, keys ``psnr_db`` / ``log_rmse``; the noise-free glare-free reference
 * moderate: ``logRMSE(spa) <= 0.9 x logRMSE(input)``;
 * high: ``logRMSE(spa) <= logRMSE(wiener)``.
 
-A rule on a level with no capture is ``n/a`` (never PASS). Nothing is generated; the datasets
-are only read.
+A rule on a level with no capture is ``n/a`` (never PASS). Also printed: the solver status of
+each clipped channel, and per level the distribution of estimated / true integrated radiance
+of the true glare sources (spa's working, :mod:`deglare.methods.spa.working`; issue 9 asks for
+within 25 % median). Nothing is generated; the datasets are only read.
 
     python benchmarks/spa_levels.py --dataset DIR [--dataset DIR2 ...] [--json]
         [--reference glare_free|ideal] [--cameras a,b] [--tfs gamma] [--out FILE.json]
@@ -100,6 +102,19 @@ def intervals(res) -> dict:
     return out
 
 
+def ratio_stats(ratios) -> dict:
+    """Distribution of estimated / true integrated radiance over the true glare sources (issue
+    9: within 25 % median, per source): n, quartiles, and the share within 25 %."""
+    import numpy as np
+
+    r = np.asarray(ratios, float)
+    if not r.size:
+        return {"n": 0}
+    q1, med, q3 = (float(v) for v in np.quantile(r, [0.25, 0.5, 0.75]))
+    return {"n": int(r.size), "q25": q1, "median": med, "q75": q3,
+            "within_25pct": float(np.mean(np.abs(r - 1) <= 0.25))}
+
+
 def score(root: str, cameras=None, tfs=None) -> dict:
     from deglare.scoring import Options, score_dataset
 
@@ -108,12 +123,18 @@ def score(root: str, cameras=None, tfs=None) -> dict:
                         opts=Options(perception=False, reference=False))
     means = level_means(res)
     spa_status: dict = {}
+    seen, ratios = set(), {}
     for r in res.rows:
         w = r.get("spa_working")
-        if r["method"] == "spa" and isinstance(w, dict):
-            for ch in w.get("channels", []):
-                if not ch.get("saturated_px"):
-                    continue
+        key = (r["frame_id"], r["camera"], r["exposure_index"])
+        if r["method"] != "spa" or not isinstance(w, dict) or key in seen:
+            continue  # one working per linear capture (it does not depend on the TF)
+        seen.add(key)
+        for d in w.get("components", []):
+            if d.get("ratio") is not None and d.get("true_class") == "source":
+                ratios.setdefault(r["glare_level"], []).append(d["ratio"])
+        for ch in w.get("channels", []):
+            if ch.get("saturated_px"):
                 st = str(ch.get("solver", "n/a"))
                 spa_status[st] = spa_status.get(st, 0) + 1
     return {"dataset": str(root), "captures": len({(r["frame_id"], r["camera"],
@@ -122,6 +143,7 @@ def score(root: str, cameras=None, tfs=None) -> dict:
             "means": means, "intervals": intervals(res),
             "rules": rules(means), "rules_ideal": rules(means, "_ideal"),
             "spa_solver_status_channels": spa_status,
+            "true_source_radiance": {lv: ratio_stats(v) for lv, v in ratios.items()},
             "seconds": round(time.perf_counter() - t0, 1)}
 
 
@@ -157,7 +179,14 @@ def print_table(d: dict, reference: str) -> None:
         print(f"  {r['status']:4s} {r['level']:9s} {r['rule']}: {_f(r['value'], 4)} vs "
               f"bound {_f(r['bound'], 4)}")
     if d["spa_solver_status_channels"]:
-        print(f"spa solver status (channels): {d['spa_solver_status_channels']}")
+        print("spa solver status (clipped channels, one per frame, camera and exposure): "
+              f"{d['spa_solver_status_channels']}")
+    for lv in GLARE_LEVELS:
+        st = d["true_source_radiance"].get(lv)
+        if st and st["n"]:
+            print(f"true sources, {lv}: est / true median {st['median']:.3g} (quartiles "
+                  f"{st['q25']:.3g}-{st['q75']:.3g}), {100 * st['within_25pct']:.0f} % within "
+                  f"25 %, n={st['n']} (component x channel)")
 
 
 def main(argv=None) -> int:

@@ -114,9 +114,11 @@ def blocks(res, link_prefix: str = "", heading: int = 2, figures: bool = True) -
     b.append(("table", hdr, rows))
     if figures and any(d.get("ratio") is not None for r in caps
                        for d in r["spa_working"].get("components") or []):
-        b.append(("p", "Estimated against true integrated radiance of every saturated "
+        b.append(("p", "Left: estimated against true integrated radiance of every saturated "
                        "component of every capture (log-log; the diagonal is exact; colour: "
-                       "spa's class, marker: the true class)."))
+                       "spa's class, marker: the true class). Right: the distribution of "
+                       "estimated / true over the true sources, its median and the +-25 % "
+                       "band of issue 9's acceptance rule."))
         b.append(("img", f"{link_prefix}{RADIANCE_PLOT}", "spa: estimated vs true radiance"))
     for i, g in enumerate(getattr(res, "gallery", []) or []):
         wk = g.get("spa_working")
@@ -199,10 +201,26 @@ def _scatter(ax, comps):
 
 
 def radiance_plot(comps: list, path: Path):
+    """Scatter of estimated vs true radiance; histogram of ``est / true`` of the true sources
+    (issue 9's acceptance: within 25 % median), with the median and the +-25 % band."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(5.5, 4.5))
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.5))
     _scatter(ax, comps)
     ax.set_title("spa: estimated vs true radiance of the saturated components", fontsize=9)
+    r = np.asarray([d["ratio"] for d in comps if d.get("true_class") == "source"], float)
+    r = r[np.isfinite(r) & (r > 0)]
+    if r.size:
+        lr = np.log10(r)
+        ax2.hist(lr, bins=min(40, max(5, r.size // 3)), color="tab:red", alpha=0.7)
+        med = float(np.median(r))
+        ax2.axvline(np.log10(med), color="k", lw=1.5, label=f"median {med:.3g}")
+        ax2.axvspan(np.log10(0.75), np.log10(1.25), color="tab:green", alpha=0.2,
+                    label="within 25 %")
+        ax2.legend(fontsize=7)
+    ax2.set_xlabel("log10(estimated / true), true sources", fontsize=8)
+    ax2.set_ylabel("components", fontsize=8)
+    ax2.tick_params(labelsize=7)
+    ax2.set_title(f"true sources (n = {r.size}): est / true", fontsize=9)
     fig.tight_layout()
     _save(fig, path)
     plt.close(fig)

@@ -203,3 +203,34 @@ def _xfail_known(request, key):
     passes), with the numbers measured on main in the reason."""
     if key in MEASURED:
         request.applymarker(pytest.mark.xfail(reason=MEASURED[key], strict=False))
+
+
+def _bench():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "spa_levels.py"
+    spec = importlib.util.spec_from_file_location("spa_levels_bench", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_benchmark_rules_by_hand():
+    """benchmarks/spa_levels.py's PASS / FAIL on hand-made level means (and n/a, never PASS,
+    for a level without captures)."""
+    rules = _bench().rules
+    m = {"low": {"input": {"psnr_db": 30.0, "log_rmse": 0.100},
+                 "spa": {"psnr_db": 29.85, "log_rmse": 0.104}},  # -0.15 dB, +4 %: PASS
+         "moderate": {"input": {"psnr_db": 27.0, "log_rmse": 0.20},
+                      "spa": {"psnr_db": 26.7, "log_rmse": 0.19}}}  # -0.3 dB, 0.95 x: FAIL
+    got = {(r["level"], r["rule"]): r["status"] for r in rules(m)}
+    assert got[("low", "psnr_db(spa) >= psnr_db(input) - 0.2")] == "PASS"
+    assert got[("low", "log_rmse(spa) <= 1.05 x log_rmse(input)")] == "PASS"
+    assert got[("moderate", "psnr_db(spa) >= psnr_db(input) - 0.2")] == "FAIL"
+    assert got[("moderate", "log_rmse(spa) <= 1 x log_rmse(input)")] == "PASS"
+    assert got[("moderate", "log_rmse(spa) <= 0.9 x log_rmse(input)")] == "FAIL"
+    assert {s for (lv, _), s in got.items() if lv == "high"} == {"n/a"}
+    m["low"]["spa"]["log_rmse"] = 0.106  # 6 % above the input: outside the 5 %
+    assert {(r["level"], r["rule"]): r["status"] for r in rules(m)}[
+        ("low", "log_rmse(spa) <= 1.05 x log_rmse(input)")] == "FAIL"
