@@ -11,7 +11,7 @@ from scipy import ndimage
 
 from deglare.dataset_samples import dataset_samples
 from deglare.methods.spa import spa, spa_estimate
-from deglare.methods.spa.working import SOURCE_FACTOR, collect, radiance_summary
+from deglare.methods.spa.working import collect, radiance_summary
 from deglare.report import write_report
 from deglare.runner import MethodRunner, resolve_methods
 from deglare.samples import Sample
@@ -55,7 +55,7 @@ def test_true_radiance_per_component_is_the_sum_over_its_footprint(case):
         assert d["area_px"] == int((lab == k).sum())
         assert d["true"] == pytest.approx(float(X[:, :, c][lab == k].sum()), rel=1e-9)
         assert d["ratio"] == pytest.approx(d["estimated"] / d["true"])
-        assert d["true_class"] == ("source" if d["true"] >= SOURCE_FACTOR * d["clip_content"]
+        assert d["true_class"] == ("source" if d["true"] >= 2.0 * d["clip_content"]
                                    else "surface")
 
 

@@ -37,8 +37,8 @@ from deglare.methods.common import as_image, central_value, saturated_mask, satu
 from deglare.methods.spa.dark_points import select_dark_points
 from deglare.methods.spa.estimate import SpaResult, spa, spa_estimate
 from deglare.methods.spa.footprints import _components
+from deglare.methods.spa.sources import SOURCE_FACTOR
 
-SOURCE_FACTOR = 2.0  # as deglare.methods.spa.sources: a source holds >= 2 x its clip content
 _DEFAULTS = {k: v.default for k, v in inspect.signature(spa_estimate).parameters.items()
              if v.default is not inspect.Parameter.empty}
 _DARK_KEYS = ("blur_sigma_px", "margin_px", "patch_px", "dark_points", "cell_px")
