@@ -70,26 +70,21 @@ def dataset_samples(root, cameras=None, tfs=None, gsf=None, exposures=None,
 def _true_radiance(frame, capture, recipe: dict):
     """A loader of the capture's unclipped glare-free radiance in its DN (float32 H x W x 3):
     the frame's glare mix of the renders through the camera the dataset used
-    (:func:`simgen.dataset.frames.camera_for`, glare-free optics = the delta GSF) times the DN
-    per unit radiance and the white-balance gains of the capture record: the noise-free
-    glare-free reference before its clip at saturation, less its dark-current mean (not
-    radiance). Raises ``KeyError`` when the dataset lacks what it needs."""
+    (:func:`simgen.dataset.frames.camera_for`, glare-free optics = the delta GSF) and its
+    noise-free response, white balance and CCM without any clip
+    (:meth:`simgen.camera.Camera.unclipped_linear`): the noise-free glare-free reference before
+    its clips, less its dark-current mean (not radiance). Raises ``KeyError`` when the dataset
+    lacks what it needs."""
 
     def load():
         from simgen.dataset.frames import camera_for
 
         weights = (recipe.get("mix") or {}).get("glare")
-        k = capture.record.get("dn_per_unit_radiance")
-        if not weights or k is None:
+        if not weights or capture.record.get("dn_per_unit_radiance") is None:
             raise KeyError(("true_radiance", frame.id))
         cam = camera_for(capture.camera, recipe.get("effects"))
         opt = cam.optical_image(frame.mix(weights), glare_free=True)
-        if cam.profile.sensor.mono:
-            opt = np.repeat((opt * np.asarray(k)).sum(axis=2, keepdims=True), 3, axis=2)
-            k = np.ones(3)
-        g = np.asarray(k, np.float64) * np.asarray(
-            capture.record.get("white_balance_gains", (1.0, 1.0, 1.0)), np.float64)
-        return (opt * g[None, None, :]).astype(np.float32)
+        return cam.unclipped_linear(opt, capture.exposure_ms).astype(np.float32)
 
     return load
 

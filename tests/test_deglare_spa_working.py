@@ -180,7 +180,9 @@ def test_report_shows_spa_working_with_figures(tmp_path):
 def test_dataset_true_radiance_is_the_unclipped_noise_free_reference(ci):
     """On a generated dataset: the renders through the camera equal the noise-free reference
     where it is unclipped and reach the clip level where it clips; recomputed here as the glare
-    mix of the renders times the capture record's DN per unit radiance and white balance."""
+    mix of the renders through the sensor's raw response, then the capture record's white
+    balance gains and CCM (the processing order WB -> CCM of the capture)."""
+    from simgen.camera import Camera
     from simgen.camera.profile import load_profile
     from simgen.dataset.reader import Dataset
 
@@ -193,18 +195,32 @@ def test_dataset_true_radiance_is_the_unclipped_noise_free_reference(ci):
         ideal = s.load("linear", "glare_free_ideal", "")
         fr = frames[s.frame_id]
         cap = fr.captures(camera=s.camera, tf="gamma", exposure_index=4)[0]
+        rec = cap.record
         mix = sum(w * fr.group(g) for g, w in weights.items())
-        k = np.asarray(cap.record["dn_per_unit_radiance"]) * np.asarray(s.wb_gains)
-        np.testing.assert_allclose(truth, mix * k, rtol=1e-5, atol=1e-3)
-        lv = s.saturation_dn * np.asarray(s.wb_gains)
-        # the reference also holds the dark current's mean (not radiance)
-        sen = load_profile(s.camera).sensor
-        dark = (sen.dark_current_e_per_s * s.exposure_ms * 1e-3 * sen.conversion_gain_dn_per_e
-                * np.asarray(s.wb_gains))
-        unclipped = ideal < 0.9 * lv
+        prof = load_profile(s.camera)
+        resp = Camera(prof).raw_response(s.exposure_ms)
+        # the row sums of the raw response are the record's DN per unit (neutral) radiance
+        np.testing.assert_allclose(resp.sum(axis=1), rec["dn_per_unit_radiance"], rtol=1e-6)
+        gains = np.asarray(rec["white_balance_gains"], np.float64)
+        ccm = np.asarray(rec.get("ccm") or np.eye(3), np.float64)
+        # no lens effects in the ci recipe: the glare-free optics pass the radiance unchanged
+        hand = np.einsum("ij,hwj->hwi", ccm, np.einsum("ij,hwj->hwi", resp, mix) * gains)
+        np.testing.assert_allclose(truth, hand, rtol=1e-4, atol=1e-3)
+        white = np.asarray(rec["linear_white_dn"], np.float64)
+        # the reference also holds the dark current's mean (not radiance), through WB and CCM
+        sen = prof.sensor
+        d_raw = sen.dark_current_e_per_s * s.exposure_ms * 1e-3 * sen.conversion_gain_dn_per_e
+        dark = ccm @ (gains * d_raw)
+        # (the output range also clips negative CCM results at 0)
+        unclipped = (ideal < 0.5 * white).all(axis=2) & ((truth + dark) > 0).all(axis=2)
         np.testing.assert_allclose((truth + dark)[unclipped], ideal[unclipped], rtol=1e-4,
                                    atol=1e-2)
-        clipped = ideal >= lv * (1 - 1e-4)
-        assert (truth[clipped] >= (lv * (1 - 1e-3))[np.nonzero(clipped)[2]]).all()
+        # where the reference clips in a channel, the light reached the white level either
+        # after the CCM in that channel or before it in some channel (the CCM mixes channels)
+        clip = ideal >= white * (1 - 1e-4)
+        pre = np.linalg.solve(ccm, truth.reshape(-1, 3).T).T.reshape(truth.shape) + gains * d_raw
+        over_after = truth >= white * (1 - 1e-3)
+        over_before = (pre >= white.min() * (1 - 1e-3)).any(axis=2, keepdims=True)
+        assert clip.any() and (over_after | over_before)[clip].all()
         n += 1
     assert n > 0

@@ -271,6 +271,19 @@ class Camera:
                                 self.profile.sensor.saturation_dn)
         return lin.astype(np.float32, copy=False)
 
+    def unclipped_linear(self, optical: np.ndarray, exposure_ms: float) -> np.ndarray:
+        """The radiance part of :meth:`expected_linear` without any clip (float64 H x W x 3, DN
+        in the capture's linear colour space): the noise-free raw response (:meth:`raw_mean`;
+        a mono sensor's sum replicated), white balance and CCM, but no dark-current mean, no
+        electron effects and no full-well, white or output clip. What a clipped pixel would
+        have read on an unbounded sensor: the true radiance of saturated sources in DN."""
+        raw = self.raw_mean(optical, exposure_ms).astype(np.float64)
+        if self.profile.sensor.mono:
+            return np.repeat(raw[:, :, :1], 3, axis=2)
+        gains, ccm = self._colour(None)
+        out = raw * gains[None, None, :]
+        return out if ccm is None else out @ ccm.T
+
     def _colour(self, white_balance) -> tuple[np.ndarray, np.ndarray | None]:
         """White-balance gains and CCM: None gives the profile's; "none" the demosaiced camera
         RGB (no gains, no CCM); 3 gains replace the profile's gains (its CCM kept)."""
