@@ -123,7 +123,10 @@ def test_uniform_ground_truth_unsaturated_at_recommended_exposure(ci, manifest):
             lin = read_exr(ci / f["dir"] / c["files"]["raw_uniform_gt"]).astype(np.float64)
             raw_dn = lin / np.asarray(c["white_balance_gains"])[None, None, :]
             assert raw_dn.max() < c["saturation_dn"]
-            assert raw_dn.max() > 0.05 * c["saturation_dn"]  # and it is not a black frame
+            # and it is not a black frame: the recommended exposure meters the lamp-lit scene
+            # (simgen.dataset.plan, 'Exposures'), ~10x brighter than the tunnel's uniform fill,
+            # so the uniform truth peaks at a few % of saturation there
+            assert raw_dn.max() > 0.01 * c["saturation_dn"]
             # while the glare scene at the same exposure does saturate
             assert c["saturated_fraction"] > 0
 

@@ -198,3 +198,44 @@ def test_plan_exposures_relative_and_ms():
     exps, t_rec = plan_exposures({"mode": "ms", "headroom": 0.5, "values": [1.0, 3.0]},
                                  2.0, 50.0, 4000.0)
     assert exps == [1.0, 3.0] and t_rec == pytest.approx(1000.0)
+
+
+def test_plan_exposures_meters_the_scene_off_the_sources():
+    spec = {"mode": "auto", "count": 4, "over_stops": 2.0, "headroom": 0.5}
+    # the glare-free scene's 99th percentile off the sources (40 DN/ms) is brighter than the
+    # uniform truth's peak (10 DN/ms): t_rec = 0.5 * 1000 / 40, not 0.5 * 1000 / 10
+    exps, t_rec = plan_exposures(spec, 10.0, 1.0e4, 1000.0, scene_level=40.0)
+    assert t_rec == pytest.approx(12.5) and t_rec in exps
+    # a dim scene: the uniform truth must not saturate, so t_rec stays t_uniform
+    _, t_rec = plan_exposures(spec, 10.0, 1.0e4, 1000.0, scene_level=2.0)
+    assert t_rec == pytest.approx(50.0)
+    _, t_rec = plan_exposures(spec, 10.0, 1.0e4, 1000.0, scene_level=None)
+    assert t_rec == pytest.approx(50.0)
+
+
+def test_scene_exposure_levels_exclude_sources_and_sky():
+    from types import SimpleNamespace
+
+    from simgen.dataset.plan import exposure_levels, scene_exposure_mask
+
+    H, W = 40, 50
+    part = np.zeros((H, W), np.int32)          # part 0: a wall
+    part[5:8, 10:14] = 1                       # part 1: a lamp (source)
+    part[:, 45:] = -1                          # nothing hit: sky
+    mask = scene_exposure_mask(part, ["wall", "lamp"], ["lamp", "spot_beam"], margin_px=2)
+    assert not mask[3:10, 8:16].any() and mask[12, 12] and mask[10, 16]
+    assert not mask[:, 43:].any() and mask[:, 42].all()
+    # wall radiance: a ramp 0..1 over the rows (red channel twice the green); lamp 1e6
+    cam = SimpleNamespace(dn_per_unit_radiance=lambda t: np.array([1.0, 2.0, 0.5]) * t,
+                          profile=SimpleNamespace(sensor=SimpleNamespace(mono=False)))
+    ramp = np.repeat(np.linspace(0.0, 1.0, H)[:, None], W, 1)
+    img = np.stack([2 * ramp, ramp, ramp], -1)
+    img[part == 1] = 1.0e6
+    uniform = np.full((H, W, 3), 0.25)
+    pu, pg, lvl = exposure_levels(cam, img, img, uniform, mask)
+    assert pu == pytest.approx(0.5) and pg == pytest.approx(2.0e6)
+    # brightest channel: red 2 * ramp and green 2 * ramp (k = 2) tie; the 99th percentile of
+    # the unmasked pixels, computed independently
+    expect = np.percentile(2 * ramp[mask], 99)
+    assert lvl == pytest.approx(expect)
+    assert exposure_levels(cam, img, img, uniform, None)[2] is None

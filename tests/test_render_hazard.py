@@ -43,3 +43,27 @@ def test_low_sun_disk_is_seen_at_its_luminance(repo_root):
     Y = luminance(fr.groups["glare"])
     assert Y[sun].max() == pytest.approx(2.0e8, rel=0.02)
     assert any(s["source"] == "sun" and s["group"] == "glare" for s in fr.meta["sources"])
+
+
+@pytest.mark.slow
+def test_tunnel_recommended_exposure_meters_the_lit_scene(repo_root):
+    """The recommended exposure (simgen.dataset.plan, 'Exposures') clips the sources, not the
+    lamp-lit walls: at most 2 % of the pixels saturate (the uniform-fill rule alone clipped
+    ~77 %), the uniform truth does not saturate, and the tunnel meets its glare target."""
+    from simgen.dataset.frames import frame_tasks, render_task
+    from simgen.dataset.recipe import load_recipe
+
+    rec = load_recipe(repo_root / "datasets" / "demo.toml")
+    task = next(t for t in frame_tasks(rec) if t["scene"] == "tunnel")
+    task = dict(task, width=200, height=112, spp=2, stereo_baseline_m=None)
+    fr = render_task(task)
+    uniform = luminance(fr.groups["uniform"])
+    target = GLARE_TARGETS["tunnel"]["min_glare_energy"]
+    for cam in task["cameras"]:
+        r = recommended_glare(fr, cam, task["exposure"], task["mix"])
+        assert 1e-4 <= r["saturated_fraction"] <= 0.02, (cam, r)
+        assert r["glare_energy"] >= target and r["glare_level"] != "low", (cam, r)
+        # the uniform-fill rule alone: t_uniform = headroom * sat / peak(uniform), ~10x longer
+        assert r["uniform_peak_fraction"] <= task["exposure"]["headroom"] + 1e-6
+        assert r["exposure_ms"] < 0.5 * r["uniform_exposure_ms"], (cam, r)
+    assert uniform.max() > 0

@@ -18,9 +18,9 @@ from simgen.dataset.formats import class_id, frame_coco
 from simgen.dataset.manifest import sha256_file
 from simgen.dataset.plan import (
     derive_seed,
+    frame_exposure_levels,
     glare_level,
     glare_statistics,
-    peak_dn_per_ms,
     plan_exposures,
 )
 from simgen.dataset.recipe import Recipe
@@ -148,9 +148,9 @@ def _captures(fr, fdir: Path, task: dict) -> list[dict]:
             optical[glare + suffix] = (cam.optical_image(scene), False)
             optical[glare_free + suffix] = (cam.optical_image(scene, glare_free=True), True)
             optical[uniform_gt + suffix] = (cam.optical_image(uniform), False)
-        exposures, t_rec = plan_exposures(task["exposure"],
-                                          peak_dn_per_ms(cam, optical[uniform_gt][0]),
-                                          peak_dn_per_ms(cam, optical[glare][0]), sat)
+        pu, pg, level = frame_exposure_levels(cam, fr, optical[glare][0],
+                                              optical[glare_free][0], optical[uniform_gt][0])
+        exposures, t_rec = plan_exposures(task["exposure"], pu, pg, sat, scene_level=level)
         for e_i, t in enumerate(exposures):
             caps = {kind: cam.capture(opt, t, tf="linear", bits=16, seed=seed, glare_free=free)
                     for kind, (opt, free) in optical.items()}

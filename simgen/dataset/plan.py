@@ -1,13 +1,26 @@
 """The plan of a dataset: seeds, exposure sweeps and the glare-level rule.
 
-Exposures. The *recommended exposure* ``t_rec`` puts the brightest noise-free raw sample of
-the uniform-light ground truth (``k_c(t) * (L conv g)_c`` after the camera's optical effects,
-:func:`peak_dn_per_ms`) at ``headroom`` times the saturation level, so that capture has no
-saturated pixel (the headroom absorbs shot noise and PRNU). An ``auto`` sweep is the geometric
-series from ``t_lo`` (the glare scene's brightest sample at ``headroom`` of saturation: no
-saturation anywhere) to ``t_rec * 2**over_stops`` (heavy saturation), ``count`` exposures, with
-``t_rec`` inserted; exposures are rounded to 4 significant digits. Mean raw samples are exactly
-linear in exposure time, so one optical image per scene and camera fixes the whole series.
+Exposures. The *recommended exposure* is ``t_rec = min(t_scene, t_uniform)``:
+
+* ``t_scene`` puts the ``SCENE_PERCENTILE`` (99th) percentile of the noise-free raw samples of
+  the glare-free capture of the glare scene (``g = delta``), over the pixels that do not see a
+  light source, at ``headroom`` times the saturation level: the camera is exposed for the lit
+  scene content (road, walls, vehicles), as a percentile-metering auto-exposure would, and the
+  sources themselves (luminaires, headlamps, the exit portal's sky; at most a few % of the pixels)
+  are allowed to clip, which is the glare scenario. Source pixels: the pixels whose part is an
+  emitter (``RenderedFrame.meta["sources"]``) or sees no surface (sky), grown by
+  ``SOURCE_MARGIN_PX`` pixels for their anti-aliased edges (:func:`scene_exposure_mask`).
+* ``t_uniform`` puts the brightest noise-free raw sample of the uniform-light ground truth at
+  ``headroom`` times saturation, so the ground-truth capture never saturates at ``t_rec``.
+
+(Before, ``t_rec`` was ``t_uniform`` alone: in the tunnel, whose lamp-lit walls are ~10x
+brighter than the 10 cd/m^2 uniform fill, that clipped ~3/4 of the pixels.) The samples are
+``k_c(t) * (L conv g)_c`` after the camera's optical effects (:func:`exposure_levels`). An
+``auto`` sweep is the geometric series from ``t_lo`` (the glare scene's brightest sample at
+``headroom`` of saturation: no saturation anywhere) to ``t_rec * 2**over_stops`` (heavy
+saturation), ``count`` exposures, with ``t_rec`` inserted; exposures are rounded to 4
+significant digits. Mean raw samples are exactly linear in exposure time, so one optical image
+per scene and camera fixes the whole series.
 
 Glare level of a capture (stated rule). ``s`` = the fraction of pixels whose raw sample
 saturated in the recorded glare capture; ``E`` = the glare energy, ``sum_U max(glare -
@@ -32,6 +45,10 @@ import numpy as np
 
 from simgen.dataset.layout import GLARE_LEVELS
 from simgen.errors import InputError
+
+#: the recommended exposure's metering (module docstring, 'Exposures')
+SCENE_PERCENTILE = 99.0
+SOURCE_MARGIN_PX = 2
 
 DEFAULT_GLARE_LEVELS = {
     "moderate_saturated_fraction": 1e-4,
@@ -96,14 +113,22 @@ def round_sig(x: float, digits: int = 4) -> float:
     return float(f"{x:.{digits}g}")
 
 
-def plan_exposures(spec: dict, peak_uniform: float, peak_glare: float, sat: float
-                   ) -> tuple[list[float], float]:
-    """``(exposures_ms, recommended_ms)`` of a sweep (module docstring, 'Exposures')."""
+def plan_exposures(spec: dict, peak_uniform: float, peak_glare: float, sat: float,
+                   scene_level: float | None = None) -> tuple[list[float], float]:
+    """``(exposures_ms, recommended_ms)`` of a sweep (module docstring, 'Exposures').
+
+    ``peak_uniform`` / ``peak_glare``: the brightest raw sample per ms of the uniform-light truth
+    and of the glare scene; ``scene_level``: the glare-free scene's ``SCENE_PERCENTILE`` raw
+    sample per ms off the sources (None or <= 0: ``t_rec = t_uniform``, the rule for a frame
+    without scene content)."""
     h = spec["headroom"]
     if peak_uniform <= 0:
         raise InputError("exposure planning: the uniform-light ground truth is black "
                          "(check [mix].uniform weights and the scene's uniform group)")
-    t_rec = round_sig(h * sat / peak_uniform)
+    t_rec = h * sat / peak_uniform
+    if scene_level is not None and scene_level > 0:
+        t_rec = min(t_rec, h * sat / scene_level)
+    t_rec = round_sig(t_rec)
     if spec["mode"] == "ms":
         return list(spec["values"]), t_rec
     if spec["mode"] == "relative":
@@ -114,6 +139,62 @@ def plan_exposures(spec: dict, peak_uniform: float, peak_glare: float, sat: floa
     return sorted({round_sig(float(t)) for t in series} | {t_rec}), t_rec
 
 
+def scene_exposure_mask(part_index: np.ndarray, part_names, source_parts,
+                        margin_px: int = SOURCE_MARGIN_PX) -> np.ndarray:
+    """HxW bool: the pixels ``t_scene`` meters on (module docstring): not a source part, not
+    the sky (``part_index < 0``), and at least ``margin_px`` pixels (Chebyshev) from both."""
+    names = list(part_names)
+    src = np.array([n in set(source_parts) for n in names] + [True], bool)  # index -1: sky
+    bad = src[np.asarray(part_index)]
+    if margin_px > 0:
+        grown = bad.copy()
+        H, W = bad.shape
+        pad = np.pad(bad, margin_px)
+        for dy in range(2 * margin_px + 1):
+            for dx in range(2 * margin_px + 1):
+                grown |= pad[dy:dy + H, dx:dx + W]
+        bad = grown
+    return ~bad
+
+
+def exposure_levels(camera, glare: np.ndarray, glare_free: np.ndarray, uniform: np.ndarray,
+                    mask: np.ndarray | None) -> tuple[float, float, float | None]:
+    """``(peak_uniform, peak_glare, scene_level)`` per ms for :func:`plan_exposures` from the
+    optical images (after the camera's effects) of the uniform truth, the glare scene and its
+    glare-free counterpart; ``mask`` (:func:`scene_exposure_mask`, None: no scene level) selects
+    the pixels of the percentile."""
+    level = None
+    if mask is not None and np.any(mask):
+        level = percentile_dn_per_ms(camera, glare_free, mask)
+    return peak_dn_per_ms(camera, uniform), peak_dn_per_ms(camera, glare), level
+
+
+def frame_exposure_levels(camera, fr, glare: np.ndarray, glare_free: np.ndarray,
+                          uniform: np.ndarray) -> tuple[float, float, float | None]:
+    """:func:`exposure_levels` of rendered frame ``fr`` (its left view): the metering mask from
+    its part map and its ``meta["sources"]`` (None when the frame has no part map)."""
+    mask = None
+    if getattr(fr, "part_index", None) is not None:
+        srcs = [s.get("part") for s in fr.meta.get("sources", [])]
+        mask = scene_exposure_mask(fr.part_index, fr.part_names, srcs)
+    return exposure_levels(camera, glare, glare_free, uniform, mask)
+
+
+def _dn_per_ms(camera, optical: np.ndarray) -> np.ndarray:
+    k1 = np.asarray(camera.dn_per_unit_radiance(1.0), np.float64)
+    dn = optical * k1[None, None, :]
+    if camera.profile.sensor.mono:
+        dn = dn.sum(axis=2, keepdims=True)
+    return dn
+
+
+def percentile_dn_per_ms(camera, optical: np.ndarray, mask: np.ndarray,
+                         q: float = SCENE_PERCENTILE) -> float:
+    """The ``q``-th percentile over the ``mask`` pixels of their brightest channel's noise-free
+    raw sample per millisecond (the channel that clips first)."""
+    dn = _dn_per_ms(camera, optical).max(axis=2)
+    return float(np.percentile(dn[np.asarray(mask, bool)], q))
+
 
 def peak_dn_per_ms(camera, optical: np.ndarray) -> float:
     """Brightest noise-free raw sample per millisecond of exposure of an optical image.
@@ -122,8 +203,4 @@ def peak_dn_per_ms(camera, optical: np.ndarray) -> float:
     the exposure time ``t`` (:meth:`simgen.camera.model.Camera.dn_per_unit_radiance`); a mono sensor
     sums its channels.
     """
-    k1 = np.asarray(camera.dn_per_unit_radiance(1.0), np.float64)
-    dn = optical * k1[None, None, :]
-    if camera.profile.sensor.mono:
-        dn = dn.sum(axis=2)
-    return float(np.max(dn))
+    return float(np.max(_dn_per_ms(camera, optical)))

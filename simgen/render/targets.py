@@ -8,10 +8,15 @@ Targets (checked by ``tests/test_render_hazard.py`` at the demo's settings):
 * ``night_road`` (``scenes/night_road.toml``, hazard staged): "high" by glare energy,
   ``E >= 0.25``, in at least one demo frame per demo camera: oncoming low-beam headlamps in
   clear view dominate the stray light over the dark road;
-* ``tunnel`` (``scenes/tunnel.toml``): "moderate" or more (``E >= 0.05``) in every frame: the
-  luminaires and the exit portal are in view;
+* ``tunnel`` (``scenes/tunnel.toml``): "moderate" or more in every frame with ``E >= 0.015``:
+  the luminaires and the exit portal are in view. At the recommended exposure, which meters
+  the lamp-lit walls (:mod:`simgen.dataset.plan`, 'Exposures'), the frame is "high" by its
+  clipped sources (``s`` = 0.7-0.8 %) and ``E`` = 0.025-0.044 (demo frames 0 and 4, both demo
+  cameras, 400x225; 0.022 at 200x112). Under the former uniform-fill rule 77-80 % of the pixels
+  clipped and ``E`` (0.22-0.67) was measured on the few dark pixels left;
 * ``tunnel_exit`` (``scenes/tunnel_exit.toml``: bright portal and low sun): ``E >= 0.1`` in
-  every frame (measured 0.12-0.14 with the IDS profile, 1.4 with the Canon).
+  every frame (measured 0.14-0.17 with the IDS profile, 0.76-1.84 with the Canon, frames 0
+  and 4 at 400x225).
 """
 
 from __future__ import annotations
@@ -21,17 +26,17 @@ import numpy as np
 #: scene recipe name -> {"min_glare_energy", "frames": "any" | "all"}
 GLARE_TARGETS = {
     "night_road": {"min_glare_energy": 0.25, "frames": "any"},
-    "tunnel": {"min_glare_energy": 0.05, "frames": "all"},
+    "tunnel": {"min_glare_energy": 0.015, "frames": "all"},
     "tunnel_exit": {"min_glare_energy": 0.1, "frames": "all"},
 }
 
 
 def recommended_glare(fr, camera: str, exposure: dict | None = None,
                       mix: dict | None = None) -> dict:
-    """``{"glare_energy", "saturated_fraction", "glare_level", "exposure_ms"}`` of rendered frame
+    """``{"glare_energy", "saturated_fraction", "glare_level", "exposure_ms", ...}`` of rendered frame
     ``fr`` through camera profile ``camera`` at the recommended exposure (generator's rule)."""
     from simgen.dataset.frames import camera_for
-    from simgen.dataset.plan import glare_level, glare_statistics, peak_dn_per_ms, plan_exposures
+    from simgen.dataset.plan import frame_exposure_levels, glare_level, glare_statistics, plan_exposures
     from simgen.dataset.recipe import DEFAULT_EXPOSURE
 
     exposure = dict(DEFAULT_EXPOSURE, **(exposure or {}))
@@ -42,7 +47,8 @@ def recommended_glare(fr, camera: str, exposure: dict | None = None,
     og = cam.optical_image(scene)
     of = cam.optical_image(scene, glare_free=True)
     ou = cam.optical_image(uniform)
-    _, t = plan_exposures(exposure, peak_dn_per_ms(cam, ou), peak_dn_per_ms(cam, og), sat)
+    pu, pg, level = frame_exposure_levels(cam, fr, og, of, ou)
+    _, t = plan_exposures(exposure, pu, pg, sat, scene_level=level)
     g = cam.mean_linear(og, t)
     f = cam.mean_linear(of, t, glare_free=True)
     sat_mask = (g >= sat) if g.ndim == 2 else (g >= sat).any(axis=2)
@@ -50,4 +56,8 @@ def recommended_glare(fr, camera: str, exposure: dict | None = None,
     return {"glare_energy": float(st["glare_energy"]),
             "saturated_fraction": float(np.mean(sat_mask)),
             "glare_level": glare_level(st["saturated_fraction"], st["glare_energy"]),
-            "exposure_ms": float(t)}
+            "exposure_ms": float(t),
+            # the uniform truth's brightest sample / saturation, and the exposure of the
+            # uniform-fill rule alone (t_uniform)
+            "uniform_peak_fraction": float(pu * t / sat),
+            "uniform_exposure_ms": float(exposure["headroom"] * sat / pu)}
