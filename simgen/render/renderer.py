@@ -37,6 +37,7 @@ import numpy as np
 from simgen.errors import InputError
 from simgen.photometry import REC709_Y
 from simgen.render import denoise as DN
+from simgen.render.convert import build_mitsuba, emitter_params, make_opaque, make_sensor
 from simgen.render.mix import mix_groups
 from simgen.render.scenes import CLASS_IDS, CLASSES, SCENES, load_scene_recipe
 from simgen.render.scenes import labels as LB
@@ -140,206 +141,6 @@ class RenderedFrame:
         return self.groups["uniform"].astype(np.float32)
 
 
-# ----------------------------------------------------------------------------------------------
-# scene conversion
-
-
-def _spectrum_dict(values: np.ndarray) -> dict:
-    wl = SP.wavelengths_nm()
-    return {"type": "regular", "wavelength_min": float(wl[0]), "wavelength_max": float(wl[-1]),
-            "values": ", ".join(f"{v:.6g}" for v in values)}
-
-
-def _emission_value(mi, spd: str, value: float, spectral: bool) -> dict:
-    if spectral:
-        return _spectrum_dict(SP.spd_luminance_scaled(spd, value))
-    return {"type": "rgb", "value": list(SP.emitter_rgb(spd, value))}
-
-
-def _reflectance(mi, m, spectral: bool) -> dict:
-    if m.texture is not None:
-        return {"type": "bitmap", "bitmap": mi.Bitmap(np.ascontiguousarray(m.texture,
-                                                                            np.float32)),
-                "raw": False, "filter_type": "nearest" if m.nearest else "bilinear",
-                "wrap_mode": "clamp"}
-    if spectral and m.spectrum is not None:
-        return _spectrum_dict(np.clip(m.spectrum, 0.0, 1.0))
-    return {"type": "rgb", "value": [float(v) for v in m.rgb]}
-
-
-_BSDF_CACHE: dict = {}
-
-
-def _bsdf(mi, m, spectral: bool):
-    """Mitsuba BSDF of a material (two-sided). Untextured BSDFs are cached per variant:
-    ``roughplastic`` precomputes its coat tables at construction (~0.1 s each)."""
-    key = None
-    if m.texture is None:
-        spec = None if (m.spectrum is None or not spectral) else hash(m.spectrum.tobytes())
-        key = (mi.variant(), m.kind, tuple(round(float(c), 6) for c in m.rgb),
-               round(float(m.alpha), 6), spec)
-        if key in _BSDF_CACHE:
-            return _BSDF_CACHE[key]
-        if len(_BSDF_CACHE) > 512:
-            _BSDF_CACHE.clear()
-    refl = _reflectance(mi, m, spectral)
-    if m.kind == "plastic":
-        inner = {"type": "roughplastic", "distribution": "ggx", "alpha": float(m.alpha),
-                 "int_ior": 1.5, "diffuse_reflectance": refl}
-    else:
-        inner = {"type": "diffuse", "reflectance": refl}
-    bsdf = mi.load_dict({"type": "twosided", "material": inner})
-    if key is not None:
-        _BSDF_CACHE[key] = bsdf
-    return bsdf
-
-
-def _triangle_area_m2(part) -> float:
-    v = np.asarray(part.vertices, float)
-    tri = v[np.asarray(part.faces)]
-    return float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]),
-                                      axis=1).sum())
-
-
-def _sampling_weight(flux_lm: float, position, camera_position) -> float:
-    """Emitter-selection weight for next-event estimation: luminous flux over (distance to the
-    camera^2 + 25 m^2), a proxy for the emitter's share of the visible illumination. Any
-    positive weights keep the estimator unbiased (Mitsuba samples emitters proportionally to
-    ``sampling_weight`` and divides by the selection probability); these only cut variance
-    where dozens of lamps along a tunnel would otherwise be picked uniformly. Measured against
-    the alternatives at 160x90, 16 spp (relative per-pixel std on the tunnel road / walls /
-    night-road road): this 0.35 / 0.40 / 0.25; flux alone 0.86 / 0.87 / 0.86; ``d^2 + 400``
-    0.40 / 0.42 / 0.34; ``d^2 + 2500`` 0.56 / 0.57 / 0.51."""
-    d2 = float(np.sum((np.asarray(position, float) - np.asarray(camera_position, float)) ** 2))
-    return float(max(flux_lm, 1e-6) / (d2 + 25.0))
-
-
-def _mesh(mi, key: str, part, spectral: bool, camera_position=(0.0, 0.0, 0.0)):
-    props = mi.Properties()
-    props["bsdf"] = _bsdf(mi, part.material, spectral)
-    if part.emission is not None:
-        e = part.emission
-        if e.texture is not None and spectral:
-            # Mitsuba upsamples non-raw RGB bitmaps as reflectances (clamped to [0, 1]), so a
-            # textured emitter gets its SPD at the texture's mean luminance in spectral mode
-            rad = _emission_value(mi, e.spd, e.luminance_cd_m2 * float(np.mean(e.texture)),
-                                  spectral)
-        elif e.texture is not None:
-            rgb = np.array(SP.emitter_rgb(e.spd, e.luminance_cd_m2), np.float32)
-            img = np.ascontiguousarray(e.texture[..., None] * rgb, np.float32)
-            rad = {"type": "bitmap", "bitmap": mi.Bitmap(img), "raw": True,
-                   "filter_type": "bilinear", "wrap_mode": "clamp"}
-        else:
-            rad = _emission_value(mi, e.spd, e.luminance_cd_m2, spectral)
-        mean_rel = float(np.mean(e.texture)) if e.texture is not None else 1.0
-        flux = np.pi * e.luminance_cd_m2 * mean_rel * _triangle_area_m2(part)  # Lambertian
-        w = _sampling_weight(flux, np.mean(part.vertices, 0), camera_position)
-        props["emitter"] = mi.load_dict({"type": "area", "radiance": rad, "sampling_weight": w})
-    has_uv = part.uv is not None
-    mesh = mi.Mesh(key, len(part.vertices), len(part.faces), has_vertex_normals=False,
-                   has_vertex_texcoords=has_uv, props=props)
-    p = mi.traverse(mesh)
-    # flat (interleaved) buffers; the buffer types differ between JIT and scalar variants
-    p["vertex_positions"] = type(p["vertex_positions"])(
-        np.ascontiguousarray(part.vertices, np.float32).ravel())
-    p["faces"] = type(p["faces"])(np.ascontiguousarray(part.faces, np.uint32).ravel())
-    if has_uv:
-        p["vertex_texcoords"] = type(p["vertex_texcoords"])(
-            np.ascontiguousarray(part.uv, np.float32).ravel())
-    p.update()
-    return mesh
-
-
-def _sensor(mi, cam, width, height, spp, centre_sampling: bool, sampler: str = "independent"):
-    pos = [float(x) for x in cam.position]
-    tgt = [float(x) for x in np.asarray(cam.position) + np.asarray(cam.forward)]
-    sampler = ({"type": "stratified", "sample_count": 1, "jitter": False} if centre_sampling
-               else {"type": sampler, "sample_count": int(spp)})
-    return mi.load_dict({
-        "type": "perspective", "fov": float(cam.fov_x_deg), "fov_axis": "x",
-        "near_clip": LB.NEAR_M, "far_clip": 1.0e5,
-        "to_world": mi.ScalarTransform4f().look_at(origin=pos, target=tgt,
-                                                   up=[float(x) for x in cam.up]),
-        "film": {"type": "hdrfilm", "width": int(width), "height": int(height),
-                 "rfilter": {"type": "box"}, "pixel_format": "rgb",
-                 "component_format": "float32"},
-        "sampler": sampler,
-    })
-
-
-def _build(mi, desc: SceneDescription, spectral: bool):
-    """Mitsuba scene + {emitter key: group} + [part key per part index]."""
-    d = {"type": "scene"}
-    groups, keys = {}, []
-    for i, part in enumerate(desc.parts):
-        key = f"s{i:04d}"
-        keys.append(key)
-        d[key] = _mesh(mi, key, part, spectral, desc.camera.position)
-        if part.emission is not None:
-            groups[key] = part.emission.group
-    for s in desc.spots:
-        key = f"spot_{s.name}"
-        pos = [float(x) for x in s.position]
-        tgt = [float(x) for x in np.asarray(s.position) + np.asarray(s.direction)]
-        e = {"type": "spot", "cutoff_angle": float(s.cutoff_deg),
-             "beam_width": float(s.cutoff_deg) - 1e-3,
-             "to_world": mi.ScalarTransform4f().look_at(origin=pos, target=tgt,
-                                                        up=[float(x) for x in s.up]),
-             "intensity": _emission_value(mi, s.spd, s.intensity_cd, spectral),
-             # beam flux ~ peak intensity x ~0.3 sr effective solid angle of a low beam
-             "sampling_weight": _sampling_weight(0.3 * s.intensity_cd, s.position,
-                                                 desc.camera.position)}
-        if s.pattern is not None:
-            e["texture"] = {"type": "bitmap", "raw": True, "filter_type": "bilinear",
-                            "wrap_mode": "clamp",
-                            "bitmap": mi.Bitmap(np.ascontiguousarray(s.pattern[..., None],
-                                                                     np.float32))}
-        d[key] = e
-        groups[key] = s.group
-    for e in desc.envs:
-        key = f"env_{e.name}"
-        d[key] = {"type": "constant",
-                  "radiance": _emission_value(mi, e.spd, e.luminance_cd_m2, spectral),
-                  # irradiance pi*L onto ~1000 m^2 of nearby visible surface
-                  "sampling_weight": _sampling_weight(np.pi * e.luminance_cd_m2 * 1000.0,
-                                                      desc.camera.position,
-                                                      desc.camera.position)}
-        groups[key] = e.group
-    return mi.load_dict(d), groups, keys
-
-
-def _make_opaque(obj) -> None:
-    """Turn every traversable parameter of a Mitsuba object into an opaque JIT variable, so that
-    the compiled kernels depend on the scene's structure only, not on its values (camera pose,
-    object positions, colours): frames of a sequence then reuse the cached kernels instead of
-    paying an LLVM compile (~2 s) each."""
-    import drjit as dr
-    import mitsuba as mi
-
-    params = mi.traverse(obj)
-    for k in params.keys():
-        v = params[k]
-        if isinstance(v, dr.ArrayBase) and dr.is_jit_v(v):
-            dr.make_opaque(v)
-
-
-def _emitter_params(params, groups: dict) -> dict:
-    """{emitter key: [(param key, original value), ...]} of the emission and sampling-weight
-    parameters to zero when the emitter's group is off."""
-    out = {k: [] for k in groups}
-    for pk in params.keys():
-        head = pk.split(".")[0]
-        if head not in out:
-            continue
-        leaf = pk.split(".")
-        emission = (len(leaf) >= 2 and leaf[-2] in ("radiance", "intensity")
-                    and leaf[-1] in ("value", "values", "data"))
-        if emission or leaf[-1] == "sampling_weight":
-            v = params[pk]
-            out[head].append((pk, type(v)(v)))  # a copy: SceneParameters assigns in place
-    return out
-
-
 def _render_seed(seed: int, frame_index: int, salt: int, variant: str = "scalar"):
     """Sampler seed of one render. In JIT variants it is passed as an opaque ``UInt32``: a plain
     integer seed is baked into the kernel as a literal and would force an LLVM/CUDA compile for
@@ -392,10 +193,10 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     mi = _activate(variant)
     spectral = "spectral" in variant
     t_start = time.perf_counter()
-    scene, emitter_groups, keys = _build(mi, desc, spectral)
+    scene, emitter_groups, keys = build_mitsuba(mi, desc, spectral)
     jit = not variant.startswith("scalar")
     if jit:
-        _make_opaque(scene)
+        make_opaque(scene)
     t_build = time.perf_counter() - t_start
     cam = desc.camera
     K = cam.intrinsics(width, height)
@@ -405,9 +206,9 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
 
     # labels: 1 ray through each pixel centre
     t0 = time.perf_counter()
-    lab_sensor = _sensor(mi, cam, W, H, 1, centre_sampling=True)
+    lab_sensor = make_sensor(mi, cam, W, H, 1, centre_sampling=True)
     if jit:
-        _make_opaque(lab_sensor)
+        make_opaque(lab_sensor)
     lab_int = mi.load_dict({"type": "aov", "aovs": "pos:position,sid:shape_index"})
     lab = np.array(mi.render(scene, sensor=lab_sensor, integrator=lab_int, spp=1, seed=0))
     reg = {}
@@ -439,9 +240,9 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     t0 = time.perf_counter()
     aux_spp = int(max(16, int(spp)))  # primary rays only: cheap next to the path groups
     aux_int = mi.load_dict({"type": "aov", "aovs": "alb:albedo,nn:sh_normal"})
-    aux_sensor = _sensor(mi, cam, W, H, aux_spp, centre_sampling=False)
+    aux_sensor = make_sensor(mi, cam, W, H, aux_spp, centre_sampling=False)
     if jit:
-        _make_opaque(aux_sensor)
+        make_opaque(aux_sensor)
     aux = np.array(mi.render(scene, sensor=aux_sensor, integrator=aux_int, spp=aux_spp,
                              seed=_render_seed(seed, frame_index, 7, variant)), dtype=np.float32)
     albedo = np.clip(aux[..., 0:3], 0.0, 1.0)
@@ -452,12 +253,12 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     # emitter edges) + reflected light (the Monte Carlo part, optionally denoised)
     out = {}
     params = mi.traverse(scene)
-    eparams = _emitter_params(params, emitter_groups)
-    sensor = _sensor(mi, cam, W, H, spp, centre_sampling=False)
-    em_sensor = _sensor(mi, cam, W, H, aux_spp, centre_sampling=False)
+    eparams = emitter_params(params, emitter_groups)
+    sensor = make_sensor(mi, cam, W, H, spp, centre_sampling=False)
+    em_sensor = make_sensor(mi, cam, W, H, aux_spp, centre_sampling=False)
     if jit:
-        _make_opaque(sensor)
-        _make_opaque(em_sensor)
+        make_opaque(sensor)
+        make_opaque(em_sensor)
     split = denoiser != "none"
     path = mi.load_dict({"type": "path", "max_depth": int(desc.max_depth),
                          "hide_emitters": bool(split)})

@@ -1,4 +1,5 @@
-"""Bring your own scene: a glTF (``.gltf``/``.glb``) or Wavefront OBJ file loaded with trimesh.
+"""Bring your own scene: a glTF (``.gltf``/``.glb``) or Wavefront OBJ file loaded with trimesh,
+or a Mitsuba 3 XML scene (``.xml``, parsed by Mitsuba: :mod:`simgen.render.scenes.mitsuba_xml`).
 
 Recipe (``scene = "file"``; example: ``scenes/byo_street.toml``)::
 
@@ -14,6 +15,13 @@ Recipe (``scene = "file"``; example: ``scenes/byo_street.toml``)::
     spd = "LED"                      # one of simgen.render.scenes.spectra's SPDs
     [classes]                        # labels: mesh-name pattern -> class of CLASSES
     "car_*" = "car"
+
+Mitsuba XML (example: ``scenes/byo_xml.toml`` + ``scenes/assets/byo_xml.xml``): the same rules
+and patterns apply to the XML's ids. Only the file's own emitters emit (area emitters by their
+shape's id, ``spot`` / ``point`` / ``constant`` by the emitter's id); the first rule matching
+the id gives the group and, if the rule states one, the luminance (else ``Y`` of the XML's RGB
+value); the SPD is the rule's (``LED`` by default); an XML emitter matching no rule is in the
+``ambient`` group. Shape ids are the part names and the labels' mesh names.
 
 Naming rule without ``[[emitters]]``: a mesh whose name starts with ``glare_`` emits in the
 glare group, ``ambient_`` in the ambient group (3e4 cd/m^2, SPD ``LED``). Labels: every mesh
@@ -35,7 +43,15 @@ import numpy as np
 
 from simgen.errors import ProfileError
 from simgen.render.scenes import road as R
-from simgen.render.scenes.model import CLASS_IDS, Emission, Material, Part, SceneDescription
+from simgen.render.scenes.model import (
+    CLASS_IDS,
+    Emission,
+    EnvLight,
+    Material,
+    Part,
+    SceneDescription,
+    SpotLight,
+)
 from simgen.render.scenes.sun import add_sun
 
 DEFAULT_EMITTERS = [
@@ -94,23 +110,45 @@ def _instance_key(name: str) -> str:
     return m.group(1) if m else name
 
 
+def _rule(rules, name):
+    return next((r for r in rules if fnmatch.fnmatchcase(name, r["match"])), None)
+
+
 def build(recipe: dict, frame_index: int = 0, seed: int = 0,
           lateral_offset_m: float = 0.0) -> SceneDescription:
     """The file scene at frame ``frame_index`` (a static scene; the camera moves)."""
     desc = R.new_description(recipe, "file", frame_index, lateral_offset_m)
-    rules = recipe.get("emitters") or DEFAULT_EMITTERS
+    path = Path(recipe["file"])
+    xml = path.suffix.lower() == ".xml"
+    # the default naming rule; a Mitsuba XML emitter keeps its own luminance under it
+    rules = recipe.get("emitters") or [dict(r, luminance_cd_m2=None if xml else
+                                            r["luminance_cd_m2"]) for r in DEFAULT_EMITTERS]
     classes = recipe.get("classes") or {}
     inst_of = {}
     emitters = []
-    for name, v, f, rgb in load_meshes(Path(recipe["file"]), recipe.get("up_axis", "z"),
-                                       recipe.get("scale", 1.0)):
+    if xml:
+        from simgen.render.scenes.mitsuba_xml import load_xml
+
+        scene = load_xml(path, recipe.get("up_axis", "z"), recipe.get("scale", 1.0))
+        meshes = [(s.name, s.vertices, s.faces, Material(s.kind, s.rgb, s.alpha), s.luminance_cd_m2)
+                  for s in scene.shapes]
+    else:
+        meshes = [(name, v, f, Material("diffuse", rgb), None)
+                  for name, v, f, rgb in load_meshes(path, recipe.get("up_axis", "z"),
+                                                     recipe.get("scale", 1.0))]
+    for name, v, f, material, xml_lum in meshes:
         em = None
-        for rule in rules:
-            if fnmatch.fnmatchcase(name, rule["match"]):
-                em = Emission(rule["group"], float(rule["luminance_cd_m2"]), rule["spd"],
-                              f"file emitter {rule['match']}")
-                emitters.append({"mesh": name, "group": rule["group"]})
-                break
+        rule = _rule(rules, name)
+        if xml and xml_lum is not None:  # the XML's own area emitter
+            rule = rule or {"match": "*", "group": "ambient", "spd": "LED"}
+            lum = rule.get("luminance_cd_m2") or xml_lum
+            em = Emission(rule["group"], float(lum), rule.get("spd", "LED"),
+                          f"file emitter {rule['match']}")
+        elif not xml and rule is not None:
+            em = Emission(rule["group"], float(rule.get("luminance_cd_m2") or 3.0e4),
+                          rule["spd"], f"file emitter {rule['match']}")
+        if em is not None:
+            emitters.append({"mesh": name, "group": em.group})
         cls = next((c for pat, c in classes.items() if fnmatch.fnmatchcase(name, pat)), None)
         iid = 0
         if cls is not None:
@@ -118,8 +156,21 @@ def build(recipe: dict, frame_index: int = 0, seed: int = 0,
             if key not in inst_of:
                 inst_of[key] = desc.new_instance(cls, key)
             iid = inst_of[key]
-        desc.add_part(Part(name, v, f, Material("diffuse", rgb), emission=em, instance_id=iid,
+        desc.add_part(Part(name, v, f, material, emission=em, instance_id=iid,
                            stuff="" if iid else name))
+    if xml:
+        for li in scene.lights:
+            rule = _rule(rules, li.name) or {"match": "*", "group": "ambient", "spd": "LED"}
+            value = float(rule.get("luminance_cd_m2") or li.value)
+            if li.kind == "spot":
+                desc.spots.append(SpotLight(li.name, li.position, li.direction, li.up, value,
+                                            rule.get("spd", "LED"), rule["group"], li.cutoff_deg,
+                                            source=f"file emitter {rule['match']}",
+                                            beam_width_deg=li.beam_width_deg))
+            else:
+                desc.envs.append(EnvLight(li.name, value, rule.get("spd", "LED"), rule["group"],
+                                          source=f"file emitter {rule['match']}"))
+            emitters.append({"mesh": li.name, "group": rule["group"]})
     add_sun(desc, recipe)
     desc.meta = {"file": recipe["file"], "emitters": emitters,
                  "instances": {k: int(i) for k, i in inst_of.items()}}
@@ -134,10 +185,11 @@ def validate_extra(data: dict, source: str, base: Path) -> dict:
     out = {}
     f = data.get("file")
     if not isinstance(f, str) or not f:
-        raise ProfileError(f"{source}: file: missing (a .gltf, .glb or .obj path)")
+        raise ProfileError(f"{source}: file: missing (a .gltf, .glb, .obj or .xml path)")
     p = Path(f) if Path(f).is_absolute() else (base / f)
-    if p.suffix.lower() not in (".gltf", ".glb", ".obj"):
-        raise ProfileError(f"{source}: file: must be a .gltf, .glb or .obj file, got {f!r}")
+    if p.suffix.lower() not in (".gltf", ".glb", ".obj", ".xml"):
+        raise ProfileError(f"{source}: file: must be a .gltf, .glb, .obj or .xml (Mitsuba) "
+                           f"file, got {f!r}")
     if not p.is_file():
         raise ProfileError(f"{source}: file: {p} not found")
     out["file"] = str(p)
@@ -160,16 +212,18 @@ def validate_extra(data: dict, source: str, base: Path) -> dict:
         g = r.get("group", "glare")
         if g not in ("glare", "ambient"):
             raise ProfileError(f"{where}.group: must be one of glare, ambient, got {g!r}")
-        lum = r.get("luminance_cd_m2", 3.0e4)
-        if isinstance(lum, bool) or not isinstance(lum, (int, float)) or not (0 < lum <= 1e10):
+        # a Mitsuba XML emitter keeps its own value unless the rule states one
+        lum = r.get("luminance_cd_m2", None if p.suffix.lower() == ".xml" else 3.0e4)
+        if lum is not None and (isinstance(lum, bool) or not isinstance(lum, (int, float))
+                                or not (0 < lum <= 1e10)):
             raise ProfileError(f"{where}.luminance_cd_m2: must be in (0, 1e10], got {lum!r}")
         spd = r.get("spd", "LED")
         try:
             emitter_rgb(spd, 1.0)
         except Exception:  # noqa: BLE001
             raise ProfileError(f"{where}.spd: unknown SPD {spd!r}") from None
-        rules.append({"match": r["match"], "group": g, "luminance_cd_m2": float(lum),
-                      "spd": spd})
+        rules.append({"match": r["match"], "group": g,
+                      "luminance_cd_m2": None if lum is None else float(lum), "spd": spd})
     out["emitters"] = rules
     cl = data.get("classes", {})
     if not isinstance(cl, dict):

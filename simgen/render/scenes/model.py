@@ -94,6 +94,7 @@ class SpotLight:
     cutoff_deg: float
     pattern: np.ndarray | None = None
     source: str = "headlamp beam"
+    beam_width_deg: float | None = None  # Mitsuba's smooth fall-off start; None: no fall-off
 
 
 @dataclass
