@@ -13,9 +13,11 @@ Only the reflected part goes through the denoiser. ``"oidn"`` is Intel Open Imag
 filter, a U-Net trained on path-traced images) through the ``pyoidn`` binding, in HDR mode,
 guided by the albedo and shading-normal AOVs, which are noise-free here (primary rays only,
 box-filtered over >= 16 samples: ``cleanAux``). OIDN's HDR mode works in a log-like transfer
-internally, so it takes absolute cd/m^2 values. It is not an unbiased estimator: the tests
-(``tests/test_render_noise.py``) check that it keeps the mean of flat regions within 1 % of a
-high-spp reference.
+internally, so it takes absolute cd/m^2 values. It is not an unbiased estimator: on dim
+surfaces beside bright ones it moved the mean by up to -11 % / +7 % (demo scenes, 8 spp), so
+the denoised reflected light is rescaled per scene part to the noisy render's luminance sum
+over that part, an unbiased estimate (:func:`match_part_means`). ``tests/test_render_noise.py``
+checks the means of flat regions against a high-spp reference.
 
 ``"none"`` renders each group in one path-traced pass (as before the split). ``"auto"`` is
 ``"oidn"`` when ``pyoidn`` imports and ``"none"`` otherwise (with a warning).
@@ -79,3 +81,40 @@ def denoise(color: np.ndarray, albedo: np.ndarray | None, normal: np.ndarray | N
         n = np.ascontiguousarray(np.clip(n, -1.0, 1.0), np.float32)
     out = pyoidn.denoise(c, a, n, hdr=True, clean_aux=a is not None, quality="high")
     return np.maximum(np.asarray(out, np.float32), 0.0)
+
+
+#: parts with fewer pixel centres than this keep the denoiser's output as it is
+MIN_PART_PIXELS = 256
+#: the per-part factor is clipped to this range (module docstring of :func:`match_part_means`)
+MAX_PART_SCALE = 1.1
+
+
+def match_part_means(noisy: np.ndarray, denoised: np.ndarray, part_index: np.ndarray | None,
+                     min_pixels: int = MIN_PART_PIXELS) -> np.ndarray:
+    """``denoised`` rescaled so that over each scene part (the pixels whose centre ray hits
+    that part, ``part_index``) its summed luminance equals the noisy render's.
+
+    The noisy Monte Carlo estimate is unbiased, so its sum over a part is an unbiased estimate
+    of the part's reflected light (relative standard error about ``sigma_pixel / sqrt(N)`` over
+    N pixels: random, it averages out over frames and seeds); the denoiser is not unbiased (it
+    dims or brightens dim surfaces beside bright ones by a few %, the same way every frame).
+    One factor per part, applied to all three channels, keeps the denoised chromaticity and adds
+    no pixel noise. Parts with fewer than ``min_pixels`` pixels, or a non-positive sum, are left
+    unchanged; the factor is clipped to ``[1 / MAX_PART_SCALE, MAX_PART_SCALE]``: the
+    denoiser's bias measured on the demo scenes is within about +-10 %, and a larger ratio is
+    a Monte Carlo outlier of the noisy sum (a firefly on a dim part: +17 % on a treeline at
+    400x225, 8 spp), which the clip keeps from brightening the whole part."""
+    if part_index is None:
+        return denoised
+    w = np.asarray([0.2126, 0.7152, 0.0722], np.float64)
+    yn = noisy.astype(np.float64) @ w
+    yd = denoised.astype(np.float64) @ w
+    idx = np.asarray(part_index).ravel() + 1  # -1 (nothing hit) -> 0
+    n = np.bincount(idx, minlength=1)
+    sn = np.bincount(idx, weights=yn.ravel(), minlength=len(n))
+    sd = np.bincount(idx, weights=yd.ravel(), minlength=len(n))
+    ok = (n >= min_pixels) & (sd > 0) & (sn > 0)
+    ok[0] = False
+    scale = np.where(ok, sn / np.where(ok, sd, 1.0), 1.0)
+    scale = np.clip(scale, 1.0 / MAX_PART_SCALE, MAX_PART_SCALE).astype(np.float32)
+    return (denoised * scale[idx].reshape(part_index.shape)[..., None]).astype(np.float32)

@@ -290,7 +290,8 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
             em = np.array(mi.render(scene, sensor=em_sensor, integrator=seen, spp=aux_spp,
                                     seed=_render_seed(seed, frame_index, gi + 11, variant)),
                           dtype=np.float32)[..., :3]
-            refl = DN.denoise(refl, albedo, normal, denoiser)
+            refl = DN.match_part_means(refl, DN.denoise(refl, albedo, normal, denoiser),
+                                       part_index)
             out[g] = (em + refl).astype(np.float32)
         else:
             out[g] = refl
