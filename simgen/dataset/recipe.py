@@ -30,9 +30,10 @@ Recipe (TOML, e.g. ``datasets/ci.toml``; every field is validated and errors nam
     count = 6                         # auto: exposures in the geometric series
     over_stops = 2.0                  # auto: the series ends this many stops above the
                                       #       recommended exposure (heavy saturation)
-    headroom = 0.5                    # brightest ideal raw sample / saturation at the
-                                      # recommended exposure (uniform light) and at the lowest
-                                      # exposure of an auto sweep (glare scene)
+    headroom = 0.5                    # metered raw sample / saturation at the recommended
+                                      # exposure (glare-free scene's 99th percentile off the
+                                      # sources, or the uniform truth's peak) and the brightest
+                                      # one at the lowest exposure of an auto sweep
     values = [0.01, 0.1, 1.0, 4.0]    # relative: multiples of the recommended exposure;
                                       # ms: exposure times in milliseconds
 
@@ -46,7 +47,10 @@ Recipe (TOML, e.g. ``datasets/ci.toml``; every field is validated and errors nam
     high_saturated_fraction = 5e-3
     high_glare_energy = 0.25
 
-Exposures. The *recommended exposure* ``t_rec`` puts the brightest noise-free raw sample of
+Exposures. The *recommended exposure* ``t_rec`` puts the 99th percentile of the glare-free
+scene's noise-free raw samples off the light sources at ``headroom`` of saturation (the camera
+is exposed for the lit scene, the sources clip), or the brightest raw sample of the
+uniform-light ground truth there if that exposure is shorter (the truth never clips).
 
 The exposure sweep, the glare-level rule and the seeds are stated in :mod:`simgen.dataset.plan`;
 the files a dataset holds in :mod:`simgen.dataset.layout`.
