@@ -11,7 +11,7 @@ Targets (checked by ``tests/test_render_hazard.py`` at the demo's settings):
 * ``tunnel`` (``scenes/tunnel.toml``): "moderate" or more in every frame with ``E >= 0.015``:
   the luminaires and the exit portal are in view. At the recommended exposure, which meters
   the lamp-lit walls (:mod:`simgen.dataset.plan`, 'Exposures'), the frame is "high" by its
-  clipped sources (``s`` = 0.7-0.8 %) and ``E`` = 0.025-0.044 (demo frames 0 and 4, both demo
+  clipped sources (``s`` = 0.6-0.9 %) and ``E`` = 0.026-0.048 (the 8 demo frames, both demo
   cameras, 400x225; 0.022 at 200x112). Under the former uniform-fill rule 77-80 % of the pixels
   clipped and ``E`` (0.22-0.67) was measured on the few dark pixels left;
 * ``tunnel_exit`` (``scenes/tunnel_exit.toml``: bright portal and low sun): ``E >= 0.1`` in
