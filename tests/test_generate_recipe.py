@@ -226,7 +226,9 @@ def test_scene_exposure_levels_exclude_sources_and_sky():
     assert not mask[3:10, 8:16].any() and mask[12, 12] and mask[10, 16]
     assert not mask[:, 43:].any() and mask[:, 42].all()
     # wall radiance: a ramp 0..1 over the rows (red channel twice the green); lamp 1e6
-    cam = SimpleNamespace(dn_per_unit_radiance=lambda t: np.array([1.0, 2.0, 0.5]) * t,
+    # a narrow-band sensor: a diagonal raw response (DN per unit radiance per ms)
+    k = np.array([1.0, 2.0, 0.5])
+    cam = SimpleNamespace(raw_mean=lambda optical, t: optical * (k * t)[None, None, :],
                           profile=SimpleNamespace(sensor=SimpleNamespace(mono=False)))
     ramp = np.repeat(np.linspace(0.0, 1.0, H)[:, None], W, 1)
     img = np.stack([2 * ramp, ramp, ramp], -1)
