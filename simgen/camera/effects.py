@@ -14,6 +14,7 @@ names the effect and field at fault.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -299,6 +300,18 @@ register(Effect("extra_glare", "gsf",
 # diffraction starburst
 
 
+@functools.lru_cache(maxsize=2)
+def _polar_offsets(height: int, width: int):
+    """Offsets ``dy`` (column), ``dx`` (row) of the (2H-1) x (2W-1) kernel grid and their polar
+    form ``r``, ``phi`` (cached: a fit evaluates many kernels of one size; read-only)."""
+    dy = np.arange(-(height - 1), height)[:, None].astype(np.float64)
+    dx = np.arange(-(width - 1), width)[None, :].astype(np.float64)
+    r, phi = np.hypot(dy, dx), np.arctan2(dy, dx)
+    for a in (dy, dx, r, phi):
+        a.flags.writeable = False
+    return dy, dx, r, phi
+
+
 def starburst_kernel(height: int, width: int, strength: float, blades: int, width_px: float,
                      rotation_deg: float = 0.0, falloff: float = 2.0) -> np.ndarray:
     """Diffraction spikes of a ``blades``-sided polygonal aperture on the (2H-1) x (2W-1) grid.
@@ -312,16 +325,18 @@ def starburst_kernel(height: int, width: int, strength: float, blades: int, widt
     to ``strength`` (the share of the flux sent into spikes); its centre is 0.
     """
     n_spikes = blades if blades % 2 == 0 else 2 * blades
-    dy = np.arange(-(height - 1), height)[:, None].astype(np.float64)
-    dx = np.arange(-(width - 1), width)[None, :].astype(np.float64)
-    r = np.hypot(dy, dx)
-    phi = np.arctan2(dy, dx)
+    dy, dx, r, phi = _polar_offsets(height, width)
     sigma = width_px / 2.3548
     prof = np.zeros(np.broadcast(dy, dx).shape)
+    reach = 9.0 * sigma + 1e-6  # beyond 9 sigma across a spike (< 3e-18) the kernel is 0
     for k in range(n_spikes):
-        d = phi - np.deg2rad(rotation_deg) - 2 * np.pi * k / n_spikes
-        along, across = r * np.cos(d), r * np.sin(d)
-        prof += np.where(along > 0, np.exp(-0.5 * (across / sigma) ** 2), 0.0)
+        t = np.deg2rad(rotation_deg) + 2 * np.pi * k / n_spikes
+        # a cheap superset of the pixels near the spike's line, then the exact terms there
+        near = np.flatnonzero(np.abs(dy * math.cos(t) - dx * math.sin(t)) < reach)
+        d = phi.flat[near] - np.deg2rad(rotation_deg) - 2 * np.pi * k / n_spikes
+        rn = r.flat[near]
+        along, across = rn * np.cos(d), rn * np.sin(d)
+        prof.flat[near] += np.where(along > 0, np.exp(-0.5 * (across / sigma) ** 2), 0.0)
     k = prof * np.maximum(r, 1.0) ** (-falloff)
     k[height - 1, width - 1] = 0.0
     total = k.sum()
@@ -382,9 +397,7 @@ def _chromatic_starburst(img, ctx: EffectContext, strength, blades, width_px, ro
            length_px, tuple(lam))
     if key not in _STARBURST:
         _STARBURST.clear()
-        dy = np.arange(-(H - 1), H)[:, None].astype(np.float64)
-        dx = np.arange(-(W - 1), W)[None, :].astype(np.float64)
-        r = np.hypot(dy, dx)
+        r = _polar_offsets(H, W)[2]
         ks = []
         for c in range(3):
             sc = lam[c] / lam[1]

@@ -19,7 +19,8 @@ fitted: amplitude parameters by variable projection, the others by coordinate de
 shrinking grids (log-scaled where a parameter spans decades), integers by enumeration.
 Each candidate is fitted on one half of the valid samples (a checkerboard of interleaved
 tiles, :meth:`GapProblem.part`) and scored on the other (``explained_test``); candidates are
-ranked on that held-out share, a combination grows greedily while it rises by ``COMBO_GAIN``,
+ranked on that held-out share, a combination grows greedily while a further effect removes a
+significant share of the *remaining* held-out excess (:func:`simgen.gap.verdict.combo_step`),
 and :mod:`simgen.gap.verdict` states the verdict (``no gap`` / ``explained by`` / ``partly
 explained by`` / ``unexplained``). The noise floor is *measured* from the simulator's own noisy
 captures (:meth:`GapProblem.noise_draws`), which carry the demosaiced R/B noise and the fixed
@@ -41,7 +42,7 @@ import numpy as np
 from simgen.camera.effects import EFFECTS, resolve
 from simgen.camera.model import Camera
 from simgen.errors import InputError
-from simgen.gap.verdict import COMBO_GAIN, MAX_COMBO, NO_GAP_MARGIN, Z_NO_GAP
+from simgen.gap.verdict import MAX_COMBO, NO_GAP_MARGIN, Z_NO_GAP, combo_step
 from simgen.gap.where import localise, structure
 
 DEFAULT_CANDIDATES = ("vignetting", "chromatic_gsf", "ghosts", "blooming", "defocus",
@@ -172,44 +173,86 @@ class GapProblem:
     # -- noise floor, measured the way the data is made --------------------------------------
     noise_draw_count = 2
 
-    def noise_draws(self) -> list:
+    def noise_draws(self, camera: Camera | None = None) -> list:
         """Independent noisy captures of the simulator itself (``camera.capture``: shot, read,
         dark noise, the fixed patterns, CFA and demosaicing, ADC), seeded apart from any real
-        capture; their log ratio to the noise-free mean is what a perfect simulator leaves."""
-        if getattr(self, "_draws", None) is None:
-            opt = self.optical(self.camera)
-            self._draws = [self.camera.capture(opt, self.exposure_ms, seed=2**20 + 17 * i,
-                                               white_balance="none").linear.astype(np.float64)
-                           for i in range(self.noise_draw_count)]
-        return self._draws
+        capture; their log ratio to the noise-free mean is what a perfect simulator leaves.
+        ``camera``: of that simulator (a candidate added) instead of the problem's."""
+        cam = self.camera if camera is None else camera
+        if camera is None and getattr(self, "_draws", None) is not None:
+            return self._draws
+        fpn = getattr(self.camera, "_fpn", None)
+        if cam is not self.camera and fpn:
+            cam._fpn = fpn  # same profile, same fixed patterns: computed once
+        opt = self.optical(cam)
+        draws = [cam.capture(opt, self.exposure_ms, seed=2**20 + 17 * i,
+                             white_balance="none").linear.astype(np.float64)
+                 for i in range(self.noise_draw_count)]
+        if camera is None:
+            self._draws = draws
+        return draws
 
-    def _draw_sq(self) -> list:
+    def _sq_against(self, draws: list, mean: np.ndarray) -> list:
         """Squared log residual of each noise draw against the mean, on the samples where the
         draw passes the same validity test as the real capture (else NaN): the real capture's
         samples are selected by that test, so the draws must be too."""
+        ls = np.log(np.clip(mean, 1e-12, None))
+        out = []
+        for dr in draws:
+            ok = (dr > self.snr_floor * self.noise_sigma(dr)) & (dr < 0.95 * self.sat)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                q = (np.log(np.clip(dr, 1e-12, None)) - ls) ** 2
+            out.append(np.where(ok, q, np.nan))
+        return out
+
+    def _combine(self, q: list, mean: np.ndarray) -> np.ndarray:
+        """Mean over the draws valid at a sample; the EMVA 1288 prediction where none is."""
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all draws invalid: NaN
+            n = np.nanmean(np.stack(q), axis=0)
+        rel = self.noise_sigma(mean) / np.clip(mean, 1e-12, None)
+        return np.where(np.isfinite(n), n, rel**2)
+
+    def _draw_sq(self, sim: np.ndarray | None = None) -> list:
+        """:meth:`_sq_against` for the base draws, or for the draws measured for ``sim``
+        (:meth:`measure_floor`)."""
+        rec = self._floor_record(sim)
+        if rec is not None:
+            return rec[1]
         if getattr(self, "_draw_sq_cache", None) is None:
-            ls = np.log(np.clip(self.base_sim, 1e-12, None))
-            out = []
-            for dr in self.noise_draws():
-                ok = (dr > self.snr_floor * self.noise_sigma(dr)) & (dr < 0.95 * self.sat)
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    q = (np.log(np.clip(dr, 1e-12, None)) - ls) ** 2
-                out.append(np.where(ok, q, np.nan))
-            self._draw_sq_cache = out
+            self._draw_sq_cache = self._sq_against(self.noise_draws(), self.base_sim)
         return self._draw_sq_cache
 
-    def noise_sq(self) -> np.ndarray:
-        """Per-sample squared log residual of a perfect simulator (mean over the draws that are
-        valid there; the EMVA 1288 prediction where none is)."""
-        if getattr(self, "_noise_sq", None) is None:
-            q = np.stack(self._draw_sq())
-            import warnings
+    def _floor_record(self, sim):
+        if sim is None or sim is self.base_sim:
+            return None
+        rec = self.__dict__.get("_floors", {}).get(id(sim))
+        return rec if rec is not None and rec[0] is sim else None
 
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)  # all draws invalid: NaN
-                n = np.nanmean(q, axis=0)
-            rel = self.noise_sigma(self.base_sim) / np.clip(self.base_sim, 1e-12, None)
-            self._noise_sq = np.where(np.isfinite(n), n, rel**2)
+    def measure_floor(self, camera: Camera, sim: np.ndarray) -> None:
+        """Measure the floor of the simulator ``camera`` (mean ``sim``) from its own noise
+        draws, for :meth:`noise_sq` of ``sim``: the floor follows the signal (a withheld
+        vignetting darkens the corners of the real capture and raises their relative noise;
+        judged against the floor of the simulator without it, even the true simulator leaves a
+        "gap"). Subclasses whose draws are not captures of a camera keep the base floor."""
+        if type(self).noise_draws is not GapProblem.noise_draws or sim is self.base_sim:
+            return
+        floors = self.__dict__.setdefault("_floors", {})
+        q = self._sq_against(self.noise_draws(camera), sim)
+        floors[id(sim)] = (sim, q, self._combine(q, sim))
+
+    def noise_sq(self, sim: np.ndarray | None = None) -> np.ndarray:
+        """Per-sample squared log residual of a perfect simulator (mean over the draws that are
+        valid there; the EMVA 1288 prediction where none is): of the simulator without
+        candidates, or of the one whose mean is ``sim`` when its floor was measured
+        (:meth:`measure_floor`; otherwise the base floor)."""
+        rec = self._floor_record(sim)
+        if rec is not None:
+            return rec[2]
+        if getattr(self, "_noise_sq", None) is None:
+            self._noise_sq = self._combine(self._draw_sq(), self.base_sim)
         return self._noise_sq
 
     def predicted_noise_floor(self) -> float:
@@ -218,11 +261,12 @@ class GapProblem:
         rel = self.noise_sigma(sim) / np.clip(sim, 1e-12, None)
         return float(np.sqrt((rel[self.mask] ** 2).mean()))
 
-    def noise_floor(self, part: str = "all") -> float:
+    def noise_floor(self, part: str = "all", sim: np.ndarray | None = None) -> float:
         """rms log residual of the simulator's own noisy captures against its mean
-        (:meth:`noise_draws`) over the valid samples of ``part``."""
+        (:meth:`noise_draws`) over the valid samples of ``part``; at the signal of ``sim``
+        when given (:meth:`noise_sq`)."""
         m = self.part(part)
-        return float(np.sqrt(self.noise_sq()[m].mean())) if m.any() else 0.0
+        return float(np.sqrt(self.noise_sq(sim)[m].mean())) if m.any() else 0.0
 
     def excess_test(self, sim: np.ndarray, part: str = "all") -> dict:
         """Is the squared gap above the measured floor? Ratio estimate of the excess per sample,
@@ -233,12 +277,13 @@ class GapProblem:
         gap": from the tile sums of the difference of two noise draws."""
         m = self.part(part)
         d = self.residual(sim)
-        x = np.where(m, d * d - self.noise_sq(), 0.0).sum(axis=2).ravel()
+        n2 = self.noise_sq(sim)
+        x = np.where(m, d * d - n2, 0.0).sum(axis=2).ravel()
         n = m.sum(axis=2).ravel().astype(np.float64)
         tid = self.tiles().ravel()
         S = np.bincount(tid, weights=x)
         N = np.bincount(tid, weights=n)
-        q = self._draw_sq()
+        q = self._draw_sq(sim)
         if len(q) >= 2:
             # the spread of (draw 1 - draw 2) per tile: the tile sums' variance under no gap
             diff = np.where(m, np.nan_to_num(q[0] - q[1]), 0.0).sum(axis=2).ravel()
@@ -254,18 +299,53 @@ class GapProblem:
             se = float(np.sqrt(0.75 * (T[keep] ** 2).sum()) / N.sum())
         else:
             se = float(np.sqrt(((S - e * N) ** 2).sum() * k / max(k - 1, 1)) / N.sum())
-        f2 = self.noise_floor(part) ** 2
+        f2 = float(n2[m].mean()) if m.any() else 0.0
         z = e / se if se > 0 else (math.inf if e > 0 else 0.0)
         rel = e / f2 if f2 > 0 else math.inf
         return {"excess": e, "z": float(z), "tiles": k, "excess_rel": float(rel),
                 "significant": bool(z >= Z_NO_GAP and rel >= NO_GAP_MARGIN)}
 
     def explained_share(self, sim: np.ndarray, part: str = "test", base=None) -> float:
-        """Share of the excess over the floor on ``part`` that ``sim`` removes."""
+        """Share of the excess over the floor on ``part`` that ``sim`` removes: ``1 - (g1^2 -
+        f1^2) / (g0^2 - f0^2)``, each floor at its own simulation's signal (:meth:`noise_sq`)."""
         base = self.base_sim if base is None else base
-        g0, g1, f = self.gap(base, part), self.gap(sim, part), self.noise_floor(part)
-        ex = g0**2 - f**2
-        return float((g0**2 - g1**2) / ex) if ex > 0 else 0.0
+        g0, f0 = self.gap(base, part), self.noise_floor(part, base)
+        g1, f1 = self.gap(sim, part), self.noise_floor(part, sim)
+        ex = g0**2 - f0**2
+        return float(1.0 - (g1**2 - f1**2) / ex) if ex > 0 else 0.0
+
+    def improvement_test(self, sim_before: np.ndarray, sim_after: np.ndarray,
+                         part: str = "test") -> dict:
+        """Does ``sim_after`` fit ``part`` better than ``sim_before``? Paired over the
+        interleaved tiles: ``D_t`` = the tile's sum of ``d_before^2 - d_after^2``; ``z =
+        sum(D_t) / sqrt(sum(D_t^2))`` (tiles close to independent, see :meth:`excess_test`);
+        ``reduction`` is the mean per-sample drop of the squared residual."""
+        m = self.part(part)
+        d0, d1 = self.residual(sim_before), self.residual(sim_after)
+        x = (d0 * d0 - self.noise_sq(sim_before)) - (d1 * d1 - self.noise_sq(sim_after))
+        x = np.where(m, x, 0.0).sum(axis=2).ravel()
+        tid = self.tiles().ravel()
+        D = np.bincount(tid, weights=x)
+        N = np.bincount(tid, weights=m.sum(axis=2).ravel().astype(np.float64))
+        D = D[N > 0]
+        k = D.size
+        tot = float(D.sum())
+        # the paired t statistic over tiles: sum / (sqrt(k) * sd)
+        ss = float(np.sqrt(k * D.var(ddof=1))) if k > 1 else 0.0
+        z = tot / ss if ss > 0 else 0.0
+        return {"z": float(z), "reduction": tot / max(float(N.sum()), 1.0),
+                "tiles": int(D.size)}
+
+    def _next_effect(self, pool, base) -> dict:
+        """The candidate of ``pool`` that, fitted on top of the effects ``base``, explains the
+        most of the held-out excess (its :meth:`fit_effect` result with ``explained_test``)."""
+        trials = []
+        for c in pool:
+            r = self.fit_effect(c, base=base)
+            self.measure_floor(r["camera"], r["sim"])
+            r["explained_test"] = self.explained_share(r["sim"], "test")
+            trials.append(r)
+        return max(trials, key=lambda r: r["explained_test"])
 
     # -- where (simgen.gap.where) -------------------------------------------------------------
     def localise(self, sim: np.ndarray) -> dict:
@@ -418,10 +498,11 @@ class GapProblem:
                 if sim is None:
                     sim = self.simulate(cameras[c])
                 sims[c] = sim
+                self.measure_floor(cameras[c], sim)
                 r.setdefault("gap_test", self.gap(sim, "test"))
                 r["shrink"] = 1.0 - r["gap_after"] / g0 if g0 > 0 else 0.0
-                r["explained"] = float((g0**2 - r["gap_after"] ** 2) / excess) if excess > 0 \
-                    else 0.0
+                r["explained"] = float(1.0 - (r["gap_after"] ** 2 - self.noise_floor("all", sim)
+                                              ** 2) / excess) if excess > 0 else 0.0
                 r["explained_test"] = self.explained_share(sim, "test")
                 ranked.append(r)
         ranked.sort(key=lambda r: (-r["explained_test"], r["gap_after"]))
@@ -431,16 +512,16 @@ class GapProblem:
             combo = {"effects": [best["effect"]], "params": [best["params"]],
                      "explained_test": best["explained_test"], "gap_after": best["gap_after"]}
             combo_cam, combo_sim = cameras[best["effect"]], sims[best["effect"]]
-            pool = [r["effect"] for r in ranked[1:] if r["explained_test"] > 0.02]
+            # every other candidate may join: a weak second effect explains ~0 alone (the
+            # first one's gap masks it) and shows only on top of the first
+            pool = [r["effect"] for r in ranked[1:]]
             while combine and len(combo["effects"]) < MAX_COMBO and pool and \
-                    combo["explained_test"] < 0.95 and self.excess_test(combo_sim)["significant"]:
-                trials = []
-                for c in pool:
-                    r = self.fit_effect(c, base=combo_cam.effects)
-                    r["explained_test"] = self.explained_share(r["sim"], "test")
-                    trials.append(r)
-                nxt = max(trials, key=lambda r: r["explained_test"])
-                if nxt["explained_test"] < combo["explained_test"] + COMBO_GAIN:
+                    self.excess_test(combo_sim, "test")["significant"]:
+                nxt = self._next_effect(pool, combo_cam.effects)
+                step = combo_step(combo["explained_test"], nxt["explained_test"],
+                                  self.improvement_test(combo_sim, nxt["sim"], "test"))
+                combo.setdefault("steps", []).append({"effect": nxt["effect"], **step})
+                if not step["accepted"]:
                     break
                 combo["effects"].append(nxt["effect"])
                 combo["params"].append(nxt["params"])

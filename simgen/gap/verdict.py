@@ -15,6 +15,23 @@ candidate, the greedy combination, the excess tests and the structure of what re
 4. ``unexplained`` -- otherwise: where the excess lies (the most concentrated breakdown bins)
    and what kind of structure it has (radial, azimuthal, row, column, channel, signal level,
    signal-dependent variance; :meth:`~simgen.gap.diagnose.GapProblem.structure`).
+
+The combination (:func:`combo_step`) grows greedily, at most ``MAX_COMBO`` (3) effects. Each
+step fits every remaining candidate on top of the effects chosen so far (on the fit tiles) and
+takes the one with the highest held-out share. It joins only if all three hold:
+
+* the excess left by the effects chosen so far is still significant on the held-out tiles (the
+  ``no gap`` test above, on the held-out tiles only);
+* it removes at least ``COMBO_REMAINING_SHARE`` (30 %) of the held-out excess *still
+  remaining*, ``(s_new - s_old) / (1 - s_old)``, where ``s`` is the held-out explained share. The
+  threshold is on the rest, not on the total: a second effect under a first that explains 95 %
+  can add at most 5 % of the total, so a rule on the total (the earlier ``COMBO_GAIN`` of 0.1)
+  never let it in;
+* the drop of the held-out squared residual is significant: paired over the held-out tiles,
+  ``z >= Z_COMBO`` (3) (:meth:`~simgen.gap.diagnose.GapProblem.improvement_test`).
+
+A further effect that only fits noise does not remove 30 % of a significant remainder on
+pixels it was not fitted on, and where nothing significant remains nothing is added.
 """
 
 from __future__ import annotations
@@ -25,8 +42,20 @@ NO_GAP_MARGIN = 0.05  # ... or an excess below 5 % of the floor's square (gap < 
 EXPLAINED_SHARE = 0.8  # held-out share of the excess for "explained by"
 RUNNER_UP_MARGIN = 0.15  # ... and at least this much more than the runner-up's
 PARTLY_SHARE = 0.3  # held-out share for "partly explained by"
-COMBO_GAIN = 0.1  # a further effect joins the combination when it adds this much
+COMBO_REMAINING_SHARE = 0.3  # a further effect must remove this share of what remains ...
+Z_COMBO = 3.0  # ... with a held-out drop of the squared residual significant at this z
 MAX_COMBO = 3
+
+
+def combo_step(share_before: float, share_after: float, improvement: dict) -> dict:
+    """Does a further effect join the combination (the rule in the module docstring)? The
+    caller has checked that the remainder is significant. ``improvement``: the paired tile test
+    of :meth:`~simgen.gap.diagnose.GapProblem.improvement_test`."""
+    rest = 1.0 - share_before
+    of_rest = (share_after - share_before) / rest if rest > 0 else 0.0
+    ok = of_rest >= COMBO_REMAINING_SHARE and improvement["z"] >= Z_COMBO
+    return {"explained_test": float(share_after), "share_of_remaining": float(of_rest),
+            "z": float(improvement["z"]), "accepted": bool(ok)}
 
 
 def _where(where: dict | None) -> dict | None:
@@ -47,7 +76,8 @@ def _where(where: dict | None) -> dict | None:
 def verdict(rep: dict) -> dict:
     rule = {"z_no_gap": Z_NO_GAP, "no_gap_margin": NO_GAP_MARGIN,
             "explained_share": EXPLAINED_SHARE, "runner_up_margin": RUNNER_UP_MARGIN,
-            "partly_share": PARTLY_SHARE, "scored_on": "held-out tiles"}
+            "partly_share": PARTLY_SHARE, "scored_on": "held-out tiles",
+            "combo_remaining_share": COMBO_REMAINING_SHARE, "z_combo": Z_COMBO}
     t = rep["excess_test"]
     if not t["significant"]:
         return {"kind": "no gap", "text": f"no gap: excess over the noise floor z = {t['z']:.1f}"

@@ -100,7 +100,7 @@ def structure(prob, sim: np.ndarray) -> dict:
 
     m = prob.mask
     d = prob.residual(sim)
-    n2 = prob.noise_sq()
+    n2 = prob.noise_sq(sim)
     total = float(np.where(m, d * d - n2, 0.0).sum())
     H, W = m.shape[:2]
     yy, xx = np.mgrid[:H, :W]
