@@ -128,3 +128,34 @@ def test_validation_ring_is_visible_on_the_signal_it_crosses():
         added = (out - opt).sum(axis=2)
         on = added > 0.5 * added.max()
         assert np.median(added[on] / opt.sum(axis=2)[on]) > 0.5
+
+
+def test_independently_injected_pair_is_diagnosed_as_a_combination(scene):
+    """Vignetting and a ghost, both injected by the code above (not the registry): the
+    vignetting dominates the gap and the ghost is what remains of it, so the ghost alone
+    explains ~0 of the total; both must end in the combination, each step accepted by the
+    stated rule (a significant share of the *remaining* held-out excess)."""
+    from simgen.gap.verdict import COMBO_REMAINING_SHARE, Z_COMBO
+
+    prof, rad, opt = scene
+    real = _capture(prof, _point_ghost(_cos4(opt, prof, 1.2), 1.5e-3, 3.0))
+    prob = GapProblem(rad, real, Camera(prof, effects=[]), T)
+    rep = prob.diagnose(["vignetting", "ghosts", "defocus"])
+    v = rep["verdict"]
+    assert set(v["effects"]) == {"vignetting", "ghosts"}, v["text"]
+    assert v["kind"] == "explained" and v["explained_test"] >= 0.8
+    step = rep["combination"]["steps"][0]
+    assert step["accepted"] and step["share_of_remaining"] >= COMBO_REMAINING_SHARE
+    assert step["z"] >= Z_COMBO
+
+
+def test_combination_rule_is_on_the_remaining_excess():
+    """The stated rule: a further effect joins when it removes >= 30 % of the held-out excess
+    still remaining, with a significant paired tile test; a rule on the total would refuse a
+    second effect under a first that explains 95 %."""
+    from simgen.gap.verdict import combo_step
+
+    assert combo_step(0.95, 0.97, {"z": 5.0})["accepted"]  # 40 % of the remaining 5 %
+    assert not combo_step(0.95, 0.955, {"z": 5.0})["accepted"]  # 10 % of it
+    assert not combo_step(0.95, 0.97, {"z": 2.0})["accepted"]  # not significant
+    assert combo_step(0.5, 0.7, {"z": 9.0})["share_of_remaining"] == pytest.approx(0.4)

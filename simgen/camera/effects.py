@@ -34,6 +34,7 @@ class Param:
     hi: float
     doc: str = ""
     amplitude: bool = False  # the effect's output is affine in this parameter (e.g. a reflectance)
+    px: bool = False  # a length in image pixels: scales with the image (a 2x2-binned image: / 2)
 
 
 @dataclass(frozen=True)
@@ -206,7 +207,7 @@ def _ghosts(img, ctx: EffectContext, reflectance, blur_px, magnification, shape=
 
 register(Effect("ghosts", "irradiance",
                 {"reflectance": Param(1e-4, 0.0, 0.05, "double-bounce reflectance", amplitude=True),
-                 "blur_px": Param(8.0, 0.0, 200.0, "Gaussian defocus of the ghost (pixels)"),
+                 "blur_px": Param(8.0, 0.0, 200.0, "Gaussian defocus of the ghost (pixels)", px=True),
                  "magnification": Param(-1.0, -4.0, -0.05, "ghost magnification (negative)"),
                  "shape": Param(0.0, 0.0, 1.0, "blur shape: 0 Gaussian ... 1 uniform disk")},
                 _ghosts, "ghost reflections", is_glare=True))
@@ -269,7 +270,7 @@ def _defocus(img, ctx: EffectContext, radius_px):
 
 
 register(Effect("defocus", "radiance",
-                {"radius_px": Param(1.5, 0.0, 64.0, "circle-of-confusion radius (pixels)")},
+                {"radius_px": Param(1.5, 0.0, 64.0, "circle-of-confusion radius (pixels)", px=True)},
                 _defocus, "defocus blur"))
 
 
@@ -368,7 +369,8 @@ register(Effect("starburst", "irradiance",
                 {"strength": Param(1e-3, 0.0, 0.1, "share of flux diffracted into spikes",
                                    amplitude=True),
                  "blades": Param(6, 3, 18, "aperture blades"),
-                 "width_px": Param(1.5, 0.3, 12.0, "FWHM of a spike's cross-section (pixels)"),
+                 "width_px": Param(1.5, 0.3, 12.0, "FWHM of a spike's cross-section (pixels)",
+                                   px=True),
                  "rotation_deg": Param(0.0, 0.0, 180.0, "spike orientation"),
                  "falloff": Param(2.0, 0.0, 3.0, "decay exponent along a spike")},
                 _starburst, "aperture diffraction spikes", is_glare=True))
@@ -414,10 +416,11 @@ register(Effect("chromatic_starburst", "irradiance",
                 {"strength": Param(1e-3, 0.0, 0.1, "share of flux diffracted into spikes",
                                    amplitude=True),
                  "blades": Param(6, 3, 18, "aperture blades"),
-                 "width_px": Param(1.5, 0.3, 12.0, "FWHM of a green spike (pixels)"),
+                 "width_px": Param(1.5, 0.3, 12.0, "FWHM of a green spike (pixels)", px=True),
                  "rotation_deg": Param(0.0, 0.0, 180.0, "spike orientation"),
                  "falloff": Param(1.0, 0.0, 3.0, "decay exponent along a spike"),
-                 "length_px": Param(40.0, 2.0, 2000.0, "green spike length (1/e, pixels)")},
+                 "length_px": Param(40.0, 2.0, 2000.0, "green spike length (1/e, pixels)",
+                                    px=True)},
                 _chromatic_starburst, "diffraction spikes scaling with wavelength",
                 is_glare=True))
 
@@ -460,7 +463,8 @@ def _contamination(img, ctx: EffectContext, amount, radius_px, irregularity, see
 register(Effect("contamination", "irradiance",
                 {"amount": Param(0.02, 0.0, 1.0, "share of the flux scattered into the veil",
                                  amplitude=True),
-                 "radius_px": Param(40.0, 2.0, 400.0, "veil width (Gaussian sigma, pixels)"),
+                 "radius_px": Param(40.0, 2.0, 400.0, "veil width (Gaussian sigma, pixels)",
+                                   px=True),
                  "irregularity": Param(0.5, 0.0, 1.0, "contrast of the dirt pattern"),
                  "seed": Param(0, 0, 1e6, "seed of the dirt pattern (not fitted)")},
                 _contamination, "lens contamination veil (dust, dirt)", is_glare=True))

@@ -42,7 +42,8 @@ import numpy as np
 from simgen.camera.effects import EFFECTS, resolve
 from simgen.camera.model import Camera
 from simgen.errors import InputError
-from simgen.gap.verdict import MAX_COMBO, NO_GAP_MARGIN, Z_NO_GAP, combo_step
+from simgen.gap.floor import NoiseFloor
+from simgen.gap.verdict import MAX_COMBO, combo_step
 from simgen.gap.where import localise, structure
 
 DEFAULT_CANDIDATES = ("vignetting", "chromatic_gsf", "ghosts", "blooming", "defocus",
@@ -54,9 +55,11 @@ _FIXED = {"blooming": ("passes",), "starburst": ("rotation_deg",),
 
 
 MAX_FIT_SAMPLES = 150_000  # fit on a fixed random subset of the fit tiles beyond this
+PYRAMID_MIN_PIXELS = 100_000  # fit on a 2 x 2-binned level first from this size on
+REFINE_GRID = 5  # full-resolution refinement: points per parameter, one sweep, narrow range
 
 
-class GapProblem:
+class GapProblem(NoiseFloor):
     """One (radiance, real capture, camera) triple and the machinery to score simulators."""
 
     def __init__(self, radiance: np.ndarray, real_linear: np.ndarray, camera: Camera,
@@ -128,6 +131,8 @@ class GapProblem:
     # -- pixel splits ---------------------------------------------------------------------------
     @property
     def tile_px(self) -> int:
+        if self.__dict__.get("_tile_px"):
+            return self._tile_px  # a pyramid level: aligned with the level above
         H, W = self.mask.shape[:2]
         return int(max(4, min(16, min(H, W) // 8)))
 
@@ -170,172 +175,6 @@ class GapProblem:
         d = self.residual(sim)
         return float(np.sqrt((d[m] ** 2).mean())) if m.any() else 0.0
 
-    # -- noise floor, measured the way the data is made --------------------------------------
-    noise_draw_count = 2
-
-    def noise_draws(self, camera: Camera | None = None) -> list:
-        """Independent noisy captures of the simulator itself (``camera.capture``: shot, read,
-        dark noise, the fixed patterns, CFA and demosaicing, ADC), seeded apart from any real
-        capture; their log ratio to the noise-free mean is what a perfect simulator leaves.
-        ``camera``: of that simulator (a candidate added) instead of the problem's."""
-        cam = self.camera if camera is None else camera
-        if camera is None and getattr(self, "_draws", None) is not None:
-            return self._draws
-        fpn = getattr(self.camera, "_fpn", None)
-        if cam is not self.camera and fpn:
-            cam._fpn = fpn  # same profile, same fixed patterns: computed once
-        opt = self.optical(cam)
-        draws = [cam.capture(opt, self.exposure_ms, seed=2**20 + 17 * i,
-                             white_balance="none").linear.astype(np.float64)
-                 for i in range(self.noise_draw_count)]
-        if camera is None:
-            self._draws = draws
-        return draws
-
-    def _sq_against(self, draws: list, mean: np.ndarray) -> list:
-        """Squared log residual of each noise draw against the mean, on the samples where the
-        draw passes the same validity test as the real capture (else NaN): the real capture's
-        samples are selected by that test, so the draws must be too."""
-        ls = np.log(np.clip(mean, 1e-12, None))
-        out = []
-        for dr in draws:
-            ok = (dr > self.snr_floor * self.noise_sigma(dr)) & (dr < 0.95 * self.sat)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                q = (np.log(np.clip(dr, 1e-12, None)) - ls) ** 2
-            out.append(np.where(ok, q, np.nan))
-        return out
-
-    def _combine(self, q: list, mean: np.ndarray) -> np.ndarray:
-        """Mean over the draws valid at a sample; the EMVA 1288 prediction where none is."""
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # all draws invalid: NaN
-            n = np.nanmean(np.stack(q), axis=0)
-        rel = self.noise_sigma(mean) / np.clip(mean, 1e-12, None)
-        return np.where(np.isfinite(n), n, rel**2)
-
-    def _draw_sq(self, sim: np.ndarray | None = None) -> list:
-        """:meth:`_sq_against` for the base draws, or for the draws measured for ``sim``
-        (:meth:`measure_floor`)."""
-        rec = self._floor_record(sim)
-        if rec is not None:
-            return rec[1]
-        if getattr(self, "_draw_sq_cache", None) is None:
-            self._draw_sq_cache = self._sq_against(self.noise_draws(), self.base_sim)
-        return self._draw_sq_cache
-
-    def _floor_record(self, sim):
-        if sim is None or sim is self.base_sim:
-            return None
-        rec = self.__dict__.get("_floors", {}).get(id(sim))
-        return rec if rec is not None and rec[0] is sim else None
-
-    def measure_floor(self, camera: Camera, sim: np.ndarray) -> None:
-        """Measure the floor of the simulator ``camera`` (mean ``sim``) from its own noise
-        draws, for :meth:`noise_sq` of ``sim``: the floor follows the signal (a withheld
-        vignetting darkens the corners of the real capture and raises their relative noise;
-        judged against the floor of the simulator without it, even the true simulator leaves a
-        "gap"). Subclasses whose draws are not captures of a camera keep the base floor."""
-        if type(self).noise_draws is not GapProblem.noise_draws or sim is self.base_sim:
-            return
-        floors = self.__dict__.setdefault("_floors", {})
-        q = self._sq_against(self.noise_draws(camera), sim)
-        floors[id(sim)] = (sim, q, self._combine(q, sim))
-
-    def noise_sq(self, sim: np.ndarray | None = None) -> np.ndarray:
-        """Per-sample squared log residual of a perfect simulator (mean over the draws that are
-        valid there; the EMVA 1288 prediction where none is): of the simulator without
-        candidates, or of the one whose mean is ``sim`` when its floor was measured
-        (:meth:`measure_floor`; otherwise the base floor)."""
-        rec = self._floor_record(sim)
-        if rec is not None:
-            return rec[2]
-        if getattr(self, "_noise_sq", None) is None:
-            self._noise_sq = self._combine(self._draw_sq(), self.base_sim)
-        return self._noise_sq
-
-    def predicted_noise_floor(self) -> float:
-        """The EMVA 1288 floor ``rms(sigma_y / mu_y)`` (temporal noise and DSNU only)."""
-        sim = self.base_sim
-        rel = self.noise_sigma(sim) / np.clip(sim, 1e-12, None)
-        return float(np.sqrt((rel[self.mask] ** 2).mean()))
-
-    def noise_floor(self, part: str = "all", sim: np.ndarray | None = None) -> float:
-        """rms log residual of the simulator's own noisy captures against its mean
-        (:meth:`noise_draws`) over the valid samples of ``part``; at the signal of ``sim``
-        when given (:meth:`noise_sq`)."""
-        m = self.part(part)
-        return float(np.sqrt(self.noise_sq(sim)[m].mean())) if m.any() else 0.0
-
-    def excess_test(self, sim: np.ndarray, part: str = "all") -> dict:
-        """Is the squared gap above the measured floor? Ratio estimate of the excess per sample,
-        ``e = sum(d^2 - n^2) / N``, with its standard error from the spread of the per-tile sums
-        (tiles are much larger than the demosaicing's noise correlation, so they are close to
-        independent): ``z = e / se``. The test accounts for the number of pixels through the
-        number of tiles; ``excess_rel = e / floor^2``. The standard error is taken under "no
-        gap": from the tile sums of the difference of two noise draws."""
-        m = self.part(part)
-        d = self.residual(sim)
-        n2 = self.noise_sq(sim)
-        x = np.where(m, d * d - n2, 0.0).sum(axis=2).ravel()
-        n = m.sum(axis=2).ravel().astype(np.float64)
-        tid = self.tiles().ravel()
-        S = np.bincount(tid, weights=x)
-        N = np.bincount(tid, weights=n)
-        q = self._draw_sq(sim)
-        if len(q) >= 2:
-            # the spread of (draw 1 - draw 2) per tile: the tile sums' variance under no gap
-            diff = np.where(m, np.nan_to_num(q[0] - q[1]), 0.0).sum(axis=2).ravel()
-            T = np.bincount(tid, weights=diff)
-        else:
-            T = None
-        keep = N > 0
-        S, N = S[keep], N[keep]
-        k = int(keep.sum())
-        e = float(S.sum() / N.sum())
-        if T is not None:
-            # Var(d^2 - (n1^2 + n2^2) / 2) = 1.5 Var(n^2) = 0.75 Var(n1^2 - n2^2) per tile
-            se = float(np.sqrt(0.75 * (T[keep] ** 2).sum()) / N.sum())
-        else:
-            se = float(np.sqrt(((S - e * N) ** 2).sum() * k / max(k - 1, 1)) / N.sum())
-        f2 = float(n2[m].mean()) if m.any() else 0.0
-        z = e / se if se > 0 else (math.inf if e > 0 else 0.0)
-        rel = e / f2 if f2 > 0 else math.inf
-        return {"excess": e, "z": float(z), "tiles": k, "excess_rel": float(rel),
-                "significant": bool(z >= Z_NO_GAP and rel >= NO_GAP_MARGIN)}
-
-    def explained_share(self, sim: np.ndarray, part: str = "test", base=None) -> float:
-        """Share of the excess over the floor on ``part`` that ``sim`` removes: ``1 - (g1^2 -
-        f1^2) / (g0^2 - f0^2)``, each floor at its own simulation's signal (:meth:`noise_sq`)."""
-        base = self.base_sim if base is None else base
-        g0, f0 = self.gap(base, part), self.noise_floor(part, base)
-        g1, f1 = self.gap(sim, part), self.noise_floor(part, sim)
-        ex = g0**2 - f0**2
-        return float(1.0 - (g1**2 - f1**2) / ex) if ex > 0 else 0.0
-
-    def improvement_test(self, sim_before: np.ndarray, sim_after: np.ndarray,
-                         part: str = "test") -> dict:
-        """Does ``sim_after`` fit ``part`` better than ``sim_before``? Paired over the
-        interleaved tiles: ``D_t`` = the tile's sum of ``d_before^2 - d_after^2``; ``z =
-        sum(D_t) / sqrt(sum(D_t^2))`` (tiles close to independent, see :meth:`excess_test`);
-        ``reduction`` is the mean per-sample drop of the squared residual."""
-        m = self.part(part)
-        d0, d1 = self.residual(sim_before), self.residual(sim_after)
-        x = (d0 * d0 - self.noise_sq(sim_before)) - (d1 * d1 - self.noise_sq(sim_after))
-        x = np.where(m, x, 0.0).sum(axis=2).ravel()
-        tid = self.tiles().ravel()
-        D = np.bincount(tid, weights=x)
-        N = np.bincount(tid, weights=m.sum(axis=2).ravel().astype(np.float64))
-        D = D[N > 0]
-        k = D.size
-        tot = float(D.sum())
-        # the paired t statistic over tiles: sum / (sqrt(k) * sd)
-        ss = float(np.sqrt(k * D.var(ddof=1))) if k > 1 else 0.0
-        z = tot / ss if ss > 0 else 0.0
-        return {"z": float(z), "reduction": tot / max(float(N.sum()), 1.0),
-                "tiles": int(D.size)}
-
     def _next_effect(self, pool, base) -> dict:
         """The candidate of ``pool`` that, fitted on top of the effects ``base``, explains the
         most of the held-out excess (its :meth:`fit_effect` result with ``explained_test``)."""
@@ -371,8 +210,41 @@ class GapProblem:
             idx = np.sort(np.random.default_rng(12).choice(idx, MAX_FIT_SAMPLES, replace=False))
         return idx
 
+    def coarse(self) -> GapProblem | None:
+        """The problem binned 2 x 2 (the next pyramid level), restricted to samples whose four
+        pixels all lie in the valid **fit** tiles (the held-out tiles stay held out: the
+        coarse tiles are half as wide and aligned with the fine ones); ``None`` below
+        ``PYRAMID_MIN_PIXELS`` pixels, for subclasses with their own simulator (photo pairs),
+        or when too few samples remain. Pixel lengths of the camera's effects are halved."""
+        if "_coarse" in self.__dict__:
+            return self._coarse
+        c = None
+        H, W = self.mask.shape[:2]
+        if type(self) is GapProblem and H * W >= PYRAMID_MIN_PIXELS and self.tile_px % 2 == 0:
+            h, w = H // 2, W // 2
+
+            def half(a):
+                return a[:2 * h, :2 * w].reshape(h, 2, w, 2, -1).mean(axis=(1, 3))
+
+            fit = self.part("fit")[:2 * h, :2 * w].reshape(h, 2, w, 2, 3).all(axis=(1, 3))
+            cam = Camera(self.camera.profile, gsf=self.camera.gsf,
+                         effects=[(e.name, scale_px(e, p, 0.5)) for e, p in self.camera.effects],
+                         convolver=self.camera.convolver)
+            try:
+                c = GapProblem(half(self.radiance), half(self.real), cam, self.exposure_ms,
+                               snr_floor=self.snr_floor)
+            except InputError:
+                c = None
+            else:
+                c._tile_px = self.tile_px // 2
+                c.mask = c.mask & fit
+                if c.mask.sum() < 100:
+                    c = None
+        self._coarse = c
+        return c
+
     def fit_effect(self, name: str, sweeps: int | None = None, grid: int | None = None,
-                   base=None) -> dict:
+                   base=None, start: dict | None = None) -> dict:
         """Fit one effect's parameters to close the gap **on the fit tiles only** (see
         :meth:`part`); the gap on all valid samples (``gap_after``) and on the held-out tiles
         (``gap_test``) are reported. ``base``: effects (``(Effect, params)``) already in the
@@ -384,16 +256,32 @@ class GapProblem:
         dense log grid at the cost of array arithmetic. The other continuous parameters are
         searched by coordinate descent on shrinking grids (robust on these small non-convex
         problems, where a line-search method such as Powell stalls), integers by enumeration.
+
+        Pyramid: on a large problem (:meth:`coarse`) the search runs first on the 2 x 2-binned
+        fit tiles (pixel lengths halved, :func:`scale_px`), then at full resolution from there
+        (``start``): one sweep of ``REFINE_GRID`` points over a narrow range per parameter and
+        integers within 1 of the coarse value. Effects on the electrons (blooming, line
+        patterns: per-pixel, not scale-invariant) and seeded patterns are fitted at full
+        resolution only.
         """
+        base_effects = list(self.camera.effects) if base is None else list(base)
+        if start is None and _pyramid_ok(name, base_effects):
+            coarse = self.coarse()
+            if coarse is not None:
+                cbase = None if base is None else [(e, scale_px(e, p, 0.5)) for e, p in base]
+                rc = coarse.fit_effect(name, sweeps, grid, base=cbase)
+                return self.fit_effect(name, 1, REFINE_GRID, base=base,
+                                       start=scale_px(EFFECTS[name], rc["params"], 2.0))
         sweeps = self.fit_sweeps if sweeps is None else sweeps
         grid = self.fit_grid if grid is None else grid
         init, fixed = self.initial_guess(name)
+        if start is not None:
+            init = dict(init, **{k: v for k, v in start.items() if k not in fixed})
         eff, defaults = resolve(name, init)
         amp = next((k for k, p in eff.params.items() if p.amplitude and k not in fixed), None)
         cont = [k for k, p in eff.params.items()
                 if k not in fixed and k != amp and not _is_int(p)]
         ints = [k for k, p in eff.params.items() if k not in fixed and _is_int(p)]
-        base_effects = list(self.camera.effects) if base is None else list(base)
         idx = self._fit_samples()
         lr = self.log_real.ravel()[idx]
 
@@ -410,7 +298,7 @@ class GapProblem:
         if amp is not None:
             pa = eff.params[amp]
             a_ref = float(pa.default)
-            amps = np.concatenate([[0.0], np.geomspace(max(pa.lo, a_ref * 1e-3), pa.hi, 48)])
+            amps = np.concatenate([[0.0], np.geomspace(max(pa.lo, a_ref * 1e-3), pa.hi, 16)])
             if base is None:
                 sim0 = self.base_sim  # amplitude 0: the effect adds nothing
             else:
@@ -429,14 +317,8 @@ class GapProblem:
                     return gap_v(self.simulate(camera_with(params)).ravel()[idx]), params
                 params[amp] = a_ref
                 Sv = (self.simulate(camera_with(params)).ravel()[idx] - s0v) / a_ref
-                vals = [gap_v(np.clip(s0v + A * Sv, 0.0, self.sat)) for A in amps]
-                i = int(np.argmin(vals))
-                best_a, best_v = float(amps[i]), float(vals[i])
-                # refine the amplitude between its grid neighbours
-                for A in np.linspace(amps[max(i - 1, 0)], amps[min(i + 1, len(amps) - 1)], 9):
-                    v = gap_v(np.clip(s0v + A * Sv, 0.0, self.sat))
-                    if v < best_v:
-                        best_a, best_v = float(A), v
+                best_a, best_v = _amplitude(
+                    lambda A: gap_v(np.clip(s0v + A * Sv, 0.0, self.sat)), amps)
                 params[amp] = best_a
                 return best_v, params
             except InputError:
@@ -452,6 +334,8 @@ class GapProblem:
                 width = widths[i]
                 lo_u, hi_u = max(0.0, best_u[i] - width / 2), min(1.0, best_u[i] + width / 2)
                 for v in np.linspace(lo_u, hi_u, grid):
+                    if abs(v - best_u[i]) < 1e-12:
+                        continue  # the current point: evaluated
                     trial = best_u.copy()
                     trial[i] = v
                     val, prm = evaluate(trial, ivals)
@@ -460,7 +344,10 @@ class GapProblem:
             widths /= 3.0
         for k in ints:
             p = eff.params[k]
-            for v in range(int(p.lo), int(p.hi) + 1):
+            lo, hi = int(p.lo), int(p.hi)
+            if start is not None and k in start:  # refining: next to the coarse value
+                lo, hi = max(lo, int(start[k]) - 1), min(hi, int(start[k]) + 1)
+            for v in range(lo, hi + 1):
                 trial = dict(ivals, **{k: float(v)})
                 val, prm = evaluate(best_u, trial)
                 if val < best_val:
@@ -552,6 +439,56 @@ class GapProblem:
         report["structure"] = self.structure(final_sim)
         report["verdict"] = verdict(report)
         return report
+
+
+def _amplitude(f, amps: np.ndarray, iters: int = 8) -> tuple[float, float]:
+    """Minimise ``f`` over an amplitude: the best of the grid ``amps`` (0, then log-spaced),
+    then a golden-section search between its grid neighbours (in log amplitude where both
+    are positive), ``iters`` steps (the bracket shrinks to 0.618^iters)."""
+    vals = [f(float(A)) for A in amps]
+    i = int(np.argmin(vals))
+    best_a, best_v = float(amps[i]), float(vals[i])
+    lo, hi = float(amps[max(i - 1, 0)]), float(amps[min(i + 1, len(amps) - 1)])
+    log = lo > 0
+    a, b = (math.log(lo), math.log(hi)) if log else (lo, hi)
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+
+    def at(t):
+        return math.exp(t) if log else t
+
+    c, d = b - g * (b - a), a + g * (b - a)
+    fc, fd = f(at(c)), f(at(d))
+    for _ in range(iters):
+        if fc < fd:
+            b, d, fd = d, c, fc
+            c = b - g * (b - a)
+            fc = f(at(c))
+        else:
+            a, c, fc = c, d, fd
+            d = a + g * (b - a)
+            fd = f(at(d))
+    for t, v in ((c, fc), (d, fd)):
+        if v < best_v:
+            best_a, best_v = at(t), float(v)
+    return best_a, best_v
+
+
+def scale_px(eff, params: dict, factor: float) -> dict:
+    """``params`` of ``eff`` for an image ``factor`` times as wide: its pixel lengths
+    (``Param.px``) scaled, clipped to their bounds."""
+    out = dict(params)
+    for k, p in eff.params.items():
+        if p.px and k in out:
+            out[k] = float(min(max(out[k] * factor, p.lo), p.hi))
+    return out
+
+
+def _pyramid_ok(name: str, base_effects) -> bool:
+    """Can ``name`` on top of ``base_effects`` be fitted on a binned image? Not per-pixel
+    electron-stage effects (blooming spills charge to the next *row*; line patterns) nor seeded
+    random patterns (drawn anew at another size)."""
+    effs = [EFFECTS[name]] + [e for e, _ in base_effects]
+    return all(e.stage != "electrons" and "seed" not in e.params for e in effs)
 
 
 def _is_int(p) -> bool:
