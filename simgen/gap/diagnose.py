@@ -56,7 +56,8 @@ _FIXED = {"blooming": ("passes",), "starburst": ("rotation_deg",),
 
 MAX_FIT_SAMPLES = 150_000  # fit on a fixed random subset of the fit tiles beyond this
 PYRAMID_MIN_PIXELS = 100_000  # fit on a 2 x 2-binned level first from this size on
-REFINE_GRID = 5  # full-resolution refinement: points per parameter, one sweep, narrow range
+REFINE_GRID, REFINE_WIDTH = 3, 0.04  # refinement on the next finer level: one sweep of 3 points
+# over +-0.02 of each parameter's (unit) range around the coarser level's value
 
 
 class GapProblem(NoiseFloor):
@@ -177,7 +178,19 @@ class GapProblem(NoiseFloor):
 
     def _next_effect(self, pool, base) -> dict:
         """The candidate of ``pool`` that, fitted on top of the effects ``base``, explains the
-        most of the held-out excess (its :meth:`fit_effect` result with ``explained_test``)."""
+        most of the held-out excess (its :meth:`fit_effect` result with ``explained_test``).
+        On a pyramid (:meth:`coarse`) the candidates are screened on the coarse level (its
+        fit-tile gap) and only the best one is refined at full resolution."""
+        coarse = self.coarse()
+        if coarse is not None and len(pool) > 1 and all(_pyramid_ok(c, base) for c in pool):
+            cbase = [(e, scale_px(e, p, 0.5)) for e, p in base]
+            screen = {c: coarse.fit_effect(c, base=cbase) for c in pool}
+            c = min(screen, key=lambda k: screen[k]["gap_fit"])
+            r = self.fit_effect(c, 1, REFINE_GRID, base=base,
+                                start=scale_px(EFFECTS[c], screen[c]["params"], 2.0))
+            self.measure_floor(r["camera"], r["sim"])
+            r["explained_test"] = self.explained_share(r["sim"], "test")
+            return r
         trials = []
         for c in pool:
             r = self.fit_effect(c, base=base)
@@ -259,10 +272,10 @@ class GapProblem(NoiseFloor):
 
         Pyramid: on a large problem (:meth:`coarse`) the search runs first on the 2 x 2-binned
         fit tiles (pixel lengths halved, :func:`scale_px`), then at full resolution from there
-        (``start``): one sweep of ``REFINE_GRID`` points over a narrow range per parameter and
-        integers within 1 of the coarse value. Effects on the electrons (blooming, line
-        patterns: per-pixel, not scale-invariant) and seeded patterns are fitted at full
-        resolution only.
+        (``start``): one sweep of ``REFINE_GRID`` points over ``REFINE_WIDTH`` of each
+        parameter's unit range and integers within 1 of the coarse value. Effects on the
+        electrons (blooming, line patterns: per-pixel, not scale-invariant) and seeded patterns
+        are fitted at full resolution only.
         """
         base_effects = list(self.camera.effects) if base is None else list(base)
         if start is None and _pyramid_ok(name, base_effects):
@@ -328,7 +341,8 @@ class GapProblem(NoiseFloor):
         best_u = np.array([t.to_unit(defaults[k]) for k, t in zip(cont, transforms)])
         best_val, best_params = evaluate(best_u, ivals)
         # parameters with a data-driven start are searched locally, the rest over their range
-        widths = np.array([0.08 if k in init else 1.0 for k in cont])
+        widths = np.array([(REFINE_WIDTH if start is not None and k in start else 0.08)
+                           if k in init else 1.0 for k in cont])
         for _sweep in range(sweeps if cont else 1):
             for i in range(len(cont)):
                 width = widths[i]
