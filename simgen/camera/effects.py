@@ -225,13 +225,22 @@ def _blooming(e, ctx: EffectContext, fraction, passes):
     if not math.isfinite(fw) or fraction == 0:
         return e
     e = np.array(e, dtype=np.float64, copy=True)
-    for _ in range(int(passes)):
-        excess = np.clip(e - fw, 0.0, None) * fraction
+    full = e > fw
+    if not full.any():
+        return e
+    # charge moves one row per pass and never across columns: only the columns holding a full
+    # pixel change, within ``passes`` rows of the full ones
+    lines = full.reshape(full.shape[0], full.shape[1], -1)
+    rows, cols = np.flatnonzero(lines.any(axis=(1, 2))), np.flatnonzero(lines.any(axis=(0, 2)))
+    n = int(passes)
+    win = e[max(rows[0] - n, 0):rows[-1] + n + 1, cols[0]:cols[-1] + 1]
+    for _ in range(n):
+        excess = np.clip(win - fw, 0.0, None) * fraction
         if not excess.any():
             break
-        e -= excess
-        e[1:] += 0.5 * excess[:-1]
-        e[:-1] += 0.5 * excess[1:]
+        win -= excess
+        win[1:] += 0.5 * excess[:-1]
+        win[:-1] += 0.5 * excess[1:]
     return e
 
 

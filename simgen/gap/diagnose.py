@@ -179,24 +179,24 @@ class GapProblem(NoiseFloor):
     def _next_effect(self, pool, base) -> dict:
         """The candidate of ``pool`` that, fitted on top of the effects ``base``, explains the
         most of the held-out excess (its :meth:`fit_effect` result with ``explained_test``).
-        On a pyramid (:meth:`coarse`) the candidates are screened on the coarse level (its
-        fit-tile gap) and only the best one is refined at full resolution."""
+        On a pyramid (:meth:`coarse`) the candidates that can be fitted there are screened on
+        the coarse level (its fit-tile gap) and only the best of them is refined at full
+        resolution; the others (:func:`_pyramid_ok`) are fitted at full resolution."""
         coarse = self.coarse()
-        if coarse is not None and len(pool) > 1 and all(_pyramid_ok(c, base) for c in pool):
-            cbase = [(e, scale_px(e, p, 0.5)) for e, p in base]
-            screen = {c: coarse.fit_effect(c, base=cbase) for c in pool}
-            c = min(screen, key=lambda k: screen[k]["gap_fit"])
-            r = self.fit_effect(c, 1, REFINE_GRID, base=base,
-                                start=scale_px(EFFECTS[c], screen[c]["params"], 2.0))
-            self.measure_floor(r["camera"], r["sim"])
-            r["explained_test"] = self.explained_share(r["sim"], "test")
-            return r
+        pyr = [c for c in pool if coarse is not None and _pyramid_ok(c, base)]
         trials = []
-        for c in pool:
-            r = self.fit_effect(c, base=base)
+        if len(pyr) > 1:
+            cbase = [(e, scale_px(e, p, 0.5)) for e, p in base]
+            screen = {c: coarse.fit_effect(c, base=cbase) for c in pyr}
+            c = min(screen, key=lambda k: screen[k]["gap_fit"])
+            trials.append(self.fit_effect(c, 1, REFINE_GRID, base=base,
+                                          start=scale_px(EFFECTS[c], screen[c]["params"], 2.0)))
+        else:
+            trials += [self.fit_effect(c, base=base) for c in pyr]
+        trials += [self.fit_effect(c, base=base) for c in pool if c not in pyr]
+        for r in trials:
             self.measure_floor(r["camera"], r["sim"])
             r["explained_test"] = self.explained_share(r["sim"], "test")
-            trials.append(r)
         return max(trials, key=lambda r: r["explained_test"])
 
     # -- where (simgen.gap.where) -------------------------------------------------------------

@@ -96,6 +96,11 @@ class NoiseFloor:
         if type(self).noise_draws is not NoiseFloor.noise_draws or sim is self.base_sim:
             return
         floors = self.__dict__.setdefault("_floors", {})
+        m = self.mask
+        if np.allclose(sim[m], self.base_sim[m], rtol=1e-4, atol=0.0):
+            # the candidate changes nothing that is scored (amplitude 0): the base floor
+            floors[id(sim)] = (sim, self._draw_sq(), self.noise_sq())
+            return
         q = self._sq_against(self.noise_draws(camera), sim)
         floors[id(sim)] = (sim, q, self._combine(q, sim))
 
