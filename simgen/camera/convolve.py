@@ -94,7 +94,10 @@ class Convolver:
             self._cache.popitem(last=False)
         return spec
 
-    def __call__(self, image: np.ndarray, gsf: GSF, out_dtype=np.float64) -> np.ndarray:
+    def __call__(self, image: np.ndarray, gsf: GSF, out_dtype=np.float64,
+                 image_spectrum: np.ndarray | None = None) -> np.ndarray:
+        """``image conv gsf``. ``image_spectrum``: :func:`forward` of ``image`` when the caller
+        has it (many GSFs on one image); it is not modified."""
         img = np.asarray(image)
         squeeze = img.ndim == 2
         if squeeze:
@@ -107,7 +110,7 @@ class Convolver:
         if isinstance(gsf, ParametricGSF) and gsf.is_delta():
             out = img.astype(out_dtype, copy=True)
             return out[:, :, 0] if squeeze else out
-        X = forward(img, self.workers)
+        X = forward(img, self.workers) if image_spectrum is None else image_spectrum.copy()
         if gsf.chromatic:
             for c in range(C):
                 X[c] *= self.spectrum(gsf, H, W, c)

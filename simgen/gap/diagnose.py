@@ -39,6 +39,7 @@ import math
 
 import numpy as np
 
+from simgen.camera.convolve import forward
 from simgen.camera.effects import EFFECTS, resolve
 from simgen.camera.model import Camera
 from simgen.errors import InputError
@@ -102,7 +103,15 @@ class GapProblem(NoiseFloor):
                 cache.pop(next(iter(cache)))
             pcam = Camera(camera.profile, gsf=camera.gsf, effects=[(e.name, p) for e, p in pre],
                           convolver=camera.convolver)
-            cache[key] = pcam.optical_image(self.radiance)
+            if any(e.stage == "radiance" for e, _ in pre):
+                cache[key] = pcam.optical_image(self.radiance)
+            else:  # GSF-stage effects only: the radiance's spectrum is shared (optical_image)
+                H, W = self.radiance.shape[:2]
+                if "_rad_spec" not in self.__dict__:
+                    self._rad_spec = forward(self.radiance.astype(np.float64, copy=False),
+                                             camera.convolver.workers)
+                cache[key] = np.clip(camera.convolver(self.radiance, pcam.effective_gsf(H, W),
+                                                      image_spectrum=self._rad_spec), 0.0, None)
         img = cache[key]
         H, W = img.shape[:2]
         post = [(e, p) for e, p in camera.effects if e.stage == "irradiance"]
