@@ -371,6 +371,8 @@ class GapProblem(NoiseFloor):
             if start is not None and k in start:  # refining: next to the coarse value
                 lo, hi = max(lo, int(start[k]) - 1), min(hi, int(start[k]) + 1)
             for v in range(lo, hi + 1):
+                if float(v) == float(ivals[k]):
+                    continue  # the current value: evaluated
                 trial = dict(ivals, **{k: float(v)})
                 val, prm = evaluate(best_u, trial)
                 if val < best_val:
