@@ -101,3 +101,35 @@ def test_report_markdown_of_a_localisation():
     assert md.startswith("Most concentrated: **region / top-centre** (50 % of the squared gap")
     assert "| top-centre | 50.0 % | 4.00 | 0.100 |" in md
     assert md.endswith("Per channel mean log ratio: R +0.010")
+
+
+@pytest.fixture(scope="module")
+def large_ghost():
+    """A 480x270 capture (above PYRAMID_MIN_PIXELS) with a withheld ghost."""
+    prof = load_profile("ids_ui3860cp")
+    rad = night_scene(480, 270, seed=3)
+    real = _real(prof, rad, [("ghosts", {"reflectance": 2e-3, "blur_px": 6.0})])
+    return prof, GapProblem(rad, real, Camera(prof, effects=[]), T)
+
+
+def test_pyramid_level_holds_only_fit_tiles(large_ghost):
+    """The coarse level is the 2 x 2-binned image restricted to bins whose four pixels are all
+    valid *fit* samples: nothing of the held-out tiles reaches the fit."""
+    from simgen.gap.diagnose import PYRAMID_MIN_PIXELS
+
+    _, prob = large_ghost
+    assert prob.mask.shape[0] * prob.mask.shape[1] >= PYRAMID_MIN_PIXELS
+    c = prob.coarse()
+    assert c is not None and c.mask.shape == (135, 240, 3) and c.mask.any()
+    up = np.repeat(np.repeat(c.mask, 2, axis=0), 2, axis=1)
+    assert not (up & ~prob.part("fit")).any()
+    assert c.tile_px * 2 == prob.tile_px
+
+
+@pytest.mark.slow
+def test_pyramid_fit_recovers_the_ghost(large_ghost):
+    _, prob = large_ghost
+    r = prob.fit_effect("ghosts")
+    assert r["params"]["reflectance"] == pytest.approx(2e-3, rel=0.2)
+    assert r["params"]["blur_px"] == pytest.approx(6.0, rel=0.2)
+    assert prob.explained_share(r["sim"], "test") > 0.9
