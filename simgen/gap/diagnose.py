@@ -349,6 +349,26 @@ class GapProblem(NoiseFloor):
         ivals = {k: defaults[k] for k in ints}
         best_u = np.array([t.to_unit(defaults[k]) for k, t in zip(cont, transforms)])
         best_val, best_params = evaluate(best_u, ivals)
+
+        def enumerate_ints():
+            nonlocal best_val, ivals, best_params
+            for k in ints:
+                p = eff.params[k]
+                lo, hi = int(p.lo), int(p.hi)
+                if start is not None and k in start:  # refining: next to the coarse value
+                    lo, hi = max(lo, int(start[k]) - 1), min(hi, int(start[k]) + 1)
+                for v in range(lo, hi + 1):
+                    if float(v) == float(ivals[k]):
+                        continue  # the current value: evaluated
+                    trial = dict(ivals, **{k: float(v)})
+                    val, prm = evaluate(best_u, trial)
+                    if val < best_val:
+                        best_val, ivals, best_params = val, trial, prm
+
+        if start is None and cont:
+            # integers first at the starting values too: the continuous parameters fitted
+            # under a wrong blade count (6 spikes against 8) stay wrong when it is corrected
+            enumerate_ints()
         # parameters with a data-driven start are searched locally, the rest over their range
         widths = np.array([(REFINE_WIDTH if start is not None and k in start else 0.08)
                            if k in init else 1.0 for k in cont])
@@ -365,18 +385,7 @@ class GapProblem(NoiseFloor):
                     if val < best_val:
                         best_u, best_val, best_params = trial, val, prm
             widths /= 3.0
-        for k in ints:
-            p = eff.params[k]
-            lo, hi = int(p.lo), int(p.hi)
-            if start is not None and k in start:  # refining: next to the coarse value
-                lo, hi = max(lo, int(start[k]) - 1), min(hi, int(start[k]) + 1)
-            for v in range(lo, hi + 1):
-                if float(v) == float(ivals[k]):
-                    continue  # the current value: evaluated
-                trial = dict(ivals, **{k: float(v)})
-                val, prm = evaluate(best_u, trial)
-                if val < best_val:
-                    best_val, ivals, best_params = val, trial, prm
+        enumerate_ints()
         params = {k: float(v) for k, v in best_params.items()}
         cam = camera_with(params)
         sim = self.simulate(cam)

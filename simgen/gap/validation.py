@@ -7,13 +7,19 @@ without it. Cases:
 
 * **registry effects** at random parameters drawn within :data:`TRIAL_BOUNDS` (inside the
   registry's bounds, where the effect is visible at all); correct: ranked first (``top1``) and
-  the verdict ``explained by`` it;
+  the verdict ``explained by`` it. A draw is kept only when the withheld effect is *visible*
+  (:func:`visible`): it changes the noise-free capture by an rms log ratio of at least
+  ``VISIBLE_FRACTION`` (0.5) of the EMVA 1288 noise floor on the valid pixels; else it is drawn
+  again (at most ``MAX_REDRAWS`` times; ``redraws`` in the row). An invisible effect tests
+  nothing: ``no gap`` is then the right verdict (in ``TRIAL_BOUNDS`` most ``extra_glare`` draws
+  were invisible and counted as top-1 misses);
 * **the null case**: nothing withheld; correct: ``no gap``;
 * **out-of-registry effects**, written here directly on the optical image and not through
   :mod:`simgen.camera.effects` (a ring around the brightest source, a hot-pixel cluster, a column
   gain step, random row offsets); correct: ``unexplained`` or ``partly explained`` (never
   ``explained by`` and not ``no gap``);
-* **pairs** of registry effects; correct when both are in the verdict's combination.
+* **pairs** of registry effects, each visible on top of the other; correct when both are in
+  the verdict's combination.
 
 A confusion matrix counts withheld case against verdict.
 """
@@ -42,6 +48,8 @@ PAIRS = [("ghosts", "vignetting"), ("starburst", "vignetting"), ("ghosts", "star
          ("extra_glare", "vignetting"), ("defocus", "ghosts")]
 OUT_OF_REGISTRY = ("ring", "hot_pixels", "column_step", "row_offsets")
 SIZES = ((128, 80), (144, 88))
+VISIBLE_FRACTION = 0.5  # a withheld effect must change the capture by this share of the floor
+MAX_REDRAWS = 20
 EXPOSURES_MS = (20.0, 30.0, 45.0)
 
 
@@ -55,6 +63,28 @@ def draw_params(name: str, rng: np.random.Generator) -> dict:
         else:
             out[k] = float(rng.uniform(lo, hi))
     return out
+
+
+def visible(profile, radiance, exposure_ms: float, truth) -> bool:
+    """Does every effect of ``truth`` (``[(name, params)]``) show on top of the others? The
+    noise-free mean capture with all of them is compared with the one without that effect
+    (:class:`simgen.gap.diagnose.GapProblem`, the "real" capture noise-free): visible when the
+    rms log ratio over the valid pixels is at least ``VISIBLE_FRACTION`` of the EMVA 1288
+    floor there (``predicted_noise_floor``)."""
+    from simgen.errors import InputError
+    from simgen.gap.diagnose import GapProblem
+
+    cam = Camera(profile, effects=truth)
+    full = cam.mean_linear(cam.optical_image(radiance), exposure_ms)
+    for i in range(len(truth)):
+        try:
+            prob = GapProblem(radiance, full, Camera(profile, effects=truth[:i] + truth[i + 1:]),
+                              exposure_ms)
+        except InputError:  # too few valid pixels: nothing to see
+            return False
+        if prob.gap(prob.base_sim) < VISIBLE_FRACTION * prob.predicted_noise_floor():
+            return False
+    return True
 
 
 def inject_out_of_registry(kind: str, optical: np.ndarray, rng: np.random.Generator
@@ -108,10 +138,14 @@ def run_trial(profile, label, what, seed: int, candidates=None) -> dict:
     T = float(EXPOSURES_MS[int(rng.integers(len(EXPOSURES_MS)))])
     rad = night_scene(W, H, seed=int(rng.integers(1 << 30)))
     truth: list = []
-    if label == "pair":
-        truth = [(n, draw_params(n, rng)) for n in what]
-    elif label not in ("null",) and not label.startswith("oor:"):
-        truth = [(what, draw_params(what, rng))]
+    names = list(what) if label == "pair" else [] if label == "null" or \
+        label.startswith("oor:") else [what]
+    redraws = 0
+    if names:
+        truth = [(n, draw_params(n, rng)) for n in names]
+        while redraws < MAX_REDRAWS and not visible(profile, rad, T, truth):
+            truth = [(n, draw_params(n, rng)) for n in names]
+            redraws += 1
     cam = Camera(profile, effects=truth)
     opt = cam.optical_image(rad)
     if label.startswith("oor:"):
@@ -127,7 +161,7 @@ def run_trial(profile, label, what, seed: int, candidates=None) -> dict:
            "exposure_ms": T, "verdict": v["kind"], "verdict_effects": v.get("effects", []),
            "verdict_text": v["text"], "top1": top, "gap_before": rep["gap_before"],
            "noise_floor": rep["noise_floor"], "z": rep["excess_test"]["z"],
-           "structure": v.get("structure")}
+           "structure": v.get("structure"), "redraws": redraws}
     if label == "null":
         row["correct"] = v["kind"] == "no gap"
     elif label.startswith("oor:"):
