@@ -159,3 +159,18 @@ def test_combination_rule_is_on_the_remaining_excess():
     assert not combo_step(0.95, 0.955, {"z": 5.0})["accepted"]  # 10 % of it
     assert not combo_step(0.95, 0.97, {"z": 2.0})["accepted"]  # not significant
     assert combo_step(0.5, 0.7, {"z": 9.0})["share_of_remaining"] == pytest.approx(0.4)
+
+
+def test_validation_keeps_only_visible_draws():
+    """``visible``: an extra glare term that changes the capture far below the noise (decay
+    a = 5, c = 0.5) tests nothing and is redrawn; a strong vignetting is kept; a pair needs
+    each effect to show on top of the other."""
+    from simgen.gap.validation import visible
+
+    prof = load_profile("ids_ui3860cp")
+    rad = night_scene(W, H, seed=4)
+    faint = ("extra_glare", {"b": 5e-3, "a": 5.0, "c": 0.5})
+    vig = ("vignetting", {"strength": 1.5})
+    assert not visible(prof, rad, T, [faint])
+    assert visible(prof, rad, T, [vig])
+    assert not visible(prof, rad, T, [faint, vig])
