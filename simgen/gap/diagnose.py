@@ -350,9 +350,9 @@ class GapProblem(NoiseFloor):
         best_u = np.array([t.to_unit(defaults[k]) for k, t in zip(cont, transforms)])
         best_val, best_params = evaluate(best_u, ivals)
 
-        def enumerate_ints():
+        def enumerate_ints(keys):
             nonlocal best_val, ivals, best_params
-            for k in ints:
+            for k in keys:
                 p = eff.params[k]
                 lo, hi = int(p.lo), int(p.hi)
                 if start is not None and k in start:  # refining: next to the coarse value
@@ -366,9 +366,10 @@ class GapProblem(NoiseFloor):
                         best_val, ivals, best_params = val, trial, prm
 
         if start is None and cont:
-            # integers first at the starting values too: the continuous parameters fitted
-            # under a wrong blade count (6 spikes against 8) stay wrong when it is corrected
-            enumerate_ints()
+            # integers first at the starting values too (those without a data-driven start):
+            # continuous parameters fitted under a wrong blade count (6 spikes against 8)
+            # stay wrong when it is corrected
+            enumerate_ints([k for k in ints if k not in init])
         # parameters with a data-driven start are searched locally, the rest over their range
         widths = np.array([(REFINE_WIDTH if start is not None and k in start else 0.08)
                            if k in init else 1.0 for k in cont])
@@ -385,7 +386,7 @@ class GapProblem(NoiseFloor):
                     if val < best_val:
                         best_u, best_val, best_params = trial, val, prm
             widths /= 3.0
-        enumerate_ints()
+        enumerate_ints(ints)
         params = {k: float(v) for k, v in best_params.items()}
         cam = camera_with(params)
         sim = self.simulate(cam)
