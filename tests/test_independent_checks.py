@@ -296,7 +296,7 @@ def test_gap_ranking_sorts_unsorted_candidates_and_reports_shrink(vignetted, mon
     ratios = {"ghosts": 0.9, "starburst": 0.25, "vignetting": 0.6, "extra_glare": 1.0,
               "defocus": 0.95}
 
-    def fake_fit(name, sweeps=None, grid=None):
+    def fake_fit(name, sweeps=None, grid=None, **kw):  # base=, start= (combination steps)
         return {"effect": name, "params": {}, "gap_after": ratios[name] * g0,
                 "camera": prob.camera}
 

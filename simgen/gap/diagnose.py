@@ -204,6 +204,8 @@ class GapProblem(NoiseFloor):
             trials += [self.fit_effect(c, base=base) for c in pyr]
         trials += [self.fit_effect(c, base=base) for c in pool if c not in pyr]
         for r in trials:
+            if r.get("sim") is None:
+                r["sim"] = self.simulate(r["camera"])
             self.measure_floor(r["camera"], r["sim"])
             r["explained_test"] = self.explained_share(r["sim"], "test")
         return max(trials, key=lambda r: r["explained_test"])
