@@ -14,6 +14,7 @@ names the effect and field at fault.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -33,6 +34,7 @@ class Param:
     hi: float
     doc: str = ""
     amplitude: bool = False  # the effect's output is affine in this parameter (e.g. a reflectance)
+    px: bool = False  # a length in image pixels: scales with the image (a 2x2-binned image: / 2)
 
 
 @dataclass(frozen=True)
@@ -205,7 +207,7 @@ def _ghosts(img, ctx: EffectContext, reflectance, blur_px, magnification, shape=
 
 register(Effect("ghosts", "irradiance",
                 {"reflectance": Param(1e-4, 0.0, 0.05, "double-bounce reflectance", amplitude=True),
-                 "blur_px": Param(8.0, 0.0, 200.0, "Gaussian defocus of the ghost (pixels)"),
+                 "blur_px": Param(8.0, 0.0, 200.0, "Gaussian defocus of the ghost (pixels)", px=True),
                  "magnification": Param(-1.0, -4.0, -0.05, "ghost magnification (negative)"),
                  "shape": Param(0.0, 0.0, 1.0, "blur shape: 0 Gaussian ... 1 uniform disk")},
                 _ghosts, "ghost reflections", is_glare=True))
@@ -223,13 +225,22 @@ def _blooming(e, ctx: EffectContext, fraction, passes):
     if not math.isfinite(fw) or fraction == 0:
         return e
     e = np.array(e, dtype=np.float64, copy=True)
-    for _ in range(int(passes)):
-        excess = np.clip(e - fw, 0.0, None) * fraction
+    full = e > fw
+    if not full.any():
+        return e
+    # charge moves one row per pass and never across columns: only the columns holding a full
+    # pixel change, within ``passes`` rows of the full ones
+    lines = full.reshape(full.shape[0], full.shape[1], -1)
+    rows, cols = np.flatnonzero(lines.any(axis=(1, 2))), np.flatnonzero(lines.any(axis=(0, 2)))
+    n = int(passes)
+    win = e[max(rows[0] - n, 0):rows[-1] + n + 1, cols[0]:cols[-1] + 1]
+    for _ in range(n):
+        excess = np.clip(win - fw, 0.0, None) * fraction
         if not excess.any():
             break
-        e -= excess
-        e[1:] += 0.5 * excess[:-1]
-        e[:-1] += 0.5 * excess[1:]
+        win -= excess
+        win[1:] += 0.5 * excess[:-1]
+        win[:-1] += 0.5 * excess[1:]
     return e
 
 
@@ -268,7 +279,7 @@ def _defocus(img, ctx: EffectContext, radius_px):
 
 
 register(Effect("defocus", "radiance",
-                {"radius_px": Param(1.5, 0.0, 64.0, "circle-of-confusion radius (pixels)")},
+                {"radius_px": Param(1.5, 0.0, 64.0, "circle-of-confusion radius (pixels)", px=True)},
                 _defocus, "defocus blur"))
 
 
@@ -299,6 +310,18 @@ register(Effect("extra_glare", "gsf",
 # diffraction starburst
 
 
+@functools.lru_cache(maxsize=2)
+def _polar_offsets(height: int, width: int):
+    """Offsets ``dy`` (column), ``dx`` (row) of the (2H-1) x (2W-1) kernel grid and their polar
+    form ``r``, ``phi`` (cached: a fit evaluates many kernels of one size; read-only)."""
+    dy = np.arange(-(height - 1), height)[:, None].astype(np.float64)
+    dx = np.arange(-(width - 1), width)[None, :].astype(np.float64)
+    r, phi = np.hypot(dy, dx), np.arctan2(dy, dx)
+    for a in (dy, dx, r, phi):
+        a.flags.writeable = False
+    return dy, dx, r, phi
+
+
 def starburst_kernel(height: int, width: int, strength: float, blades: int, width_px: float,
                      rotation_deg: float = 0.0, falloff: float = 2.0) -> np.ndarray:
     """Diffraction spikes of a ``blades``-sided polygonal aperture on the (2H-1) x (2W-1) grid.
@@ -312,16 +335,18 @@ def starburst_kernel(height: int, width: int, strength: float, blades: int, widt
     to ``strength`` (the share of the flux sent into spikes); its centre is 0.
     """
     n_spikes = blades if blades % 2 == 0 else 2 * blades
-    dy = np.arange(-(height - 1), height)[:, None].astype(np.float64)
-    dx = np.arange(-(width - 1), width)[None, :].astype(np.float64)
-    r = np.hypot(dy, dx)
-    phi = np.arctan2(dy, dx)
+    dy, dx, r, phi = _polar_offsets(height, width)
     sigma = width_px / 2.3548
     prof = np.zeros(np.broadcast(dy, dx).shape)
+    reach = 9.0 * sigma + 1e-6  # beyond 9 sigma across a spike (< 3e-18) the kernel is 0
     for k in range(n_spikes):
-        d = phi - np.deg2rad(rotation_deg) - 2 * np.pi * k / n_spikes
-        along, across = r * np.cos(d), r * np.sin(d)
-        prof += np.where(along > 0, np.exp(-0.5 * (across / sigma) ** 2), 0.0)
+        t = np.deg2rad(rotation_deg) + 2 * np.pi * k / n_spikes
+        # a cheap superset of the pixels near the spike's line, then the exact terms there
+        near = np.flatnonzero(np.abs(dy * math.cos(t) - dx * math.sin(t)) < reach)
+        d = phi.flat[near] - np.deg2rad(rotation_deg) - 2 * np.pi * k / n_spikes
+        rn = r.flat[near]
+        along, across = rn * np.cos(d), rn * np.sin(d)
+        prof.flat[near] += np.where(along > 0, np.exp(-0.5 * (across / sigma) ** 2), 0.0)
     k = prof * np.maximum(r, 1.0) ** (-falloff)
     k[height - 1, width - 1] = 0.0
     total = k.sum()
@@ -353,7 +378,8 @@ register(Effect("starburst", "irradiance",
                 {"strength": Param(1e-3, 0.0, 0.1, "share of flux diffracted into spikes",
                                    amplitude=True),
                  "blades": Param(6, 3, 18, "aperture blades"),
-                 "width_px": Param(1.5, 0.3, 12.0, "FWHM of a spike's cross-section (pixels)"),
+                 "width_px": Param(1.5, 0.3, 12.0, "FWHM of a spike's cross-section (pixels)",
+                                   px=True),
                  "rotation_deg": Param(0.0, 0.0, 180.0, "spike orientation"),
                  "falloff": Param(2.0, 0.0, 3.0, "decay exponent along a spike")},
                 _starburst, "aperture diffraction spikes", is_glare=True))
@@ -382,9 +408,7 @@ def _chromatic_starburst(img, ctx: EffectContext, strength, blades, width_px, ro
            length_px, tuple(lam))
     if key not in _STARBURST:
         _STARBURST.clear()
-        dy = np.arange(-(H - 1), H)[:, None].astype(np.float64)
-        dx = np.arange(-(W - 1), W)[None, :].astype(np.float64)
-        r = np.hypot(dy, dx)
+        r = _polar_offsets(H, W)[2]
         ks = []
         for c in range(3):
             sc = lam[c] / lam[1]
@@ -401,10 +425,11 @@ register(Effect("chromatic_starburst", "irradiance",
                 {"strength": Param(1e-3, 0.0, 0.1, "share of flux diffracted into spikes",
                                    amplitude=True),
                  "blades": Param(6, 3, 18, "aperture blades"),
-                 "width_px": Param(1.5, 0.3, 12.0, "FWHM of a green spike (pixels)"),
+                 "width_px": Param(1.5, 0.3, 12.0, "FWHM of a green spike (pixels)", px=True),
                  "rotation_deg": Param(0.0, 0.0, 180.0, "spike orientation"),
                  "falloff": Param(1.0, 0.0, 3.0, "decay exponent along a spike"),
-                 "length_px": Param(40.0, 2.0, 2000.0, "green spike length (1/e, pixels)")},
+                 "length_px": Param(40.0, 2.0, 2000.0, "green spike length (1/e, pixels)",
+                                    px=True)},
                 _chromatic_starburst, "diffraction spikes scaling with wavelength",
                 is_glare=True))
 
@@ -447,7 +472,8 @@ def _contamination(img, ctx: EffectContext, amount, radius_px, irregularity, see
 register(Effect("contamination", "irradiance",
                 {"amount": Param(0.02, 0.0, 1.0, "share of the flux scattered into the veil",
                                  amplitude=True),
-                 "radius_px": Param(40.0, 2.0, 400.0, "veil width (Gaussian sigma, pixels)"),
+                 "radius_px": Param(40.0, 2.0, 400.0, "veil width (Gaussian sigma, pixels)",
+                                   px=True),
                  "irregularity": Param(0.5, 0.0, 1.0, "contrast of the dirt pattern"),
                  "seed": Param(0, 0, 1e6, "seed of the dirt pattern (not fitted)")},
                 _contamination, "lens contamination veil (dust, dirt)", is_glare=True))

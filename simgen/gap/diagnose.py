@@ -19,7 +19,8 @@ fitted: amplitude parameters by variable projection, the others by coordinate de
 shrinking grids (log-scaled where a parameter spans decades), integers by enumeration.
 Each candidate is fitted on one half of the valid samples (a checkerboard of interleaved
 tiles, :meth:`GapProblem.part`) and scored on the other (``explained_test``); candidates are
-ranked on that held-out share, a combination grows greedily while it rises by ``COMBO_GAIN``,
+ranked on that held-out share, a combination grows greedily while a further effect removes a
+significant share of the *remaining* held-out excess (:func:`simgen.gap.verdict.combo_step`),
 and :mod:`simgen.gap.verdict` states the verdict (``no gap`` / ``explained by`` / ``partly
 explained by`` / ``unexplained``). The noise floor is *measured* from the simulator's own noisy
 captures (:meth:`GapProblem.noise_draws`), which carry the demosaiced R/B noise and the fixed
@@ -38,10 +39,12 @@ import math
 
 import numpy as np
 
+from simgen.camera.convolve import forward
 from simgen.camera.effects import EFFECTS, resolve
 from simgen.camera.model import Camera
 from simgen.errors import InputError
-from simgen.gap.verdict import COMBO_GAIN, MAX_COMBO, NO_GAP_MARGIN, Z_NO_GAP
+from simgen.gap.floor import NoiseFloor
+from simgen.gap.verdict import MAX_COMBO, combo_step
 from simgen.gap.where import localise, structure
 
 DEFAULT_CANDIDATES = ("vignetting", "chromatic_gsf", "ghosts", "blooming", "defocus",
@@ -53,9 +56,12 @@ _FIXED = {"blooming": ("passes",), "starburst": ("rotation_deg",),
 
 
 MAX_FIT_SAMPLES = 150_000  # fit on a fixed random subset of the fit tiles beyond this
+PYRAMID_MIN_PIXELS = 100_000  # fit on a 2 x 2-binned level first from this size on
+REFINE_GRID, REFINE_WIDTH = 3, 0.04  # refinement on the next finer level: one sweep of 3 points
+# over +-0.02 of each parameter's (unit) range around the coarser level's value
 
 
-class GapProblem:
+class GapProblem(NoiseFloor):
     """One (radiance, real capture, camera) triple and the machinery to score simulators."""
 
     def __init__(self, radiance: np.ndarray, real_linear: np.ndarray, camera: Camera,
@@ -97,7 +103,15 @@ class GapProblem:
                 cache.pop(next(iter(cache)))
             pcam = Camera(camera.profile, gsf=camera.gsf, effects=[(e.name, p) for e, p in pre],
                           convolver=camera.convolver)
-            cache[key] = pcam.optical_image(self.radiance)
+            if any(e.stage == "radiance" for e, _ in pre):
+                cache[key] = pcam.optical_image(self.radiance)
+            else:  # GSF-stage effects only: the radiance's spectrum is shared (optical_image)
+                H, W = self.radiance.shape[:2]
+                if "_rad_spec" not in self.__dict__:
+                    self._rad_spec = forward(self.radiance.astype(np.float64, copy=False),
+                                             camera.convolver.workers)
+                cache[key] = np.clip(camera.convolver(self.radiance, pcam.effective_gsf(H, W),
+                                                      image_spectrum=self._rad_spec), 0.0, None)
         img = cache[key]
         H, W = img.shape[:2]
         post = [(e, p) for e, p in camera.effects if e.stage == "irradiance"]
@@ -127,6 +141,8 @@ class GapProblem:
     # -- pixel splits ---------------------------------------------------------------------------
     @property
     def tile_px(self) -> int:
+        if self.__dict__.get("_tile_px"):
+            return self._tile_px  # a pyramid level: aligned with the level above
         H, W = self.mask.shape[:2]
         return int(max(4, min(16, min(H, W) // 8)))
 
@@ -169,103 +185,30 @@ class GapProblem:
         d = self.residual(sim)
         return float(np.sqrt((d[m] ** 2).mean())) if m.any() else 0.0
 
-    # -- noise floor, measured the way the data is made --------------------------------------
-    noise_draw_count = 2
-
-    def noise_draws(self) -> list:
-        """Independent noisy captures of the simulator itself (``camera.capture``: shot, read,
-        dark noise, the fixed patterns, CFA and demosaicing, ADC), seeded apart from any real
-        capture; their log ratio to the noise-free mean is what a perfect simulator leaves."""
-        if getattr(self, "_draws", None) is None:
-            opt = self.optical(self.camera)
-            self._draws = [self.camera.capture(opt, self.exposure_ms, seed=2**20 + 17 * i,
-                                               white_balance="none").linear.astype(np.float64)
-                           for i in range(self.noise_draw_count)]
-        return self._draws
-
-    def _draw_sq(self) -> list:
-        """Squared log residual of each noise draw against the mean, on the samples where the
-        draw passes the same validity test as the real capture (else NaN): the real capture's
-        samples are selected by that test, so the draws must be too."""
-        if getattr(self, "_draw_sq_cache", None) is None:
-            ls = np.log(np.clip(self.base_sim, 1e-12, None))
-            out = []
-            for dr in self.noise_draws():
-                ok = (dr > self.snr_floor * self.noise_sigma(dr)) & (dr < 0.95 * self.sat)
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    q = (np.log(np.clip(dr, 1e-12, None)) - ls) ** 2
-                out.append(np.where(ok, q, np.nan))
-            self._draw_sq_cache = out
-        return self._draw_sq_cache
-
-    def noise_sq(self) -> np.ndarray:
-        """Per-sample squared log residual of a perfect simulator (mean over the draws that are
-        valid there; the EMVA 1288 prediction where none is)."""
-        if getattr(self, "_noise_sq", None) is None:
-            q = np.stack(self._draw_sq())
-            import warnings
-
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)  # all draws invalid: NaN
-                n = np.nanmean(q, axis=0)
-            rel = self.noise_sigma(self.base_sim) / np.clip(self.base_sim, 1e-12, None)
-            self._noise_sq = np.where(np.isfinite(n), n, rel**2)
-        return self._noise_sq
-
-    def predicted_noise_floor(self) -> float:
-        """The EMVA 1288 floor ``rms(sigma_y / mu_y)`` (temporal noise and DSNU only)."""
-        sim = self.base_sim
-        rel = self.noise_sigma(sim) / np.clip(sim, 1e-12, None)
-        return float(np.sqrt((rel[self.mask] ** 2).mean()))
-
-    def noise_floor(self, part: str = "all") -> float:
-        """rms log residual of the simulator's own noisy captures against its mean
-        (:meth:`noise_draws`) over the valid samples of ``part``."""
-        m = self.part(part)
-        return float(np.sqrt(self.noise_sq()[m].mean())) if m.any() else 0.0
-
-    def excess_test(self, sim: np.ndarray, part: str = "all") -> dict:
-        """Is the squared gap above the measured floor? Ratio estimate of the excess per sample,
-        ``e = sum(d^2 - n^2) / N``, with its standard error from the spread of the per-tile sums
-        (tiles are much larger than the demosaicing's noise correlation, so they are close to
-        independent): ``z = e / se``. The test accounts for the number of pixels through the
-        number of tiles; ``excess_rel = e / floor^2``. The standard error is taken under "no
-        gap": from the tile sums of the difference of two noise draws."""
-        m = self.part(part)
-        d = self.residual(sim)
-        x = np.where(m, d * d - self.noise_sq(), 0.0).sum(axis=2).ravel()
-        n = m.sum(axis=2).ravel().astype(np.float64)
-        tid = self.tiles().ravel()
-        S = np.bincount(tid, weights=x)
-        N = np.bincount(tid, weights=n)
-        q = self._draw_sq()
-        if len(q) >= 2:
-            # the spread of (draw 1 - draw 2) per tile: the tile sums' variance under no gap
-            diff = np.where(m, np.nan_to_num(q[0] - q[1]), 0.0).sum(axis=2).ravel()
-            T = np.bincount(tid, weights=diff)
+    def _next_effect(self, pool, base) -> dict:
+        """The candidate of ``pool`` that, fitted on top of the effects ``base``, explains the
+        most of the held-out excess (its :meth:`fit_effect` result with ``explained_test``).
+        On a pyramid (:meth:`coarse`) the candidates that can be fitted there are screened on
+        the coarse level (its fit-tile gap) and only the best of them is refined at full
+        resolution; the others (:func:`_pyramid_ok`) are fitted at full resolution."""
+        coarse = self.coarse()
+        pyr = [c for c in pool if coarse is not None and _pyramid_ok(c, base)]
+        trials = []
+        if len(pyr) > 1:
+            cbase = [(e, scale_px(e, p, 0.5)) for e, p in base]
+            screen = {c: coarse.fit_effect(c, base=cbase) for c in pyr}
+            c = min(screen, key=lambda k: screen[k]["gap_fit"])
+            trials.append(self.fit_effect(c, 1, REFINE_GRID, base=base,
+                                          start=scale_px(EFFECTS[c], screen[c]["params"], 2.0)))
         else:
-            T = None
-        keep = N > 0
-        S, N = S[keep], N[keep]
-        k = int(keep.sum())
-        e = float(S.sum() / N.sum())
-        if T is not None:
-            # Var(d^2 - (n1^2 + n2^2) / 2) = 1.5 Var(n^2) = 0.75 Var(n1^2 - n2^2) per tile
-            se = float(np.sqrt(0.75 * (T[keep] ** 2).sum()) / N.sum())
-        else:
-            se = float(np.sqrt(((S - e * N) ** 2).sum() * k / max(k - 1, 1)) / N.sum())
-        f2 = self.noise_floor(part) ** 2
-        z = e / se if se > 0 else (math.inf if e > 0 else 0.0)
-        rel = e / f2 if f2 > 0 else math.inf
-        return {"excess": e, "z": float(z), "tiles": k, "excess_rel": float(rel),
-                "significant": bool(z >= Z_NO_GAP and rel >= NO_GAP_MARGIN)}
-
-    def explained_share(self, sim: np.ndarray, part: str = "test", base=None) -> float:
-        """Share of the excess over the floor on ``part`` that ``sim`` removes."""
-        base = self.base_sim if base is None else base
-        g0, g1, f = self.gap(base, part), self.gap(sim, part), self.noise_floor(part)
-        ex = g0**2 - f**2
-        return float((g0**2 - g1**2) / ex) if ex > 0 else 0.0
+            trials += [self.fit_effect(c, base=base) for c in pyr]
+        trials += [self.fit_effect(c, base=base) for c in pool if c not in pyr]
+        for r in trials:
+            if r.get("sim") is None:
+                r["sim"] = self.simulate(r["camera"])
+            self.measure_floor(r["camera"], r["sim"])
+            r["explained_test"] = self.explained_share(r["sim"], "test")
+        return max(trials, key=lambda r: r["explained_test"])
 
     # -- where (simgen.gap.where) -------------------------------------------------------------
     def localise(self, sim: np.ndarray) -> dict:
@@ -291,8 +234,41 @@ class GapProblem:
             idx = np.sort(np.random.default_rng(12).choice(idx, MAX_FIT_SAMPLES, replace=False))
         return idx
 
+    def coarse(self) -> GapProblem | None:
+        """The problem binned 2 x 2 (the next pyramid level), restricted to samples whose four
+        pixels all lie in the valid **fit** tiles (the held-out tiles stay held out: the
+        coarse tiles are half as wide and aligned with the fine ones); ``None`` below
+        ``PYRAMID_MIN_PIXELS`` pixels, for subclasses with their own simulator (photo pairs),
+        or when too few samples remain. Pixel lengths of the camera's effects are halved."""
+        if "_coarse" in self.__dict__:
+            return self._coarse
+        c = None
+        H, W = self.mask.shape[:2]
+        if type(self) is GapProblem and H * W >= PYRAMID_MIN_PIXELS and self.tile_px % 2 == 0:
+            h, w = H // 2, W // 2
+
+            def half(a):
+                return a[:2 * h, :2 * w].reshape(h, 2, w, 2, -1).mean(axis=(1, 3))
+
+            fit = self.part("fit")[:2 * h, :2 * w].reshape(h, 2, w, 2, 3).all(axis=(1, 3))
+            cam = Camera(self.camera.profile, gsf=self.camera.gsf,
+                         effects=[(e.name, scale_px(e, p, 0.5)) for e, p in self.camera.effects],
+                         convolver=self.camera.convolver)
+            try:
+                c = GapProblem(half(self.radiance), half(self.real), cam, self.exposure_ms,
+                               snr_floor=self.snr_floor)
+            except InputError:
+                c = None
+            else:
+                c._tile_px = self.tile_px // 2
+                c.mask = c.mask & fit
+                if c.mask.sum() < 100:
+                    c = None
+        self._coarse = c
+        return c
+
     def fit_effect(self, name: str, sweeps: int | None = None, grid: int | None = None,
-                   base=None) -> dict:
+                   base=None, start: dict | None = None) -> dict:
         """Fit one effect's parameters to close the gap **on the fit tiles only** (see
         :meth:`part`); the gap on all valid samples (``gap_after``) and on the held-out tiles
         (``gap_test``) are reported. ``base``: effects (``(Effect, params)``) already in the
@@ -304,16 +280,32 @@ class GapProblem:
         dense log grid at the cost of array arithmetic. The other continuous parameters are
         searched by coordinate descent on shrinking grids (robust on these small non-convex
         problems, where a line-search method such as Powell stalls), integers by enumeration.
+
+        Pyramid: on a large problem (:meth:`coarse`) the search runs first on the 2 x 2-binned
+        fit tiles (pixel lengths halved, :func:`scale_px`), then at full resolution from there
+        (``start``): one sweep of ``REFINE_GRID`` points over ``REFINE_WIDTH`` of each
+        parameter's unit range and integers within 1 of the coarse value. Effects on the
+        electrons (blooming, line patterns: per-pixel, not scale-invariant) and seeded patterns
+        are fitted at full resolution only.
         """
+        base_effects = list(self.camera.effects) if base is None else list(base)
+        if start is None and _pyramid_ok(name, base_effects):
+            coarse = self.coarse()
+            if coarse is not None:
+                cbase = None if base is None else [(e, scale_px(e, p, 0.5)) for e, p in base]
+                rc = coarse.fit_effect(name, sweeps, grid, base=cbase)
+                return self.fit_effect(name, 1, REFINE_GRID, base=base,
+                                       start=scale_px(EFFECTS[name], rc["params"], 2.0))
         sweeps = self.fit_sweeps if sweeps is None else sweeps
         grid = self.fit_grid if grid is None else grid
         init, fixed = self.initial_guess(name)
+        if start is not None:
+            init = dict(init, **{k: v for k, v in start.items() if k not in fixed})
         eff, defaults = resolve(name, init)
         amp = next((k for k, p in eff.params.items() if p.amplitude and k not in fixed), None)
         cont = [k for k, p in eff.params.items()
                 if k not in fixed and k != amp and not _is_int(p)]
         ints = [k for k, p in eff.params.items() if k not in fixed and _is_int(p)]
-        base_effects = list(self.camera.effects) if base is None else list(base)
         idx = self._fit_samples()
         lr = self.log_real.ravel()[idx]
 
@@ -330,7 +322,7 @@ class GapProblem:
         if amp is not None:
             pa = eff.params[amp]
             a_ref = float(pa.default)
-            amps = np.concatenate([[0.0], np.geomspace(max(pa.lo, a_ref * 1e-3), pa.hi, 48)])
+            amps = np.concatenate([[0.0], np.geomspace(max(pa.lo, a_ref * 1e-3), pa.hi, 16)])
             if base is None:
                 sim0 = self.base_sim  # amplitude 0: the effect adds nothing
             else:
@@ -349,14 +341,8 @@ class GapProblem:
                     return gap_v(self.simulate(camera_with(params)).ravel()[idx]), params
                 params[amp] = a_ref
                 Sv = (self.simulate(camera_with(params)).ravel()[idx] - s0v) / a_ref
-                vals = [gap_v(np.clip(s0v + A * Sv, 0.0, self.sat)) for A in amps]
-                i = int(np.argmin(vals))
-                best_a, best_v = float(amps[i]), float(vals[i])
-                # refine the amplitude between its grid neighbours
-                for A in np.linspace(amps[max(i - 1, 0)], amps[min(i + 1, len(amps) - 1)], 9):
-                    v = gap_v(np.clip(s0v + A * Sv, 0.0, self.sat))
-                    if v < best_v:
-                        best_a, best_v = float(A), v
+                best_a, best_v = _amplitude(
+                    lambda A: gap_v(np.clip(s0v + A * Sv, 0.0, self.sat)), amps)
                 params[amp] = best_a
                 return best_v, params
             except InputError:
@@ -365,26 +351,44 @@ class GapProblem:
         ivals = {k: defaults[k] for k in ints}
         best_u = np.array([t.to_unit(defaults[k]) for k, t in zip(cont, transforms)])
         best_val, best_params = evaluate(best_u, ivals)
+
+        def enumerate_ints(keys):
+            nonlocal best_val, ivals, best_params
+            for k in keys:
+                p = eff.params[k]
+                lo, hi = int(p.lo), int(p.hi)
+                if start is not None and k in start:  # refining: next to the coarse value
+                    lo, hi = max(lo, int(start[k]) - 1), min(hi, int(start[k]) + 1)
+                for v in range(lo, hi + 1):
+                    if float(v) == float(ivals[k]):
+                        continue  # the current value: evaluated
+                    trial = dict(ivals, **{k: float(v)})
+                    val, prm = evaluate(best_u, trial)
+                    if val < best_val:
+                        best_val, ivals, best_params = val, trial, prm
+
+        if start is None and cont:
+            # integers first at the starting values too (those without a data-driven start):
+            # continuous parameters fitted under a wrong blade count (6 spikes against 8)
+            # stay wrong when it is corrected
+            enumerate_ints([k for k in ints if k not in init])
         # parameters with a data-driven start are searched locally, the rest over their range
-        widths = np.array([0.08 if k in init else 1.0 for k in cont])
+        widths = np.array([(REFINE_WIDTH if start is not None and k in start else 0.08)
+                           if k in init else 1.0 for k in cont])
         for _sweep in range(sweeps if cont else 1):
             for i in range(len(cont)):
                 width = widths[i]
                 lo_u, hi_u = max(0.0, best_u[i] - width / 2), min(1.0, best_u[i] + width / 2)
                 for v in np.linspace(lo_u, hi_u, grid):
+                    if abs(v - best_u[i]) < 1e-12:
+                        continue  # the current point: evaluated
                     trial = best_u.copy()
                     trial[i] = v
                     val, prm = evaluate(trial, ivals)
                     if val < best_val:
                         best_u, best_val, best_params = trial, val, prm
             widths /= 3.0
-        for k in ints:
-            p = eff.params[k]
-            for v in range(int(p.lo), int(p.hi) + 1):
-                trial = dict(ivals, **{k: float(v)})
-                val, prm = evaluate(best_u, trial)
-                if val < best_val:
-                    best_val, ivals, best_params = val, trial, prm
+        enumerate_ints(ints)
         params = {k: float(v) for k, v in best_params.items()}
         cam = camera_with(params)
         sim = self.simulate(cam)
@@ -418,10 +422,11 @@ class GapProblem:
                 if sim is None:
                     sim = self.simulate(cameras[c])
                 sims[c] = sim
+                self.measure_floor(cameras[c], sim)
                 r.setdefault("gap_test", self.gap(sim, "test"))
                 r["shrink"] = 1.0 - r["gap_after"] / g0 if g0 > 0 else 0.0
-                r["explained"] = float((g0**2 - r["gap_after"] ** 2) / excess) if excess > 0 \
-                    else 0.0
+                r["explained"] = float(1.0 - (r["gap_after"] ** 2 - self.noise_floor("all", sim)
+                                              ** 2) / excess) if excess > 0 else 0.0
                 r["explained_test"] = self.explained_share(sim, "test")
                 ranked.append(r)
         ranked.sort(key=lambda r: (-r["explained_test"], r["gap_after"]))
@@ -431,16 +436,16 @@ class GapProblem:
             combo = {"effects": [best["effect"]], "params": [best["params"]],
                      "explained_test": best["explained_test"], "gap_after": best["gap_after"]}
             combo_cam, combo_sim = cameras[best["effect"]], sims[best["effect"]]
-            pool = [r["effect"] for r in ranked[1:] if r["explained_test"] > 0.02]
+            # every other candidate may join: a weak second effect explains ~0 alone (the
+            # first one's gap masks it) and shows only on top of the first
+            pool = [r["effect"] for r in ranked[1:]]
             while combine and len(combo["effects"]) < MAX_COMBO and pool and \
-                    combo["explained_test"] < 0.95 and self.excess_test(combo_sim)["significant"]:
-                trials = []
-                for c in pool:
-                    r = self.fit_effect(c, base=combo_cam.effects)
-                    r["explained_test"] = self.explained_share(r["sim"], "test")
-                    trials.append(r)
-                nxt = max(trials, key=lambda r: r["explained_test"])
-                if nxt["explained_test"] < combo["explained_test"] + COMBO_GAIN:
+                    self.excess_test(combo_sim, "test")["significant"]:
+                nxt = self._next_effect(pool, combo_cam.effects)
+                step = combo_step(combo["explained_test"], nxt["explained_test"],
+                                  self.improvement_test(combo_sim, nxt["sim"], "test"))
+                combo.setdefault("steps", []).append({"effect": nxt["effect"], **step})
+                if not step["accepted"]:
                     break
                 combo["effects"].append(nxt["effect"])
                 combo["params"].append(nxt["params"])
@@ -471,6 +476,56 @@ class GapProblem:
         report["structure"] = self.structure(final_sim)
         report["verdict"] = verdict(report)
         return report
+
+
+def _amplitude(f, amps: np.ndarray, iters: int = 8) -> tuple[float, float]:
+    """Minimise ``f`` over an amplitude: the best of the grid ``amps`` (0, then log-spaced),
+    then a golden-section search between its grid neighbours (in log amplitude where both
+    are positive), ``iters`` steps (the bracket shrinks to 0.618^iters)."""
+    vals = [f(float(A)) for A in amps]
+    i = int(np.argmin(vals))
+    best_a, best_v = float(amps[i]), float(vals[i])
+    lo, hi = float(amps[max(i - 1, 0)]), float(amps[min(i + 1, len(amps) - 1)])
+    log = lo > 0
+    a, b = (math.log(lo), math.log(hi)) if log else (lo, hi)
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+
+    def at(t):
+        return math.exp(t) if log else t
+
+    c, d = b - g * (b - a), a + g * (b - a)
+    fc, fd = f(at(c)), f(at(d))
+    for _ in range(iters):
+        if fc < fd:
+            b, d, fd = d, c, fc
+            c = b - g * (b - a)
+            fc = f(at(c))
+        else:
+            a, c, fc = c, d, fd
+            d = a + g * (b - a)
+            fd = f(at(d))
+    for t, v in ((c, fc), (d, fd)):
+        if v < best_v:
+            best_a, best_v = at(t), float(v)
+    return best_a, best_v
+
+
+def scale_px(eff, params: dict, factor: float) -> dict:
+    """``params`` of ``eff`` for an image ``factor`` times as wide: its pixel lengths
+    (``Param.px``) scaled, clipped to their bounds."""
+    out = dict(params)
+    for k, p in eff.params.items():
+        if p.px and k in out:
+            out[k] = float(min(max(out[k] * factor, p.lo), p.hi))
+    return out
+
+
+def _pyramid_ok(name: str, base_effects) -> bool:
+    """Can ``name`` on top of ``base_effects`` be fitted on a binned image? Not per-pixel
+    electron-stage effects (blooming spills charge to the next *row*; line patterns) nor seeded
+    random patterns (drawn anew at another size)."""
+    effs = [EFFECTS[name]] + [e for e, _ in base_effects]
+    return all(e.stage != "electrons" and "seed" not in e.params for e in effs)
 
 
 def _is_int(p) -> bool:
