@@ -122,11 +122,12 @@ class Camera:
 
     def capture(self, optical: np.ndarray, exposure_ms: float, *, tf: str | None = None,
                 bits: int | None = None, seed: int = 0, ideal: bool = False,
-                glare_free: bool = False, white_balance=None, tf_params: dict | None = None
-                ) -> CameraCapture:
+                glare_free: bool = False, white_balance=None, tf_params: dict | None = None,
+                frame: int = 0) -> CameraCapture:
         """Expose a sensor-plane image (from :meth:`optical_image`) for ``exposure_ms``.
 
-        ``white_balance``: None (the profile's), "none", or 3 gains.
+        ``white_balance``: None (the profile's), "none", or 3 gains. ``frame``: the index in a
+        sequence (electron-stage effects that vary in time read it, e.g. PWM flicker).
         """
         p, s = self.profile, self.profile.sensor
         if not (exposure_ms > 0 and np.isfinite(exposure_ms)):
@@ -161,6 +162,8 @@ class Camera:
             rng = np.random.default_rng(_seed_for(seed, exposure_ms))
             e = simulate_electrons(mean_e, s, t_s, rng, self._fpn[key])
             ctx = self.context(H, W)
+            ctx.extra.update(exposure_ms=float(exposure_ms), noisy=True, seed=int(seed),
+                             frame=int(frame))
             for eff, params in self._active("electrons", ideal, glare_free):
                 e = eff.apply(e, ctx, **params)
             dn = electrons_to_dn(e, s)
@@ -217,8 +220,8 @@ class Camera:
         }
         return CameraCapture(lin32, enc.astype(np.float32), code, raw, saturated, meta)
 
-    def mean_linear(self, optical: np.ndarray, exposure_ms: float, glare_free: bool = False
-                    ) -> np.ndarray:
+    def mean_linear(self, optical: np.ndarray, exposure_ms: float, glare_free: bool = False,
+                    frame: int = 0) -> np.ndarray:
         """Noise-free expected DN above black (float64, H x W x 3): the camera model with its
         effects (electron stage included) and the full-well/ADC clip, but without noise, fixed
         patterns, CFA, white balance or quantisation. A mono sensor's sum is replicated."""
@@ -229,6 +232,7 @@ class Camera:
             e = e.sum(axis=2)
         e = e + s.dark_current_e_per_s * exposure_ms * 1e-3
         ctx = self.context(optical.shape[0], optical.shape[1])
+        ctx.extra.update(exposure_ms=float(exposure_ms), noisy=False, frame=int(frame))
         for eff, params in self._active("electrons", False, glare_free):
             e = eff.apply(e, ctx, **params)
         dn = np.minimum(np.clip(e, None, s.full_well_e) * s.conversion_gain_dn_per_e,

@@ -19,11 +19,17 @@ def register(sub) -> None:
                        "unmodelled effect explains it, and how far it shrinks once it is added.")
     g = p.add_subparsers(dest="gap_command", required=True)
     d = g.add_parser("diagnose", help="diagnose one real capture against the simulator")
-    d.add_argument("--radiance", required=True, help="scene radiance EXR (what the camera saw)")
+    d.add_argument("--radiance", required=True,
+                   help="scene radiance EXR (what the camera saw); or a folder of them paired "
+                   "with --real DIR by file name, or a generated dataset (manifest.json)")
     d.add_argument("--real", required=True,
-                   help="real capture: linear EXR in DN above black (e.g. simgen expose --tf linear)")
+                   help="real capture: linear EXR in DN above black (e.g. simgen expose --tf "
+                   "linear); or a folder of them, each with its simgen expose sidecar "
+                   "NAME.exr.json (exposure_ms), diagnosed jointly (simgen.gap.folders)")
     d.add_argument("--camera", required=True, help="camera profile (path or id)")
-    d.add_argument("--exposure-ms", type=float, required=True)
+    d.add_argument("--exposure-ms", type=float,
+                   help="exposure time (ms); required for one capture, read from the sidecars "
+                   "for folders")
     d.add_argument("--gsf", help="GSF TOML replacing the profile's")
     d.add_argument("--effect", action="append", default=[],
                    help="effect already in the simulator (NAME[:key=value,...]); repeatable")
@@ -61,8 +67,41 @@ def _size(text):
 
 
 def run_diagnose(args) -> int:
+    from pathlib import Path
+
+    from simgen.gap.folders import SEQUENCE_ONLY, diagnose_folders
+
     prof = load_profile(args.camera)
     gsf = load_gsf(args.gsf) if args.gsf else None
+    effects = [parse_spec(s) for s in args.effect]
+    cands = [c.strip() for c in args.candidates.split(",") if c.strip()]
+    if Path(args.real).is_dir() or Path(args.radiance).is_dir():
+        if not (Path(args.real).is_dir() and Path(args.radiance).is_dir()):
+            raise InputError(f"--real {args.real} and --radiance {args.radiance}: both folders "
+                             "(paired by name) or both files")
+        if args.wb_gains or args.exposure_ms is not None:
+            raise InputError("--exposure-ms / --wb-gains: with folders they come from each "
+                             "capture's sidecar (NAME.exr.json)")
+        given = None if args.candidates == ",".join(DEFAULT_CANDIDATES) else cands
+        prob, rep = diagnose_folders(prof, args.real, args.radiance, given, gsf=gsf,
+                                     effects=effects)
+        _noise_statistics(prob, rep)
+        if args.out:
+            write_diagnosis_report(args.out, prob, rep, prof.name, args.real, args.radiance,
+                                   prob.exposure_ms)
+        if args.json:
+            print(json.dumps(rep, indent=2))
+        else:
+            print(f"{len(rep['captures'])} captures, jointly: gap {rep['gap_before']:.4f} (noise "
+                  f"floor {rep['noise_floor']:.4f}); {rep['verdict']['text']}")
+        return 0
+    if args.exposure_ms is None:
+        raise InputError("--exposure-ms: required for one capture (a file --real)")
+    bad = [c for c in cands if c in SEQUENCE_ONLY]
+    if bad:
+        raise InputError(f"--candidates {','.join(bad)}: needs several captures (a sequence; "
+                         "--real DIR --radiance DIR): in one capture temporal row noise looks "
+                         "like row FPN and PWM flicker like an exposure error")
     radiance, real = read_capture(args.radiance, args.real)
     gains = None
     if args.wb_gains:
@@ -72,11 +111,10 @@ def run_diagnose(args) -> int:
             raise InputError(f"--wb-gains {args.wb_gains!r}: expected R,G,B") from None
         if len(gains) != 3:
             raise InputError(f"--wb-gains {args.wb_gains!r}: expected 3 numbers")
-    effects = [parse_spec(s) for s in args.effect]
-    cands = [c.strip() for c in args.candidates.split(",") if c.strip()]
     prob, rep = diagnose_capture(prof, radiance, real, args.exposure_ms, cands, gsf=gsf,
                                  effects=effects, white_balance_gains=gains,
                                  radiance_path=args.radiance, real_path=args.real)
+    _noise_statistics(prob, rep)
     if args.out:
         write_diagnosis_report(args.out, prob, rep, prof.name, args.real, args.radiance,
                                args.exposure_ms)
@@ -86,6 +124,14 @@ def run_diagnose(args) -> int:
         print(f"gap {rep['gap_before']:.4f} (noise floor {rep['noise_floor']:.4f}); "
               f"{rep['verdict']['text']}")
     return 0
+
+
+def _noise_statistics(prob, rep) -> None:
+    """``noise_statistics``: gain and read-noise mismatch by photon transfer
+    (:func:`simgen.gap.ptc.compare_noise`)."""
+    from simgen.gap.ptc import compare_noise
+
+    rep["noise_statistics"] = compare_noise(prob)
 
 
 # acceptance thresholds of ``gap validate`` (issue 11): the exit status is 1 when one is missed
@@ -123,6 +169,9 @@ def register_pair(g) -> None:
     p.add_argument("clear", help="8-bit photo of the same view without glare")
     p.add_argument("--width", type=int, default=200, help="analysis width in pixels (default 200)")
     p.add_argument("--candidates", default="starburst,extra_glare,ghosts")
+    p.add_argument("--plain", action="store_true",
+                   help="skip the tone-curve, local-tone, scene-change and measured-floor steps "
+                   "(simgen.gap.photo): registration and one exposure ratio only")
     p.add_argument("--out", help="report directory")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run_pair)
@@ -133,7 +182,7 @@ def run_pair(args) -> int:
     from simgen.gap.report import write_pair_report
 
     cands = [c.strip() for c in args.candidates.split(",") if c.strip()]
-    prob, rep = diagnose_pair(args.flare, args.clear, args.width, cands)
+    prob, rep = diagnose_pair(args.flare, args.clear, args.width, cands, robust=not args.plain)
     if args.out:
         write_pair_report(args.out, prob, rep, args.flare, args.clear)
     if args.json:

@@ -49,7 +49,8 @@ DEFAULT_CANDIDATES = ("vignetting", "chromatic_gsf", "ghosts", "blooming", "defo
 # parameters left at their defaults while fitting (discrete or nuisance)
 _FIXED = {"blooming": ("passes",), "starburst": ("rotation_deg",),
           "chromatic_starburst": ("rotation_deg",), "contamination": ("seed",),
-          "row_fpn": ("seed",), "column_fpn": ("seed",)}
+          "row_fpn": ("seed",), "column_fpn": ("seed",), "row_temporal": ("seed",),
+          "noise_mismatch": ("seed", "read_noise_e"), "led_flicker": ("frame_interval_ms",)}
 
 
 MAX_FIT_SAMPLES = 150_000  # fit on a fixed random subset of the fit tiles beyond this

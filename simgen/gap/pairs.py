@@ -198,13 +198,21 @@ def read_pairs(directory) -> list[tuple[Path, Path]]:
     return [(directory / r["flare"], directory / r["clear"]) for r in rows]
 
 
-def diagnose_pair(flare_path, clear_path, width: int = 200, candidates=("starburst",)
-                  ) -> tuple[PairGapProblem, dict]:
+def diagnose_pair(flare_path, clear_path, width: int = 200, candidates=("starburst",),
+                  robust: bool = True) -> tuple[PairGapProblem, dict]:
     """Load and diagnose one photo pair at ``width`` pixels (at least 64); returns the problem and
-    :meth:`GapProblem.diagnose`'s report with ``flare``, ``clear``, ``preprocessing`` (what
-    :func:`load_pair` did) and ``spikes`` (:meth:`PairGapProblem.spike_directions`) added."""
+    :meth:`GapProblem.diagnose`'s report with ``flare``, ``clear``, ``preprocessing`` (what the
+    loading did) and ``spikes`` (:meth:`PairGapProblem.spike_directions`) added.
+
+    ``robust`` (default): registration, tone-curve nuisance, scene change and the measured
+    processing floor of :mod:`simgen.gap.photo` first (the report gains ``tone`` and
+    ``scene_change``); ``robust=False``: the plain :func:`load_pair` and :class:`PairGapProblem`."""
     if width < 64:
         raise InputError(f"--width {width}: at least 64")
+    if robust:
+        from simgen.gap.photo import diagnose_pair_robust
+
+        return diagnose_pair_robust(flare_path, clear_path, width, candidates)
     F, C, info = load_pair(flare_path, clear_path, width)
     prob = PairGapProblem(F, C)
     rep = prob.diagnose(list(candidates))

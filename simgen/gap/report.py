@@ -172,6 +172,11 @@ def pair_markdown(rep: dict, flare, clear, plot_names) -> str:
         md.append(f"* best candidate **{best['effect']}**: gap {best['gap_after']:.4f} "
                   f"({100 * best['shrink']:.1f} % smaller, {100 * best['explained']:.0f} % of "
                   "the excess over the noise floor)")
+    sc = rep.get("scene_change")
+    if sc is not None:  # the robust steps of simgen.gap.photo
+        md.append(f"* tone-curve nuisance: {rep['tone']['model']}, fitted away from the sources; "
+                  f"scene change set aside: {100 * sc['area_fraction']:.2f} % of the frame in "
+                  f"{sc['regions']} region(s) (`scene_change.png`)")
     md += ["", "## Where the gap lies", "", where_markdown(rep["where_before"]), "",
            *[f"![{p}]({p})" for p in plot_names], ""]
     return "\n".join(md)
@@ -182,6 +187,10 @@ def write_pair_report(out, prob, rep: dict, flare, clear) -> Path:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     names = plots(out, prob, prob.best_sim, rep)
+    if getattr(prob, "scene_change", None) is not None:
+        from simgen.io.png import write_png
+
+        write_png(out / "scene_change.png", prob.scene_change.astype(np.uint8) * 255)
     write_text(out / "report.md", pair_markdown(rep, flare, clear, names))
     write_json(out / "gap.json", rep)
     return out

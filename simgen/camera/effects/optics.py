@@ -1,107 +1,16 @@
-"""The effect registry: named, parameterised camera stages shared by the simulator and the gap
-diagnosis (DESIGN.md, "The effect registry"). Nothing is implemented twice.
-
-Each :class:`Effect` has a ``stage`` telling the camera model where it acts:
-
-* ``gsf``        -- transforms the GSF before the convolution (``apply(gsf, ctx, **p) -> GSF``);
-* ``radiance``   -- on scene radiance before the GSF (``apply(img, ctx, **p) -> img``);
-* ``irradiance`` -- on the optical image after the GSF (sensor-plane, radiance units);
-* ``electrons``  -- on photo-electrons before the full-well clip (``ctx.full_well_e`` known).
-
-Parameters have a default and bounds (:class:`Param`); :func:`resolve` validates user values and
-names the effect and field at fault.
-"""
+"""Optical effects of the registry (:mod:`simgen.camera.effects`): vignetting, chromatic GSF,
+ghosts, defocus, an extra glare term, diffraction starbursts (plain and chromatic) and the lens
+contamination veil."""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import numpy as np
 
+from simgen.camera.effects.core import Effect, EffectContext, Param, register
 from simgen.camera.gsf import GSF, ExpTerm, ParametricGSF
 from simgen.errors import InputError
-
-STAGES = ("gsf", "radiance", "irradiance", "electrons")
-
-
-@dataclass(frozen=True)
-class Param:
-    default: float
-    lo: float
-    hi: float
-    doc: str = ""
-    amplitude: bool = False  # the effect's output is affine in this parameter (e.g. a reflectance)
-
-
-@dataclass(frozen=True)
-class Effect:
-    name: str
-    stage: str
-    params: dict
-    apply: Callable
-    doc: str = ""
-    is_glare: bool = False  # stray light: removed in the glare-free (g = delta) capture
-
-
-@dataclass
-class EffectContext:
-    """What an effect may need to know about the camera and frame."""
-
-    width: int
-    height: int
-    focal_length_px: float | None = None  # at this image's pixel grid
-    wavelength_nm: tuple = (610.0, 540.0, 465.0)
-    full_well_e: float = math.inf
-    pixel_scale: float = 1.0  # sensor pixels per image pixel
-    extra: dict = field(default_factory=dict)
-
-
-EFFECTS: dict[str, Effect] = {}
-
-
-def register(effect: Effect) -> Effect:
-    if effect.stage not in STAGES:
-        raise ValueError(f"effect {effect.name}: stage {effect.stage!r} not in {STAGES}")
-    EFFECTS[effect.name] = effect
-    return effect
-
-
-def resolve(name: str, values: dict | None = None) -> tuple[Effect, dict]:
-    """Look up an effect and validate its parameters (defaults filled in)."""
-    if name not in EFFECTS:
-        raise InputError(f"effect {name!r} unknown (one of {', '.join(sorted(EFFECTS))})")
-    eff = EFFECTS[name]
-    out = {k: p.default for k, p in eff.params.items()}
-    for k, v in (values or {}).items():
-        if k not in eff.params:
-            raise InputError(f"effect {name}: unknown parameter {k!r} "
-                             f"(has {', '.join(eff.params) or 'none'})")
-        try:
-            v = float(v)
-        except (TypeError, ValueError):
-            raise InputError(f"effect {name}: parameter {k} = {v!r} is not a number") from None
-        p = eff.params[k]
-        if not (p.lo <= v <= p.hi) or not math.isfinite(v):
-            raise InputError(f"effect {name}: parameter {k} = {v} out of range [{p.lo}, {p.hi}]")
-        out[k] = v
-    return eff, out
-
-
-def parse_spec(spec: str) -> tuple[str, dict]:
-    """Parse ``NAME[:key=value,...]`` (the ``--effect`` syntax)."""
-    name, _, rest = spec.partition(":")
-    values = {}
-    if rest:
-        for item in rest.split(","):
-            k, eq, v = item.partition("=")
-            if not eq or not k:
-                raise InputError(f"--effect {spec!r}: expected NAME:key=value[,key=value...]")
-            values[k.strip()] = v.strip()
-    resolve(name.strip(), values)
-    return name.strip(), values
-
 
 # ---------------------------------------------------------------------------------------------
 # vignetting
@@ -209,34 +118,6 @@ register(Effect("ghosts", "irradiance",
                  "magnification": Param(-1.0, -4.0, -0.05, "ghost magnification (negative)"),
                  "shape": Param(0.0, 0.0, 1.0, "blur shape: 0 Gaussian ... 1 uniform disk")},
                 _ghosts, "ghost reflections", is_glare=True))
-
-
-# ---------------------------------------------------------------------------------------------
-# blooming
-
-
-def _blooming(e, ctx: EffectContext, fraction, passes):
-    """Charge above the full well spills into vertical neighbours (CCD/CMOS blooming; Janesick,
-    *Photon Transfer*, SPIE 2007, sec. 9): ``fraction`` of the excess moves half up, half down,
-    repeated ``passes`` times."""
-    fw = ctx.full_well_e
-    if not math.isfinite(fw) or fraction == 0:
-        return e
-    e = np.array(e, dtype=np.float64, copy=True)
-    for _ in range(int(passes)):
-        excess = np.clip(e - fw, 0.0, None) * fraction
-        if not excess.any():
-            break
-        e -= excess
-        e[1:] += 0.5 * excess[:-1]
-        e[:-1] += 0.5 * excess[1:]
-    return e
-
-
-register(Effect("blooming", "electrons",
-                {"fraction": Param(0.5, 0.0, 1.0, "share of the excess charge that spills"),
-                 "passes": Param(8, 1, 256, "spill iterations")},
-                _blooming, "vertical charge blooming above the full well"))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -451,39 +332,3 @@ register(Effect("contamination", "irradiance",
                  "irregularity": Param(0.5, 0.0, 1.0, "contrast of the dirt pattern"),
                  "seed": Param(0, 0, 1e6, "seed of the dirt pattern (not fitted)")},
                 _contamination, "lens contamination veil (dust, dirt)", is_glare=True))
-
-
-# ---------------------------------------------------------------------------------------------
-# row and column fixed-pattern noise
-
-
-def _line_fpn(e, ctx: EffectContext, sigma_e, seed, axis):
-    """A fixed offset per row (``axis=0``) or column (``axis=1``), Gaussian with ``sigma_e``
-    electrons, seeded: the row/column FPN of CMOS sensors with per-column amplifiers and ADCs
-    or row-wise reset (EMVA 1288 Release 4.0, sec. 8.3, "spatial variances of rows and
-    columns"; El Gamal & Eltoukhy, "CMOS image sensors", IEEE Circuits & Devices 21(3), 2005)."""
-    if sigma_e == 0:
-        return e
-    n = e.shape[axis]
-    rng = np.random.default_rng(np.random.SeedSequence([int(seed), 1288, axis]))
-    off = sigma_e * rng.standard_normal(n)
-    shape = [1] * e.ndim
-    shape[axis] = n
-    return e + off.reshape(shape).astype(e.dtype if np.issubdtype(e.dtype, np.floating)
-                                         else np.float64)
-
-
-def _row_fpn(e, ctx, sigma_e, seed):
-    return _line_fpn(e, ctx, sigma_e, seed, 0)
-
-
-def _column_fpn(e, ctx, sigma_e, seed):
-    return _line_fpn(e, ctx, sigma_e, seed, 1)
-
-
-for _name, _fn, _what in (("row_fpn", _row_fpn, "row"), ("column_fpn", _column_fpn, "column")):
-    register(Effect(_name, "electrons",
-                    {"sigma_e": Param(1.0, 0.0, 100.0, f"std of the {_what} offsets (electrons)",
-                                      amplitude=True),
-                     "seed": Param(0, 0, 1e6, "seed of the pattern (not fitted)")},
-                    _fn, f"{_what} fixed-pattern offset noise"))

@@ -1,0 +1,58 @@
+"""Diagnose every real photo pair of ``../shared/data/real/flare7kpp_fork_pairs`` (or ``--pairs``)
+with ``simgen gap pair``'s robust path (:mod:`simgen.gap.photo`: registration, tone curve,
+scene change, measured processing floor) and print the per-pair table: verdict, held-out
+explained share (once the tone nuisance and scene changes are set aside) and scene-change area.
+
+    python examples/gap_real_pairs.py [--pairs DIR] [--width 200] [--limit N] [--json OUT.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from simgen.gap.pairs import diagnose_pair, read_pairs
+from simgen.io.atomic import write_json
+
+PAIRS = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "real" / \
+    "flare7kpp_fork_pairs"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--pairs", default=str(PAIRS))
+    ap.add_argument("--width", type=int, default=200)
+    ap.add_argument("--limit", type=int, default=0, help="first N pairs only (0: all)")
+    ap.add_argument("--candidates", default="starburst,extra_glare,ghosts")
+    ap.add_argument("--json", help="write the table as JSON here")
+    a = ap.parse_args(argv)
+    pairs = read_pairs(a.pairs)[: a.limit or None]
+    cands = [c for c in a.candidates.split(",") if c]
+    rows = []
+    print("| pair | verdict | explained (held-out) | scene change |\n|---|---|---|---|")
+    for flare, clear in pairs:
+        _, rep = diagnose_pair(flare, clear, a.width, cands)
+        v = rep["verdict"]
+        row = {"pair": f"{flare.name} / {clear.name}", "verdict": v["kind"],
+               "effects": v.get("effects") or [], "explained_test": v["explained_test"],
+               "scene_change_area": rep["scene_change"]["area_fraction"],
+               "text": v["text"]}
+        rows.append(row)
+        print(f"| {row['pair']} | {v['kind']} {' + '.join(row['effects'])} | "
+              f"{row['explained_test']:.2f} | {100 * row['scene_change_area']:.1f} % |", flush=True)
+    star = [any("starburst" in e for e in r["effects"]) for r in rows]
+    summary = {"pairs": len(rows), "starburst_share": float(np.mean(star)) if rows else None,
+               "median_explained": float(np.median([r["explained_test"] for r in rows]))
+               if rows else None}
+    print(json.dumps(summary))
+    if a.json:
+        write_json(a.json, {"summary": summary, "rows": rows})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

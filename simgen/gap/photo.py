@@ -1,0 +1,423 @@
+"""Real photo pairs, robustly: registration, a tone-curve nuisance, scene change, then the flare.
+
+A flare shot and a clear shot of the same view (:mod:`simgen.gap.pairs`) are separate exposures
+of a phone camera: the view shifts a little between them, the phone's tone processing differs,
+and things in the scene move (a person walks in, a car leaves). Those differences are not glare,
+and they must not be explained by (or drive the fit of) a glare effect. This module removes them
+before the diagnosis, each by a stated rule:
+
+1. **Sources at full resolution.** A light source is a clear-shot pixel clipped in any channel
+   (``CLIP``) at the file's own resolution; downsampling averages the source flux over the block
+   (a block's radiance is its clipped share times ``SOURCE_LEVEL`` plus its unclipped mean), so a
+   small lamp survives downsampling instead of being averaged below the clip level.
+2. **Registration.** Sub-pixel translation by phase correlation (Kuglin & Hines, "The phase
+   correlation image alignment method", IEEE Conf. Cybernetics and Society, 1975; the peak is
+   located to sub-pixel by OpenCV's weighted centroid) of the log luminance under a Hanning window,
+   at twice the analysis width, iterated once on the re-warped clear shot (the second estimate
+   corrects the first's bias from the non-overlapping border).
+3. **Tone-curve nuisance.** Per channel, a smooth monotone map ``log F = T_c(log C)`` from the
+   clear shot to the flare shot: piecewise linear in log-log with ``TONE_KNOTS`` segments at
+   quantiles of ``log C``, every segment slope >= 0 (monotone; non-negative least squares), a
+   second-difference penalty (smooth), fitted **away from the sources** (farther than
+   ``SOURCE_GUARD`` of the image width from any source) with the Tukey biweight by iteratively
+   reweighted least squares (Huber, *Robust Statistics*, 1981; Beaton & Tukey 1974, ``c = 4.685``
+   robust sigmas): streaks, a moved person or a car are outliers and get weight 0. Outside the
+   fitted range the map continues with slope 1. The exposure ratio is part of ``T`` (its offset).
+4. **Scene change.** After the tone map, the residual ``d = log F - log T(C)`` in robust sigmas
+   (``z = d / sigma(level)``, ``sigma`` the MAD per signal-level bin). Glare only adds light and
+   its streaks are thin; a scene change is a *blob*: ``|z| > SCENE_Z`` that survives a
+   morphological opening with a disk of ``SCENE_OPEN`` of the image width (thin streaks and
+   edges do not), of at least ``SCENE_MIN_AREA`` of the frame, grown by the opening radius.
+   Its pixels are set aside (not fitted, not scored) and reported as ``scene_change`` (area share,
+   regions, mask).
+5. **Processing floor.** What a perfect glare model would still leave: the phone's noise,
+   denoising and JPEG differences between two exposures. It is *measured* the way the data is
+   made, from the pair itself: the robust (MAD) spread of ``d`` per signal-level bin over the
+   pixels kept, which the sparse streaks do not move (a median ignores a minority), floored by
+   8-bit quantisation plus one code of JPEG noise (:meth:`PairGapProblem.noise_sigma`). The
+   noise draws, the excess test and every explained share use this floor.
+
+The flare is then explained by the registry effects exactly as for a simulated capture
+(:meth:`simgen.gap.diagnose.GapProblem.diagnose`): the explained share is that of the excess left
+once the tone nuisance and the scene changes are set aside.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from simgen.camera.transfer import decode
+from simgen.errors import InputError
+from simgen.gap.pairs import CLIP, SOURCE_LEVEL, PairGapProblem
+from simgen.io.png import read_png
+
+TONE_KNOTS = 8  # segments of the piecewise-linear log-log tone curve
+TONE_SMOOTH = 0.3  # weight of the second-difference penalty (per unit of total weight)
+TONE_SAMPLES = 6000  # pixels per channel the tone curve is fitted on
+TUKEY_C = 4.685  # Tukey biweight constant, in robust sigmas (95 % Gaussian efficiency)
+SOURCE_GUARD = 0.04  # tone fit: at least this share of the width from any source
+SCENE_Z = 4.0  # scene change: |residual| above this many robust sigmas ...
+SCENE_OPEN = 0.025  # ... surviving an opening with a disk of this share of the width ...
+SCENE_MIN_AREA = 0.001  # ... in a region of at least this share of the frame
+SOURCE_GAMMA = 0.5  # source radiance per clipped pixel ~ (clipped area) ** SOURCE_GAMMA
+LOCAL_NODES = 5  # local tone field: nodes across the width (0: none)
+LOCAL_SMOOTH = 0.05  # its membrane penalty (per unit of total weight)
+LEVEL_BINS = 12  # signal-level bins of the measured processing floor
+
+
+def _read_linear(path) -> np.ndarray:
+    code = read_png(path)
+    if code.ndim != 3 or code.shape[2] != 3 or code.dtype != np.uint8:
+        raise InputError(f"{path}: expected an 8-bit RGB photo, got {code.dtype} {code.shape}")
+    # decoding the 256 code values once is exact and ~50x faster than decoding every pixel
+    lut = decode(np.arange(256) / 255.0, "srgb").astype(np.float32)
+    return lut[code]
+
+
+def _downsample(v: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    import cv2
+
+    if (v.shape[1], v.shape[0]) == size:
+        return v.astype(np.float64)
+    return cv2.resize(v, size, interpolation=cv2.INTER_AREA).astype(np.float64)
+
+
+def _log_lum(v: np.ndarray) -> np.ndarray:
+    return np.log(np.clip(v, 0, 1).mean(axis=2) + 1e-3).astype(np.float32)
+
+
+def register(flare: np.ndarray, clear: np.ndarray) -> tuple[np.ndarray, dict]:
+    """The clear shot shifted onto the flare shot (step 2 of the module docstring)."""
+    import cv2
+
+    H, W = flare.shape[:2]
+    win = cv2.createHanningWindow((W, H), cv2.CV_32F)
+    total, resp, out = np.zeros(2), 0.0, clear
+    for _ in range(2):
+        (dx, dy), resp = cv2.phaseCorrelate(_log_lum(out), _log_lum(flare), win)
+        total += (dx, dy)
+        M = np.float32([[1, 0, total[0]], [0, 1, total[1]]])
+        out = cv2.warpAffine(clear, M, (W, H), flags=cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_REFLECT)
+    return out, {"shift_px": [float(total[0]), float(total[1])],
+                 "registration_response": float(resp), "method": "phase correlation x2"}
+
+
+def load_pair_robust(flare_path, clear_path, width: int | None = 200
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
+    """Linear flare shot, registered clear shot (sources at ``SOURCE_LEVEL``) and the source
+    mask, all at ``width`` (steps 1-2); the shift is measured at twice that width."""
+    import cv2
+
+    F0 = _read_linear(flare_path)
+    C0 = _read_linear(clear_path)
+    if C0.shape != F0.shape:
+        C0 = cv2.resize(C0, (F0.shape[1], F0.shape[0]), interpolation=cv2.INTER_AREA)
+    H0, W0 = F0.shape[:2]
+    w = W0 if not width or width >= W0 else int(width)
+    h = int(round(H0 * w / W0))
+    w2 = min(W0, 2 * w)
+    h2 = int(round(H0 * w2 / W0))
+    F2, C2 = _downsample(F0, (w2, h2)), _downsample(C0, (w2, h2))
+    _, info = register(F2, C2)
+    scale = w / w2
+    src0 = (C0 >= CLIP).any(axis=2).astype(np.float32)
+    # source radiance at full resolution, then area-averaged (step 1)
+    C0 = np.where(src0[:, :, None] > 0, source_levels(src0 > 0)[:, :, None], C0)
+    C = _downsample(C0, (w, h))
+    F = _downsample(F0, (w, h))
+    src_share = _downsample(src0, (w, h)).astype(np.float32)
+    dx, dy = (s * scale for s in info["shift_px"])
+    M = np.float32([[1, 0, dx], [0, 1, dy]])
+    C = cv2.warpAffine(C, M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    src_share = cv2.warpAffine(src_share, M, (w, h), flags=cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_REFLECT)
+    sources = src_share > 0.0
+    if not sources.any():
+        raise InputError(f"{clear_path}: no clipped light source (no pixel >= {CLIP} linear)")
+    info.update(shift_px=[float(dx), float(dy)], size=[w, h],
+                source_fraction=float(sources.mean()))
+    return F, C, sources, info
+
+
+def source_levels(clipped: np.ndarray) -> np.ndarray:
+    """Assumed radiance of every clipped pixel (H x W float32, 0 elsewhere): ``SOURCE_LEVEL``
+    times ``(a / a_ref) ** SOURCE_GAMMA`` with ``a`` the clipped area of its connected source and
+    ``a_ref`` 100 full-resolution pixels. A brighter source clips over a wider core: where the
+    lens's point-spread function falls as ``r**-p`` (the glare spread function's power-law wing;
+    Vos, "Disability glare", CIE J. 3, 1984), a source ``L`` times brighter clips out to
+    ``L**(1/p)`` times the radius, so ``L ~ a**(p/2)`` and per clipped pixel ``~ a**(p/2 - 1)``;
+    ``p = 3`` gives ``SOURCE_GAMMA = 0.5``."""
+    from scipy import ndimage
+
+    lab, n = ndimage.label(clipped)
+    out = np.zeros(clipped.shape, np.float32)
+    if n:
+        area = ndimage.sum(np.ones(clipped.shape), lab, index=np.arange(1, n + 1))
+        lv = SOURCE_LEVEL * (area / 100.0) ** SOURCE_GAMMA
+        out[lab > 0] = lv[lab[lab > 0] - 1]
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# tone curve
+
+
+def _tone_design(lx: np.ndarray, knots: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ramp basis: column j is the length of segment j covered below ``lx``; ``extra`` is the
+    part of ``lx`` outside the knots (continued with slope 1)."""
+    t = np.clip(lx, knots[0], knots[-1])
+    cols = [np.clip(t, knots[j], knots[j + 1]) - knots[j] for j in range(len(knots) - 1)]
+    return np.stack(cols, axis=-1), lx - t
+
+
+class ToneCurve:
+    """Per-channel monotone piecewise-linear map in log-log (step 3 of the module docstring)."""
+
+    def __init__(self, knots: list, offsets: list, slopes: list):
+        self.knots = [np.asarray(k, float) for k in knots]
+        self.offsets = [float(a) for a in offsets]
+        self.slopes = [np.asarray(s, float) for s in slopes]
+
+    def __call__(self, lin: np.ndarray) -> np.ndarray:
+        out = np.empty_like(lin, dtype=np.float64)
+        for c in range(lin.shape[2]):
+            lx = np.log(np.clip(lin[:, :, c], 1e-6, None))
+            A, extra = _tone_design(lx, self.knots[c])
+            out[:, :, c] = np.exp(self.offsets[c] + A @ self.slopes[c] + extra)
+        return out
+
+    def to_dict(self) -> dict:
+        return {"knots_log": [k.tolist() for k in self.knots], "offset_log": self.offsets,
+                "slopes": [s.tolist() for s in self.slopes], "model": "monotone piecewise-"
+                f"linear log-log, {TONE_KNOTS} segments, Tukey biweight IRLS"}
+
+
+def _robust_sigma(r: np.ndarray) -> float:
+    return float(1.4826 * np.median(np.abs(r - np.median(r)))) if r.size else 0.0
+
+
+def fit_tone(flare: np.ndarray, clear: np.ndarray, use: np.ndarray, iters: int = 6
+             ) -> tuple[ToneCurve, np.ndarray]:
+    """Fit :class:`ToneCurve` on the pixels ``use`` (H x W); returns it and the final Tukey
+    weights (H x W x 3, 0 outside ``use``)."""
+    from scipy.optimize import nnls
+
+    knots_all, offs, slopes = [], [], []
+    weights = np.zeros(flare.shape)
+    n = TONE_KNOTS
+    for c in range(3):
+        x = np.log(np.clip(clear[:, :, c][use], 1e-6, None))
+        y = np.log(np.clip(flare[:, :, c][use], 1e-6, None))
+        if x.size < 50:
+            raise InputError(f"gap pair: only {x.size} pixels to fit the tone curve on")
+        sub = np.arange(x.size)
+        if x.size > TONE_SAMPLES:  # a fixed, evenly spread subset: the curve has 10 parameters
+            sub = np.linspace(0, x.size - 1, TONE_SAMPLES).astype(int)
+        x_all, x, y = x, x[sub], y[sub]
+        knots = np.quantile(x, np.linspace(0.0, 1.0, n + 1))
+        knots = np.maximum.accumulate(knots + np.arange(n + 1) * 1e-6)
+        A, extra = _tone_design(x, knots)
+        yy = y - extra
+        # offset as a free column: two non-negative columns (+1, -1)
+        X = np.column_stack([np.ones_like(x), -np.ones_like(x), A])
+        D = np.zeros((n - 2, n + 2))
+        for j in range(n - 2):
+            D[j, 2 + j:5 + j] = (1.0, -2.0, 1.0)
+        w = np.ones_like(x)
+        for _ in range(iters):
+            sw = np.sqrt(w)
+            lam = np.sqrt(TONE_SMOOTH * w.sum() / max(n - 2, 1))
+            sol, _ = nnls(np.vstack([X * sw[:, None], lam * D]),
+                          np.concatenate([yy * sw, np.zeros(n - 2)]), maxiter=2000)
+            r = yy - X @ sol
+            s = max(_robust_sigma(r), 1e-4)
+            u = r / (TUKEY_C * s)
+            w = np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
+        knots_all.append(knots)
+        offs.append(sol[0] - sol[1])
+        slopes.append(sol[2:])
+        A, extra = _tone_design(x_all, knots)
+        y_all = np.log(np.clip(flare[:, :, c][use], 1e-6, None))
+        u = (y_all - extra - sol[0] + sol[1] - A @ sol[2:]) / (TUKEY_C * s)
+        wc = np.zeros(use.shape)
+        wc[use] = np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
+        weights[:, :, c] = wc
+    return ToneCurve(knots_all, offs, slopes), weights
+
+
+def _hat_basis(n: int, size: int) -> np.ndarray:
+    """``size x n`` linear-interpolation (hat) functions on ``n`` equally spaced nodes."""
+    t = np.linspace(0.0, n - 1.0, size)
+    return np.clip(1.0 - np.abs(t[:, None] - np.arange(n)[None, :]), 0.0, None)
+
+
+def fit_local_gain(d: np.ndarray, use: np.ndarray, nodes_x: int = LOCAL_NODES, iters: int = 5
+                   ) -> np.ndarray:
+    """Smooth log-gain field (H x W) under the residual ``d`` (H x W): bilinear on a grid of
+    ``nodes_x`` nodes across the width (as many per unit length down the height), fitted on the
+    pixels ``use`` with the Tukey biweight (IRLS) and a small membrane penalty. It stands for the
+    phone's *local* tone mapping, which differs between two exposures (e.g. Mertens, Kautz & Van
+    Reeth, "Exposure fusion", Pacific Graphics 2007; phones' HDR+ pipelines, Hasinoff et al.,
+    ACM TOG 35(6), 2016): nodes ``W / (nodes_x - 1)`` apart cannot follow a streak a few pixels
+    wide, but they do absorb a veil of that scale."""
+    H, W = d.shape
+    nx = nodes_x
+    ny = max(2, int(round((nx - 1) * H / W)) + 1)
+    Bx, By = _hat_basis(nx, W), _hat_basis(ny, H)
+    yy, xx = np.nonzero(use)
+    if yy.size > 20000:
+        sel = np.linspace(0, yy.size - 1, 20000).astype(int)
+        yy, xx = yy[sel], xx[sel]
+    X = (By[yy][:, :, None] * Bx[xx][:, None, :]).reshape(yy.size, ny * nx)
+    y = d[yy, xx]
+    # membrane penalty between neighbouring nodes
+    rows = []
+    for j in range(ny):
+        for i in range(nx):
+            k = j * nx + i
+            for k2 in ((k + 1) if i + 1 < nx else None, (k + nx) if j + 1 < ny else None):
+                if k2 is not None:
+                    r = np.zeros(ny * nx)
+                    r[k], r[k2] = 1.0, -1.0
+                    rows.append(r)
+    P = np.asarray(rows)
+    w = np.ones(y.size)
+    coef = np.zeros(ny * nx)
+    for _ in range(iters):
+        lam = np.sqrt(LOCAL_SMOOTH * w.sum() / len(P))
+        sw = np.sqrt(w)
+        coef = np.linalg.lstsq(np.vstack([X * sw[:, None], lam * P]),
+                               np.concatenate([y * sw, np.zeros(len(P))]), rcond=None)[0]
+        r = y - X @ coef
+        u = r / (TUKEY_C * max(_robust_sigma(r), 1e-4))
+        w = np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
+    return By @ coef.reshape(ny, nx) @ Bx.T
+
+
+# ---------------------------------------------------------------------------------------------
+# scene change and the processing floor
+
+
+def _level_sigma(level: np.ndarray, d: np.ndarray, keep: np.ndarray):
+    """Robust sigma of ``d`` per bin of ``level`` (log signal) over ``keep``: bin edges and sigmas,
+    for :func:`numpy.interp`."""
+    lv, dv = level[keep], d[keep]
+    edges = np.quantile(lv, np.linspace(0, 1, LEVEL_BINS + 1))
+    mids, sig = [], []
+    for a, b in zip(edges[:-1], edges[1:]):
+        sel = (lv >= a) & (lv <= b)
+        if sel.sum() >= 20:
+            mids.append(0.5 * (a + b))
+            sig.append(_robust_sigma(dv[sel]))
+    if not mids:
+        return np.array([0.0]), np.array([max(_robust_sigma(dv), 1e-4)])
+    return np.asarray(mids), np.maximum(np.asarray(sig), 1e-4)
+
+
+def scene_change_mask(z: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Blobs of ``|z| > SCENE_Z`` (H x W, max over channels) that survive an opening with a disk
+    of ``SCENE_OPEN`` of the width and cover ``SCENE_MIN_AREA`` of the frame, grown by the disk
+    (step 4 of the module docstring)."""
+    import cv2
+    from scipy import ndimage
+
+    H, W = z.shape[:2]
+    r = max(1, int(round(SCENE_OPEN * W / 2)))
+    disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    big = ((np.abs(z) > SCENE_Z) & valid).astype(np.uint8)
+    # invalid pixels inside a blob (clipped, too dark) must not break it apart
+    big = cv2.morphologyEx(big, cv2.MORPH_CLOSE, disk)
+    opened = cv2.morphologyEx(big, cv2.MORPH_OPEN, disk)
+    lab, n = ndimage.label(opened)
+    if n == 0:
+        return np.zeros((H, W), bool)
+    area = ndimage.sum(np.ones_like(lab), lab, index=np.arange(1, n + 1))
+    keep = np.flatnonzero(area >= SCENE_MIN_AREA * H * W) + 1
+    mask = np.isin(lab, keep).astype(np.uint8)
+    return cv2.dilate(mask, disk).astype(bool)
+
+
+class RobustPairGapProblem(PairGapProblem):
+    """:class:`PairGapProblem` after registration, tone-curve and scene-change handling and with
+    the measured processing floor (see the module docstring)."""
+
+    def __init__(self, flare_linear: np.ndarray, clear_linear: np.ndarray, sources: np.ndarray,
+                 snr_floor: float = 3.0, edge_quantile: float = 0.7):
+        from scipy import ndimage
+
+        H, W = flare_linear.shape[:2]
+        unclipped = (flare_linear.max(axis=2) < CLIP) & ~sources & \
+            (clear_linear.max(axis=2) < CLIP) & (clear_linear.min(axis=2) > 1e-3) & \
+            (flare_linear.min(axis=2) > 1e-3)
+        dist = ndimage.distance_transform_edt(~sources)
+        use = unclipped & (dist > SOURCE_GUARD * W)
+        if use.sum() < 200:
+            use = unclipped
+        self.tone, self.tone_weights = fit_tone(flare_linear, clear_linear, use)
+        toned = self.tone(clear_linear)
+        self.local_gain = np.zeros((H, W))
+        if LOCAL_NODES:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                d0 = (np.log(np.clip(flare_linear, 1e-6, None))
+                      - np.log(np.clip(toned, 1e-6, None))).mean(axis=2)
+            self.local_gain = fit_local_gain(d0, use)
+            toned = toned * np.exp(self.local_gain)[:, :, None]
+        # sources keep their (area-averaged) assumed radiance
+        toned = np.where(sources[:, :, None], clear_linear, toned)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d = np.log(np.clip(flare_linear, 1e-6, None)) - np.log(np.clip(toned, 1e-6, None))
+        level = np.log(np.clip(toned, 1e-6, None))
+        keep = unclipped[:, :, None] & np.ones((1, 1, 3), bool)
+        self._sig_tables = [_level_sigma(level[:, :, c], d[:, :, c], keep[:, :, c])
+                            for c in range(3)]
+        z = d / self._rel_sigma(toned)
+        self.scene_change = scene_change_mask(np.abs(z).max(axis=2), unclipped)
+        super().__init__(flare_linear, toned, snr_floor=snr_floor, edge_quantile=edge_quantile)
+        self.sources = sources | self.sources
+        self.mask &= ~self.scene_change[:, :, None]
+        # the processing floor, measured on the pixels that are scored (step 5)
+        self._sig_tables = [_level_sigma(level[:, :, c], d[:, :, c], self.mask[:, :, c])
+                            for c in range(3)]
+        self._draws = None
+        if self.mask.sum() < 100:
+            raise InputError(f"gap pair: only {int(self.mask.sum())} valid pixels once the scene "
+                             "changes are set aside")
+
+    def _rel_sigma(self, mean: np.ndarray) -> np.ndarray:
+        """Measured relative processing noise per channel at signal ``mean`` (step 5)."""
+        out = np.empty(mean.shape, dtype=np.float64)
+        lv = np.log(np.clip(mean, 1e-6, None))
+        for c, (mids, sig) in enumerate(self._sig_tables):
+            out[..., c] = np.interp(lv[..., c], mids, sig)
+        return out
+
+    def noise_sigma(self, mean: np.ndarray) -> np.ndarray:
+        """The larger of the measured processing floor and 8-bit + JPEG noise (step 5)."""
+        return np.maximum(super().noise_sigma(mean), self._rel_sigma(mean) * np.clip(mean, 0, None))
+
+    def scene_change_report(self) -> dict:
+        from scipy import ndimage
+
+        _, n = ndimage.label(self.scene_change)
+        return {"area_fraction": float(self.scene_change.mean()), "regions": int(n),
+                "rule": {"z": SCENE_Z, "opening_disk_share_of_width": SCENE_OPEN,
+                         "min_area_share": SCENE_MIN_AREA}}
+
+
+def diagnose_pair_robust(flare_path, clear_path, width: int = 200,
+                         candidates=("starburst", "extra_glare", "ghosts")):
+    """:func:`simgen.gap.pairs.diagnose_pair` after steps 1-5 of the module docstring; the report
+    gains ``tone`` (the fitted curve), ``scene_change`` (also inside ``verdict``) and
+    ``preprocessing`` (registration and sources)."""
+    F, C, sources, info = load_pair_robust(flare_path, clear_path, width)
+    prob = RobustPairGapProblem(F, C, sources)
+    rep = prob.diagnose(list(candidates))
+    sc = prob.scene_change_report()
+    rep.update(flare=str(flare_path), clear=str(clear_path), preprocessing=info,
+               spikes=prob.spike_directions(), tone=prob.tone.to_dict(), scene_change=sc)
+    rep["verdict"]["scene_change"] = sc
+    if sc["area_fraction"] > 0:
+        rep["verdict"]["text"] += (f"; scene change set aside: {100 * sc['area_fraction']:.1f} %"
+                                   f" of the frame in {sc['regions']} region(s)")
+    return prob, rep

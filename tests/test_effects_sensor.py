@@ -1,0 +1,128 @@
+"""The sensor effects added for issue 11: temporal row noise, gain and read-noise mismatch (with
+its photon-transfer estimate) and PWM flicker of LED light; and the effects package split."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from simgen.camera.effects import EFFECTS, EffectContext, pwm_captured_fraction, resolve
+from simgen.camera.model import Camera
+from simgen.camera.profile import load_profile
+from simgen.errors import InputError
+
+
+@pytest.fixture(scope="module")
+def prof():
+    return load_profile("ids_ui3860cp")
+
+
+def test_new_effects_are_registered_with_sources_and_bounds():
+    import simgen.camera.effects.core as core
+
+    assert core.EFFECTS is EFFECTS  # one table, importable from the old path
+    for name in ("row_temporal", "noise_mismatch", "led_flicker"):
+        eff = EFFECTS[name]
+        assert eff.stage == "electrons"
+        assert "(" in eff.apply.__doc__  # a cited source
+        for p in eff.params.values():
+            assert p.lo <= p.default <= p.hi
+    with pytest.raises(InputError, match="duty"):
+        resolve("led_flicker", {"duty": 0.0})
+
+
+def _flat(h=64, w=48, level=20.0):
+    return np.full((h, w, 3), level, np.float64)
+
+
+def test_row_temporal_changes_every_frame_and_has_zero_mean(prof):
+    cam = Camera(prof, effects=[("row_temporal", {"sigma_e": 30.0})])
+    opt = _flat()
+    # the noise-free mean is untouched (temporal noise has mean 0)
+    np.testing.assert_array_equal(cam.mean_linear(opt, 10.0),
+                                  Camera(prof, effects=[]).mean_linear(opt, 10.0))
+    base = Camera(prof, effects=[])
+    rows = []
+    for seed in (1, 2):
+        a = cam.capture(opt, 10.0, seed=seed, white_balance="none").linear.astype(float)
+        b = base.capture(opt, 10.0, seed=seed, white_balance="none").linear.astype(float)
+        rows.append((a - b).mean(axis=(1, 2)))
+    K = prof.sensor.conversion_gain_dn_per_e
+    for r in rows:  # per-row offsets of ~30 e (the capture's own noise cancels: same seed)
+        assert 0.6 * 30 * K < r.std() < 1.5 * 30 * K
+    # ... and not the same offsets in the next frame (row FPN would repeat them)
+    assert abs(np.corrcoef(rows[0], rows[1])[0, 1]) < 0.5
+
+
+def _pwm_reference(t_ms, period, duty, phase, n=200_000):
+    """Independent: sample the PWM square wave densely over the exposure window."""
+    t = (phase * period) + np.linspace(0.0, t_ms, n, endpoint=False) + t_ms / (2 * n)
+    on = (np.mod(t, period) < duty * period).mean()
+    return on / duty
+
+
+@pytest.mark.parametrize("t_ms,period,duty,phase", [
+    (0.5, 5.0, 0.3, 0.0), (0.5, 5.0, 0.3, 0.5), (1.0, 5.0, 0.3, 0.25), (12.3, 5.0, 0.3, 0.7),
+    (100.0, 2.5, 0.1, 0.33), (4.0, 10.0, 0.5, 0.9)])
+def test_pwm_captured_fraction_matches_a_sampled_square_wave(t_ms, period, duty, phase):
+    assert pwm_captured_fraction(t_ms, period, duty, phase) == pytest.approx(
+        _pwm_reference(t_ms, period, duty, phase), abs=2e-3)
+
+
+def test_pwm_limits_and_flicker_over_a_sequence(prof):
+    assert pwm_captured_fraction(1000.0, 5.0, 0.3, 0.1) == pytest.approx(1.0, abs=0.01)
+    assert pwm_captured_fraction(0.1, 5.0, 0.3, 0.0) == pytest.approx(1 / 0.3)
+    assert pwm_captured_fraction(0.1, 5.0, 0.3, 0.5) == 0.0
+    cam = Camera(prof, effects=[("led_flicker", {"share": 1.0, "period_ms": 5.0, "duty": 0.3,
+                                                 "frame_interval_ms": 33.0})])
+    plain = Camera(prof, effects=[]).mean_linear(_flat(level=2.0), 0.5)
+    ratios = [float((cam.mean_linear(_flat(level=2.0), 0.5, frame=k) / plain).mean())
+              for k in range(6)]
+    # the phase advances 33/5 = 6.6 periods per frame: the lamp is caught on, partly or off
+    expect = [pwm_captured_fraction(0.5, 5.0, 0.3, k * 33.0 / 5.0) for k in range(6)]
+    np.testing.assert_allclose(ratios, expect, rtol=1e-6)
+    assert max(ratios) > 2 and min(ratios) < 0.5
+    with pytest.raises(InputError, match="exposure"):
+        EFFECTS["led_flicker"].apply(np.ones((2, 2)), EffectContext(2, 2), 1.0, 5.0, 0.3, 0.0,
+                                     33.0)
+
+
+def _ramp(h=160, w=240):
+    """A smooth ramp over two decades of radiance: many flat tiles at many signal levels."""
+    x = np.geomspace(0.2, 40.0, w)
+    return np.repeat(np.repeat(x[None, :, None], h, axis=0), 3, axis=2)
+
+
+def test_gain_and_read_noise_mismatch_recovered_by_photon_transfer(prof):
+    """The 'real' camera is the profile with its conversion gain x1.6 and 12 e more read noise,
+    changed in the profile itself (independent of the noise_mismatch effect's code)."""
+    from simgen.gap.diagnose import GapProblem
+    from simgen.gap.ptc import compare_noise
+
+    s = prof.sensor
+    rn = math.hypot(s.read_noise_e, 12.0)
+    real_prof = dataclasses.replace(prof, sensor=dataclasses.replace(
+        s, conversion_gain_dn_per_e=1.6 * s.conversion_gain_dn_per_e, read_noise_e=rn,
+        full_well_e=s.full_well_e / 1.6))
+    rad = _ramp()
+    sim_cam = Camera(prof, effects=[])
+    real = Camera(real_prof, effects=[]).expose(rad, 2.0, seed=4, white_balance="none").linear
+    r = compare_noise(GapProblem(rad, real, sim_cam, 2.0))
+    assert r["tiles"] > 300
+    assert r["gain_ratio_ci"][0] <= 1.6 <= r["gain_ratio_ci"][1]
+    assert abs(r["gain_ratio"] - 1.6) < 0.2 and r["mismatch"]
+    assert 6.0 < r["read_noise_e"] < 20.0
+    # the matched camera: no mismatch
+    same = Camera(prof, effects=[]).expose(rad, 2.0, seed=5, white_balance="none").linear
+    r0 = compare_noise(GapProblem(rad, same, sim_cam, 2.0))
+    # precision ~5 % here (the two simulated draws are one realisation; see ptc's intervals)
+    assert abs(r0["gain_ratio"] - 1.0) < 0.08 and r0["gain_ratio_ci"][1] > 0.97
+    assert r0["read_noise_e"] < 6.0
+    # the registry effect does what the profile change did
+    eff = Camera(prof, effects=[("noise_mismatch", {"gain_ratio": 1.6, "read_noise_e": 12.0})])
+    real2 = eff.expose(rad, 2.0, seed=4, white_balance="none").linear
+    r2 = compare_noise(GapProblem(rad, real2, sim_cam, 2.0))
+    assert abs(r2["gain_ratio"] - 1.6) < 0.2 and 6.0 < r2["read_noise_e"] < 20.0
