@@ -22,28 +22,46 @@ PAIRS = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "rea
     "flare7kpp_fork_pairs"
 
 
+def _one(job) -> dict:
+    flare, clear, width, cands = job
+    _, rep = diagnose_pair(flare, clear, width, cands)
+    v = rep["verdict"]
+    return {"pair": f"{flare.name} / {clear.name}", "verdict": v["kind"],
+            "effects": v.get("effects") or [], "explained_test": v["explained_test"],
+            "scene_change_area": rep["scene_change"]["area_fraction"], "text": v["text"]}
+
+
+def _print(row: dict) -> None:
+    print(f"| {row['pair']} | {row['verdict']} {' + '.join(row['effects'])} | "
+          f"{row['explained_test']:.2f} | {100 * row['scene_change_area']:.1f} % |", flush=True)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--pairs", default=str(PAIRS))
     ap.add_argument("--width", type=int, default=200)
     ap.add_argument("--limit", type=int, default=0, help="first N pairs only (0: all)")
     ap.add_argument("--candidates", default="starburst,extra_glare,ghosts")
+    ap.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     ap.add_argument("--json", help="write the table as JSON here")
     a = ap.parse_args(argv)
     pairs = read_pairs(a.pairs)[: a.limit or None]
     cands = [c for c in a.candidates.split(",") if c]
     rows = []
     print("| pair | verdict | explained (held-out) | scene change |\n|---|---|---|---|")
-    for flare, clear in pairs:
-        _, rep = diagnose_pair(flare, clear, a.width, cands)
-        v = rep["verdict"]
-        row = {"pair": f"{flare.name} / {clear.name}", "verdict": v["kind"],
-               "effects": v.get("effects") or [], "explained_test": v["explained_test"],
-               "scene_change_area": rep["scene_change"]["area_fraction"],
-               "text": v["text"]}
-        rows.append(row)
-        print(f"| {row['pair']} | {v['kind']} {' + '.join(row['effects'])} | "
-              f"{row['explained_test']:.2f} | {100 * row['scene_change_area']:.1f} % |", flush=True)
+    jobs = [(f, c, a.width, cands) for f, c in pairs]
+    if a.workers > 1:
+        from multiprocessing import Pool
+
+        with Pool(a.workers) as pool:
+            results = pool.imap(_one, jobs)
+            for row in results:
+                rows.append(row)
+                _print(row)
+    else:
+        for job in jobs:
+            rows.append(_one(job))
+            _print(rows[-1])
     star = [any("starburst" in e for e in r["effects"]) for r in rows]
     summary = {"pairs": len(rows), "starburst_share": float(np.mean(star)) if rows else None,
                "median_explained": float(np.median([r["explained_test"] for r in rows]))

@@ -6,10 +6,11 @@ and things in the scene move (a person walks in, a car leaves). Those difference
 and they must not be explained by (or drive the fit of) a glare effect. This module removes them
 before the diagnosis, each by a stated rule:
 
-1. **Sources at full resolution.** A light source is a clear-shot pixel clipped in any channel
-   (``CLIP``) at the file's own resolution; downsampling averages the source flux over the block
-   (a block's radiance is its clipped share times ``SOURCE_LEVEL`` plus its unclipped mean), so a
-   small lamp survives downsampling instead of being averaged below the clip level.
+1. **Sources at full resolution, as points.** A light source is a connected region of clear-shot
+   pixels clipped in any channel (``CLIP``) at the file's own resolution (so a small lamp
+   survives downsampling instead of being averaged below the clip level); its emitter is a
+   point at the region's centroid whose flux grows with the clipped area
+   (:func:`point_sources`); the clipped pixels themselves are held at the clip level.
 2. **Registration.** Sub-pixel translation by phase correlation (Kuglin & Hines, "The phase
    correlation image alignment method", IEEE Conf. Cybernetics and Society, 1975; the peak is
    located to sub-pixel by OpenCV's weighted centroid) of the log luminance under a Hanning window,
@@ -25,7 +26,9 @@ before the diagnosis, each by a stated rule:
    fitted range the map continues with slope 1. The exposure ratio is part of ``T`` (its offset).
 4. **Scene change.** After the tone map, the residual ``d = log F - log T(C)`` in robust sigmas
    (``z = d / sigma(level)``, ``sigma`` the MAD per signal-level bin). Glare only adds light and
-   its streaks are thin; a scene change is a *blob*: ``|z| > SCENE_Z`` that survives a
+   its streaks are thin; a scene change is a *blob*: ``|z| > SCENE_Z`` and ``|d| >
+   SCENE_MIN_LOG`` (a person or a car changes a pixel by far more than a tone misfit) that
+   survives a
    morphological opening with a disk of ``SCENE_OPEN`` of the image width (thin streaks and
    edges do not), of at least ``SCENE_MIN_AREA`` of the frame, grown by the opening radius.
    Its pixels are set aside (not fitted, not scored) and reported as ``scene_change`` (area share,
@@ -57,11 +60,10 @@ TONE_SAMPLES = 6000  # pixels per channel the tone curve is fitted on
 TUKEY_C = 4.685  # Tukey biweight constant, in robust sigmas (95 % Gaussian efficiency)
 SOURCE_GUARD = 0.04  # tone fit: at least this share of the width from any source
 SCENE_Z = 4.0  # scene change: |residual| above this many robust sigmas ...
+SCENE_MIN_LOG = 0.15  # ... and by more than 15 % (a tone-curve misfit stays below) ...
 SCENE_OPEN = 0.025  # ... surviving an opening with a disk of this share of the width ...
 SCENE_MIN_AREA = 0.001  # ... in a region of at least this share of the frame
-SOURCE_GAMMA = 0.5  # source radiance per clipped pixel ~ (clipped area) ** SOURCE_GAMMA
-LOCAL_NODES = 5  # local tone field: nodes across the width (0: none)
-LOCAL_SMOOTH = 0.05  # its membrane penalty (per unit of total weight)
+SOURCE_GAMMA = 0.5  # a source's flux ~ (clipped area) ** (1 + SOURCE_GAMMA)
 LEVEL_BINS = 12  # signal-level bins of the measured processing floor
 
 
@@ -121,41 +123,60 @@ def load_pair_robust(flare_path, clear_path, width: int | None = 200
     F2, C2 = _downsample(F0, (w2, h2)), _downsample(C0, (w2, h2))
     _, info = register(F2, C2)
     scale = w / w2
-    src0 = (C0 >= CLIP).any(axis=2).astype(np.float32)
-    # source radiance at full resolution, then area-averaged (step 1)
-    C0 = np.where(src0[:, :, None] > 0, source_levels(src0 > 0)[:, :, None], C0)
-    C = _downsample(C0, (w, h))
+    src0 = (C0 >= CLIP).any(axis=2)
+    if not src0.any():
+        raise InputError(f"{clear_path}: no clipped light source (no pixel >= {CLIP} linear)")
+    C = _downsample(np.minimum(C0, 1.0), (w, h))
     F = _downsample(F0, (w, h))
-    src_share = _downsample(src0, (w, h)).astype(np.float32)
+    src_share = _downsample(src0.astype(np.float32), (w, h)).astype(np.float32)
     dx, dy = (s * scale for s in info["shift_px"])
     M = np.float32([[1, 0, dx], [0, 1, dy]])
     C = cv2.warpAffine(C, M, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
     src_share = cv2.warpAffine(src_share, M, (w, h), flags=cv2.INTER_LINEAR,
                                borderMode=cv2.BORDER_REFLECT)
     sources = src_share > 0.0
-    if not sources.any():
-        raise InputError(f"{clear_path}: no clipped light source (no pixel >= {CLIP} linear)")
+    # the emitters: one point per clipped source, at its centroid, carrying its assumed flux
+    C = C + point_sources(src0, w / W0, (h, w), (dx, dy))[:, :, None]
+    sources |= C.max(axis=2) >= 1.0
     info.update(shift_px=[float(dx), float(dy)], size=[w, h],
                 source_fraction=float(sources.mean()))
     return F, C, sources, info
 
 
-def source_levels(clipped: np.ndarray) -> np.ndarray:
-    """Assumed radiance of every clipped pixel (H x W float32, 0 elsewhere): ``SOURCE_LEVEL``
-    times ``(a / a_ref) ** SOURCE_GAMMA`` with ``a`` the clipped area of its connected source and
-    ``a_ref`` 100 full-resolution pixels. A brighter source clips over a wider core: where the
-    lens's point-spread function falls as ``r**-p`` (the glare spread function's power-law wing;
-    Vos, "Disability glare", CIE J. 3, 1984), a source ``L`` times brighter clips out to
-    ``L**(1/p)`` times the radius, so ``L ~ a**(p/2)`` and per clipped pixel ``~ a**(p/2 - 1)``;
-    ``p = 3`` gives ``SOURCE_GAMMA = 0.5``."""
+def point_sources(clipped: np.ndarray, scale: float, shape: tuple, shift=(0.0, 0.0)
+                  ) -> np.ndarray:
+    """The light sources of a clear shot as points (``shape`` image, radiance x pixels of the
+    analysis grid): each connected clipped region of the full-resolution ``clipped`` mask is one
+    emitter at its centroid (scaled by ``scale``, shifted by ``shift`` = (dx, dy); bilinear
+    splat), with flux ``SOURCE_LEVEL * a_ref * (a / a_ref) ** (1 + SOURCE_GAMMA)`` full-resolution
+    pixel units times ``scale**2`` (``a`` its clipped area, ``a_ref`` = 100 pixels).
+
+    Why points: a lamp in a night shot is much smaller than its clipped blob, which is mostly
+    its own saturated glare core; streaks and spikes are as wide as the *emitter*, so spreading
+    the flux over the blob would smear every spike to the blob's width. Why that flux: a
+    brighter source clips over a wider core; where the lens's point-spread function falls as
+    ``r**-p`` (the power-law wing of the glare spread function; Vos, "Disability glare", CIE J.
+    3, 1984) a source ``L`` times brighter clips out to ``L**(1/p)`` times the radius, so flux
+    ``~ a**(p/2)``; ``p = 3`` gives ``1 + SOURCE_GAMMA = 1.5``."""
     from scipy import ndimage
 
+    h, w = shape
+    out = np.zeros((h, w), np.float64)
     lab, n = ndimage.label(clipped)
-    out = np.zeros(clipped.shape, np.float32)
-    if n:
-        area = ndimage.sum(np.ones(clipped.shape), lab, index=np.arange(1, n + 1))
-        lv = SOURCE_LEVEL * (area / 100.0) ** SOURCE_GAMMA
-        out[lab > 0] = lv[lab[lab > 0] - 1]
+    if not n:
+        return out
+    idx = np.arange(1, n + 1)
+    area = ndimage.sum(np.ones(clipped.shape), lab, index=idx)
+    cy, cx = np.array(ndimage.center_of_mass(np.ones(clipped.shape), lab, idx)).T
+    flux = SOURCE_LEVEL * 100.0 * (area / 100.0) ** (1.0 + SOURCE_GAMMA) * scale**2
+    x = (cx + 0.5) * scale - 0.5 + shift[0]
+    y = (cy + 0.5) * scale - 0.5 + shift[1]
+    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
+    fx, fy = x - x0, y - y0
+    for ox, oy, wt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)),
+                       (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
+        xi, yi = np.clip(x0 + ox, 0, w - 1), np.clip(y0 + oy, 0, h - 1)
+        np.add.at(out, (yi, xi), flux * wt)
     return out
 
 
@@ -246,55 +267,6 @@ def fit_tone(flare: np.ndarray, clear: np.ndarray, use: np.ndarray, iters: int =
     return ToneCurve(knots_all, offs, slopes), weights
 
 
-def _hat_basis(n: int, size: int) -> np.ndarray:
-    """``size x n`` linear-interpolation (hat) functions on ``n`` equally spaced nodes."""
-    t = np.linspace(0.0, n - 1.0, size)
-    return np.clip(1.0 - np.abs(t[:, None] - np.arange(n)[None, :]), 0.0, None)
-
-
-def fit_local_gain(d: np.ndarray, use: np.ndarray, nodes_x: int = LOCAL_NODES, iters: int = 5
-                   ) -> np.ndarray:
-    """Smooth log-gain field (H x W) under the residual ``d`` (H x W): bilinear on a grid of
-    ``nodes_x`` nodes across the width (as many per unit length down the height), fitted on the
-    pixels ``use`` with the Tukey biweight (IRLS) and a small membrane penalty. It stands for the
-    phone's *local* tone mapping, which differs between two exposures (e.g. Mertens, Kautz & Van
-    Reeth, "Exposure fusion", Pacific Graphics 2007; phones' HDR+ pipelines, Hasinoff et al.,
-    ACM TOG 35(6), 2016): nodes ``W / (nodes_x - 1)`` apart cannot follow a streak a few pixels
-    wide, but they do absorb a veil of that scale."""
-    H, W = d.shape
-    nx = nodes_x
-    ny = max(2, int(round((nx - 1) * H / W)) + 1)
-    Bx, By = _hat_basis(nx, W), _hat_basis(ny, H)
-    yy, xx = np.nonzero(use)
-    if yy.size > 20000:
-        sel = np.linspace(0, yy.size - 1, 20000).astype(int)
-        yy, xx = yy[sel], xx[sel]
-    X = (By[yy][:, :, None] * Bx[xx][:, None, :]).reshape(yy.size, ny * nx)
-    y = d[yy, xx]
-    # membrane penalty between neighbouring nodes
-    rows = []
-    for j in range(ny):
-        for i in range(nx):
-            k = j * nx + i
-            for k2 in ((k + 1) if i + 1 < nx else None, (k + nx) if j + 1 < ny else None):
-                if k2 is not None:
-                    r = np.zeros(ny * nx)
-                    r[k], r[k2] = 1.0, -1.0
-                    rows.append(r)
-    P = np.asarray(rows)
-    w = np.ones(y.size)
-    coef = np.zeros(ny * nx)
-    for _ in range(iters):
-        lam = np.sqrt(LOCAL_SMOOTH * w.sum() / len(P))
-        sw = np.sqrt(w)
-        coef = np.linalg.lstsq(np.vstack([X * sw[:, None], lam * P]),
-                               np.concatenate([y * sw, np.zeros(len(P))]), rcond=None)[0]
-        r = y - X @ coef
-        u = r / (TUKEY_C * max(_robust_sigma(r), 1e-4))
-        w = np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
-    return By @ coef.reshape(ny, nx) @ Bx.T
-
-
 # ---------------------------------------------------------------------------------------------
 # scene change and the processing floor
 
@@ -356,13 +328,6 @@ class RobustPairGapProblem(PairGapProblem):
             use = unclipped
         self.tone, self.tone_weights = fit_tone(flare_linear, clear_linear, use)
         toned = self.tone(clear_linear)
-        self.local_gain = np.zeros((H, W))
-        if LOCAL_NODES:
-            with np.errstate(divide="ignore", invalid="ignore"):
-                d0 = (np.log(np.clip(flare_linear, 1e-6, None))
-                      - np.log(np.clip(toned, 1e-6, None))).mean(axis=2)
-            self.local_gain = fit_local_gain(d0, use)
-            toned = toned * np.exp(self.local_gain)[:, :, None]
         # sources keep their (area-averaged) assumed radiance
         toned = np.where(sources[:, :, None], clear_linear, toned)
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -371,8 +336,9 @@ class RobustPairGapProblem(PairGapProblem):
         keep = unclipped[:, :, None] & np.ones((1, 1, 3), bool)
         self._sig_tables = [_level_sigma(level[:, :, c], d[:, :, c], keep[:, :, c])
                             for c in range(3)]
-        z = d / self._rel_sigma(toned)
-        self.scene_change = scene_change_mask(np.abs(z).max(axis=2), unclipped)
+        z = np.abs(d / self._rel_sigma(toned)).max(axis=2)
+        z = np.where(np.abs(d).max(axis=2) > SCENE_MIN_LOG, z, 0.0)
+        self.scene_change = scene_change_mask(z, unclipped)
         super().__init__(flare_linear, toned, snr_floor=snr_floor, edge_quantile=edge_quantile)
         self.sources = sources | self.sources
         self.mask &= ~self.scene_change[:, :, None]
