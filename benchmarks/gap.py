@@ -6,8 +6,10 @@ real photo pair, each with a same-run baseline.
   simulation of the camera at that size (``optical_image`` + ``mean_linear``), so
   ``ratio_to_one_simulation`` says how many simulations the diagnosis costs;
 * ``pair``: :func:`simgen.gap.pairs.diagnose_pair` on the first pair of
-  ``../shared/data/real/flare7kpp_fork_pairs`` (skipped when absent) at ``--pair-width``; the
-  baseline is loading and registering the pair alone.
+  ``../shared/data/real/flare7kpp_fork_pairs`` (skipped when absent) at ``--pair-width``, with
+  the robust steps of :mod:`simgen.gap.photo` (the default); baselines in the same run: loading
+  and registering the pair alone (``load_register_s``) and the plain path without the robust
+  steps (``plain_s``, ``robust=False``).
 
 Targets: capture <= 60 s, pair <= 10 s on 2 cores.
 
@@ -50,20 +52,26 @@ def bench_capture(width: int, height: int) -> dict:
 
 
 def bench_pair(width: int) -> dict | None:
-    from simgen.gap.pairs import diagnose_pair, load_pair, read_pairs
+    from simgen.gap.pairs import diagnose_pair, read_pairs
+    from simgen.gap.photo import load_pair_robust
 
     if not PAIRS.is_dir():
         return None
     flare, clear = read_pairs(PAIRS)[0]
+    cands = ("starburst", "extra_glare", "ghosts")
+    load_pair_robust(flare, clear, width)  # warm-up: imports, the sRGB table
     t0 = time.perf_counter()
-    load_pair(flare, clear, width)
+    load_pair_robust(flare, clear, width)
     base = time.perf_counter() - t0
     t0 = time.perf_counter()
-    _, rep = diagnose_pair(flare, clear, width, ("starburst", "extra_glare", "ghosts"))
+    diagnose_pair(flare, clear, width, cands, robust=False)
+    plain = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    _, rep = diagnose_pair(flare, clear, width, cands)
     dt = time.perf_counter() - t0
     return {"pair": str(flare.name), "width": width, "seconds": dt, "load_register_s": base,
-            "ratio_to_loading": dt / base, "verdict": rep["verdict"]["text"],
-            "target_s": 10.0, "met": dt <= 10.0}
+            "ratio_to_loading": dt / base, "plain_s": plain, "ratio_to_plain": dt / plain,
+            "verdict": rep["verdict"]["text"], "target_s": 10.0, "met": dt <= 10.0}
 
 
 def main(argv=None) -> int:

@@ -51,7 +51,7 @@ import numpy as np
 
 from simgen.camera.transfer import decode
 from simgen.errors import InputError
-from simgen.gap.pairs import CLIP, SOURCE_LEVEL, PairGapProblem
+from simgen.gap.pairbase import CLIP, SOURCE_LEVEL, PairGapProblem
 from simgen.io.png import read_png
 
 TONE_KNOTS = 8  # segments of the piecewise-linear log-log tone curve
