@@ -96,11 +96,17 @@ def test_registration_tone_and_scene_change(pair):
 
 
 @pytest.mark.slow
-def test_independent_streaks_are_explained_by_starburst(pair):
-    (flare, clear), _ = pair
-    from simgen.gap.pairs import diagnose_pair
+def test_independent_streaks_are_explained_by_starburst(pair, tmp_path, capsys):
+    import json
 
-    prob, rep = diagnose_pair(flare, clear, 240, ("starburst", "extra_glare"))
+    from simgen.cli import main
+
+    (flare, clear), _ = pair
+    assert main(["gap", "pair", str(flare), str(clear), "--width", "240", "--candidates",
+                 "starburst,extra_glare", "--out", str(tmp_path / "rep"), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert (tmp_path / "rep" / "scene_change.png").is_file()
+    assert "scene change set aside" in (tmp_path / "rep" / "report.md").read_text()
     assert "starburst" in rep["verdict"]["effects"], rep["verdict"]["text"]
     assert rep["verdict"]["explained_test"] >= 0.5
     assert rep["scene_change"]["area_fraction"] > 0.01

@@ -329,6 +329,10 @@ class RobustPairGapProblem(PairGapProblem):
         self.tone, self.tone_weights = fit_tone(flare_linear, clear_linear, use)
         toned = self.tone(clear_linear)
         # sources keep their (area-averaged) assumed radiance
+        with np.errstate(divide="ignore", invalid="ignore"):
+            # the exposure part of the tone map: its median gain where it was fitted
+            self.exposure_ratio = float(np.exp(np.median(
+                np.log(toned[use]) - np.log(np.clip(clear_linear[use], 1e-6, None)))))
         toned = np.where(sources[:, :, None], clear_linear, toned)
         with np.errstate(divide="ignore", invalid="ignore"):
             d = np.log(np.clip(flare_linear, 1e-6, None)) - np.log(np.clip(toned, 1e-6, None))
@@ -380,6 +384,7 @@ def diagnose_pair_robust(flare_path, clear_path, width: int = 200,
     prob = RobustPairGapProblem(F, C, sources)
     rep = prob.diagnose(list(candidates))
     sc = prob.scene_change_report()
+    info["exposure_ratio"] = prob.exposure_ratio
     rep.update(flare=str(flare_path), clear=str(clear_path), preprocessing=info,
                spikes=prob.spike_directions(), tone=prob.tone.to_dict(), scene_change=sc)
     rep["verdict"]["scene_change"] = sc
