@@ -345,7 +345,8 @@ class RobustPairGapProblem(PairGapProblem):
         self.scene_change = scene_change_mask(z, unclipped)
         super().__init__(flare_linear, toned, snr_floor=snr_floor, edge_quantile=edge_quantile)
         self.sources = sources | self.sources
-        self.mask &= ~self.scene_change[:, :, None]
+        # partly clipped blocks (a source's edge at the analysis resolution) are not scored
+        self.mask &= ~(self.scene_change | self.sources)[:, :, None]
         # the processing floor, measured on the pixels that are scored (step 5)
         self._sig_tables = [_level_sigma(level[:, :, c], d[:, :, c], self.mask[:, :, c])
                             for c in range(3)]
