@@ -56,8 +56,8 @@ def pair(tmp_path_factory):
     lab, n = ndimage.label(src)
     cents = ndimage.center_of_mass(src, lab, range(1, n + 1))
     sizes = ndimage.sum(src, lab, range(1, n + 1))
-    flare = clear + _streaks(clear.shape[:2], cents, (30.0, 120.0), 0.03 * np.sqrt(sizes) / np.sqrt(sizes).max())[
-        :, :, None]
+    amp = 0.03 * np.sqrt(sizes) / np.sqrt(sizes).max()
+    flare = clear + _streaks(clear.shape[:2], cents, (30.0, 120.0), amp)[:, :, None]
     flare = _tone(flare)
     # a sub-pixel shift of the flare shot (0.4, -0.3 px)
     M = np.float32([[1, 0, 0.4], [0, 1, -0.3]])
