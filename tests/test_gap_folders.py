@@ -55,11 +55,13 @@ def test_pairing_reads_exposures_from_the_sidecars(folders):
     assert [p["frame"] for p in pairs] == [0, 1, 2]
 
 
-def test_joint_diagnosis_names_the_independent_ghost(folders, capsys):
+def test_joint_diagnosis_names_the_independent_ghost(folders, capsys, tmp_path):
     rad_dir, real_dir = folders
     assert main(["gap", "diagnose", "--real", str(real_dir), "--radiance", str(rad_dir),
-                 "--camera", CAM, "--candidates", "ghosts,defocus,vignetting", "--json"]) == 0
+                 "--camera", CAM, "--candidates", "ghosts,defocus,vignetting", "--json",
+                 "--out", str(tmp_path / "rep")]) == 0
     rep = json.loads(capsys.readouterr().out)
+    assert (tmp_path / "rep" / "report.md").is_file()
     assert rep["verdict"]["kind"] in ("explained", "partly explained")
     assert rep["verdict"]["effects"][0] == "ghosts"
     assert rep["verdict"]["explained_test"] >= 0.5
