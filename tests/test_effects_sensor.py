@@ -96,6 +96,11 @@ def _ramp(h=160, w=240):
     return np.repeat(np.repeat(x[None, :, None], h, axis=0), 3, axis=2)
 
 
+T_MS = 30.0  # the ramp's brightest tile ~1600 DN on the simulator, ~2500 on the x1.6 camera:
+# a photon transfer curve over three decades, well below the white level (a ramp that stays
+# read-noise dominated leaves the slope, hence the gain ratio, poorly determined)
+
+
 def test_gain_and_read_noise_mismatch_recovered_by_photon_transfer(prof):
     """The 'real' camera is the profile with its conversion gain x1.6 and 12 e more read noise,
     changed in the profile itself (independent of the noise_mismatch effect's code)."""
@@ -109,20 +114,20 @@ def test_gain_and_read_noise_mismatch_recovered_by_photon_transfer(prof):
         full_well_e=s.full_well_e / 1.6))
     rad = _ramp()
     sim_cam = Camera(prof, effects=[])
-    real = Camera(real_prof, effects=[]).expose(rad, 2.0, seed=4, white_balance="none").linear
-    r = compare_noise(GapProblem(rad, real, sim_cam, 2.0))
+    real = Camera(real_prof, effects=[]).expose(rad, T_MS, seed=4, white_balance="none").linear
+    r = compare_noise(GapProblem(rad, real, sim_cam, T_MS))
     assert r["tiles"] > 300
     assert r["gain_ratio_ci"][0] <= 1.6 <= r["gain_ratio_ci"][1]
     assert abs(r["gain_ratio"] - 1.6) < 0.2 and r["mismatch"]
     assert 6.0 < r["read_noise_e"] < 20.0
     # the matched camera: no mismatch
-    same = Camera(prof, effects=[]).expose(rad, 2.0, seed=5, white_balance="none").linear
-    r0 = compare_noise(GapProblem(rad, same, sim_cam, 2.0))
+    same = Camera(prof, effects=[]).expose(rad, T_MS, seed=5, white_balance="none").linear
+    r0 = compare_noise(GapProblem(rad, same, sim_cam, T_MS))
     # precision ~5 % here (the two simulated draws are one realisation; see ptc's intervals)
     assert abs(r0["gain_ratio"] - 1.0) < 0.08 and r0["gain_ratio_ci"][1] > 0.97
     assert r0["read_noise_e"] < 6.0
     # the registry effect does what the profile change did
     eff = Camera(prof, effects=[("noise_mismatch", {"gain_ratio": 1.6, "read_noise_e": 12.0})])
-    real2 = eff.expose(rad, 2.0, seed=4, white_balance="none").linear
-    r2 = compare_noise(GapProblem(rad, real2, sim_cam, 2.0))
+    real2 = eff.expose(rad, T_MS, seed=4, white_balance="none").linear
+    r2 = compare_noise(GapProblem(rad, real2, sim_cam, T_MS))
     assert abs(r2["gain_ratio"] - 1.6) < 0.2 and 6.0 < r2["read_noise_e"] < 20.0
