@@ -1,4 +1,4 @@
-"""Gap-diagnosis speed (issue 11): one 960x540 capture against all default candidates, and one
+"""Gap-diagnosis speed: one 960x540 capture against all default candidates, and one
 real photo pair, each with a same-run baseline.
 
 * ``capture``: :class:`simgen.gap.diagnose.GapProblem` on the analytic night scene at 960x540

@@ -1,4 +1,4 @@
-"""spa against issue 9's per-glare-level acceptance rules, on generated datasets.
+"""spa against its per-glare-level acceptance rules, on generated datasets.
 
 Scores ``input`` (the unprocessed capture), ``wiener`` and ``spa`` on every capture of each
 ``--dataset DIR`` through deglare's public scoring path (:func:`deglare.scoring.score_dataset`,
@@ -6,9 +6,9 @@ image metrics only: no detector, no uniform-light reference), and prints per gla
 mean PSNR and log-RMSE of each method against both references (the glare-free capture with the
 same noise, keys ``psnr_db`` / ``log_rmse``; the noise-free glare-free reference, keys
 ``psnr_db_ideal`` / ``log_rmse_ideal``), with the paired 95 % bootstrap interval of
-``spa - input`` from the summary table, and PASS / FAIL of each rule. Rules (issue 9,
+``spa - input`` from the summary table, and PASS / FAIL of each rule. Rules (
 "Acceptance"), evaluated on the level means against the reference named by ``--reference``
-(default: the glare-free capture, the reference of the issue's numbers):
+(default: the glare-free capture, the reference the acceptance rules were first stated against):
 
 * every level: ``PSNR(spa) >= PSNR(input) - 0.2 dB``;
 * every level: ``logRMSE(spa) <= logRMSE(input)``, at low glare within 5 %
@@ -18,7 +18,7 @@ same noise, keys ``psnr_db`` / ``log_rmse``; the noise-free glare-free reference
 
 A rule on a level with no capture is ``n/a`` (never PASS). Also printed: the solver status of
 each clipped channel, and per level the distribution of estimated / true integrated radiance
-of the true glare sources (spa's working, :mod:`deglare.methods.spa.working`; issue 9 asks for
+of the true glare sources (spa's working, :mod:`deglare.methods.spa.working`; the acceptance asks for
 within 25 % median). Nothing is generated; the datasets are only read.
 
     python benchmarks/spa_levels.py --dataset DIR [--dataset DIR2 ...] [--json]

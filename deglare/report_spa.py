@@ -1,4 +1,4 @@
-"""The report's section on spa's working (issue 9): per scored capture, the dark points and the
+"""The report's section on spa's working: per scored capture, the dark points and the
 stray-light estimate used, the saturated components classed as glare sources or clipped
 surfaces, the estimated against the true integrated radiance (where the dataset knows it) and
 the solver status per channel; a scatter of estimated against true radiance over every
@@ -118,7 +118,7 @@ def blocks(res, link_prefix: str = "", heading: int = 2, figures: bool = True) -
                        "component of every capture (log-log; the diagonal is exact; colour: "
                        "spa's class, marker: the true class). Right: the distribution of "
                        "estimated / true over the true sources, its median and the +-25 % "
-                       "band of issue 9's acceptance rule."))
+                       "band of spa's acceptance rule."))
         b.append(("img", f"{link_prefix}{RADIANCE_PLOT}", "spa: estimated vs true radiance"))
     for i, g in enumerate(getattr(res, "gallery", []) or []):
         wk = g.get("spa_working")
@@ -202,7 +202,7 @@ def _scatter(ax, comps):
 
 def radiance_plot(comps: list, path: Path):
     """Scatter of estimated vs true radiance; histogram of ``est / true`` of the true sources
-    (issue 9's acceptance: within 25 % median), with the median and the +-25 % band."""
+    (the acceptance rule: within 25 % median), with the median and the +-25 % band."""
     plt = _plt()
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.5))
     _scatter(ax, comps)

@@ -1,4 +1,4 @@
-"""spa's working in the score report (issue 9, "show spa's working"): what
+"""spa's working in the score report: what
 :mod:`deglare.methods.spa.working` collects, how the runner keeps spa's result, the dataset's
 true radiance, and the report section with its figures."""
 

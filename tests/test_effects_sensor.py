@@ -1,4 +1,4 @@
-"""The sensor effects added for issue 11: temporal row noise, gain and read-noise mismatch (with
+"""The sensor effects temporal row noise, gain and read-noise mismatch (with
 its photon-transfer estimate) and PWM flicker of LED light; and the effects package split."""
 
 from __future__ import annotations

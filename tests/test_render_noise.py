@@ -85,7 +85,7 @@ def test_match_part_means_restores_each_parts_noisy_sum():
 def test_night_road_noise_and_mean_at_the_demos_samples_per_frame():
     """The night road at the demo's samples per frame: the mean of flat regions within 1 % of a
     512-spp reference without denoiser. The noise is the measured level (160x90, 50 spp:
-    road 0.14, verge 0.043), NOT the issue's 2 % target: the heavy-tailed direct light of the
+    road 0.14, verge 0.043), NOT the 2 % target: the heavy-tailed direct light of the
     oncoming headlamps and far street lamps survives the denoiser (README, 'Render noise')."""
     v = select_variant()
     desc = build_scene("night_road", 0, 0)

@@ -1,5 +1,5 @@
 """Sensor colour from spectra: per-channel spectral sensitivities, Rec.709 -> camera RGB, white
-balance and the colour-correction matrix (issue 12).
+balance and the colour-correction matrix.
 
 * **Spectral sensitivity** ``eta_k(lambda)`` of channel ``k`` (quantum efficiency x CFA
   transmittance, electrons per photon), from the profile's ``[sensor.spectral]`` table:

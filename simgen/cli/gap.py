@@ -134,7 +134,7 @@ def _noise_statistics(prob, rep) -> None:
     rep["noise_statistics"] = compare_noise(prob)
 
 
-# acceptance thresholds of ``gap validate`` (issue 11): the exit status is 1 when one is missed
+# acceptance thresholds of ``gap validate``: the exit status is 1 when one is missed
 ACCEPT = {"top1_accuracy": 0.9, "median_explained": 0.8, "null_correct": 0.9,
           "unexplained_correct": 0.9, "pair_recall": 0.7}
 

@@ -1,4 +1,4 @@
-"""spa's working on one image, collected for reports (issue 9: "show spa's working").
+"""spa's working on one image, collected for reports.
 
 Reads an :class:`~deglare.methods.spa.estimate.SpaResult` (its ``info`` and ``sources``) and
 recomputes, from spa's own public steps, what the result does not keep: the dark pixels ``D``
