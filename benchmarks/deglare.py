@@ -10,6 +10,13 @@ are cached across frames of a sweep). Peak memory: the process's peak resident s
 the method ran (the kernel's counter is reset before each method; it includes the frame and the
 cached spectra, about the baseline of every method).
 
+``rl_over_wiener`` (when richardson_lucy is among the methods; target <= 10): Richardson-Lucy
+(default parameters) over Wiener, in rounds "wiener, richardson_lucy, wiener" (at least 3): each
+round's ratio is RL's time over the mean of the two Wiener runs around it, so that a change of
+machine load hits both; the median over rounds is the headline, with the spread (min-max) and
+the same ratios in process CPU time (all threads) beside it. RL's cached operators (kernel
+spectra, ``G^T 1``) are built before timing, like the Wiener filter.
+
     python benchmarks/deglare.py [--json] [--size 1936x1096] [--methods spa,dehaze] [--repeat 1]
 
 spa and wiener always run, interleaved, at least twice each.
@@ -19,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import sys
 import time
@@ -83,6 +91,40 @@ def time_method(method, image, gsf, saturation, repeat: int):
     return best * 1e3, _peak_rss_mib()
 
 
+def wall_cpu(method, image, gsf, saturation):
+    """(wall s, process CPU s) of one call."""
+    c0, t0 = time.process_time(), time.perf_counter()
+    method(image, gsf, saturation=saturation)
+    return time.perf_counter() - t0, time.process_time() - c0
+
+
+def rl_rounds(Y, gsf, sat, rounds: int) -> dict:
+    """``rl_over_wiener`` from ``rounds`` rounds "wiener, richardson_lucy, wiener" (wall and CPU)."""
+    from deglare.methods import METHODS
+    from deglare.methods.richardson_lucy import operators
+
+    H, W, C = Y.shape
+    operators(gsf, H, W, C)  # cached per GSF and frame size, as in a sweep
+    wn, rl = METHODS["wiener"], METHODS["richardson_lucy"]
+    wall, cpu, t_rl, t_w = [], [], [], []
+    for _ in range(rounds):
+        w0 = wall_cpu(wn, Y, gsf, sat)
+        r = wall_cpu(rl, Y, gsf, sat)
+        w1 = wall_cpu(wn, Y, gsf, sat)
+        wall.append(r[0] / (0.5 * (w0[0] + w1[0])))
+        cpu.append(r[1] / (0.5 * (w0[1] + w1[1])))
+        t_rl.append(r[0])
+        t_w += [w0[0], w1[0]]
+    return {"rl_over_wiener": round(float(np.median(wall)), 2),
+            "rl_over_wiener_rounds": [round(v, 2) for v in wall],
+            "rl_over_wiener_cpu": round(float(np.median(cpu)), 2),
+            "rl_over_wiener_cpu_rounds": [round(v, 2) for v in cpu],
+            "rl_over_wiener_of_bests": round(min(t_rl) / min(t_w), 2),
+            "rl_ms_per_frame_best": round(1e3 * min(t_rl), 1),
+            "wiener_ms_per_frame_best_in_rl_rounds": round(1e3 * min(t_w), 1),
+            "target_rl_over_wiener": 10.0}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
@@ -119,8 +161,13 @@ def main(argv=None) -> int:
     for _ in range(max(2, args.repeat)):
         record("wiener", 1)
         record("spa", 1)
+    rl = {}
     for n in names:
-        if n not in ("wiener", "spa"):
+        if n == "richardson_lucy":
+            rl = rl_rounds(Y, gsf, sat, max(3, args.repeat))
+            rows[n] = {"stage": "linear", "ms_per_frame": rl["rl_ms_per_frame_best"],
+                       "peak_rss_mib": round(_peak_rss_mib(), 1)}
+        elif n not in ("wiener", "spa"):
             record(n, args.repeat)
     if not args.json:
         for n, r in rows.items():
@@ -129,13 +176,21 @@ def main(argv=None) -> int:
     ratio = rows["spa"]["ms_per_frame"] / rows["wiener"]["ms_per_frame"]
     result = {"frame": f"{W}x{H}", "saturated_fraction": float((Y >= sat).any(axis=2).mean()),
               "methods": rows, "spa_over_wiener": round(ratio, 2), "target_spa_over_wiener": 5.0,
-              "max_rss_mib": max(r["peak_rss_mib"] for r in rows.values())}
+              "max_rss_mib": max(r["peak_rss_mib"] for r in rows.values())} | rl
     if args.json:
         print(json.dumps(result))
     else:
         print(f"spa_over_wiener = {ratio:.2f} (target <= 5); max RSS "
               f"{result['max_rss_mib']:.0f} MiB; {100 * result['saturated_fraction']:.2f} % "
               "of pixels saturated")
+        if rl:
+            r = rl["rl_over_wiener_rounds"]
+            c = rl["rl_over_wiener_cpu_rounds"]
+            print(f"rl_over_wiener = {rl['rl_over_wiener']:.2f} (target <= 10; median of {len(r)} "
+                  f"rounds, spread {min(r):.2f}-{max(r):.2f}; ratio of bests "
+                  f"{rl['rl_over_wiener_of_bests']:.2f}); CPU time {rl['rl_over_wiener_cpu']:.2f} "
+                  f"(spread {min(c):.2f}-{max(c):.2f}); load average (1 min) "
+                  f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
     return 0
 
 

@@ -90,3 +90,53 @@ def test_zero_iterations_return_the_start():
 def test_bad_parameters(kw):
     with pytest.raises(InputError):
         richardson_lucy(np.ones((8, 8, 1)), GSFS[0], **kw)
+
+
+@pytest.mark.parametrize("peak", [1e4, 1e6])
+@pytest.mark.parametrize("kw", [{}, {"start": "capture", "iterations": 6}])
+def test_mixed_precision_matches_double(peak, kw):
+    """The float32 transform of ``R - 1`` (module docstring's rule) changes no pixel by more than
+    a few float32 roundings (``2^-24`` relative) against the all-float64 iteration, on an HDR
+    capture (sources ``peak``, background 0-5, zeros) with and without clipping. Measured: at most
+    2 roundings from the Wiener start, 8.1 after 6 steps from the capture at 1e6."""
+    gsf = GSFS[1]
+    X = scene(6) * (peak / 1e4)
+    X[X > 5.0] = peak
+    for Y in (convolve(X, gsf), np.minimum(convolve(X, gsf), 40.0)):
+        a = richardson_lucy(Y, gsf, precision="double", **kw).astype(np.float64)
+        b = richardson_lucy(Y, gsf, **kw).astype(np.float64)
+        rel = np.abs(b - a) / np.maximum(a, 1e-6 * a.mean())
+        assert rel.max() < 16 * 2.0 ** -24
+
+
+def test_ratio_precision_rule(monkeypatch):
+    """float32 exactly when rms(R - 1) <= 1 / log2(P Q): the Wiener start's ratios qualify (so
+    the default is the fast path), the capture start's first ratio does not."""
+    import deglare.methods.richardson_lucy as rl
+    from simgen.camera.convolve import padded_shape
+
+    H, W = 96, 128
+    P, Q = padded_shape(H, W)
+    lim = 1.0 / np.log2(P * Q)
+    q = np.full((3, H, W), lim * (1 - 1e-9))
+    assert rl.ratio_dtype(q, H, W) is np.float32
+    assert rl.ratio_dtype(q * 1.01, H, W) is np.float64
+    seen = []
+    orig = rl.ratio_dtype
+
+    def spy(q, H, W):
+        seen.append((float(np.sqrt(np.mean(q ** 2))), orig(q, H, W)))
+        return seen[-1][1]
+
+    monkeypatch.setattr(rl, "ratio_dtype", spy)
+    Y = np.minimum(convolve(scene(7), GSFS[1]), 40.0)
+    richardson_lucy(Y, GSFS[1])
+    assert [d for _, d in seen] == [np.float32] * 3
+    seen.clear()
+    richardson_lucy(Y, GSFS[0], start="capture", iterations=1)
+    assert seen[0][0] > lim and seen[0][1] is np.float64
+
+
+def test_bad_precision():
+    with pytest.raises(InputError, match="precision"):
+        richardson_lucy(np.ones((8, 8, 1)), GSFS[0], precision="half")

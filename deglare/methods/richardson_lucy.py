@@ -30,8 +30,18 @@ start, reaches a higher Poisson log-likelihood than 20 plain steps from ``X0 = Y
 default), tested in ``tests/test_deglare_rl_acceleration.py``.
 
 Cost: each EM step is two pruned transform pairs (``G X`` and ``G^T`` of the ratio), i.e. about
-two Wiener filterings; ``G^T 1`` and the kernel spectra are cached per GSF and frame size, so the
-default costs about 7 Wiener filterings.
+two Wiener filterings; ``G^T 1`` and the kernel spectra are cached per GSF and frame size. The
+back-projection is computed as ``X_new = P (1 + G^T (R - 1) / G^T 1)`` with ``R = Y / (G P)``,
+equal to ``P G^T R / G^T 1`` because ``G^T 1`` is cached: near the fixed point ``R - 1`` is small
+(rms about 1e-3 from the Wiener start), so its transform pair runs in float32 (about half the time
+of float64) whenever the float32 round-off stays below the rounding of the float32 output. Rule:
+the rms round-off of a float32 FFT convolution by a kernel with ``|G| <= 1`` is about
+``u log2(P Q) rms(R - 1)`` with ``u = 2^-24`` (Higham, *Accuracy and Stability of Numerical
+Algorithms*, 2nd ed., section 24.1: the FFT's relative error grows as ``u log2 N``), so float32 is
+used when ``rms(R - 1) <= 1 / log2(P Q)`` (about 0.043 at 1936x1096) and float64 otherwise (e.g.
+the first steps from ``start="capture"``). ``G X`` stays float64 (HDR content, see
+:mod:`simgen.camera.convolve`). The default thus costs about 1 + 3 x 1.5 Wiener filterings;
+tested against the all-float64 iteration in ``tests/test_deglare_rl_acceleration.py``.
 """
 
 from __future__ import annotations
@@ -41,7 +51,7 @@ from collections import OrderedDict
 import numpy as np
 
 from deglare.methods.common import as_image, gsf_channel, require_gsf, wiener_deconvolve
-from simgen.camera.convolve import WORKERS, forward, inverse, kernel_spectrum
+from simgen.camera.convolve import WORKERS, forward, inverse, kernel_spectrum, padded_shape
 
 PARAMS = {"iterations": "number of EM steps (each at the extrapolated point when accelerated; "
                         "default 3)",
@@ -49,13 +59,16 @@ PARAMS = {"iterations": "number of EM steps (each at the extrapolated point when
                         "EM steps)",
           "start": "'wiener' (default: the Wiener estimate, floored) or 'capture' (X0 = Y)",
           "start_floor": "floor of the Wiener start, relative to the capture (default 1e-3)",
-          "eps": "floor of the predicted capture in the ratio, relative to its mean (default 1e-6)"}
+          "eps": "floor of the predicted capture in the ratio, relative to its mean (default 1e-6)",
+          "precision": "'mixed' (default: the ratio's transform in float32 where its round-off "
+                       "stays below the output's rounding) or 'double' (all float64)"}
 
 _ops: OrderedDict = OrderedDict()
 
 
-def _operators(gsf, H: int, W: int, C: int):
-    """Per-channel spectra ``G``, ``conj(G)`` and ``1 / G^T 1`` on the frame (C, H, W) (cached)."""
+def operators(gsf, H: int, W: int, C: int):
+    """Per-channel spectra ``G``, ``conj(G)`` (complex128 and complex64) and ``1 / G^T 1`` on the
+    frame (C, H, W) (cached)."""
     key = (gsf.cache_key(), H, W, C)
     hit = _ops.get(key)
     if hit is not None:
@@ -64,12 +77,13 @@ def _operators(gsf, H: int, W: int, C: int):
     chans = [gsf_channel(gsf, c) for c in range(C)]
     uniq = {k: kernel_spectrum(gsf, H, W, k) for k in set(chans)}
     conj = {k: np.conj(s) for k, s in uniq.items()}
+    conj32 = {k: s.astype(np.complex64) for k, s in conj.items()}
     G = [uniq[k] for k in chans]
-    Gc = [conj[k] for k in chans]
+    Gc = {np.float64: [conj[k] for k in chans], np.float32: [conj32[k] for k in chans]}
     ones = np.ones((C, H, W))
     spec = forward(np.moveaxis(ones, 0, 2), WORKERS)
     for c in range(C):
-        spec[c] *= Gc[c]
+        spec[c] *= Gc[np.float64][c]
     norm = inverse(spec, H, W, WORKERS)
     inv_norm = 1.0 / np.maximum(norm, 1e-12)
     _ops[key] = (G, Gc, inv_norm)
@@ -78,20 +92,29 @@ def _operators(gsf, H: int, W: int, C: int):
     return _ops[key]
 
 
-def _apply(x: np.ndarray, spectra, H: int, W: int) -> np.ndarray:
-    """``crop(F^-1[spectra * F[x]])`` of a (C, H, W) array -> (C, H, W) float64 (a view)."""
-    X = forward(np.moveaxis(x, 0, 2), WORKERS)
+def _apply(x: np.ndarray, spectra, H: int, W: int, dtype=np.float64) -> np.ndarray:
+    """``crop(F^-1[spectra * F[x]])`` of a (C, H, W) array -> (C, H, W) ``dtype`` (a view)."""
+    X = forward(np.moveaxis(x, 0, 2), WORKERS, dtype)
     for c in range(X.shape[0]):
         X[c] *= spectra[c]
     return inverse(X, H, W, WORKERS)
 
 
+def ratio_dtype(q: np.ndarray, H: int, W: int):
+    """float32 when the float32 round-off of ``G^T q`` (rms about ``2^-24 log2(P Q) rms(q)``)
+    stays below the float32 output's rounding ``2^-24``, i.e. ``rms(q) <= 1 / log2(P Q)``;
+    float64 otherwise (the module docstring's rule)."""
+    P, Q = padded_shape(H, W)
+    rms = np.sqrt(float(np.vdot(q, q)) / max(q.size, 1))
+    return np.float32 if rms <= 1.0 / np.log2(P * Q) else np.float64
+
+
 def richardson_lucy(image, gsf, *, saturation=None, iterations: int = 3,
                     accelerate: bool = True, eps: float = 1e-6, start: str = "wiener",
-                    start_floor: float = 1e-3) -> np.ndarray:
+                    start_floor: float = 1e-3, precision: str = "mixed") -> np.ndarray:
     """Linear stage: ``iterations`` Richardson-Lucy EM steps from ``X0`` (the floored Wiener
     estimate, or ``Y`` with ``start="capture"``), Biggs-Andrews accelerated unless ``accelerate``
-    is false; float32 out."""
+    is false; ``precision="double"`` keeps every transform float64; float32 out."""
     img = as_image(image, "richardson_lucy")
     H, W, C = img.shape
     require_gsf(gsf, "richardson_lucy", C)
@@ -105,6 +128,10 @@ def richardson_lucy(image, gsf, *, saturation=None, iterations: int = 3,
         from simgen.errors import InputError
 
         raise InputError(f"richardson_lucy: start = {start!r} must be 'wiener' or 'capture'")
+    if precision not in ("mixed", "double"):
+        from simgen.errors import InputError
+
+        raise InputError(f"richardson_lucy: precision = {precision!r} must be 'mixed' or 'double'")
     start_floor = float(start_floor)
     if not (0.0 < start_floor <= 1.0):
         from simgen.errors import InputError
@@ -119,7 +146,7 @@ def richardson_lucy(image, gsf, *, saturation=None, iterations: int = 3,
         x = y
     if iterations == 0:
         return np.moveaxis(x, 0, 2).astype(np.float32)
-    G, Gc, inv_norm = _operators(gsf, H, W, C)
+    G, Gc, inv_norm = operators(gsf, H, W, C)
     x_prev = None              # X_{k-1}; x is X_k, the current estimate
     g1 = g2 = None             # g_{k-1}, g_{k-2}
     for k in range(iterations):
@@ -133,10 +160,14 @@ def richardson_lucy(image, gsf, *, saturation=None, iterations: int = 3,
                 p += x
                 np.maximum(p, 0.0, out=p)
         pred = _apply(p, G, H, W)
-        np.maximum(pred, floor, out=pred)
-        ratio = np.divide(y, pred)
-        x_new = _apply(ratio, Gc, H, W)
-        x_new *= inv_norm
+        q = np.maximum(pred, floor)
+        del pred
+        np.divide(y, q, out=q)
+        q -= 1.0  # R - 1: X_new = P (1 + G^T (R - 1) / G^T 1) = P G^T R / G^T 1
+        dt = ratio_dtype(q, H, W) if precision == "mixed" else np.float64
+        x_new = _apply(q, Gc[dt], H, W, dt) * inv_norm
+        del q
+        x_new += 1.0
         x_new *= p
         np.maximum(x_new, 0.0, out=x_new)  # FFT round-off only
         if accelerate and k < iterations - 1:

@@ -49,23 +49,28 @@ def circular_kernel(gsf: GSF, height: int, width: int, channel: int = 0,
     return k
 
 
-def forward(image: np.ndarray, workers: int | None = None) -> np.ndarray:
+def forward(image: np.ndarray, workers: int | None = None, dtype=np.float64) -> np.ndarray:
     """Spectrum of ``H x W x C`` zero-padded to :func:`padded_shape`: ``(C, P, Q//2 + 1)`` complex,
     equal to ``rfft2(x, s=(P, Q))`` per channel. Transformed axis by axis so that the zero padding
     is never transformed: the row pass runs on the H image rows only (not P); with
-    :func:`inverse` about 2/3 of the work of ``rfft2``/``irfft2`` (the column passes are full)."""
+    :func:`inverse` about 2/3 of the work of ``rfft2``/``irfft2`` (the column passes are full).
+
+    ``dtype`` float64 (default, HDR precision, see the module docstring) or float32: about half
+    the time, for callers that transform a quantity of small dynamic range (e.g. Richardson-Lucy's
+    ratio minus one); the spectrum is then complex64 and :func:`inverse` returns float32."""
     H, W, _ = image.shape
     P, Q = padded_shape(H, W)
     w = WORKERS if workers is None else workers
-    x = np.moveaxis(image, 2, 0).astype(np.float64, copy=False)
+    x = np.moveaxis(image, 2, 0).astype(dtype, copy=False)
     X = sfft.rfft(x, n=Q, axis=-1, workers=w)
     return sfft.fft(X, n=P, axis=-2, workers=w, overwrite_x=True)
 
 
 def inverse(spectrum: np.ndarray, height: int, width: int, workers: int | None = None
             ) -> np.ndarray:
-    """Inverse of :func:`forward` cropped to the ``H x W`` frame: ``(C, H, W)`` float64 (the
-    inverse row pass runs on the H output rows only). ``spectrum`` is overwritten."""
+    """Inverse of :func:`forward` cropped to the ``H x W`` frame: ``(C, H, W)`` float64 (float32
+    for a complex64 spectrum; the inverse row pass runs on the H output rows only). ``spectrum``
+    is overwritten."""
     P, Q = padded_shape(height, width)
     w = WORKERS if workers is None else workers
     X = sfft.ifft(spectrum, axis=-2, workers=w, overwrite_x=True)[:, :height]
