@@ -7,7 +7,10 @@ Reports, measured in the same run with the same FFT workers:
   pipeline "full-size GSF, noise and a TF" with the profile's Bayer mosaic;
 * ``ratio_to_fft_floor``: ``ms_per_frame`` over the FFT floor, one forward and one inverse float64
   real FFT per channel of the padded frame (``simgen.camera.convolve.padded_shape``, at least
-  (2H-1) x (2W-1));
+  (2H-1) x (2W-1)). Frame and floor are timed interleaved (floor, frame, floor, frame, ...) and
+  the ratio is the median over the repeats of each frame's time over the mean of the two floor
+  runs around it, so that a change of machine load hits both (the spread, min-max, is printed;
+  the same in process CPU time beside it);
 * ``speedup_vs_fftconvolve``: ``scipy.signal.fftconvolve(mode="full")`` per channel, same data,
   same (2H-1) x (2W-1) kernel, over ``ms_per_frame`` (the whole frame, not only its convolution);
 * ``peak_mb``: peak resident memory of the process after the headline frames (getrusage), with the
@@ -79,6 +82,26 @@ def timed(fn, repeats):
     return float(np.median(walls)), float(np.min(walls)), float(np.min(cpus))
 
 
+def paired(frame_fn, floor_fn, repeats):
+    """Interleaved ``floor, frame, floor, ..., frame, floor`` (``repeats`` frames): per-frame
+    ratios to the mean of the neighbouring floor runs, wall and CPU, and the raw times."""
+    fl, fr = [], []
+
+    def one(fn):
+        gc.collect()
+        c0, t0 = time.process_time(), time.perf_counter()
+        fn()
+        return time.perf_counter() - t0, time.process_time() - c0
+
+    fl.append(one(floor_fn))
+    for _ in range(repeats):
+        fr.append(one(frame_fn))
+        fl.append(one(floor_fn))
+    ratio = [f[0] / (0.5 * (a[0] + b[0])) for f, a, b in zip(fr, fl, fl[1:])]
+    ratio_cpu = [f[1] / (0.5 * (a[1] + b[1])) for f, a, b in zip(fr, fl, fl[1:])]
+    return {"frame": fr, "floor": fl, "ratio": ratio, "ratio_cpu": ratio_cpu}
+
+
 def fft_floor(radiance, workers):
     H, W, C = radiance.shape
     P, Q = padded_shape(H, W)
@@ -132,7 +155,12 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     cap = frame()
     cold_s = time.perf_counter() - t0
-    frame_s, frame_min_s, frame_cpu = timed(frame, args.repeats)
+    pr = paired(frame, fft_floor(rad, WORKERS), args.repeats)
+    frame_s = float(np.median([w for w, _ in pr["frame"]]))
+    frame_min_s = float(np.min([w for w, _ in pr["frame"]]))
+    frame_cpu = float(np.min([c for _, c in pr["frame"]]))
+    floor_s = float(np.median([w for w, _ in pr["floor"]]))
+    floor_cpu = float(np.min([c for _, c in pr["floor"]]))
     # stages of the same frame
     opt_s, _, opt_cpu = timed(lambda: cam.optical_image(rad), args.repeats)
     optical = cam.optical_image(rad)
@@ -147,7 +175,6 @@ def main(argv=None) -> int:
     tracemalloc.stop()
     gc.collect()
 
-    floor_s, floor_min_s, floor_cpu = timed(fft_floor(rad, WORKERS), args.repeats)
     res = {
         "benchmark": "camera",
         "frame": [H, W, 3],
@@ -164,13 +191,16 @@ def main(argv=None) -> int:
         "ms_optics": 1e3 * opt_s,
         "ms_sensor_tf": 1e3 * capture_s,
         "ms_fft_floor": 1e3 * floor_s,
-        "ratio_to_fft_floor": frame_s / floor_s,
+        "ratio_to_fft_floor": float(np.median(pr["ratio"])),
+        "ratio_to_fft_floor_repeats": [round(v, 3) for v in pr["ratio"]],
+        "ratio_to_fft_floor_cpu_repeats": [round(v, 3) for v in pr["ratio_cpu"]],
+        "ratio_of_medians_to_fft_floor": frame_s / floor_s,
         "ratio_optics_to_fft_floor": opt_s / floor_s,
         "cpu_ms_per_frame": 1e3 * frame_cpu,
         "cpu_ms_optics": 1e3 * opt_cpu,
         "cpu_ms_sensor_tf": 1e3 * capture_cpu,
         "cpu_ms_fft_floor": 1e3 * floor_cpu,
-        "ratio_to_fft_floor_cpu": frame_cpu / floor_cpu,
+        "ratio_to_fft_floor_cpu": float(np.median(pr["ratio_cpu"])),
         "ratio_optics_to_fft_floor_cpu": opt_cpu / floor_cpu,
         "peak_mb": peak_rss_mb,
         "peak_mb_traced_numpy": traced_peak_mb,
@@ -221,8 +251,11 @@ def main(argv=None) -> int:
         print(f"  headline ({res['pipeline']}):")
         print(f"    {res['ms_per_frame']:8.1f} ms/frame (optics {res['ms_optics']:.1f} + sensor/TF "
               f"{res['ms_sensor_tf']:.1f}; first frame {res['ms_first_frame_with_kernel_spectrum']:.1f})")
+        rr, rc = res["ratio_to_fft_floor_repeats"], res["ratio_to_fft_floor_cpu_repeats"]
         print(f"    FFT floor {res['ms_fft_floor']:.1f} ms -> ratio {res['ratio_to_fft_floor']:.2f} "
-              f"(target <= {TARGETS['ratio_to_fft_floor']}); optics alone "
+              f"(target <= {TARGETS['ratio_to_fft_floor']}; median of {len(rr)} interleaved "
+              f"repeats, spread {min(rr):.2f}-{max(rr):.2f}; CPU {res['ratio_to_fft_floor_cpu']:.2f}, "
+              f"spread {min(rc):.2f}-{max(rc):.2f}); optics alone "
               f"{res['ratio_optics_to_fft_floor']:.2f}")
         if "ms_fftconvolve" in res:
             print(f"    fftconvolve(full) {res['ms_fftconvolve']:.1f} ms -> speedup "

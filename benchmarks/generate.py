@@ -11,6 +11,12 @@ For each size (the demo's, from datasets/demo.toml, and the IMX290's full 1936x1
   Target: at most 0.25 (the camera model is cheap next to the render it reuses). For a Bayer
   profile the same sweep is also timed with bilinear instead of the profile's demosaicing
   (``sweep_cost_ratio_bilinear``), since Menon 2007 dominates the camera stage.
+* the same ratios in process CPU time (all threads: the renderer's, the FFT's, the noise
+  draw's), ``sweep_cost_ratio_cpu`` and ``sweep_cost_ratio_bilinear_cpu``: on a machine shared
+  with other jobs, wall time depends on when each stage ran, CPU time much less.
+
+The full size renders at ``--full-spp``, by default the demo's spp (datasets/demo.toml), the
+settings at which the render-noise target is stated and met (with the denoiser).
 
 Usage: ``python benchmarks/generate.py [--json] [--spp N] [--full-spp N] [--camera ID]
 [--sizes demo,full]``.
@@ -21,6 +27,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
 import time
 import tomllib
@@ -40,9 +47,10 @@ N_SWEEP = 20
 
 def bench_size(scene: str, width: int, height: int, spp: int, cam: Camera, seed: int = 3,
                cam_alt: Camera | None = None) -> dict:
-    t0 = time.perf_counter()
+    c0, t0 = time.process_time(), time.perf_counter()
     fr = render_frame(scene, 0, seed, width, height, spp)
     render_s = time.perf_counter() - t0
+    render_cpu = time.process_time() - c0
     timers = fr.meta.get("render_seconds", {})
     groups = {g: round(float(timers.get(f"{g}_s", float("nan"))), 3) for g in fr.groups}
     radiance = fr.glare_scene()
@@ -58,17 +66,21 @@ def bench_size(scene: str, width: int, height: int, spp: int, cam: Camera, seed:
     for t in exposures[:5]:
         cam.capture(optical, float(t), tf="gamma", seed=1)
     cap_s = (time.perf_counter() - t0) / 5
-    t0 = time.perf_counter()
+    c0, t0 = time.process_time(), time.perf_counter()
     caps = cam.sweep(radiance, [float(t) for t in exposures], tf="gamma", seed=1)
     sweep_s = time.perf_counter() - t0
+    sweep_cpu = time.process_time() - c0
     sat_frac = [float(c.saturated.mean()) for c in caps]
     alt = {}
     if cam_alt is not None:
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         cam_alt.sweep(radiance, [float(t) for t in exposures], tf="gamma", seed=1)
         alt_s = time.perf_counter() - t0
+        alt_cpu = time.process_time() - c0
         alt = {"sweep_s_bilinear": round(alt_s, 3),
-               "sweep_cost_ratio_bilinear": round(alt_s / render_s, 4)}
+               "sweep_cost_ratio_bilinear": round(alt_s / render_s, 4),
+               "sweep_cpu_s_bilinear": round(alt_cpu, 3),
+               "sweep_cost_ratio_bilinear_cpu": round(alt_cpu / render_cpu, 4)}
     return alt | {"scene": scene, "width": width, "height": height, "spp": spp,
             "render_s_per_frame": round(render_s, 3), "render_s_per_group": groups,
             "render_other_s": {k: round(float(v), 3) for k, v in timers.items()
@@ -76,6 +88,9 @@ def bench_size(scene: str, width: int, height: int, spp: int, cam: Camera, seed:
             "camera_captures_per_s": round(1.0 / cap_s, 2), "capture_ms": round(cap_s * 1e3, 1),
             "sweep_captures": N_SWEEP, "sweep_s": round(sweep_s, 3),
             "sweep_cost_ratio": round(sweep_s / render_s, 4),
+            "render_cpu_s_per_frame": round(render_cpu, 3), "sweep_cpu_s": round(sweep_cpu, 3),
+            "sweep_cost_ratio_cpu": round(sweep_cpu / render_cpu, 4),
+            "load_average_1min": round(os.getloadavg()[0], 2),
             "sweep_saturated_fraction": [sat_frac[0], sat_frac[-1]]}
 
 
@@ -86,7 +101,8 @@ def main(argv=None) -> int:
     ap.add_argument("--camera", default="ids_ui3860cp")
     ap.add_argument("--spp", type=int, default=None, help="spp at the demo size (default: "
                     "datasets/demo.toml's)")
-    ap.add_argument("--full-spp", type=int, default=16, help="spp at 1936x1096 (default 16)")
+    ap.add_argument("--full-spp", type=int, default=None, help="spp at 1936x1096 (default: "
+                    "datasets/demo.toml's, where the render-noise target holds)")
     ap.add_argument("--sizes", default="demo,full")
     args = ap.parse_args(argv)
     demo = tomllib.loads((REPO / "datasets" / "demo.toml").read_text())
@@ -100,7 +116,7 @@ def main(argv=None) -> int:
     render_frame(args.scene, 0, 1, 64, 36, 2)  # warm-up: imports, JIT compilation
     warm = time.perf_counter() - t0
     sizes = {"demo": (demo["width"], demo["height"], args.spp or demo["spp"]),
-             "full": (1936, 1096, args.full_spp)}
+             "full": (1936, 1096, args.full_spp or demo["spp"])}
     out = {"variant": variant, "camera": args.camera, "warmup_render_s": round(warm, 2),
            "results": []}
     for name in args.sizes.split(","):
@@ -115,7 +131,12 @@ def main(argv=None) -> int:
                   f"{N_SWEEP}-capture sweep {r['sweep_s']:.2f} s -> sweep_cost_ratio "
                   f"{r['sweep_cost_ratio']:.3f} (target <= 0.25)"
                   + (f"; with bilinear demosaicing {r['sweep_s_bilinear']:.2f} s -> "
-                     f"{r['sweep_cost_ratio_bilinear']:.3f}" if "sweep_s_bilinear" in r else ""),
+                     f"{r['sweep_cost_ratio_bilinear']:.3f}" if "sweep_s_bilinear" in r else "")
+                  + f"; CPU time: render {r['render_cpu_s_per_frame']:.1f} s, sweep "
+                  f"{r['sweep_cpu_s']:.1f} s -> {r['sweep_cost_ratio_cpu']:.3f}"
+                  + (f" (bilinear {r['sweep_cost_ratio_bilinear_cpu']:.3f})"
+                     if "sweep_s_bilinear" in r else "")
+                  + f"; load average {r['load_average_1min']:.1f}",
                   flush=True)
     full = [r for r in out["results"] if r["size"] == "full"]
     out["sweep_cost_ratio"] = (full or out["results"])[-1]["sweep_cost_ratio"]

@@ -72,13 +72,16 @@ def demosaic_bilinear(raw: np.ndarray, pattern: str = "RGGB") -> np.ndarray:
     (mirrored borders). Returns float32 H x W x 3."""
     import cv2
 
+    if pattern not in PATTERNS:
+        raise InputError(f"cfa pattern {pattern!r} unknown (one of {', '.join(PATTERNS)})")
     raw = np.asarray(raw, dtype=np.float32)
-    cmap = channel_map(raw.shape, pattern)
-    out = np.empty(raw.shape + (3,), dtype=np.float32)
+    planes = [np.zeros(raw.shape, dtype=np.float32) for _ in range(3)]
+    for i, ch in enumerate(pattern):  # each channel's samples (strided copies), zero elsewhere
+        s = np.s_[i // 2::2, i % 2::2]
+        planes[_IDX[ch]][s] = raw[s]
     for c, k in ((0, _K_RB), (1, _K_G), (2, _K_RB)):
-        plane = np.where(cmap == c, raw, np.float32(0))
-        out[:, :, c] = cv2.filter2D(plane, -1, k, borderType=cv2.BORDER_REFLECT)
-    return out
+        cv2.filter2D(planes[c], -1, k, dst=planes[c], borderType=cv2.BORDER_REFLECT)
+    return cv2.merge(planes)
 
 
 def white_balance_gains_from_patch(linear: np.ndarray, patch) -> np.ndarray:
