@@ -16,6 +16,7 @@ effect; a mono sensor sums its channels' contributions before the clip).
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,6 +54,9 @@ class CameraCapture:
     raw: np.ndarray
     saturated: np.ndarray
     meta: dict
+
+
+SWEEP_THREADS = int(os.environ.get("SIMGEN_SWEEP_THREADS", min(2, os.cpu_count() or 1)))
 
 
 def _seed_for(seed: int, exposure_ms: float) -> np.random.SeedSequence:
@@ -265,11 +269,27 @@ class Camera:
         return self.capture(optical, exposure_ms, ideal=ideal, glare_free=glare_free, **kw)
 
     def sweep(self, radiance: np.ndarray, exposures_ms, *, glare_free: bool = False,
-              ideal: bool = False, **kw) -> list[CameraCapture]:
-        """Many exposures of one radiance map with a single optics pass."""
+              ideal: bool = False, threads: int | None = None, **kw) -> list[CameraCapture]:
+        """Many exposures of one radiance map with a single optics pass.
+
+        The captures after the first run ``threads`` at a time (default ``SIMGEN_SWEEP_THREADS``,
+        else 2; numpy, OpenCV and the noise draw release the GIL). Each capture is seeded by
+        (seed, exposure) and only reads the optical image and the fixed patterns the first one
+        builds, so the captures do not depend on the thread count."""
         optical = self.optical_image(radiance, glare_free=glare_free, ideal=ideal)
-        return [self.capture(optical, t, ideal=ideal, glare_free=glare_free, **kw)
-                for t in exposures_ms]
+        times = list(exposures_ms)
+
+        def one(t):
+            return self.capture(optical, t, ideal=ideal, glare_free=glare_free, **kw)
+
+        n = SWEEP_THREADS if threads is None else int(threads)
+        if n <= 1 or len(times) <= 2:
+            return [one(t) for t in times]
+        from concurrent.futures import ThreadPoolExecutor
+
+        first = one(times[0])  # builds the fixed-pattern cache before the threads read it
+        with ThreadPoolExecutor(n) as pool:
+            return [first, *pool.map(one, times[1:])]
 
 
 def expose(radiance: np.ndarray, profile: CameraProfile, exposure_ms: float, *,
