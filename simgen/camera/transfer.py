@@ -63,6 +63,8 @@ def encode(linear, tf: str = "gamma", **params) -> np.ndarray:
     v = np.asarray(linear)
     v = np.clip(v if v.dtype in (np.float32, np.float64) else v.astype(np.float64), 0.0, 1.0)
     if tf == "gamma":
+        if isinstance(v, np.ndarray):  # in place: v is np.clip's new array
+            return np.power(v, v.dtype.type(1.0 / p["gamma"]), out=v)
         return v ** v.dtype.type(1.0 / p["gamma"])
     if tf == "log":
         top = 2.0 ** int(p["n_bits"]) - 1.0
