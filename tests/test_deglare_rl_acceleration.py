@@ -1,4 +1,4 @@
-"""Richardson-Lucy: the default (Wiener start, Biggs-Andrews accelerated, 3 EM steps) is at least
+"""Richardson-Lucy: the default (Wiener start, Biggs-Andrews accelerated, 2 EM steps) is at least
 as converged as 20 plain EM steps from the capture (the previous default), and keeps flux and
 non-negativity."""
 
@@ -130,7 +130,7 @@ def test_ratio_precision_rule(monkeypatch):
 
     monkeypatch.setattr(rl, "ratio_dtype", spy)
     Y = np.minimum(convolve(scene(7), GSFS[1]), 40.0)
-    richardson_lucy(Y, GSFS[1])
+    richardson_lucy(Y, GSFS[1], iterations=3)
     assert [d for _, d in seen] == [np.float32] * 3
     seen.clear()
     richardson_lucy(Y, GSFS[0], start="capture", iterations=1)

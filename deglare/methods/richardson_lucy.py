@@ -25,7 +25,7 @@ section 3 (as in MATLAB's ``deconvlucy``). Each EM step is applied to the predic
 
 ``iterations`` counts EM steps (each at the extrapolated point when accelerated); the output is
 the result of the last one, so flux conservation and non-negativity hold as for the plain
-iteration (``iterations=0`` returns ``X0``). The default, 3 accelerated steps from the Wiener
+iteration (``iterations=0`` returns ``X0``). The default, 2 accelerated steps from the Wiener
 start, reaches a higher Poisson log-likelihood than 20 plain steps from ``X0 = Y`` (the previous
 default), tested in ``tests/test_deglare_rl_acceleration.py``.
 
@@ -109,7 +109,7 @@ def ratio_dtype(q: np.ndarray, H: int, W: int):
     return np.float32 if rms <= 1.0 / np.log2(P * Q) else np.float64
 
 
-def richardson_lucy(image, gsf, *, saturation=None, iterations: int = 3,
+def richardson_lucy(image, gsf, *, saturation=None, iterations: int = 2,
                     accelerate: bool = True, eps: float = 1e-6, start: str = "wiener",
                     start_floor: float = 1e-3, precision: str = "mixed") -> np.ndarray:
     """Linear stage: ``iterations`` Richardson-Lucy EM steps from ``X0`` (the floored Wiener
