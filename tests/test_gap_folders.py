@@ -152,7 +152,8 @@ def test_a_generated_dataset_as_the_simulator_side(ci, tmp_path, capsys):
         write_exr(tmp_path / f"{name}.exr", cap.raw("glare"))
         (tmp_path / f"{name}.exr.json").write_text(json.dumps({
             "exposure_ms": cap.exposure_ms, "tf": "linear", "camera": CAM,
-            "white_balance_gains": cap.record.get("white_balance_gains", [1, 1, 1])}))
+            "white_balance_gains": cap.record.get("white_balance_gains", [1, 1, 1]),
+            "ccm": cap.record.get("ccm")}))
     assert main(["gap", "diagnose", "--real", str(tmp_path), "--radiance", str(ci),
                  "--camera", CAM, "--candidates", "ghosts,vignetting", "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)

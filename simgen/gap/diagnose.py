@@ -66,7 +66,8 @@ class GapProblem(NoiseFloor):
     """One (radiance, real capture, camera) triple and the machinery to score simulators."""
 
     def __init__(self, radiance: np.ndarray, real_linear: np.ndarray, camera: Camera,
-                 exposure_ms: float, white_balance_gains=None, snr_floor: float = 3.0):
+                 exposure_ms: float, white_balance_gains=None, snr_floor: float = 3.0,
+                 ccm=None):
         if real_linear.shape[:2] != radiance.shape[:2]:
             raise InputError(f"gap: real capture shape {real_linear.shape[:2]} differs from the "
                              f"radiance shape {radiance.shape[:2]}")
@@ -76,7 +77,11 @@ class GapProblem(NoiseFloor):
             raise InputError("gap: real capture has non-finite pixels")
         self.radiance = radiance
         gains = np.ones(3) if white_balance_gains is None else np.asarray(white_balance_gains)
-        self.real = real_linear.astype(np.float64) / gains[None, None, :]
+        real = real_linear.astype(np.float64)
+        if ccm is not None:
+            # back to white-balanced camera RGB (the capture applied WB, then the CCM)
+            real = real @ np.linalg.inv(np.asarray(ccm, np.float64)).T
+        self.real = real / gains[None, None, :]
         self.camera = camera
         self.exposure_ms = float(exposure_ms)
         self.snr_floor = snr_floor
@@ -574,12 +579,13 @@ def read_capture(radiance_path, real_path) -> tuple[np.ndarray, np.ndarray]:
 
 def diagnose_capture(profile, radiance: np.ndarray, real: np.ndarray, exposure_ms: float,
                      candidates, *, gsf=None, effects=(), white_balance_gains=None,
-                     radiance_path=None, real_path=None) -> tuple[GapProblem, dict]:
+                     radiance_path=None, real_path=None, ccm=None) -> tuple[GapProblem, dict]:
     """Diagnose ``real`` against the simulator of ``profile`` (its effects plus ``effects``, GSF
     ``gsf`` or the profile's); returns the problem and :meth:`GapProblem.diagnose`'s report with
     ``camera``, ``radiance``, ``real`` (the file names) and ``exposure_ms`` added."""
     cam = Camera(profile, gsf=gsf, effects=list(profile.effects) + list(effects))
-    prob = GapProblem(radiance, real, cam, exposure_ms, white_balance_gains=white_balance_gains)
+    prob = GapProblem(radiance, real, cam, exposure_ms, white_balance_gains=white_balance_gains,
+                      ccm=ccm)
     rep = prob.diagnose(list(candidates))
     rep.update(camera=profile.id, radiance=str(radiance_path), real=str(real_path),
                exposure_ms=exposure_ms)

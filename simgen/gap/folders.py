@@ -5,7 +5,8 @@ Pairing
 Every real capture ``DIR/<name>.exr`` (linear DN above black, as written by ``simgen expose
 --tf linear --out <name>.exr``) has its sidecar ``<name>.exr.json`` (written by ``simgen
 expose``), which gives ``exposure_ms`` (required), ``tf`` (must be ``linear``), ``camera`` (must
-be the ``--camera`` profile's id when given) and ``white_balance_gains`` (divided out; default 1).
+be the ``--camera`` profile's id when given), ``white_balance_gains`` (divided out; default 1)
+and ``ccm`` (undone first, the capture applied it after white balance; default none).
 The simulator side is either
 
 * a folder of scene radiance EXRs paired **by file name** (``<name>.exr``), or
@@ -56,7 +57,8 @@ JOINT_EXTRA = ("led_flicker",)  # added to the default candidates of a joint dia
 
 def read_sidecar(real_path: Path, camera_id: str | None = None) -> dict:
     """The ``simgen expose`` sidecar of a real capture: ``exposure_ms``, ``white_balance_gains``
-    (checked; errors name the sidecar and the field)."""
+    and the optional ``ccm`` (both undone: the capture applied white balance, then the CCM;
+    checked; errors name the sidecar and the field)."""
     from simgen import schema
     from simgen.dataset.manifest import load_json
 
@@ -80,7 +82,17 @@ def read_sidecar(real_path: Path, camera_id: str | None = None) -> dict:
                          f"{gains!r}")
     gains = [schema.check_number(g, schema.field(src, "white_balance_gains"), lo=0, lo_open=True)
              for g in gains]
-    return {"exposure_ms": float(t), "white_balance_gains": gains, "sidecar": str(side)}
+    ccm = meta.get("ccm")
+    if ccm is not None:
+        ok = (isinstance(ccm, list) and len(ccm) == 3
+              and all(isinstance(r, list) and len(r) == 3 for r in ccm))
+        if not ok:
+            raise InputError(f"{side}: ccm must be a 3 x 3 list of numbers, got {ccm!r}")
+        ccm = [[schema.check_number(v, schema.field(src, "ccm")) for v in r] for r in ccm]
+        if abs(np.linalg.det(np.asarray(ccm, np.float64))) < 1e-9:
+            raise InputError(f"{side}: ccm {ccm!r} is singular")
+    return {"exposure_ms": float(t), "white_balance_gains": gains, "ccm": ccm,
+            "sidecar": str(side)}
 
 
 def dataset_frame_key(frame_id: str) -> str:
@@ -262,7 +274,8 @@ def diagnose_folders(profile, real_dir, radiance_dir, candidates=None, *, gsf=No
             real = np.repeat(real, 3, axis=2)
         try:
             parts.append(FramePart(rad, real, cam, c["exposure_ms"],
-                                   white_balance_gains=c["white_balance_gains"], frame=c["frame"]))
+                                   white_balance_gains=c["white_balance_gains"],
+                                   ccm=c.get("ccm"), frame=c["frame"]))
         except InputError as exc:
             raise InputError(f"{c['real']}: {exc}") from None
     prob = JointGapProblem(parts)
