@@ -77,7 +77,7 @@ def check_not_all_saturated(mask: np.ndarray, method: str) -> None:
 
 def central_value(gsf: GSF, H: int, W: int, c: int) -> float:
     """``g(0)``: the centre-pixel value of the sampled kernel (delta term included)."""
-    return float(gsf.sample(np.zeros(1), np.zeros(1), gsf_channel(gsf, c),
+    return float(gsf.sample(np.zeros(1, np.int64), np.zeros(1, np.int64), gsf_channel(gsf, c),
                             gsf.pixel_scale(W))[0])
 
 

@@ -4,11 +4,20 @@ The paper: Alam, Kaleem and Kelouwani (2024). Modules: :mod:`~deglare.methods.sp
 algorithm, :func:`spa` / :func:`spa_estimate`), :mod:`~deglare.methods.spa.dark_points` (step 1),
 :mod:`~deglare.methods.spa.footprints` (step 2's layers), :mod:`~deglare.methods.spa.sources`
 (one channel's problem, step 3), :mod:`~deglare.methods.spa.solver` (its constrained solver),
-:mod:`~deglare.methods.spa.glare` (glare sums of the sampled GSF).
+:mod:`~deglare.methods.spa.glare` (glare sums of the sampled GSF), :mod:`~deglare.methods.spa.colour`
+(step 6, the output on the saturated set).
 
 Model: the capture is ``Y = min(G * X, s)`` (GSF convolution, then clipping at the saturation
 level ``s``; DESIGN.md order of the camera model). Split ``Y`` into the saturated set ``S`` and the
-unsaturated set ``U``, and the radiance into ``X_s`` (on ``S``) and ``X_u`` (on ``U``). Wiener
+unsaturated set ``U``. ``S`` per channel: the samples at the clip level, and those within
+``near_clip_px`` (2) of a pixel clipped in any channel that reach ``near_clip_fraction`` (0.5) of
+their own clip level: a colour-filter-array capture clips at its photosites before
+demosaicing, and an interpolated channel next to clipped sites reads below the clip level (a
+Bayer capture of a disk 200 times the clip level: blue 0.94 of its clip level on the disk's
+pixels around the one that clips). Within ``near_clip_px`` of a clipped pixel no channel is a
+datum either (Menon's demosaicing undershoots there, down to 0 after the ISP's clip): no
+constraint or data row lies there. Split the radiance into ``X_s`` (on ``S``) and ``X_u`` (on
+``U``). Wiener
 deconvolution of the clipped capture underestimates the glare of the sources (their capture was
 cut at ``s``); Algorithm 1 estimates ``X_s`` from the stray light it leaves in the dark parts of
 ``U``, substitutes the capture it implies into ``S`` and then deconvolves:
@@ -33,9 +42,21 @@ cut at ``s``); Algorithm 1 estimates ``X_s`` from the stray light it leaves in t
    and a point fails for extended ones (a tunnel exit); the layers span both, and the
    non-exceedance constraints next to the footprint choose among them. Components beyond the
    ``max_components - 1`` largest share one uniform radiance (their glare is minor).
-3. Solve, per channel, ``min_{x, c >= 0} sum_{p in D} rho_q(Y(p) - (G*X_s)(p))`` subject to
-   ``(G*X_s)(p) <= Y(p) + tau(p)`` on ``D`` and on the ring of ``U`` pixels bordering ``S``
-   (:mod:`~deglare.methods.spa.solver`). This is the paper's step 3 (the scene's own light at
+3. Solve, per channel, ``min_{x, c >= 0} sum_{p in D} rho_q(Y(p) - (G*X_s)(p)) + sum_pairs
+   rho_0.5(dY - d(G*X_s))`` subject to ``(G*X_s)(p) <= Y(p) + tau(p)`` on ``D``, on the ring
+   (the first layer of ``U`` outside the avoided band around ``S``) and on the pairs' points
+   (:mod:`~deglare.methods.spa.solver`). The ring and the *halo pairs* are sampled per group of
+   components (an even share of ``ring_points`` each, at least 16; a uniform sample of the
+   whole ring left the small components of a tunnel frame without rows, and their radiance
+   went to 1e4 times the clip level). A halo pair (compact components only, area <= 78 px):
+   a near point just outside the avoided band and a far one 5 px farther out, ``dY =
+   Y(near) - Y(far)``: a source's halo falls off between them as its GSF does, the scene
+   locally does not on average, so the difference measures the source's own glare where it is
+   strongest without the scene's level (median fit: its scene part has no sign). Without the
+   pairs the far dark points alone weigh the sources, and on camera captures, where the halo
+   of a 200-times-clip disk is below the scene 5 px out, most sources were classed as clipped
+   surfaces (median error 80 % on the camera test captures; with the pairs 23 %).
+   This is the paper's step 3 (the scene's own light at
    ``D``, ``v = (G*X_u)(D) >= 0``, penalised by ``lam``, with the paper's
    ``Y_u - G*(X_s + X~_u) >= 0`` at the least admissible ``X~_u = 0``) with the data misfit
    in the L1 norm: eliminating ``v`` gives the check loss ``rho_q`` of quantile regression
@@ -70,17 +91,37 @@ cut at ``s``); Algorithm 1 estimates ``X_s`` from the stray light it leaves in t
    the non-exceedance constraint to first order in the glare fraction, because the inverse of
    ``G = p1 delta + k`` is ``(delta - k/p1)/p1 + O(k^2)``; it is not imposed separately.
 4. Substitute: ``Y^ = Y`` on ``U`` and ``max(G*X_s, s)`` on ``S`` (a clipped pixel was at least
-   ``s``), with ``G*X_s`` summed directly on ``S`` when that is cheap, else from one full-size
-   FFT convolution (:func:`simgen.camera.convolve.convolve`).
+   ``s``; a near-clip one at least its value), with ``G*X_s`` summed directly on ``S`` when that
+   is cheap, else from one full-size FFT convolution (:func:`simgen.camera.convolve.convolve`).
 5. ``Y' = Wiener(Y^, G, nsr)`` (:mod:`deglare.methods.wiener`, same ``nsr``): with no saturated
    pixel, ``Y^ = Y`` and spa is exactly Wiener.
+6. The output on ``S`` (:mod:`~deglare.methods.spa.colour`): each clipped channel at most its
+   clip level (the glare-free capture clips there too), and the core of a coloured light
+   classed as a source in some channel in its fringe's colour (no hue flips).
 
-Guard (a choice the paper does not face): when more than ``max_saturated_fraction`` (50 %) of the
-pixels clip, the saturated set is the scene itself rather than a few light sources, and the
-dark-channel estimate of their stray light has no basis (measured on the demo's heavy-saturation
-captures, 57 % clipped: the estimate ruined the frame, PSNR 20.5 dB against 24.0 for the input);
-``S`` then stays at the clip level and spa is Wiener on the clipped capture. The 50 % rests on
-one measured failure, not on a derived criterion.
+Guard (a choice the paper does not face): when more than ``max_saturated_fraction`` (25 %) of
+the pixels clip in some channel, ``S`` stays at the clip level and spa is Wiener on the clipped
+capture. Set from a measured curve: spa's log-RMSE minus Wiener's, per capture, with the guard
+off, on the demo dataset and ``datasets/spa_check.toml`` (155 captures with a clipped pixel):
+
+=====================  ===  ==========================  ===========================
+clipped fraction       n    spa - Wiener log-RMSE       share where spa is better
+=====================  ===  ==========================  ===========================
+up to 0.1 %            61   -0.041 (-0.312 .. +0.002)   0.61 (the rest: equal)
+0.1 - 1 %              30   -0.083 (-0.568 .. +0.000)   0.73
+1 - 3 %                19   -0.107 (-0.603 .. +0.001)   0.89
+3 - 10 %               12   -0.086 (-0.455 .. +0.013)   0.92
+10 - 20 %              2    -0.523 (-0.552 .. -0.495)   1.00
+30 - 50 %              11   +0.150 (+0.089 .. +0.237)   0
+50 - 70 %              5    +0.111 (+0.029 .. +0.290)   0
+above 70 %             15   +0.243 (+0.081 .. +0.499)   0
+=====================  ===  ==========================  ===========================
+
+No capture of the two sets clips between 20 and 30 %; the threshold sits in that gap. Above
+it the clipped set is the scene itself (tunnel walls, a bus side, the exit) rather than a few
+lights, the dark points' light is the scene's own (``prior_outlier_share`` 0.86-1.0) and the
+fit turns that light into source radiance: 4-20 times too much on the 1.1-4-times-clip
+surfaces of a tunnel frame.
 
 The basis ``(G * 1[S_k])(p)`` is summed directly at the few hundred/thousand points ``p`` of
 ``D`` and the ring (exact); when ``points x saturated pixels`` exceeds ``direct_budget`` the

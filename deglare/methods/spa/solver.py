@@ -38,7 +38,7 @@ FEAS_TOL = 1e-6  # a row holds when A x <= b + FEAS_TOL (1 + |b|) (scaled units)
 DEFAULT_LAM = 1.0 / 3.0  # the check loss's quantile 0.25: a robust lower envelope
 
 
-def _solve(A, vals, tau, nd, sigma_blur, tol, lam):
+def _solve(A, vals, tau, nd, sigma_blur, tol, lam, fit=None):
     """Solve the problem of the module docstring; returns ``(x, info)`` with ``info`` the HiGHS
     status, iterations, the quantile used and the largest scaled constraint violation."""
     yD = vals[:nd]
@@ -54,6 +54,13 @@ def _solve(A, vals, tau, nd, sigma_blur, tol, lam):
     ts = np.maximum(ts, -ys)  # noise can take a capture below -tau: keep x = 0 feasible
     b = ys + ts
     ADs, yDs = As[:nd], ys[:nd]
+    qrow = np.full(nd, q)
+    if fit is not None and fit[1].size:
+        # the halo differences: their scene part has no sign, so their median (q = 0.5)
+        ADs = np.vstack([ADs, fit[0] / colmax / m])
+        yDs = np.concatenate([yDs, fit[1] / m])
+        qrow = np.concatenate([qrow, np.full(fit[1].size, 0.5)])
+    nd = yDs.size
     # each constraint alone bounds each variable (A >= 0): x_j <= min_i b_i / A_ij
     with np.errstate(divide="ignore"):
         ub = np.where(As > 0, b[:, None] / As, np.inf).min(axis=0)
@@ -63,7 +70,7 @@ def _solve(A, vals, tau, nd, sigma_blur, tol, lam):
     A_eq = sparse.hstack([sparse.csr_matrix(ADs), I, -I], format="csr")
     A_ub = sparse.hstack([sparse.csr_matrix(As), sparse.csr_matrix((As.shape[0], 2 * nd))],
                          format="csr")
-    cost = np.concatenate([np.zeros(n), np.full(nd, q), np.full(nd, 1.0 - q)])
+    cost = np.concatenate([np.zeros(n), qrow, 1.0 - qrow])
     bounds = [(0.0, float(u)) for u in ub] + [(0.0, None)] * (2 * nd)
     res = optimize.linprog(cost, A_ub=A_ub, b_ub=b, A_eq=A_eq, b_eq=yDs, bounds=bounds,
                            method="highs")

@@ -13,7 +13,6 @@ import numpy as np
 from scipy import ndimage
 
 from deglare.methods.common import gsf_channel
-from deglare.methods.spa.dark_points import _dilate
 from deglare.methods.spa.footprints import _components, _Footprint, _layers
 from deglare.methods.spa.glare import _Kernel
 from deglare.methods.spa.solver import _solve
@@ -21,6 +20,10 @@ from deglare.methods.spa.solver import _solve
 SCENE_UNCERTAINTY = 0.25  # relative uncertainty of the scene's own glare removed at D
 SOURCE_FACTOR = 2.0  # a source needs at least twice the clip-level radiance of its footprint
 CLASSIFY_ROUNDS = 4
+RING_MIN = 16  # ring points (and halo pairs) kept per group of components at least
+HALO_NEAR = (1.0, 2.0)  # px outside the avoided set: the near point of a halo pair
+HALO_GAP = 5.0  # px from the near to the far point of a halo pair
+COMPACT_PX = 78  # footprints up to this area (diameter 2 HALO_GAP) get halo pairs
 _IMMERKAER = np.array([[1.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 1.0]])
 
 
@@ -48,11 +51,74 @@ class SourceEstimate:
         return sum(a * x for _, a, x in self.layers) + self.radiance_core
 
 
+def _near_points(labels, groups, sat, avoid, quota_total):
+    """The ring and the halo pairs of one channel (module docstring of
+    :mod:`deglare.methods.spa`): ``((ry, rx), (ny, nx), (fy, fx))``.
+
+    Distances are taken from ``avoid`` (the channel's saturated set and every pixel within the
+    demosaicing reach of a pixel clipped in any channel: there an interpolated colour channel
+    mixes clipped photosites, reads far below or above the truth, down to 0 after an
+    undershoot, and is no datum). The ring: the first layer of pixels outside ``avoid``
+    (non-exceedance rows). A halo pair: a *near* point ``HALO_NEAR`` px outside ``avoid`` and a
+    *far* one ``HALO_GAP`` px farther out along the line from the nearest saturated pixel; a
+    source's halo falls off between them as its GSF does, the scene locally does not (on
+    average), so ``Y(near) - Y(far)`` measures the source's own glare where it is strongest,
+    without the scene's level. Pairs only for compact components (area <= ``COMPACT_PX``,
+    an equivalent diameter of at most twice ``HALO_GAP``): all of their radiance lies at about
+    one distance from the pair, so the difference fixes its integrated radiance; the near
+    field of an extended footprint depends on how deep inside it the radiance lies (a tunnel
+    exit 1000 times the clip level inside its 3400-px clipped halo: a uniform footprint at 0.1
+    of that explains the same near differences) and only the far dark points weigh its total.
+    Each group of components gets an even share of
+    ``quota_total`` ring points and pairs (at least ``RING_MIN``), evenly spaced: a uniform
+    sample of the whole ring leaves the small components of a frame with one large clipped
+    region without rows (their radiance was then bounded only by the far dark points: up to
+    1e4 times the clip level on 9-px components of a tunnel capture)."""
+    H, W = sat.shape
+    da = ndimage.distance_transform_edt(~avoid)
+    ds, (iy, ix) = ndimage.distance_transform_edt(~sat, return_indices=True)
+    gid = np.zeros(int(labels.max()) + 1, np.int64)
+    for gi, (ids, _) in enumerate(groups):
+        gid[np.asarray(ids, np.int64)] = gi
+    quota = max(RING_MIN, int(quota_total) // max(len(groups), 1))
+    areas = np.bincount(labels.ravel())
+    compact = np.array([not merged and areas[ids].sum() <= COMPACT_PX for ids, merged in groups])
+
+    def pick(py, px, only_compact=False):
+        g = gid[labels[iy[py, px], ix[py, px]]]
+        keep = []
+        for gi in range(len(groups)):
+            if only_compact and not compact[gi]:
+                continue
+            idx = np.flatnonzero(g == gi)
+            if idx.size > quota:
+                idx = idx[np.linspace(0, idx.size - 1, quota).astype(np.int64)]
+            keep.append(idx)
+        return np.sort(np.concatenate(keep)) if keep else np.zeros(0, np.int64)
+
+    ry, rx = np.nonzero((da > 0) & (da < 1.5))
+    k = pick(ry, rx)
+    ring = (ry[k], rx[k])
+    cy, cx = np.nonzero((da >= HALO_NEAR[0]) & (da <= HALO_NEAR[1]))
+    qy, qx = iy[cy, cx], ix[cy, cx]
+    d = np.maximum(ds[cy, cx], 1.0)
+    f = (d + HALO_GAP) / d
+    fy = np.rint(qy + (cy - qy) * f).astype(np.int64)
+    fx = np.rint(qx + (cx - qx) * f).astype(np.int64)
+    ok = (fy >= 0) & (fy < H) & (fx >= 0) & (fx < W)
+    cy, cx, fy, fx = cy[ok], cx[ok], fy[ok], fx[ok]
+    ok = da[fy, fx] >= HALO_NEAR[1] + HALO_GAP - 2.0  # not next to another component
+    cy, cx, fy, fx = cy[ok], cx[ok], fy[ok], fx[ok]
+    k = pick(cy, cx, only_compact=True)
+    return ring, (cy[k], cx[k]), (fy[k], fx[k])
+
+
 class _ChannelProblem:
     """One channel's source-radiance problem: basis at D and the ring, data, tolerances."""
 
     def __init__(self, y, yb, sat, s, gsf, c, W, dark_yx, blur_sigma, max_components,
-                 ring_points, tol, lam, direct_budget, max_layers, g0=1.0):
+                 ring_points, tol, lam, direct_budget, max_layers, g0=1.0, avoid=None):
+        self._avoid = np.zeros_like(sat) if avoid is None else avoid
         self.g0 = float(g0)
         self._build(y, yb, sat, s, gsf, c, W, dark_yx, blur_sigma, max_components, ring_points,
                     tol, lam, direct_budget, max_layers)
@@ -64,18 +130,16 @@ class _ChannelProblem:
         labels, groups = _components(sat, max_components)
         objs = ndimage.find_objects(labels)
         dy, dx = dark_yx
-        # ring: unsaturated (in this channel) pixels bordering S
-        ring = _dilate(sat, 1) & ~sat
-        ry, rx = np.nonzero(ring)
-        if ry.size > ring_points:
-            pick = np.linspace(0, ry.size - 1, int(ring_points)).astype(np.int64)
-            ry, rx = ry[pick], rx[pick]
-        py = np.concatenate([dy, ry]).astype(np.int64)
-        px = np.concatenate([dx, rx]).astype(np.int64)
+        (ry, rx), (ny, nx), (fy2, fx2) = _near_points(labels, groups, sat, sat | self._avoid,
+                                                      ring_points)
+        py = np.concatenate([dy, ry, ny, fy2]).astype(np.int64)
+        px = np.concatenate([dx, rx, nx, fx2]).astype(np.int64)
         nd = dy.size
+        i0 = nd + ry.size
+        pairs = (np.arange(i0, i0 + ny.size), np.arange(i0 + ny.size, i0 + 2 * ny.size))
         # raw values: the blur only selects D (a blurred value is biased up where the glare
         # is curved, next to sources)
-        vals = np.concatenate([y[dy, dx], y[ry, rx]]) / s
+        vals = y[py, px] / s
         # noise at D: robust std of the 3x3 second-difference operator (Immerkaer 1996,
         # "Fast noise variance estimation", CVIU 64(2)), blind to linear trends; shot-noise
         # scaling sqrt(value / median value at D) elsewhere
@@ -128,7 +192,7 @@ class _ChannelProblem:
                 cols.append(kern(py - core[0], px - core[1]).astype(np.float64) / s)
         A = np.stack(cols, axis=1)
         self.__dict__.update(y=y, sat=sat, s=s, c=c, kern=kern, labels=labels, comps=comps,
-                             py=py, px=px, nd=nd, vals=vals, tau=tau, sigma=sigma,
+                             py=py, px=px, nd=nd, vals=vals, tau=tau, sigma=sigma, pairs=pairs,
                              sigma_blur=sigma_blur, tol=tol, lam=lam, A=A, ry=ry,
                              direct_budget=direct_budget, owner=np.asarray(owner),
                              wint=np.asarray(wint, dtype=np.float64), first=np.asarray(first),
@@ -153,7 +217,10 @@ class _ChannelProblem:
             fixed = A[:, surf0].sum(axis=1) * surface_level  # the surfaces' glare, known
             v = vals - fixed
             t = np.maximum(tau, -v)  # a surface at the clip level never breaks a constraint
-            xs, qinfo = _solve(A[:, cols], v, t, nd, self.sigma_blur, self.tol, self.lam)
+            i_n, i_f = self.pairs
+            Ac = A[:, cols]
+            xs, qinfo = _solve(Ac, v, t, nd, self.sigma_blur, self.tol, self.lam,
+                               fit=(Ac[i_n] - Ac[i_f], v[i_n] - v[i_f]))
             x = np.zeros(A.shape[1])
             x[cols] = xs
             R = np.bincount(self.owner, weights=self.wint * x, minlength=ncomp)
