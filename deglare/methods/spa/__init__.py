@@ -9,15 +9,14 @@ algorithm, :func:`spa` / :func:`spa_estimate`), :mod:`~deglare.methods.spa.dark_
 
 Model: the capture is ``Y = min(G * X, s)`` (GSF convolution, then clipping at the saturation
 level ``s``; DESIGN.md order of the camera model). Split ``Y`` into the saturated set ``S`` and the
-unsaturated set ``U``. ``S`` per channel: the samples at the clip level, and those within
-``near_clip_px`` (2) of a pixel clipped in any channel that reach ``near_clip_fraction`` (0.5) of
-their own clip level: a colour-filter-array capture clips at its photosites before
-demosaicing, and an interpolated channel next to clipped sites reads below the clip level (a
-Bayer capture of a disk 200 times the clip level: blue 0.94 of its clip level on the disk's
-pixels around the one that clips). Within ``near_clip_px`` of a clipped pixel no channel is a
-datum either (Menon's demosaicing undershoots there, down to 0 after the ISP's clip): no
-constraint or data row lies there. Split the radiance into ``X_s`` (on ``S``) and ``X_u`` (on
-``U``). Wiener
+unsaturated set ``U`` (per channel). Within ``near_clip_px`` (2) of a pixel clipped in any
+channel no channel is a datum: a colour-filter-array capture clips at its photosites, before
+demosaicing, and an interpolated channel next to clipped sites mixes clipped and unclipped
+ones (a Bayer capture of a disk 200 times the clip level: blue reads 0.94 of its clip level on
+the disk's pixels around the one that clips, 196 times in truth; Menon's demosaicing
+undershoots next to them, down to 0 after the ISP's clip). No constraint or data row lies in
+that band (a 0 there capped every source of the channel at 0). Split the radiance into
+``X_s`` (on ``S``) and ``X_u`` (on ``U``). Wiener
 deconvolution of the clipped capture underestimates the glare of the sources (their capture was
 cut at ``s``); Algorithm 1 estimates ``X_s`` from the stray light it leaves in the dark parts of
 ``U``, substitutes the capture it implies into ``S`` and then deconvolves:
@@ -91,7 +90,7 @@ cut at ``s``); Algorithm 1 estimates ``X_s`` from the stray light it leaves in t
    the non-exceedance constraint to first order in the glare fraction, because the inverse of
    ``G = p1 delta + k`` is ``(delta - k/p1)/p1 + O(k^2)``; it is not imposed separately.
 4. Substitute: ``Y^ = Y`` on ``U`` and ``max(G*X_s, s)`` on ``S`` (a clipped pixel was at least
-   ``s``; a near-clip one at least its value), with ``G*X_s`` summed directly on ``S`` when that
+   ``s``), with ``G*X_s`` summed directly on ``S`` when that
    is cheap, else from one full-size FFT convolution (:func:`simgen.camera.convolve.convolve`).
 5. ``Y' = Wiener(Y^, G, nsr)`` (:mod:`deglare.methods.wiener`, same ``nsr``): with no saturated
    pixel, ``Y^ = Y`` and spa is exactly Wiener.

@@ -38,10 +38,8 @@ PARAMS = {
     "max_saturated_fraction": "above this clipped share of the frame, no source estimate "
                               "(Wiener on the clipped capture; default 0.25, from a measured "
                               "curve: see the package docstring)",
-    "near_clip_px": "reach (px) of demosaicing around a clipped pixel: no data rows there, and "
-                    "samples at >= near_clip_fraction of their clip level join S (default 2)",
-    "near_clip_fraction": "share of the clip level from which a sample next to a clipped "
-                          "pixel joins S (default 0.5)",
+    "near_clip_px": "reach (px) of demosaicing around a clipped pixel: no constraint or data "
+                    "row there (default 2)",
     "max_layers": "nested footprint layers per component (default 6)",
     "scene_glare": "remove the scene's own stray light at D and re-estimate (default true)",
     "scene_fraction": "pixels whose estimated source glare is below this fraction of the capture "
@@ -64,22 +62,6 @@ class SpaResult:
     info: dict = field(default_factory=dict)
 
 
-def _contaminated(img, levels, clipped, near_px, fraction):
-    """The saturated set per channel: the clipped samples, and the samples within ``near_px``
-    of a pixel clipped in any channel that reach ``fraction`` of their own clip level.
-
-    A colour-filter-array capture clips at its photosites, before demosaicing: an interpolated
-    channel next to clipped sites mixes clipped and unclipped ones and lands below the clip
-    level (a Bayer capture of a disk source 1000 times the clip level: blue reads 0.94 of its
-    clip level on the disk's pixels around the one that clips, against 196 times in truth).
-    Left in ``U``, such pixels are data that understate the stray light by orders of magnitude
-    and their non-exceedance rows cap the source radiance."""
-    if near_px <= 0 or levels is None:
-        return clipped
-    near = _dilate(clipped.any(axis=2), int(near_px))
-    return clipped | (near[:, :, None] & (img >= fraction * levels[None, None, :]))
-
-
 def spa(image, gsf, *, saturation=None, **params) -> np.ndarray:
     """Linear stage: saturated-pixel-aware deconvolution; returns ``H x W x C`` float32."""
     return spa_estimate(image, gsf, saturation=saturation, **params).output
@@ -92,7 +74,7 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
                  ring_points: int = 800, tol: float = 0.02, lam: float | None = None,
                  direct_budget: float = 3e7, max_layers: int = 6, scene_glare: bool = True,
                  scene_fraction: float = 0.1, max_saturated_fraction: float = 0.25,
-                 near_clip_px: int = 2, near_clip_fraction: float = 0.5) -> SpaResult:
+                 near_clip_px: int = 2) -> SpaResult:
     """Algorithm 1 with its intermediate estimates (see :mod:`deglare.methods.spa`)."""
     img = as_image(image, "spa")
     H, W, C = img.shape
@@ -109,8 +91,7 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
     if not (0 <= tol < 1):
         raise InputError(f"spa: tol = {tol} must be in [0, 1)")
     levels = saturation_levels(saturation, C, "spa")
-    clipped = saturated_mask(img, levels)
-    mask = _contaminated(img, levels, clipped, near_clip_px, near_clip_fraction)
+    mask = saturated_mask(img, levels)
     check_not_all_saturated(mask, "spa")
     if not mask.any():
         out = wiener_deconvolve(img, gsf, nsr, refine)
@@ -118,14 +99,14 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
                          {"saturated_px": 0, "note": "no saturated pixel: Wiener"})
 
     any_sat = mask.any(axis=2)
-    frac = float(clipped.any(axis=2).mean())
+    frac = float(any_sat.mean())
     if frac > max_saturated_fraction:
         # most of the scene itself clipped: the saturated set is no longer a few light sources
         # and the dark-channel stray-light estimate has nothing to stand on; keep S at the clip
         # level (the least that was there) and deconvolve, i.e. Wiener on the clipped capture
         out = wiener_deconvolve(img, gsf, nsr, refine)
         return SpaResult(out.astype(np.float32), [], img,
-                         {"saturated_px": int(clipped.any(axis=2).sum()),
+                         {"saturated_px": int(any_sat.sum()),
                           "note": f"{100 * frac:.1f} % of the pixels clipped (> "
                                   f"{100 * max_saturated_fraction:.0f} %): no source estimate, "
                                   "Wiener on the clipped capture"})
@@ -134,12 +115,10 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
         img, levels, any_sat, blur_sigma_px=blur_sigma_px, margin_px=margin_px, patch_px=patch_px,
         dark_points=dark_points, cell_px=cell_px)
 
-    info: dict = {"saturated_px": int(clipped.any(axis=2).sum()),
-                  "near_clip_px": int((any_sat & ~clipped.any(axis=2)).sum()),
-                  "dark_points": int(dy.size),
+    info: dict = {"saturated_px": int(any_sat.sum()), "dark_points": int(dy.size),
                   "cell_px": cell, "channels": []}
-    # within the demosaicing reach of a clipped pixel no channel is a datum (_contaminated)
-    avoid = _dilate(clipped.any(axis=2), int(near_clip_px)) if near_clip_px > 0 else None
+    # within the demosaicing reach of a clipped pixel no channel is a datum (package docstring)
+    avoid = _dilate(mask.any(axis=2), int(near_clip_px)) if near_clip_px > 0 else None
     probs = {c: _ChannelProblem(
         img[:, :, c], blurred_n[:, :, c] * norm[c], mask[:, :, c], float(levels[c]), gsf, c, W,
         (dy, dx), blur_sigma_px, max_components, ring_points, tol, lam, direct_budget,
@@ -168,11 +147,7 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
     for c in range(C):
         if c in results:
             sources.extend(results[c][0])
-            ci = dict(results[c][1])
-            # saturated_px: the clipped samples; near_clip_px: those added next to them
-            ci["near_clip_px"] = ci["saturated_px"] - int(clipped[:, :, c].sum())
-            ci["saturated_px"] = int(clipped[:, :, c].sum())
-            info["channels"].append(ci)
+            info["channels"].append(results[c][1])
             xs_stack[:, :, c] = results[c][2]
         else:
             info["channels"].append({"channel": c, "saturated_px": 0})
@@ -184,9 +159,7 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
     for c, r in results.items():
         sc = mask[:, :, c]
         g = r[3] if r[3] is not None else glare_s[:, :, c][sc]
-        # a clipped sample was at least the clip level, a contaminated one at least its value
-        filled[:, :, c][sc] = np.maximum(g, np.where(clipped[:, :, c][sc], levels[c],
-                                                     img[:, :, c][sc]))
+        filled[:, :, c][sc] = np.maximum(g, levels[c])
     out = wiener_deconvolve(filled, gsf, nsr, refine)
     # 6. the output on S: the clip level per channel, a coloured source's fringe colour
     source_px = np.zeros((H, W), bool)
