@@ -54,7 +54,8 @@ cut at ``s``); Algorithm 1 estimates ``X_s`` from the stray light it leaves in t
    strongest without the scene's level (median fit: its scene part has no sign). Without the
    pairs the far dark points alone weigh the sources, and on camera captures, where the halo
    of a 200-times-clip disk is below the scene 5 px out, most sources were classed as clipped
-   surfaces (median error 80 % on the camera test captures; with the pairs 23 %).
+   surfaces (median error 80 % on the camera test captures of
+   ``tests/test_deglare_methods_spa_camera.py``; with the pairs 20 %).
    This is the paper's step 3 (the scene's own light at
    ``D``, ``v = (G*X_u)(D) >= 0``, penalised by ``lam``, with the paper's
    ``Y_u - G*(X_s + X~_u) >= 0`` at the least admissible ``X~_u = 0``) with the data misfit

@@ -12,22 +12,25 @@ light that clips in red and green but not in blue has a core ``(s_r, s_g, B)``, 
 channel that clips in fewer pixels can end up dominant. A light's colour is still measured in
 its unsaturated *fringe* (its halo and housing, 2-6 px from the core). For a component of
 ``S`` (any channel clipped, 8-connected) that holds an estimated glare *source* in some channel
-and whose fringe is coloured (HSV saturation ``(max - min) / max >= MIN_CHROMA``), each core
-pixel gets the smallest multiple ``t c`` of the fringe colour ``c`` (normalised to a maximum of
-1) that is at least the capture ``Y`` in every channel, ``t = max_k Y_k / c_k`` (``Y_k = s_k``
+or is light-sized (at most ``COMPACT_PX`` pixels: a lamp whose halo is too faint to weigh is
+still a lamp; Flare7K night photos: 5 of 40 coloured lights) and whose fringe is coloured
+(HSV saturation ``(max - min) / max >= MIN_CHROMA``), each core pixel gets the smallest
+multiple ``t c`` of the fringe colour ``c`` (normalised to a maximum of 1) that is at least the capture ``Y`` in every channel, ``t = max_k Y_k / c_k`` (``Y_k = s_k``
 where channel ``k`` clipped). The radiance of a clipped pixel is at least its capture in every
 channel (the lower bound of Alam et al.'s ``X_s``) and a lamp's core has its fringe's
 chromaticity (the halo is the lamp's own light spread by the GSF, achromatic up to the
 channels' GSF differences); ``t c`` is the least radiance with both properties. An unclipped
 channel of the core is raised to ``t c_k`` when the core is whiter than the fringe.
-Components without a source (clipped surfaces) and achromatic lights keep the per-channel
-clip.
+Larger components without a source (clipped surfaces) and achromatic lights keep the
+per-channel clip.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from scipy import ndimage
+
+from deglare.methods.spa.sources import COMPACT_PX
 
 MIN_CHROMA = 0.25  # fringe HSV saturation from which a light counts as coloured
 FRINGE_PX = (2.0, 6.0)  # the fringe: unsaturated pixels this far (px) from the component
@@ -46,7 +49,9 @@ def output_on_s(out, img, mask, levels, source_px):
         return res, info
     anyc = mask.any(axis=2)
     labels, n = ndimage.label(anyc, structure=np.ones((3, 3), bool))
-    hit = np.unique(labels[source_px & anyc])
+    area = np.bincount(labels.ravel(), minlength=n + 1)
+    hit = np.union1d(np.unique(labels[source_px & anyc]),
+                     np.flatnonzero(area <= COMPACT_PX))
     hit = hit[hit > 0]
     if hit.size == 0:
         return res, info

@@ -14,6 +14,10 @@ contamination of unknown size); the L2 fit is pulled up by it, the quantile fit 
 *lower envelope* of the stray light (the issue's suggested alternative), exact when the prior
 holds. Default ``lam = 1/3``: ``q = 0.25``.
 
+Further data rows (``fit``: the halo pairs of :mod:`~deglare.methods.spa.sources`, a difference
+of two captures whose scene part has no sign) enter the same objective with the check loss at
+``q = 0.5`` (least absolute deviations).
+
 Lambda limits: ``lam -> 0`` makes positive residuals free: the answer explains as much stray
 light as the constraints allow (the old "maximise the explained stray light" linear programme);
 ``lam >= 1`` is least absolute deviations (the median).
