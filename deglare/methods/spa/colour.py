@@ -7,22 +7,22 @@ source glare ``G * X_s`` deconvolves into values far above the clip level in pix
 cores (tunnel frames: 20 % of the unsaturated pixels of a Bayer capture, whose interpolated
 channels clip where no photosite did, were 1.3 decades too bright).
 
-Per-channel clipping alone turns a coloured light's core white or into another hue: a red
-light that clips in red and green but not in blue has a core ``(s_r, s_g, B)``, yellow, and a
-channel that clips in fewer pixels can end up dominant. A light's colour is still measured in
-its unsaturated *fringe* (its halo and housing, 2-6 px from the core). For a component of
-``S`` (any channel clipped, 8-connected) that holds an estimated glare *source* in some channel
-or is light-sized (at most ``COMPACT_PX`` pixels: a lamp whose halo is too faint to weigh is
-still a lamp; Flare7K night photos: 5 of 40 coloured lights) and whose fringe is coloured
-(HSV saturation ``(max - min) / max >= MIN_CHROMA``), each core pixel gets the smallest
-multiple ``t c`` of the fringe colour ``c`` (normalised to a maximum of 1) that is at least the capture ``Y`` in every channel, ``t = max_k Y_k / c_k`` (``Y_k = s_k``
-where channel ``k`` clipped). The radiance of a clipped pixel is at least its capture in every
-channel (the lower bound of Alam et al.'s ``X_s``) and a lamp's core has its fringe's
-chromaticity (the halo is the lamp's own light spread by the GSF, achromatic up to the
-channels' GSF differences); ``t c`` is the least radiance with both properties. An unclipped
-channel of the core is raised to ``t c_k`` when the core is whiter than the fringe.
-Larger components without a source (clipped surfaces) and achromatic lights keep the
-per-channel clip.
+Per-channel clipping alone turns a coloured light's core white or into another hue: a red light
+that clips in red and green but not in blue has a core ``(s_r, s_g, B)``, yellow, and a channel
+that clips in fewer pixels can end up dominant. A light's colour is still measured in its
+unsaturated *fringe* (its halo and housing, 2-6 px from the core). For a component of ``S``
+(any channel clipped, 8-connected) that holds an estimated glare *source* in some channel or is
+light-sized (at most ``COMPACT_PX`` pixels: a lamp whose halo is too faint to weigh is still a
+lamp; Flare7K night photos: 5 of 40 coloured lights) and whose fringe is coloured (HSV
+saturation ``(max - min) / max >= MIN_CHROMA``), each core pixel gets the smallest multiple
+``t c`` of the fringe colour ``c`` (normalised to a maximum of 1) that is at least the capture
+``Y`` in every channel, ``t = max_k Y_k / c_k`` (``Y_k = s_k`` where channel ``k`` clipped).
+The radiance of a clipped pixel is at least its capture in every channel (the lower bound of
+Alam et al.'s ``X_s``) and a lamp's core has its fringe's chromaticity (the halo is the lamp's
+own light spread by the GSF, achromatic up to the channels' GSF differences); ``t c`` is the
+least radiance with both properties. An unclipped channel of the core is raised to ``t c_k``
+when the core is whiter than the fringe. Larger components without a source (clipped surfaces)
+and achromatic lights keep the per-channel clip.
 """
 
 from __future__ import annotations
