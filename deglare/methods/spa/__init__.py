@@ -15,7 +15,10 @@ demosaicing, and an interpolated channel next to clipped sites mixes clipped and
 ones (a Bayer capture of a disk 200 times the clip level: blue reads 0.94 of its clip level on
 the disk's pixels around the one that clips, 196 times in truth; Menon's demosaicing
 undershoots next to them, down to 0 after the ISP's clip). No constraint or data row lies in
-that band (a 0 there capped every source of the channel at 0). Split the radiance into
+that band (a 0 there capped every source of the channel at 0). By default the band is 2 px,
+and none when the channels are identical (a mono sensor's replicated channels were never
+demosaiced, and there the band only loosens the tightest constraints: on the mono night
+captures of ``spa_check`` it doubled the log-RMSE next to the sources). Split the radiance into
 ``X_s`` (on ``S``) and ``X_u`` (on ``U``). Wiener
 deconvolution of the clipped capture underestimates the glare of the sources (their capture was
 cut at ``s``); Algorithm 1 estimates ``X_s`` from the stray light it leaves in the dark parts of

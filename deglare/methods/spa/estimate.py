@@ -39,7 +39,8 @@ PARAMS = {
                               "(Wiener on the clipped capture; default 0.25, from a measured "
                               "curve: see the package docstring)",
     "near_clip_px": "reach (px) of demosaicing around a clipped pixel: no constraint or data "
-                    "row there (default 2)",
+                    "row there (default: 0 when the channels are identical, a mono sensor, "
+                    "else 2)",
     "max_layers": "nested footprint layers per component (default 6)",
     "scene_glare": "remove the scene's own stray light at D and re-estimate (default true)",
     "scene_fraction": "pixels whose estimated source glare is below this fraction of the capture "
@@ -74,7 +75,7 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
                  ring_points: int = 800, tol: float = 0.02, lam: float | None = None,
                  direct_budget: float = 3e7, max_layers: int = 6, scene_glare: bool = True,
                  scene_fraction: float = 0.1, max_saturated_fraction: float = 0.25,
-                 near_clip_px: int = 2) -> SpaResult:
+                 near_clip_px: int | None = None) -> SpaResult:
     """Algorithm 1 with its intermediate estimates (see :mod:`deglare.methods.spa`)."""
     img = as_image(image, "spa")
     H, W, C = img.shape
@@ -118,6 +119,10 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
     info: dict = {"saturated_px": int(any_sat.sum()), "dark_points": int(dy.size),
                   "cell_px": cell, "channels": []}
     # within the demosaicing reach of a clipped pixel no channel is a datum (package docstring)
+    if near_clip_px is None:  # a mono sensor's replicated channels were never demosaiced
+        mono = C == 1 or all(np.array_equal(img[:, :, 0], img[:, :, c]) for c in range(1, C))
+        near_clip_px = 0 if mono else 2
+    info["near_clip_px"] = int(near_clip_px)
     avoid = _dilate(mask.any(axis=2), int(near_clip_px)) if near_clip_px > 0 else None
     probs = {c: _ChannelProblem(
         img[:, :, c], blurred_n[:, :, c] * norm[c], mask[:, :, c], float(levels[c]), gsf, c, W,
