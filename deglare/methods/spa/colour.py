@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from deglare.methods.spa.sources import COMPACT_PX
+from deglare.methods.spa.sources import COMPACT_PX, _distance, _Nearest
 
 MIN_CHROMA = 0.25  # fringe HSV saturation from which a light counts as coloured
 FRINGE_PX = (2.0, 6.0)  # the fringe: unsaturated pixels this far (px) from the component
@@ -55,11 +55,11 @@ def output_on_s(out, img, mask, levels, source_px):
     hit = hit[hit > 0]
     if hit.size == 0:
         return res, info
-    dist, (iy, ix) = ndimage.distance_transform_edt(~anyc, return_indices=True)
-    near = labels[iy, ix]
-    fringe = ~anyc & (dist >= FRINGE_PX[0]) & (dist <= FRINGE_PX[1])
-    fl = near[fringe]
-    fvals = img[fringe]
+    dist = _distance(anyc)
+    fy, fx = np.nonzero(~anyc & (dist >= FRINGE_PX[0]) & (dist <= FRINGE_PX[1]))
+    qy, qx, _ = _Nearest(anyc)(fy, fx)
+    fl = labels[qy, qx]
+    fvals = img[fy, fx]
     counts = np.bincount(fl, minlength=n + 1)
     sums = np.stack([np.bincount(fl, weights=fvals[:, k], minlength=n + 1) for k in range(3)],
                     axis=1)

@@ -51,6 +51,31 @@ class SourceEstimate:
         return sum(a * x for _, a, x in self.layers) + self.radiance_core
 
 
+def _distance(mask):
+    """Euclidean distance (px) of every pixel to the nearest ``True`` of ``mask`` (exact:
+    OpenCV's ``DIST_MASK_PRECISE``, Felzenszwalb and Huttenlocher 2012)."""
+    return cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+
+
+class _Nearest:
+    """The nearest pixel of ``mask`` to given points (a k-d tree of its boundary pixels: the
+    nearest pixel of a set lies on its boundary); ``(rows, cols, distances)``."""
+
+    def __init__(self, mask):
+        from scipy.spatial import cKDTree
+
+        inner = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8),
+                          borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+        self.by, self.bx = np.nonzero(mask & ~inner)
+        self.tree = cKDTree(np.stack([self.by, self.bx], axis=1))
+
+    def __call__(self, py, px):
+        if py.size == 0:
+            return py, px, np.zeros(0)
+        d, i = self.tree.query(np.stack([py, px], axis=1))
+        return self.by[i], self.bx[i], d
+
+
 def _near_points(labels, groups, sat, avoid, quota_total):
     """The ring and the halo pairs of one channel (module docstring of
     :mod:`deglare.methods.spa`): ``((ry, rx), (ny, nx), (fy, fx))``.
@@ -75,8 +100,8 @@ def _near_points(labels, groups, sat, avoid, quota_total):
     region without rows (their radiance was then bounded only by the far dark points: up to
     1e4 times the clip level on 9-px components of a tunnel capture)."""
     H, W = sat.shape
-    da = ndimage.distance_transform_edt(~avoid)
-    ds, (iy, ix) = ndimage.distance_transform_edt(~sat, return_indices=True)
+    da = _distance(avoid)
+    nearest = _Nearest(sat)
     gid = np.zeros(int(labels.max()) + 1, np.int64)
     for gi, (ids, _) in enumerate(groups):
         gid[np.asarray(ids, np.int64)] = gi
@@ -85,7 +110,8 @@ def _near_points(labels, groups, sat, avoid, quota_total):
     compact = np.array([not merged and areas[ids].sum() <= COMPACT_PX for ids, merged in groups])
 
     def pick(py, px, only_compact=False):
-        g = gid[labels[iy[py, px], ix[py, px]]]
+        qy, qx, _ = nearest(py, px)
+        g = gid[labels[qy, qx]]
         keep = []
         for gi in range(len(groups)):
             if only_compact and not compact[gi]:
@@ -100,8 +126,8 @@ def _near_points(labels, groups, sat, avoid, quota_total):
     k = pick(ry, rx)
     ring = (ry[k], rx[k])
     cy, cx = np.nonzero((da >= HALO_NEAR[0]) & (da <= HALO_NEAR[1]))
-    qy, qx = iy[cy, cx], ix[cy, cx]
-    d = np.maximum(ds[cy, cx], 1.0)
+    qy, qx, d = nearest(cy, cx)
+    d = np.maximum(d, 1.0)
     f = (d + HALO_GAP) / d
     fy = np.rint(qy + (cy - qy) * f).astype(np.int64)
     fx = np.rint(qx + (cx - qx) * f).astype(np.int64)
