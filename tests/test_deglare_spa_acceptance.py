@@ -135,25 +135,30 @@ def test_spa_working_is_reported_per_capture(scored):
     """Each spa row carries its working; the truth agrees with the noise-free reference where
     that is unclipped, and the solver status is recorded per clipped channel."""
     made, res, _ = scored
+    estimated = 0
     for r in (r for r in res.rows if r["method"] == "spa"):
         w = r["spa_working"]
         if r["glare_level"] == "low":
             assert "note" in w  # nothing clipped: spa is Wiener
             continue
+        if "note" in w:  # the guard (package docstring): over 25 % clipped, Wiener
+            assert "Wiener on the clipped capture" in w["note"], w["note"]
+            assert r["saturated_fraction"] > 0.2
+            continue
+        estimated += 1
         assert w["dark_points"] >= 3
         assert w["truth_check"]["median_ratio"] == pytest.approx(1.0, abs=0.01)
         chans = [c for c in w["channels"] if c["saturated_px"]]
         assert chans and all(c["solver"] == "optimal" for c in chans), chans
         assert w["radiance"]["with_truth"] == len(w["components"]) > 0
+    assert estimated >= 4
 
 
 # rules that fail on main's spa (as of d7de62b) on these captures, with the measured level
 # means (4 captures per level); the spa algorithm work of issue 9 is to fix them
-MEASURED: dict = {
-    "psnr-high": "main's spa: high-glare mean PSNR 19.92 dB against the input's 21.50 (bound "
-                 "21.30); the lost dB come from the two captures whose walls clip over a third "
-                 "of the frame (issue 9: extended clipped surfaces)",
-}
+# (psnr-high failed on d7de62b: 19.92 dB against the input's 21.50, from the two captures whose
+# walls clip over a third of the frame; it holds since spa's guard at 25 % clipped)
+MEASURED: dict = {}
 
 
 def _level(means, level, method, key):
