@@ -24,6 +24,7 @@ RING_MIN = 16  # ring points (and halo pairs) kept per group of components at le
 HALO_NEAR = (1.0, 2.0)  # px outside the avoided set: the near point of a halo pair
 HALO_GAP = 5.0  # px from the near to the far point of a halo pair
 COMPACT_PX = 78  # footprints up to this area (diameter 2 HALO_GAP) get halo pairs
+PAIR_SHARE = 4  # a group's halo pairs: a quarter of its ring quota (a median of >= 16 pairs)
 _IMMERKAER = np.array([[1.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 1.0]])
 
 
@@ -109,7 +110,7 @@ def _near_points(labels, groups, sat, avoid, quota_total):
     areas = np.bincount(labels.ravel())
     compact = np.array([not merged and areas[ids].sum() <= COMPACT_PX for ids, merged in groups])
 
-    def pick(py, px, only_compact=False):
+    def pick(py, px, only_compact=False, n=quota):
         qy, qx, _ = nearest(py, px)
         g = gid[labels[qy, qx]]
         keep = []
@@ -117,8 +118,8 @@ def _near_points(labels, groups, sat, avoid, quota_total):
             if only_compact and not compact[gi]:
                 continue
             idx = np.flatnonzero(g == gi)
-            if idx.size > quota:
-                idx = idx[np.linspace(0, idx.size - 1, quota).astype(np.int64)]
+            if idx.size > n:
+                idx = idx[np.linspace(0, idx.size - 1, n).astype(np.int64)]
             keep.append(idx)
         return np.sort(np.concatenate(keep)) if keep else np.zeros(0, np.int64)
 
@@ -135,7 +136,7 @@ def _near_points(labels, groups, sat, avoid, quota_total):
     cy, cx, fy, fx = cy[ok], cx[ok], fy[ok], fx[ok]
     ok = da[fy, fx] >= HALO_NEAR[1] + HALO_GAP - 2.0  # not next to another component
     cy, cx, fy, fx = cy[ok], cx[ok], fy[ok], fx[ok]
-    k = pick(cy, cx, only_compact=True)
+    k = pick(cy, cx, only_compact=True, n=max(RING_MIN, quota // PAIR_SHARE))
     return ring, (cy[k], cx[k]), (fy[k], fx[k])
 
 
