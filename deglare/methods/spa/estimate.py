@@ -22,7 +22,7 @@ from deglare.methods.common import (
 from deglare.methods.spa.colour import output_on_s
 from deglare.methods.spa.dark_points import _dilate, select_dark_points
 from deglare.methods.spa.glare import _image_glare_at, _point_glare_map
-from deglare.methods.spa.sources import SourceEstimate, _ChannelProblem
+from deglare.methods.spa.sources import AvoidBand, SourceEstimate, _ChannelProblem
 from simgen.camera.convolve import convolve
 from simgen.errors import InputError
 
@@ -123,7 +123,8 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
         mono = C == 1 or all(np.array_equal(img[:, :, 0], img[:, :, c]) for c in range(1, C))
         near_clip_px = 0 if mono else 2
     info["near_clip_px"] = int(near_clip_px)
-    avoid = _dilate(mask.any(axis=2), int(near_clip_px)) if near_clip_px > 0 else None
+    avoid = (AvoidBand(_dilate(mask.any(axis=2), int(near_clip_px))) if near_clip_px > 0
+             else None)
     probs = {c: _ChannelProblem(
         img[:, :, c], blurred_n[:, :, c] * norm[c], mask[:, :, c], float(levels[c]), gsf, c, W,
         (dy, dx), blur_sigma_px, max_components, ring_points, tol, lam, direct_budget,

@@ -77,15 +77,28 @@ class _Nearest:
         return self.by[i], self.bx[i], d
 
 
-def _near_points(labels, groups, sat, avoid, quota_total):
+class AvoidBand:
+    """The set no row may lie in (``mask``) and its outside geometry, computed once and shared
+    by the channels when they avoid the same set: the distance to it, the ring (the first
+    layer outside it) and the near band of the halo pairs."""
+
+    def __init__(self, mask):
+        self.mask = mask
+        self.da = _distance(mask)
+        self.ring = np.nonzero((self.da > 0) & (self.da < 1.5))
+        self.near = np.nonzero((self.da >= HALO_NEAR[0]) & (self.da <= HALO_NEAR[1]))
+
+
+def _near_points(labels, groups, sat, band, quota_total):
     """The ring and the halo pairs of one channel (module docstring of
     :mod:`deglare.methods.spa`): ``((ry, rx), (ny, nx), (fy, fx))``.
 
-    Distances are taken from ``avoid`` (the channel's saturated set and every pixel within the
-    demosaicing reach of a pixel clipped in any channel: there an interpolated colour channel
-    mixes clipped photosites, reads far below or above the truth, down to 0 after an
-    undershoot, and is no datum). The ring: the first layer of pixels outside ``avoid``
-    (non-exceedance rows). A halo pair: a *near* point ``HALO_NEAR`` px outside ``avoid`` and a
+    Distances are taken from ``band`` (an :class:`AvoidBand` of the channel's saturated set and
+    every pixel within the demosaicing reach of a pixel clipped in any channel: there an
+    interpolated colour channel mixes clipped photosites, reads far below or above the truth,
+    down to 0 after an undershoot, and is no datum). The ring: the first layer of pixels
+    outside that set
+    (non-exceedance rows). A halo pair: a *near* point ``HALO_NEAR`` px outside it and a
     *far* one ``HALO_GAP`` px farther out along the line from the nearest saturated pixel; a
     source's halo falls off between them as its GSF does, the scene locally does not (on
     average), so ``Y(near) - Y(far)`` measures the source's own glare where it is strongest,
@@ -101,7 +114,7 @@ def _near_points(labels, groups, sat, avoid, quota_total):
     region without rows (their radiance was then bounded only by the far dark points: up to
     1e4 times the clip level on 9-px components of a tunnel capture)."""
     H, W = sat.shape
-    da = _distance(avoid)
+    da = band.da
     nearest = _Nearest(sat)
     gid = np.zeros(int(labels.max()) + 1, np.int64)
     for gi, (ids, _) in enumerate(groups):
@@ -123,10 +136,10 @@ def _near_points(labels, groups, sat, avoid, quota_total):
             keep.append(idx)
         return np.sort(np.concatenate(keep)) if keep else np.zeros(0, np.int64)
 
-    ry, rx = np.nonzero((da > 0) & (da < 1.5))
+    ry, rx = band.ring
     k = pick(ry, rx)
     ring = (ry[k], rx[k])
-    cy, cx = np.nonzero((da >= HALO_NEAR[0]) & (da <= HALO_NEAR[1]))
+    cy, cx = band.near
     qy, qx, d = nearest(cy, cx)
     d = np.maximum(d, 1.0)
     f = (d + HALO_GAP) / d
@@ -145,7 +158,8 @@ class _ChannelProblem:
 
     def __init__(self, y, yb, sat, s, gsf, c, W, dark_yx, blur_sigma, max_components,
                  ring_points, tol, lam, direct_budget, max_layers, g0=1.0, avoid=None):
-        self._avoid = np.zeros_like(sat) if avoid is None else avoid
+        # avoid: an AvoidBand shared by the channels (it covers every channel's S), or None
+        self._band = avoid if avoid is not None else AvoidBand(sat)
         self.g0 = float(g0)
         self._build(y, yb, sat, s, gsf, c, W, dark_yx, blur_sigma, max_components, ring_points,
                     tol, lam, direct_budget, max_layers)
@@ -157,7 +171,7 @@ class _ChannelProblem:
         labels, groups = _components(sat, max_components)
         objs = ndimage.find_objects(labels)
         dy, dx = dark_yx
-        (ry, rx), (ny, nx), (fy2, fx2) = _near_points(labels, groups, sat, sat | self._avoid,
+        (ry, rx), (ny, nx), (fy2, fx2) = _near_points(labels, groups, sat, self._band,
                                                       ring_points)
         py = np.concatenate([dy, ry, ny, fy2]).astype(np.int64)
         px = np.concatenate([dx, rx, nx, fx2]).astype(np.int64)
