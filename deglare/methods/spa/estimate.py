@@ -19,9 +19,10 @@ from deglare.methods.common import (
     saturation_levels,
     wiener_deconvolve,
 )
-from deglare.methods.spa.dark_points import select_dark_points
+from deglare.methods.spa.colour import output_on_s
+from deglare.methods.spa.dark_points import _dilate, select_dark_points
 from deglare.methods.spa.glare import _image_glare_at, _point_glare_map
-from deglare.methods.spa.sources import SourceEstimate, _ChannelProblem
+from deglare.methods.spa.sources import AvoidBand, SourceEstimate, _ChannelProblem
 from simgen.camera.convolve import convolve
 from simgen.errors import InputError
 
@@ -35,7 +36,11 @@ PARAMS = {
     "margin_px": "D keeps this far from saturated pixels (default 3 px)",
     "max_components": "saturated components with their own radiance (default 24)",
     "max_saturated_fraction": "above this clipped share of the frame, no source estimate "
-                              "(Wiener on the clipped capture; default 0.5)",
+                              "(Wiener on the clipped capture; default 0.25, from a measured "
+                              "curve: see the package docstring)",
+    "near_clip_px": "reach (px) of demosaicing around a clipped pixel: no constraint or data "
+                    "row there (default: 0 when the channels are identical, a mono sensor, "
+                    "else 2)",
     "max_layers": "nested footprint layers per component (default 6)",
     "scene_glare": "remove the scene's own stray light at D and re-estimate (default true)",
     "scene_fraction": "pixels whose estimated source glare is below this fraction of the capture "
@@ -69,7 +74,8 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
                  blur_sigma_px: float = 1.5, margin_px: int = 3, max_components: int = 24,
                  ring_points: int = 800, tol: float = 0.02, lam: float | None = None,
                  direct_budget: float = 3e7, max_layers: int = 6, scene_glare: bool = True,
-                 scene_fraction: float = 0.1, max_saturated_fraction: float = 0.5) -> SpaResult:
+                 scene_fraction: float = 0.1, max_saturated_fraction: float = 0.25,
+                 near_clip_px: int | None = None) -> SpaResult:
     """Algorithm 1 with its intermediate estimates (see :mod:`deglare.methods.spa`)."""
     img = as_image(image, "spa")
     H, W, C = img.shape
@@ -112,10 +118,17 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
 
     info: dict = {"saturated_px": int(any_sat.sum()), "dark_points": int(dy.size),
                   "cell_px": cell, "channels": []}
+    # within the demosaicing reach of a clipped pixel no channel is a datum (package docstring)
+    if near_clip_px is None:  # a mono sensor's replicated channels were never demosaiced
+        mono = C == 1 or all(np.array_equal(img[:, :, 0], img[:, :, c]) for c in range(1, C))
+        near_clip_px = 0 if mono else 2
+    info["near_clip_px"] = int(near_clip_px)
+    avoid = (AvoidBand(_dilate(mask.any(axis=2), int(near_clip_px))) if near_clip_px > 0
+             else None)
     probs = {c: _ChannelProblem(
         img[:, :, c], blurred_n[:, :, c] * norm[c], mask[:, :, c], float(levels[c]), gsf, c, W,
         (dy, dx), blur_sigma_px, max_components, ring_points, tol, lam, direct_budget,
-        max(int(max_layers), 1), central_value(gsf, H, W, c))
+        max(int(max_layers), 1), central_value(gsf, H, W, c), avoid)
         for c in range(C) if mask[:, :, c].any()}
     results = {c: p.solve(final=not scene_glare) for c, p in probs.items()}
     if scene_glare:
@@ -154,4 +167,11 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
         g = r[3] if r[3] is not None else glare_s[:, :, c][sc]
         filled[:, :, c][sc] = np.maximum(g, levels[c])
     out = wiener_deconvolve(filled, gsf, nsr, refine)
+    # 6. the output on S: the clip level per channel, a coloured source's fringe colour
+    source_px = np.zeros((H, W), bool)
+    for c, p in probs.items():
+        ids = [i for src in results[c][0] if src.is_source for i in src.label_ids]
+        if ids:
+            source_px |= np.isin(p.labels, ids)
+    out, info["output_on_s"] = output_on_s(out, img, mask, levels, source_px)
     return SpaResult(out.astype(np.float32), sources, filled, info)

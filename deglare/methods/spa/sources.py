@@ -13,7 +13,6 @@ import numpy as np
 from scipy import ndimage
 
 from deglare.methods.common import gsf_channel
-from deglare.methods.spa.dark_points import _dilate
 from deglare.methods.spa.footprints import _components, _Footprint, _layers
 from deglare.methods.spa.glare import _Kernel
 from deglare.methods.spa.solver import _solve
@@ -21,6 +20,11 @@ from deglare.methods.spa.solver import _solve
 SCENE_UNCERTAINTY = 0.25  # relative uncertainty of the scene's own glare removed at D
 SOURCE_FACTOR = 2.0  # a source needs at least twice the clip-level radiance of its footprint
 CLASSIFY_ROUNDS = 4
+RING_MIN = 16  # ring points (and halo pairs) kept per group of components at least
+HALO_NEAR = (1.0, 2.0)  # px outside the avoided set: the near point of a halo pair
+HALO_GAP = 5.0  # px from the near to the far point of a halo pair
+COMPACT_PX = 78  # footprints up to this area (diameter 2 HALO_GAP) get halo pairs
+PAIR_SHARE = 4  # a group's halo pairs: a quarter of its ring quota (a median of >= 16 pairs)
 _IMMERKAER = np.array([[1.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 1.0]])
 
 
@@ -48,11 +52,114 @@ class SourceEstimate:
         return sum(a * x for _, a, x in self.layers) + self.radiance_core
 
 
+def _distance(mask):
+    """Euclidean distance (px) of every pixel to the nearest ``True`` of ``mask`` (exact:
+    OpenCV's ``DIST_MASK_PRECISE``, Felzenszwalb and Huttenlocher 2012)."""
+    return cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+
+
+class _Nearest:
+    """The nearest pixel of ``mask`` to given points (a k-d tree of its boundary pixels: the
+    nearest pixel of a set lies on its boundary); ``(rows, cols, distances)``."""
+
+    def __init__(self, mask):
+        from scipy.spatial import cKDTree
+
+        inner = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8),
+                          borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+        self.by, self.bx = np.nonzero(mask & ~inner)
+        self.tree = cKDTree(np.stack([self.by, self.bx], axis=1))
+
+    def __call__(self, py, px):
+        if py.size == 0:
+            return py, px, np.zeros(0)
+        d, i = self.tree.query(np.stack([py, px], axis=1))
+        return self.by[i], self.bx[i], d
+
+
+class AvoidBand:
+    """The set no row may lie in (``mask``) and its outside geometry, computed once and shared
+    by the channels when they avoid the same set: the distance to it, the ring (the first
+    layer outside it) and the near band of the halo pairs."""
+
+    def __init__(self, mask):
+        self.mask = mask
+        self.da = _distance(mask)
+        self.ring = np.nonzero((self.da > 0) & (self.da < 1.5))
+        self.near = np.nonzero((self.da >= HALO_NEAR[0]) & (self.da <= HALO_NEAR[1]))
+
+
+def _near_points(labels, groups, sat, band, quota_total):
+    """The ring and the halo pairs of one channel (module docstring of
+    :mod:`deglare.methods.spa`): ``((ry, rx), (ny, nx), (fy, fx))``.
+
+    Distances are taken from ``band`` (an :class:`AvoidBand` of the channel's saturated set and
+    every pixel within the demosaicing reach of a pixel clipped in any channel: there an
+    interpolated colour channel mixes clipped photosites, reads far below or above the truth,
+    down to 0 after an undershoot, and is no datum). The ring: the first layer of pixels
+    outside that set
+    (non-exceedance rows). A halo pair: a *near* point ``HALO_NEAR`` px outside it and a
+    *far* one ``HALO_GAP`` px farther out along the line from the nearest saturated pixel; a
+    source's halo falls off between them as its GSF does, the scene locally does not (on
+    average), so ``Y(near) - Y(far)`` measures the source's own glare where it is strongest,
+    without the scene's level. Pairs only for compact components (area <= ``COMPACT_PX``,
+    an equivalent diameter of at most twice ``HALO_GAP``): all of their radiance lies at about
+    one distance from the pair, so the difference fixes its integrated radiance; the near
+    field of an extended footprint depends on how deep inside it the radiance lies (a tunnel
+    exit 1000 times the clip level inside its 3400-px clipped halo: a uniform footprint at 0.1
+    of that explains the same near differences) and only the far dark points weigh its total.
+    Each group of components gets an even share of
+    ``quota_total`` ring points and pairs (at least ``RING_MIN``), evenly spaced: a uniform
+    sample of the whole ring leaves the small components of a frame with one large clipped
+    region without rows (their radiance was then bounded only by the far dark points: up to
+    1e4 times the clip level on 9-px components of a tunnel capture)."""
+    H, W = sat.shape
+    da = band.da
+    nearest = _Nearest(sat)
+    gid = np.zeros(int(labels.max()) + 1, np.int64)
+    for gi, (ids, _) in enumerate(groups):
+        gid[np.asarray(ids, np.int64)] = gi
+    quota = max(RING_MIN, int(quota_total) // max(len(groups), 1))
+    areas = np.bincount(labels.ravel())
+    compact = np.array([not merged and areas[ids].sum() <= COMPACT_PX for ids, merged in groups])
+
+    def pick(py, px, only_compact=False, n=quota):
+        qy, qx, _ = nearest(py, px)
+        g = gid[labels[qy, qx]]
+        keep = []
+        for gi in range(len(groups)):
+            if only_compact and not compact[gi]:
+                continue
+            idx = np.flatnonzero(g == gi)
+            if idx.size > n:
+                idx = idx[np.linspace(0, idx.size - 1, n).astype(np.int64)]
+            keep.append(idx)
+        return np.sort(np.concatenate(keep)) if keep else np.zeros(0, np.int64)
+
+    ry, rx = band.ring
+    k = pick(ry, rx)
+    ring = (ry[k], rx[k])
+    cy, cx = band.near
+    qy, qx, d = nearest(cy, cx)
+    d = np.maximum(d, 1.0)
+    f = (d + HALO_GAP) / d
+    fy = np.rint(qy + (cy - qy) * f).astype(np.int64)
+    fx = np.rint(qx + (cx - qx) * f).astype(np.int64)
+    ok = (fy >= 0) & (fy < H) & (fx >= 0) & (fx < W)
+    cy, cx, fy, fx = cy[ok], cx[ok], fy[ok], fx[ok]
+    ok = da[fy, fx] >= HALO_NEAR[1] + HALO_GAP - 2.0  # not next to another component
+    cy, cx, fy, fx = cy[ok], cx[ok], fy[ok], fx[ok]
+    k = pick(cy, cx, only_compact=True, n=max(RING_MIN, quota // PAIR_SHARE))
+    return ring, (cy[k], cx[k]), (fy[k], fx[k])
+
+
 class _ChannelProblem:
     """One channel's source-radiance problem: basis at D and the ring, data, tolerances."""
 
     def __init__(self, y, yb, sat, s, gsf, c, W, dark_yx, blur_sigma, max_components,
-                 ring_points, tol, lam, direct_budget, max_layers, g0=1.0):
+                 ring_points, tol, lam, direct_budget, max_layers, g0=1.0, avoid=None):
+        # avoid: an AvoidBand shared by the channels (it covers every channel's S), or None
+        self._band = avoid if avoid is not None else AvoidBand(sat)
         self.g0 = float(g0)
         self._build(y, yb, sat, s, gsf, c, W, dark_yx, blur_sigma, max_components, ring_points,
                     tol, lam, direct_budget, max_layers)
@@ -64,18 +171,16 @@ class _ChannelProblem:
         labels, groups = _components(sat, max_components)
         objs = ndimage.find_objects(labels)
         dy, dx = dark_yx
-        # ring: unsaturated (in this channel) pixels bordering S
-        ring = _dilate(sat, 1) & ~sat
-        ry, rx = np.nonzero(ring)
-        if ry.size > ring_points:
-            pick = np.linspace(0, ry.size - 1, int(ring_points)).astype(np.int64)
-            ry, rx = ry[pick], rx[pick]
-        py = np.concatenate([dy, ry]).astype(np.int64)
-        px = np.concatenate([dx, rx]).astype(np.int64)
+        (ry, rx), (ny, nx), (fy2, fx2) = _near_points(labels, groups, sat, self._band,
+                                                      ring_points)
+        py = np.concatenate([dy, ry, ny, fy2]).astype(np.int64)
+        px = np.concatenate([dx, rx, nx, fx2]).astype(np.int64)
         nd = dy.size
+        i0 = nd + ry.size
+        pairs = (np.arange(i0, i0 + ny.size), np.arange(i0 + ny.size, i0 + 2 * ny.size))
         # raw values: the blur only selects D (a blurred value is biased up where the glare
         # is curved, next to sources)
-        vals = np.concatenate([y[dy, dx], y[ry, rx]]) / s
+        vals = y[py, px] / s
         # noise at D: robust std of the 3x3 second-difference operator (Immerkaer 1996,
         # "Fast noise variance estimation", CVIU 64(2)), blind to linear trends; shot-noise
         # scaling sqrt(value / median value at D) elsewhere
@@ -128,7 +233,7 @@ class _ChannelProblem:
                 cols.append(kern(py - core[0], px - core[1]).astype(np.float64) / s)
         A = np.stack(cols, axis=1)
         self.__dict__.update(y=y, sat=sat, s=s, c=c, kern=kern, labels=labels, comps=comps,
-                             py=py, px=px, nd=nd, vals=vals, tau=tau, sigma=sigma,
+                             py=py, px=px, nd=nd, vals=vals, tau=tau, sigma=sigma, pairs=pairs,
                              sigma_blur=sigma_blur, tol=tol, lam=lam, A=A, ry=ry,
                              direct_budget=direct_budget, owner=np.asarray(owner),
                              wint=np.asarray(wint, dtype=np.float64), first=np.asarray(first),
@@ -153,7 +258,10 @@ class _ChannelProblem:
             fixed = A[:, surf0].sum(axis=1) * surface_level  # the surfaces' glare, known
             v = vals - fixed
             t = np.maximum(tau, -v)  # a surface at the clip level never breaks a constraint
-            xs, qinfo = _solve(A[:, cols], v, t, nd, self.sigma_blur, self.tol, self.lam)
+            i_n, i_f = self.pairs
+            Ac = A[:, cols]
+            xs, qinfo = _solve(Ac, v, t, nd, self.sigma_blur, self.tol, self.lam,
+                               fit=(Ac[i_n] - Ac[i_f], v[i_n] - v[i_f]))
             x = np.zeros(A.shape[1])
             x[cols] = xs
             R = np.bincount(self.owner, weights=self.wint * x, minlength=ncomp)
