@@ -213,7 +213,7 @@ def test_published_camera_gsf_through_the_camera_model():
     res = spa_estimate(cap.linear, gsf, saturation=sat)
     for centre, R in truth:
         assert match(res.sources, centre, 1).integrated == pytest.approx(R * k[1], rel=0.10)
-    # Re-specified (issue 9): this used to assert that the scene-glare step cuts the error at
+    # Re-specified: this used to assert that the scene-glare step cuts the error at
     # exposure 1 by 40 %. That error was the overestimate of the old "maximise the explained
     # stray light" programme; the quantile fit has none to cut here. At exposure 1 the first
     # source barely clips (its radiance < 2 x the clip-level content of its 13-px footprint):

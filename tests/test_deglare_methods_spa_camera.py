@@ -1,5 +1,5 @@
 """spa on full camera-model captures (noise, CFA, white balance: :class:`simgen.camera.Camera`
-with ``ideal=False``): the constrained solver's status and its constraints (issue 9)."""
+with ``ideal=False``): the constrained solver's status and its constraints."""
 
 import numpy as np
 import pytest
@@ -49,7 +49,7 @@ def test_source_radiance_on_camera_captures_within_25_percent_median():
     (spectral sensor response, noise, Bayer with Menon demosaicing, and a mono sensor) at three
     exposures, in the demosaiced camera RGB (no white balance or CCM: the CCM mixes channels
     after the clip, which the per-channel clip model does not describe; with the profiles' CCM
-    the median is 0.32, not met): median absolute error at most 25 % (issue 9). The truth is
+    the median is 0.32, not met): median absolute error at most 25 % (the acceptance rule). The truth is
     the disk's sum of the camera's noise-free raw response (:meth:`Camera.raw_mean`, no clip),
     the capture's clip level its ``linear_white_dn``."""
     H, W = 128, 160

@@ -1,4 +1,4 @@
-"""spa keeps the hue of coloured lights that clip (issue 9, "no hue flips"), and the hue metric.
+"""spa keeps the hue of coloured lights that clip, and the hue metric.
 
 The synthetic capture is built here with independent code: a numpy point-spread function (a
 Gaussian core plus a Lorentzian-like tail, normalised), scipy's direct FFT convolution and the

@@ -1,4 +1,4 @@
-"""Issue 9's per-glare-level acceptance rules for spa, on small full camera-model captures.
+"""spa's per-glare-level acceptance rules, on small full camera-model captures.
 
 The scenes are written here (numpy, no renderer): a road whose radiance is a gradient times a
 blocky texture (no black pixel, as in rendered scenes), an extended bright sign, and per level
@@ -11,7 +11,7 @@ public path (:func:`deglare.scoring.score_samples`), and PSNR and log-RMSE of th
 spa are recomputed here with numpy from their definitions (PSNR of the encoded images, peak
 1; RMSE of log10 Rec.709 luminance over the unsaturated pixels, floor 1e-3 x the clip level).
 
-Rules (issue 9, "Acceptance"), on the level means: at every level ``PSNR(spa) >= PSNR(input) -
+Rules, on the level means: at every level ``PSNR(spa) >= PSNR(input) -
 0.2 dB`` and ``logRMSE(spa) <= logRMSE(input)`` (within 5 % at low glare); moderate:
 ``logRMSE(spa) <= 0.9 x logRMSE(input)``; high: ``logRMSE(spa) <= logRMSE(wiener)``. Against the
 glare-free capture with the same noise (keys ``psnr_db``, ``log_rmse``).
@@ -154,8 +154,8 @@ def test_spa_working_is_reported_per_capture(scored):
     assert estimated >= 4
 
 
-# rules that fail on main's spa (as of d7de62b) on these captures, with the measured level
-# means (4 captures per level); the spa algorithm work of issue 9 is to fix them
+# rules that fail on spa on these captures, with the measured level means (4 captures per
+# level), marked xfail with the numbers; none now
 # (psnr-high failed on d7de62b: 19.92 dB against the input's 21.50, from the two captures whose
 # walls clip over a third of the frame; it holds since spa's guard at 25 % clipped)
 MEASURED: dict = {}

@@ -1,4 +1,4 @@
-"""Full-well clip before readout and the white level (issue 12): a saturated pixel keeps the
+"""Full-well clip before readout and the white level: a saturated pixel keeps the
 read-noise variance in the raw data, every sample at or above the white level is flagged
 saturated and clipped to it, and the flag covers every clipped pixel."""
 

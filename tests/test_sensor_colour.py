@@ -1,4 +1,4 @@
-"""Sensor colour from spectra (issue 12): the Rec.709 -> spectrum basis, the profiles' spectral
+"""Sensor colour from spectra: the Rec.709 -> spectrum basis, the profiles' spectral
 sensitivities, white-balance gains under D65 and illuminant A, and the ColorChecker after the
 CCM. Reference values are computed here from colour-science's own data (1 nm CIE tables, the
 NPL-measured Nikon D5100 curves, colour's delta E 2000), not by simgen.camera.spectral."""
@@ -18,8 +18,8 @@ from simgen.camera.spectral import build_data, fit_ccm, white_balance_gains
 from simgen.camera.spectral_data import DATA
 
 COLOUR_PROFILES = [p.stem for p in list_profiles() if not load_profile(p.stem).sensor.mono]
-# The range of real Bayer sensors' grey-patch gains (green 1). Daylight: issue 12 quotes "about
-# 1.8-2.2 for red"; raw converters' daylight multipliers of DSLRs (dcraw / DNG AsShotNeutral)
+# The range of real Bayer sensors' grey-patch gains (green 1). Daylight: real Bayer sensors need
+# "about 1.8-2.2 for red"; raw converters' daylight multipliers of DSLRs (dcraw / DNG AsShotNeutral)
 # lie at R ~1.8-2.5, B ~1.2-1.8. Illuminant A (2856 K) is redder: the red gain falls and the blue
 # gain rises (B ~2.2-4). The A/D65 gain ratio depends only on the curves' shapes; the measured
 # Nikon D5100 (NPL) gives it by the same integral, the check below allows 10 % from it.

@@ -3,7 +3,7 @@
 A light that clips in one or more channels has a *core* (its clipped pixels: the capture's
 colour there is lost, only the clip levels are known) and an unsaturated *fringe* around it
 (its own halo and the lamp housing: there the capture still records the light's colour). The
-rule of issue 9: after glare reduction, in the core, the fringe's dominant channel stays dominant
+rule: after glare reduction, in the core, the fringe's dominant channel stays dominant
 and the core's hue angle stays within :data:`MAX_HUE_DEG` of the fringe's.
 
 Hue angle: the hexcone hue of HSV (Smith 1978, "Color gamut transform pairs", SIGGRAPH 78,

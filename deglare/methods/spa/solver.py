@@ -11,7 +11,7 @@ quantile regression (Koenker and Bassett 1978, "Regression quantiles", Econometr
 quantile ``q = min(1, lam) / (1 + min(1, lam))``. Why L1: on rendered scenes the dark-channel
 prior fails at most dark points (most of their light is the scene's own, a positive
 contamination of unknown size); the L2 fit is pulled up by it, the quantile fit is a robust
-*lower envelope* of the stray light (the issue's suggested alternative), exact when the prior
+*lower envelope* of the stray light (an alternative to the prior), exact when the prior
 holds. Default ``lam = 1/3``: ``q = 0.25``.
 
 Further data rows (``fit``: the halo pairs of :mod:`~deglare.methods.spa.sources`, a difference
