@@ -160,3 +160,30 @@ def test_a_generated_dataset_as_the_simulator_side(ci, tmp_path, capsys):
     assert len(rep["captures"]) == len(ds.frames)
     assert rep["verdict"]["kind"] == "no gap", rep["verdict"]["text"]
     assert read_exr(tmp_path / f"{rep['captures'][0]['name']}.exr").shape[2] == 3
+
+
+def test_single_capture_undoes_the_sidecar_white_balance_and_ccm(folders, capsys):
+    """One ``simgen expose`` capture (default colour: WB, then the CCM) of the plain radiance,
+    diagnosed alone: its sidecar's gains and CCM are undone, so nothing is missing; an explicit
+    ``--wb-gains 1,1,1 --ccm`` identity (colour left in) leaves a gap the diagnosis sees."""
+    rad_dir, real_dir = folders
+    d = real_dir.parent / "single"
+    d.mkdir(exist_ok=True)
+    rad = read_exr(rad_dir / "cap1.exr")
+    assert main(["expose", str(rad_dir / "cap1.exr"), "--camera", CAM, "--exposure-ms", "30",
+                 "--tf", "linear", "--seed", "3", "--out", str(d / "plain.exr")]) == 0
+    capsys.readouterr()
+    side = json.loads((d / "plain.exr.json").read_text())
+    assert side.get("ccm") is not None and side["white_balance_gains"][0] > 1.5
+    base = ["gap", "diagnose", "--radiance", str(rad_dir / "cap1.exr"), "--real",
+            str(d / "plain.exr"), "--camera", CAM, "--exposure-ms", "30",
+            "--candidates", "ghosts,vignetting", "--json"]
+    assert main(base) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["verdict"]["kind"] == "no gap", rep["verdict"]["text"]
+    assert main(base + ["--wb-gains", "1,1,1", "--ccm", "1,0,0,0,1,0,0,0,1"]) == 0
+    wrong = json.loads(capsys.readouterr().out)
+    assert wrong["verdict"]["kind"] != "no gap" and wrong["gap_before"] > rep["gap_before"]
+    assert rad.shape[2] == 3
+    assert main(base + ["--ccm", "1,0,0,0,1,0"]) != 0
+    assert "--ccm" in capsys.readouterr().err

@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
+
 from simgen.camera.effects import parse_spec
 from simgen.camera.gsf import load_gsf
 from simgen.camera.profile import load_profile
@@ -35,7 +37,10 @@ def register(sub) -> None:
                    help="effect already in the simulator (NAME[:key=value,...]); repeatable")
     d.add_argument("--candidates", default=",".join(DEFAULT_CANDIDATES),
                    help="comma-separated candidate effects (default: all)")
-    d.add_argument("--wb-gains", help="white-balance gains applied to the real capture, R,G,B")
+    d.add_argument("--wb-gains", help="white-balance gains applied to the real capture, R,G,B "
+                   "(default: its simgen expose sidecar REAL.json when present, else none)")
+    d.add_argument("--ccm", help="colour-correction matrix applied to the real capture after its "
+                   "white balance, 9 numbers row-major (default: its sidecar's, else none)")
     d.add_argument("--out", help="report directory (report.md, plots, gap.json)")
     d.add_argument("--json", action="store_true")
     d.set_defaults(func=run_diagnose)
@@ -64,6 +69,38 @@ def _size(text):
     if w < 32 or h < 32:
         raise InputError(f"--size {text!r}: at least 32x32")
     return w, h
+
+
+def _colour_of_real(args):
+    """White-balance gains and CCM the real capture had applied (both undone before the
+    comparison): ``--wb-gains`` / ``--ccm``, else its ``simgen expose`` sidecar
+    (``REAL.exr.json``) when present, else none."""
+    from pathlib import Path
+
+    from simgen.gap.folders import read_sidecar
+
+    gains = ccm = None
+    if args.wb_gains:
+        try:
+            gains = [float(x) for x in args.wb_gains.split(",")]
+        except ValueError:
+            raise InputError(f"--wb-gains {args.wb_gains!r}: expected R,G,B") from None
+        if len(gains) != 3:
+            raise InputError(f"--wb-gains {args.wb_gains!r}: expected 3 numbers")
+    if args.ccm:
+        try:
+            v = [float(x) for x in args.ccm.split(",")]
+        except ValueError:
+            raise InputError(f"--ccm {args.ccm!r}: expected 9 numbers") from None
+        if len(v) != 9:
+            raise InputError(f"--ccm {args.ccm!r}: expected 9 numbers, got {len(v)}")
+        ccm = [v[0:3], v[3:6], v[6:9]]
+        if abs(np.linalg.det(np.asarray(ccm))) < 1e-9:
+            raise InputError(f"--ccm {args.ccm!r}: the matrix is singular")
+    if gains is None and ccm is None and Path(str(args.real) + ".json").is_file():
+        side = read_sidecar(Path(args.real))
+        gains, ccm = side["white_balance_gains"], side["ccm"]
+    return gains, ccm
 
 
 def run_diagnose(args) -> int:
@@ -103,16 +140,9 @@ def run_diagnose(args) -> int:
                          "--real DIR --radiance DIR): in one capture temporal row noise looks "
                          "like row FPN and PWM flicker like an exposure error")
     radiance, real = read_capture(args.radiance, args.real)
-    gains = None
-    if args.wb_gains:
-        try:
-            gains = [float(x) for x in args.wb_gains.split(",")]
-        except ValueError:
-            raise InputError(f"--wb-gains {args.wb_gains!r}: expected R,G,B") from None
-        if len(gains) != 3:
-            raise InputError(f"--wb-gains {args.wb_gains!r}: expected 3 numbers")
+    gains, ccm = _colour_of_real(args)
     prob, rep = diagnose_capture(prof, radiance, real, args.exposure_ms, cands, gsf=gsf,
-                                 effects=effects, white_balance_gains=gains,
+                                 effects=effects, white_balance_gains=gains, ccm=ccm,
                                  radiance_path=args.radiance, real_path=args.real)
     _noise_statistics(prob, rep)
     if args.out:
