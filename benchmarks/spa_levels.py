@@ -103,8 +103,8 @@ def intervals(res) -> dict:
 
 
 def ratio_stats(ratios) -> dict:
-    """Distribution of estimated / true integrated radiance over the true glare sources (issue
-    9: within 25 % median, per source): n, quartiles, and the share within 25 %."""
+    """Distribution of estimated / true integrated radiance over the true glare sources (the
+    acceptance: within 25 % median, per source): n, quartiles, and the share within 25 %."""
     import numpy as np
 
     r = np.asarray(ratios, float)
@@ -123,7 +123,7 @@ def score(root: str, cameras=None, tfs=None) -> dict:
                         opts=Options(perception=False, reference=False))
     means = level_means(res)
     spa_status: dict = {}
-    seen, ratios = set(), {}
+    seen, ratios, lamps = set(), {}, {}
     for r in res.rows:
         w = r.get("spa_working")
         key = (r["frame_id"], r["camera"], r["exposure_index"])
@@ -133,6 +133,8 @@ def score(root: str, cameras=None, tfs=None) -> dict:
         for d in w.get("components", []):
             if d.get("ratio") is not None and d.get("true_class") == "source":
                 ratios.setdefault(r["glare_level"], []).append(d["ratio"])
+            if d.get("ratio") is not None and d.get("true_lamp"):
+                lamps.setdefault(r["glare_level"], []).append(d["ratio"])
         for ch in w.get("channels", []):
             if ch.get("saturated_px"):
                 st = str(ch.get("solver", "n/a"))
@@ -144,6 +146,7 @@ def score(root: str, cameras=None, tfs=None) -> dict:
             "rules": rules(means), "rules_ideal": rules(means, "_ideal"),
             "spa_solver_status_channels": spa_status,
             "true_source_radiance": {lv: ratio_stats(v) for lv, v in ratios.items()},
+            "true_lamp_radiance": {lv: ratio_stats(v) for lv, v in lamps.items()},
             "seconds": round(time.perf_counter() - t0, 1)}
 
 
@@ -181,12 +184,14 @@ def print_table(d: dict, reference: str) -> None:
     if d["spa_solver_status_channels"]:
         print("spa solver status (clipped channels, one per frame, camera and exposure): "
               f"{d['spa_solver_status_channels']}")
-    for lv in GLARE_LEVELS:
-        st = d["true_source_radiance"].get(lv)
-        if st and st["n"]:
-            print(f"true sources, {lv}: est / true median {st['median']:.3g} (quartiles "
-                  f"{st['q25']:.3g}-{st['q75']:.3g}), {100 * st['within_25pct']:.0f} % within "
-                  f"25 %, n={st['n']} (component x channel)")
+    for key, what in (("true_source_radiance", "true sources (>= 2 x clip content)"),
+                      ("true_lamp_radiance", "lamps (>= 10 x clip content)")):
+        for lv in GLARE_LEVELS:
+            st = d.get(key, {}).get(lv)
+            if st and st["n"]:
+                print(f"{what}, {lv}: est / true median {st['median']:.3g} (quartiles "
+                      f"{st['q25']:.3g}-{st['q75']:.3g}), {100 * st['within_25pct']:.0f} % "
+                      f"within 25 %, n={st['n']} (component x channel)")
 
 
 def main(argv=None) -> int:

@@ -57,6 +57,7 @@ def test_true_radiance_per_component_is_the_sum_over_its_footprint(case):
         assert d["ratio"] == pytest.approx(d["estimated"] / d["true"])
         assert d["true_class"] == ("source" if d["true"] >= 2.0 * d["clip_content"]
                                    else "surface")
+        assert d["true_lamp"] == (d["true"] >= 10.0 * d["clip_content"])
 
 
 def test_the_lamp_is_a_true_source_and_the_wide_surface_is_not(case):
@@ -66,6 +67,9 @@ def test_the_lamp_is_a_true_source_and_the_wide_surface_is_not(case):
         by_pos.setdefault("lamp" if d["centroid_yx"][0] < 45 else "surface", []).append(d)
     assert {d["true_class"] for d in by_pos["lamp"]} == {"source"}
     assert {d["true_class"] for d in by_pos["surface"]} == {"surface"}
+    # the 5e4 lamp holds far more than 10 x its clip content; the 1.3 x surface is no lamp
+    assert all(d["true_lamp"] for d in by_pos["lamp"])
+    assert not any(d["true_lamp"] for d in by_pos["surface"])
     # the overlay map marks each class where spa put it
     cls = wk.classes
     for d in wk.summary["components"]:
@@ -91,7 +95,7 @@ def test_working_reports_dark_points_stray_estimate_and_solver(case):
 
 def test_radiance_summary_counts_by_hand():
     comps = [{"class": "source", "true_class": "source", "estimated": 2.0, "true": 1.0,
-              "ratio": 2.0},
+              "ratio": 2.0, "true_lamp": True},
              {"class": "surface", "true_class": "source", "estimated": 1.0, "true": 4.0,
               "ratio": 0.25},
              {"class": "surface", "true_class": "surface", "estimated": 1.0, "true": 1.0,
@@ -100,6 +104,7 @@ def test_radiance_summary_counts_by_hand():
     r = radiance_summary(comps)
     assert r["components"] == 4 and r["with_truth"] == 3
     assert r["true_source"] == {"n": 2, "median_ratio": 1.125, "median_abs_error": 0.875}
+    assert r["true_lamp"] == {"n": 1, "median_ratio": 2.0, "median_abs_error": 1.0}
     assert r["confusion"] == {"source_as_source": 1, "source_as_surface": 1,
                               "surface_as_source": 0, "surface_as_surface": 1}
     assert r["total_ratio"] == pytest.approx(4.0 / 6.0)

@@ -39,6 +39,11 @@ from deglare.methods.spa.estimate import SpaResult, spa, spa_estimate
 from deglare.methods.spa.footprints import _components
 from deglare.methods.spa.sources import SOURCE_FACTOR
 
+# a component whose true integrated radiance is at least this many times its clip-level content
+# counts as a *lamp* (a directly seen emitter: headlamps and street lamps are 1e4-1e7 cd/m^2,
+# lit surfaces a few times the clip level at most); the acceptance's "true glare sources"
+LAMP_FACTOR = 10.0
+
 _DEFAULTS = {k: v.default for k, v in inspect.signature(spa_estimate).parameters.items()
              if v.default is not inspect.Parameter.empty}
 _DARK_KEYS = ("blur_sigma_px", "margin_px", "patch_px", "dark_points", "cell_px")
@@ -164,6 +169,7 @@ def _component(s, labels, truth, level, g0, classes) -> dict:
             d["true"] = t
             d["ratio"] = float(s.integrated / t) if t > 0 else None
             d["true_class"] = "source" if t >= SOURCE_FACTOR * clip else "surface"
+            d["true_lamp"] = bool(t >= LAMP_FACTOR * clip)
     return d
 
 
@@ -178,7 +184,8 @@ def radiance_summary(comps: list) -> dict:
         return out
     groups = {"classed_source": [d for d in known if d["class"] == "source"],
               "classed_surface": [d for d in known if d["class"] == "surface"],
-              "true_source": [d for d in known if d["true_class"] == "source"]}
+              "true_source": [d for d in known if d["true_class"] == "source"],
+              "true_lamp": [d for d in known if d.get("true_lamp")]}
     for name, ds in groups.items():
         r = np.asarray([d["ratio"] for d in ds], float)
         out[name] = {"n": int(r.size),
