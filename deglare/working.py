@@ -5,8 +5,6 @@ renders through the camera profile)."""
 
 from __future__ import annotations
 
-import numpy as np
-
 from deglare.methods.spa.working import Working, collect
 from deglare.samples import IDEAL_KIND, Sample
 from simgen.errors import SimgenError
@@ -16,7 +14,7 @@ def sample_working(s: Sample, result, params: dict | None = None) -> Working:
     """spa's working on the glare capture of ``s`` (``result``: its SpaResult on that capture,
     with the sample's GSF and clip levels, and ``params``)."""
     img = s.load("linear", "glare", "")
-    sat = s.saturation_dn * np.asarray(s.wb_gains, np.float64)
+    sat = s.linear_saturation  # the clip level spa ran with (white level after WB and CCM)
     try:
         ideal = s.load("linear", IDEAL_KIND, "")
     except KeyError:

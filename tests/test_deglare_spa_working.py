@@ -229,3 +229,23 @@ def test_dataset_true_radiance_is_the_unclipped_noise_free_reference(ci):
         assert clip.any() and (over_after | over_before)[clip].all()
         n += 1
     assert n > 0
+
+
+def test_sample_working_uses_the_capture_clip_level(monkeypatch):
+    """The working labels the clipped set at the level spa ran with: the capture's
+    ``linear_white_dn`` (white balance, white clip, CCM), not saturation x gains (which would
+    leave the red and blue clipped sets empty when the gains exceed 1)."""
+    import deglare.working as dw
+    from deglare.samples import Sample
+
+    seen = {}
+    monkeypatch.setattr(dw, "collect", lambda res, img, gsf, sat, params, truth, ideal:
+                        seen.setdefault("sat", np.asarray(sat)))
+    img = np.zeros((4, 4, 3))
+    s = Sample(frame_id="f", sequence="q", frame_index=0, camera="c", exposure_index=0,
+               exposure_ms=1.0, exposure_stops=None, tf="linear", tf_params={}, bits=8,
+               glare_level="high", saturation_dn=4031.0, wb_gains=(2.0, 1.0, 1.7),
+               linear_white_dn=(4031.0, 4031.0, 4031.0),
+               load=lambda domain, kind, view: img)
+    dw.sample_working(s, None)
+    assert seen["sat"].tolist() == [4031.0, 4031.0, 4031.0]
