@@ -57,24 +57,27 @@ def dataset_samples(root, cameras=None, tfs=None, gsf=None, exposures=None,
     for fr in ds.frames:
         if frames_per_sequence is not None and fr.index >= frames_per_sequence:
             continue
-        labels = None
+        labels, optical = None, {}  # the frame's glare-free optics per camera, loaded once
         for cap in fr.captures(camera=list(cameras) if cameras else None,
                                tf=list(tfs) if tfs else None,
                                exposure_index=sorted(exposures) if exposures else None):
             if labels is None:
                 labels = _frame_labels(fr)
             yield _sample_from_capture(fr, cap, labels,
-                                       gsf or _profile_gsf(cap.camera, gsf_cache), recipe)
+                                       gsf or _profile_gsf(cap.camera, gsf_cache), recipe,
+                                       optical)
 
 
-def _true_radiance(frame, capture, recipe: dict):
+def _true_radiance(frame, capture, recipe: dict, optical: dict | None = None):
     """A loader of the capture's unclipped glare-free radiance in its DN (float32 H x W x 3):
     the frame's glare mix of the renders through the camera the dataset used
     (:func:`simgen.dataset.frames.camera_for`, glare-free optics = the delta GSF) and its
     noise-free response, white balance and CCM without any clip
     (:meth:`simgen.camera.Camera.unclipped_linear`): the noise-free glare-free reference before
     its clips, less its dark-current mean (not radiance). Raises ``KeyError`` when the dataset
-    lacks what it needs."""
+    lacks what it needs. ``optical`` (shared by the frame's captures) caches the camera and its
+    glare-free optical image per camera id: the renders are read and mixed once per frame."""
+    optical = {} if optical is None else optical
 
     def load():
         from simgen.dataset.frames import camera_for
@@ -82,14 +85,17 @@ def _true_radiance(frame, capture, recipe: dict):
         weights = (recipe.get("mix") or {}).get("glare")
         if not weights or capture.record.get("dn_per_unit_radiance") is None:
             raise KeyError(("true_radiance", frame.id))
-        cam = camera_for(capture.camera, recipe.get("effects"))
-        opt = cam.optical_image(frame.mix(weights), glare_free=True)
+        if capture.camera not in optical:
+            cam = camera_for(capture.camera, recipe.get("effects"))
+            optical[capture.camera] = (cam, cam.optical_image(frame.mix(weights),
+                                                              glare_free=True))
+        cam, opt = optical[capture.camera]
         return cam.unclipped_linear(opt, capture.exposure_ms).astype(np.float32)
 
     return load
 
 
-def _sample_from_capture(frame, capture, labels, gsf, recipe=None) -> Sample:
+def _sample_from_capture(frame, capture, labels, gsf, recipe=None, optical=None) -> Sample:
     cap = capture.record
     bits = int(cap.get("bits", 8))
     cache: dict = {}
@@ -118,4 +124,4 @@ def _sample_from_capture(frame, capture, labels, gsf, recipe=None) -> Sample:
                                    else None),
                   labels=labels, stereo=capture.stereo, load=load,
                   saturated_loader=capture.saturated,
-                  true_radiance=_true_radiance(frame, capture, recipe or {}))
+                  true_radiance=_true_radiance(frame, capture, recipe or {}, optical))

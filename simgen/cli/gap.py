@@ -122,16 +122,8 @@ def run_diagnose(args) -> int:
         given = None if args.candidates == ",".join(DEFAULT_CANDIDATES) else cands
         prob, rep = diagnose_folders(prof, args.real, args.radiance, given, gsf=gsf,
                                      effects=effects)
-        _noise_statistics(prob, rep)
-        if args.out:
-            write_diagnosis_report(args.out, prob, rep, prof.name, args.real, args.radiance,
-                                   prob.exposure_ms)
-        if args.json:
-            print(json.dumps(rep, indent=2))
-        else:
-            print(f"{len(rep['captures'])} captures, jointly: gap {rep['gap_before']:.4f} (noise "
-                  f"floor {rep['noise_floor']:.4f}); {rep['verdict']['text']}")
-        return 0
+        return _finish(args, prof, prob, rep, prob.exposure_ms,
+                       f"{len(rep['captures'])} captures, jointly: ")
     if args.exposure_ms is None:
         raise InputError("--exposure-ms: required for one capture (a file --real)")
     bad = [c for c in cands if c in SEQUENCE_ONLY]
@@ -144,14 +136,20 @@ def run_diagnose(args) -> int:
     prob, rep = diagnose_capture(prof, radiance, real, args.exposure_ms, cands, gsf=gsf,
                                  effects=effects, white_balance_gains=gains, ccm=ccm,
                                  radiance_path=args.radiance, real_path=args.real)
+    return _finish(args, prof, prob, rep, args.exposure_ms, "")
+
+
+def _finish(args, prof, prob, rep, exposure_ms, lead: str) -> int:
+    """The end of a completed diagnosis (one capture or a folder): noise statistics, the
+    report with ``--out``, then the JSON or a one-line summary starting with ``lead``."""
     _noise_statistics(prob, rep)
     if args.out:
         write_diagnosis_report(args.out, prob, rep, prof.name, args.real, args.radiance,
-                               args.exposure_ms)
+                               exposure_ms)
     if args.json:
         print(json.dumps(rep, indent=2))
     else:
-        print(f"gap {rep['gap_before']:.4f} (noise floor {rep['noise_floor']:.4f}); "
+        print(f"{lead}gap {rep['gap_before']:.4f} (noise floor {rep['noise_floor']:.4f}); "
               f"{rep['verdict']['text']}")
     return 0
 

@@ -180,17 +180,11 @@ def frame_exposure_levels(camera, fr, glare: np.ndarray, glare_free: np.ndarray,
     return exposure_levels(camera, glare, glare_free, uniform, mask)
 
 
-def _dn_per_ms(camera, optical: np.ndarray) -> np.ndarray:
-    """Noise-free raw samples per millisecond of exposure, per sensor channel (H x W x channels;
-    one channel for a mono sensor): :meth:`simgen.camera.model.Camera.raw_mean` at 1 ms."""
-    return camera.raw_mean(optical, 1.0)
-
-
 def percentile_dn_per_ms(camera, optical: np.ndarray, mask: np.ndarray,
                          q: float = SCENE_PERCENTILE) -> float:
     """The ``q``-th percentile over the ``mask`` pixels of their brightest channel's noise-free
     raw sample per millisecond (the channel that clips first)."""
-    dn = _dn_per_ms(camera, optical).max(axis=2)
+    dn = camera.raw_mean(optical, 1.0).max(axis=2)
     return float(np.percentile(dn[np.asarray(mask, bool)], q))
 
 
@@ -201,4 +195,4 @@ def peak_dn_per_ms(camera, optical: np.ndarray) -> float:
     proportional to the exposure time ``t`` (:meth:`simgen.camera.model.Camera.raw_response`;
     diagonal for the narrow-band model, one row for a mono sensor).
     """
-    return float(np.max(_dn_per_ms(camera, optical)))
+    return float(np.max(camera.raw_mean(optical, 1.0)))
