@@ -197,10 +197,6 @@ def _key(r) -> tuple:
     return (r["frame_id"], r["camera"], r["exposure_index"], r["tf"])
 
 
-def _level_rank(level):
-    return GLARE_LEVELS.index(level) if level in GLARE_LEVELS else -1
-
-
 def _mean(vals):
     v = [float(x) for x in vals if x is not None and not np.isnan(x)]
     return float(np.mean(v)) if v else math.nan

@@ -63,6 +63,7 @@ def output_on_s(out, img, mask, levels, source_px):
     counts = np.bincount(fl, minlength=n + 1)
     sums = np.stack([np.bincount(fl, weights=fvals[:, k], minlength=n + 1) for k in range(3)],
                     axis=1)
+    boxes = ndimage.find_objects(labels)  # each component's bounding box: no full-frame scan
     for k in hit:
         if counts[k] == 0:
             continue
@@ -71,9 +72,11 @@ def output_on_s(out, img, mask, levels, source_px):
         if not fmax > 0 or (fmax - float(f.min())) / fmax < MIN_CHROMA:
             continue
         c = np.maximum(f / fmax, CHROMA_FLOOR)
-        core = labels == k
-        t = np.max(np.maximum(img[core], 0.0) / c[None, :], axis=1)
-        res[core] = t[:, None] * c[None, :]
+        box = boxes[k - 1]
+        core = labels[box] == k
+        sub = res[box]  # a view: writing it writes the output
+        t = np.max(np.maximum(img[box][core], 0.0) / c[None, :], axis=1)
+        sub[core] = t[:, None] * c[None, :]
         info["recoloured_components"] += 1
         info["recoloured_px"] += int(core.sum())
     return res, info
