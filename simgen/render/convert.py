@@ -5,6 +5,8 @@ handling of emitter parameters when light groups are switched on and off
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from simgen.render.scenes import labels as LB
@@ -135,16 +137,58 @@ def make_sensor(mi, cam, width, height, spp, centre_sampling: bool, sampler: str
     })
 
 
+def emitter_components(part) -> list:
+    """The connected components of an emissive part's mesh (faces sharing a vertex), each a
+    copy of the part with its own vertices, faces and uv; a part of one component as it is.
+    Each becomes an emitter of its own (:func:`build_mitsuba`): a part such as a vehicle's
+    two headlamp lenses 1.2 m apart is then two emitters, which next-event estimation picks
+    separately (the nearer one more often, :mod:`simgen.render.lights`) instead of a point
+    uniformly by area over both, whose 1/d^2 differ by a large factor on the road close to
+    the lamps."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    f = np.asarray(part.faces, np.int64)
+    nv = len(part.vertices)
+    rows = np.repeat(f[:, 0], 2)
+    cols = f[:, 1:].ravel()
+    adj = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(nv, nv))
+    n, lab = connected_components(adj, directed=False)
+    face_lab = lab[f[:, 0]]
+    if len(np.unique(face_lab)) <= 1:
+        return [part]
+    out = []
+    for c in np.unique(face_lab):
+        ff = f[face_lab == c]
+        used = np.unique(ff)
+        remap = np.full(nv, -1, np.int64)
+        remap[used] = np.arange(len(used))
+        out.append(dataclasses.replace(
+            part, vertices=np.asarray(part.vertices)[used], faces=remap[ff],
+            uv=None if part.uv is None else np.asarray(part.uv)[used]))
+    return out
+
+
+def part_of_key(key: str) -> int:
+    """Part index of a mesh key of :func:`build_mitsuba` (``s0012`` or ``s0012_1``)."""
+    return int(key[1:].split("_")[0])
+
+
 def build_mitsuba(mi, desc: SceneDescription, spectral: bool):
-    """Mitsuba scene + {emitter key: group} + [part key per part index]."""
+    """Mitsuba scene + {emitter key: group} + [part key per part index]. An emissive part
+    with several connected components is one mesh per component (keys ``s0012``,
+    ``s0012_1``, ...; :func:`emitter_components`, :func:`part_of_key`)."""
     d = {"type": "scene"}
     groups, keys = {}, []
     for i, part in enumerate(desc.parts):
         key = f"s{i:04d}"
         keys.append(key)
-        d[key] = _mesh(mi, key, part, spectral, desc.camera.position)
-        if part.emission is not None:
-            groups[key] = part.emission.group
+        comps = [part] if part.emission is None else emitter_components(part)
+        for k, comp in enumerate(comps):
+            ck = key if k == 0 else f"{key}_{k}"
+            d[ck] = _mesh(mi, ck, comp, spectral, desc.camera.position)
+            if part.emission is not None:
+                groups[ck] = part.emission.group
     for s in desc.spots:
         key = f"spot_{s.name}"
         pos = [float(x) for x in s.position]

@@ -37,7 +37,9 @@ import numpy as np
 from simgen.errors import InputError
 from simgen.photometry import REC709_Y
 from simgen.render import denoise as DN
-from simgen.render.convert import build_mitsuba, emitter_params, make_opaque, make_sensor
+from simgen.render import lights as LS
+from simgen.render.convert import (build_mitsuba, emitter_params, make_opaque, make_sensor,
+                                   part_of_key)
 from simgen.render.mix import mix_groups
 from simgen.render.scenes import CLASS_IDS, CLASSES, SCENES, load_scene_recipe
 from simgen.render.scenes import labels as LB
@@ -184,12 +186,14 @@ def _sources_meta(desc: SceneDescription) -> list:
 
 def render_description(desc: SceneDescription, width: int, height: int, spp: int, seed: int,
                        frame_index: int, variant: str, groups_to_render=GROUPS,
-                       denoiser: str | None = None) -> RenderedFrame:
+                       denoiser: str | None = None,
+                       light_sampling: str = "auto") -> RenderedFrame:
     """Render a built :class:`SceneDescription` (see module docstring). ``groups_to_render``
     may also contain ``"all"``: every emitter on in one render (used to check linearity).
     ``denoiser`` (default: ``desc.denoiser``) is ``"oidn"``, ``"none"`` or ``"auto"``
     (:mod:`simgen.render.denoise`)."""
     denoiser = DN.resolve(desc.denoiser if denoiser is None else denoiser)
+    light_sampling = LS.resolve(light_sampling, variant)
     mi = _activate(variant)
     spectral = "spectral" in variant
     t_start = time.perf_counter()
@@ -222,7 +226,7 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
             rid = i + 1
         else:
             rid = int(dr.reinterpret_array(mi.UInt32, mi.ShapePtr(shape))[0])
-        reg[rid] = key_index[shape.id()]
+        reg[rid] = key_index[keys[part_of_key(shape.id())]]
     sid = np.rint(lab[..., 3]).astype(np.int64)
     lut = np.full(max(reg) + 2 if reg else 2, -1, np.int64)
     for rid, pi in reg.items():
@@ -254,21 +258,26 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     out = {}
     params = mi.traverse(scene)
     eparams = emitter_params(params, emitter_groups)
-    sensor = make_sensor(mi, cam, W, H, spp, centre_sampling=False)
+    sensor = make_sensor(mi, cam, W, H, spp, centre_sampling=False, sampler=__import__("os").environ.get("XSAMPLER", "independent"))
     em_sensor = make_sensor(mi, cam, W, H, aux_spp, centre_sampling=False)
     if jit:
         make_opaque(sensor)
         make_opaque(em_sensor)
     split = denoiser != "none"
-    path = mi.load_dict({"type": "path", "max_depth": int(desc.max_depth),
-                         "hide_emitters": bool(split)})
+    if light_sampling == "spatial":
+        path = LS.integrator(mi, int(desc.max_depth), bool(split))
+        ltable = LS.emitter_table(scene, desc, params)
+    else:
+        path = mi.load_dict({"type": "path", "max_depth": int(desc.max_depth),
+                             "hide_emitters": bool(split)})
     seen = mi.load_dict({"type": "path", "max_depth": 1, "hide_emitters": False})
     # an emitter of a group that is off gets radiance 0 and sampling weight 0; in spectral
     # variants a spectrum must keep some mass (its wavelength-sampling distribution is
     # normalised), so it is scaled by 1e-20 instead: a relative residual far below float32 noise
     off = 1e-20 if spectral else 0.0
     denoise_meta = {"method": denoiser, "guides": ["albedo", "sh_normal"] if split else [],
-                    "emission_spp": aux_spp if split else None}
+                    "emission_spp": aux_spp if split else None,
+                    "light_sampling": light_sampling}
     for gi, g in enumerate(("glare", "ambient", "all")):
         if g not in groups_to_render:
             continue
@@ -283,6 +292,9 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
                 params[pk] = type(orig)(orig) if (gg == g or g == "all") else orig * off
                 dr.make_opaque(params[pk])  # no recompilation when only the values change
         params.update()
+        if light_sampling == "spatial":
+            LS.set_lights(path, mi, scene, ltable,
+                          [g == "all" or emitter_groups[k] == g for k in ltable["keys"]])
         img = mi.render(scene, sensor=sensor, integrator=path, spp=int(spp),
                         seed=_render_seed(seed, frame_index, gi + 1, variant))
         refl = np.array(img, dtype=np.float32)[..., :3]
