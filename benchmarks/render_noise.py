@@ -8,7 +8,10 @@ every scene part with at least ``--min-pixels`` 3x3-interior pixels it prints
 * ``noise``: the relative render noise, ``sqrt(mean((Ya - Yb)^2) / 2) / mean((Ya + Yb) / 2)``
   on the part's interior pixels (``Y``: luminance of glare + ambient, cd/m^2): the per-pixel
   std of one render over the mean, estimated from the difference of two independent renders;
-* ``mean``: the mean of the two renders over the reference's mean, minus 1.
+* ``mean``: the mean of the two renders over the reference's mean, minus 1;
+* the same on the part's *flat* pixels (:func:`flat`: the interior without the light-pool
+  boundaries and shadow edges, where the reference's smoothed luminance changes by more than
+  5 % per pixel).
 
 It also prints the render seconds per frame (the renderer's own timers, summed over one
 render). The reference is cached in ``--cache`` (keyed by scene, size and spp).
@@ -47,6 +50,20 @@ def interior(mask: np.ndarray) -> np.ndarray:
     return m
 
 
+def flat(mask: np.ndarray, yref: np.ndarray, sigma: float = 2.0,
+         max_grad: float = 0.05) -> np.ndarray:
+    """The flat pixels of a part: its 3x3 interior where the reference's luminance, smoothed
+    inside the part (Gaussian, ``sigma`` px), changes by at most ``max_grad`` of itself per
+    pixel: light-pool boundaries and shadow edges are not flat."""
+    from scipy.ndimage import gaussian_filter
+
+    num = gaussian_filter(np.where(mask, yref, 0.0), sigma)
+    den = gaussian_filter(mask.astype(float), sigma)
+    sm = num / np.maximum(den, 1e-9)
+    gy, gx = np.gradient(sm)
+    return interior(mask) & (np.hypot(gx, gy) <= max_grad * np.maximum(sm, 1e-12))
+
+
 def reference(scene: str, w: int, h: int, spp: int, variant: str, cache: Path) -> dict:
     f = cache / f"ref_{scene}_{w}x{h}_{spp}.npz"
     if f.exists():
@@ -80,15 +97,19 @@ def measure(scene: str, w: int, h: int, spp: int, ref_spp: int, light_sampling: 
     parts = {}
     for p in sorted(set(ref["names"])):
         m = interior(names == p)
-        if m.sum() < min_pixels:
+        if m.sum() < min_pixels or ref["Y"][m].mean() <= 0:
             continue
-        mean = 0.5 * (Ya[m] + Yb[m]).mean()
-        rm = ref["Y"][m].mean()
-        if rm <= 0:
-            continue
-        noise = np.sqrt(np.mean((Ya[m] - Yb[m]) ** 2) / 2) / mean
-        parts[p] = {"pixels": int(m.sum()), "noise": float(noise), "mean": float(mean / rm - 1),
-                    "luminance_cd_m2": float(rm)}
+        f = flat(names == p, ref["Y"])
+        row = {"pixels": int(m.sum()), "flat_pixels": int(f.sum()),
+               "luminance_cd_m2": float(ref["Y"][m].mean())}
+        for tag, q in (("", m), ("flat_", f)):
+            if q.sum() < 50:
+                row[tag + "noise"] = row[tag + "mean"] = None
+                continue
+            mean = 0.5 * (Ya[q] + Yb[q]).mean()
+            row[tag + "noise"] = float(np.sqrt(np.mean((Ya[q] - Yb[q]) ** 2) / 2) / mean)
+            row[tag + "mean"] = float(mean / ref["Y"][q].mean() - 1)
+        parts[p] = row
     return {"scene": scene, "size": f"{w}x{h}", "spp": spp, "ref_spp": ref_spp,
             "light_sampling": light_sampling, "denoiser": denoiser,
             "render_s_per_frame": float(np.mean(secs)), "parts": parts}
@@ -117,8 +138,11 @@ def main(argv=None) -> int:
               f"denoiser {r['denoiser']}: {r['render_s_per_frame']:.2f} s/frame "
               f"(reference {r['ref_spp']} spp, path, no denoiser)")
         for p, d in r["parts"].items():
+            fl = ("  flat: n/a" if d["flat_noise"] is None else
+                  f"  flat {d['flat_pixels']:6d} px  noise {100 * d['flat_noise']:6.2f} %  "
+                  f"mean {100 * d['flat_mean']:+6.2f} %")
             print(f"  {p:24s} {d['pixels']:6d} px  noise {100 * d['noise']:6.2f} %  "
-                  f"mean {100 * d['mean']:+6.2f} %  (ref {d['luminance_cd_m2']:.3g} cd/m^2)")
+                  f"mean {100 * d['mean']:+6.2f} %{fl}  (ref {d['luminance_cd_m2']:.3g} cd/m^2)")
     return 0
 
 

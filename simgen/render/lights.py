@@ -43,14 +43,19 @@ from __future__ import annotations
 import numpy as np
 
 from simgen.errors import InputError
-from simgen.render.convert import part_of_key
+from simgen.render.convert import emitter_components, part_of_key
 from simgen.render.scenes.model import SceneDescription
 
 LIGHT_SAMPLING = ("spatial", "global", "auto")
+#: Mitsuba sampler of the light-group passes with spatial light sampling (module docstring)
+PATH_SAMPLER = "multijitter"
 #: share of the global distribution in the spatial one (module docstring)
 EPS = 0.1
 #: distance bound of spot lights (m): the beam is not followed closer than this
 SPOT_RADIUS_M = 0.5
+#: selection grid (:func:`build_grid`): number of cells, smallest cell edge (m)
+MAX_CELLS = 8192
+MIN_CELL_M = 0.5
 KIND_AREA, KIND_SPOT, KIND_ENV = 0, 1, 2
 
 
@@ -69,9 +74,11 @@ def resolve(name: str, variant: str) -> str:
 
 def emitter_table(scene, desc: SceneDescription, params) -> dict:
     """Per emitter of ``scene`` (in ``scene.emitters()`` order, the order of
-    ``scene.emitters_dr()``): the key of its part / spot / env in ``desc`` (the key used by
-    :func:`simgen.render.convert.build_mitsuba`), kind, centre, bound radius^2, intensity
-    measure, spot axis and cut-off cosine, and its ``sampling_weight``."""
+    ``scene.emitters_dr()``): the key of its mesh / spot / env in
+    :func:`simgen.render.convert.build_mitsuba`, kind, centre, bound radius^2, intensity
+    measure (module docstring), axis (area emitters: the area-weighted mean face normal, of
+    length < 1 when the emitter is not planar; spots: the beam axis), spot cut-off angle, and
+    its ``sampling_weight``."""
     spots = {f"spot_{s.name}": s for s in desc.spots}
     envs = {f"env_{e.name}": e for e in desc.envs}
     rows = []
@@ -80,40 +87,149 @@ def emitter_table(scene, desc: SceneDescription, params) -> dict:
         key = shape.id() if shape is not None else e.id()
         if shape is not None:
             part = desc.parts[part_of_key(key)]
+            k = int(key.split("_")[1]) if "_" in key else 0
+            comp = emitter_components(part)[k]
             em = part.emission
-            v = np.asarray(shape.bbox().min), np.asarray(shape.bbox().max)
-            lo, hi = (np.asarray(x, float).ravel() for x in v)
+            v = np.asarray(comp.vertices, float)
+            tri = v[np.asarray(comp.faces)]
+            cr = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+            area = 0.5 * float(np.linalg.norm(cr, axis=1).sum())
+            normal = 0.5 * cr.sum(0) / max(area, 1e-12)
+            lo, hi = v.min(0), v.max(0)
             mean_rel = float(np.mean(em.texture)) if em.texture is not None else 1.0
             row = (KIND_AREA, 0.5 * (lo + hi), max(float(np.sum((0.5 * (hi - lo)) ** 2)),
                                                    1e-6),
-                   em.luminance_cd_m2 * mean_rel * float(shape.surface_area()[0]),
-                   (0.0, 0.0, 1.0), -1.0)
+                   em.luminance_cd_m2 * mean_rel * area, normal, np.pi)
             sw_key = f"{key}.emitter.sampling_weight"
         elif key in spots:
             s = spots[key]
             d = np.asarray(s.direction, float)
             row = (KIND_SPOT, np.asarray(s.position, float), SPOT_RADIUS_M ** 2,
-                   float(s.intensity_cd), d / np.linalg.norm(d),
-                   float(np.cos(np.radians(s.cutoff_deg))))
+                   float(s.intensity_cd), d / np.linalg.norm(d), float(np.radians(s.cutoff_deg)))
             sw_key = f"{key}.sampling_weight"
         elif key in envs:
             row = (KIND_ENV, np.zeros(3), 1.0, float(np.pi * envs[key].luminance_cd_m2),
-                   (0.0, 0.0, 1.0), -1.0)
+                   np.zeros(3), np.pi)
             sw_key = f"{key}.sampling_weight"
         else:
             raise InputError(f"light sampling: emitter {key!r} is not in the scene description")
         sw = float(np.ravel(params[sw_key])[0]) if sw_key in params else 1.0
         rows.append((key,) + row + (sw,))
+    bb = scene.bbox()
     return {
         "keys": [r[0] for r in rows],
-        "kind": np.array([r[1] for r in rows], np.uint32),
+        "kind": np.array([r[1] for r in rows], np.int64),
         "centre": np.array([r[2] for r in rows], np.float64).reshape(-1, 3),
         "r2": np.array([r[3] for r in rows], np.float64),
         "intensity": np.array([r[4] for r in rows], np.float64),
         "axis": np.array([r[5] for r in rows], np.float64).reshape(-1, 3),
-        "cos_cutoff": np.array([r[6] for r in rows], np.float64),
+        "cutoff": np.array([r[6] for r in rows], np.float64),
         "sampling_weight": np.array([r[7] for r in rows], np.float64),
+        "bounds": (np.asarray(bb.min, float).ravel(), np.asarray(bb.max, float).ravel()),
     }
+
+
+def spot_intensity(spot, points: np.ndarray) -> np.ndarray:
+    """Luminous intensity (cd) of the spot light ``spot`` (a
+    :class:`~simgen.render.scenes.model.SpotLight`) towards ``points`` (..., 3), as Mitsuba's
+    ``spot`` emitter gives it: the peak ``intensity_cd`` times the ``pattern`` texel
+    (nearest; layout of :func:`simgen.render.scenes.objects.low_beam_pattern`: lamp frame
+    ``x = up x beam`` (left), ``y = beam x x``, texel ``(row, col)`` at ``tan = (2 (i + 0.5) /
+    n - 1) tan(cutoff)`` of the up / left angle), times the linear fall-off from
+    ``beam_width_deg`` to ``cutoff_deg``, 0 outside the cut-off cone."""
+    z = np.asarray(spot.direction, float)
+    z = z / np.linalg.norm(z)
+    x = np.cross(np.asarray(spot.up, float), z)
+    x = x / np.linalg.norm(x)
+    y = np.cross(z, x)
+    d = np.asarray(points, float) - np.asarray(spot.position, float)
+    dn = d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)
+    cz, cx, cy = dn @ z, dn @ x, dn @ y
+    cut = np.radians(spot.cutoff_deg)
+    bw = np.radians(spot.cutoff_deg - 1e-3 if spot.beam_width_deg is None
+                    else min(spot.beam_width_deg, spot.cutoff_deg - 1e-3))
+    theta = np.arccos(np.clip(cz, -1.0, 1.0))
+    out = np.where(theta <= bw, 1.0, np.clip((cut - theta) / (cut - bw), 0.0, 1.0))
+    out = np.where(cz > np.cos(cut), out, 0.0) * float(spot.intensity_cd)
+    if spot.pattern is not None:
+        pat = np.asarray(spot.pattern)
+        t = np.tan(cut) * np.maximum(cz, 1e-6)
+        col = np.clip(((cx / t + 1.0) * 0.5 * pat.shape[1]).astype(np.int64), 0,
+                      pat.shape[1] - 1)
+        row = np.clip(((cy / t + 1.0) * 0.5 * pat.shape[0]).astype(np.int64), 0,
+                      pat.shape[0] - 1)
+        out = out * pat[row, col]
+    return out
+
+
+def _spot_intensity(desc, table: dict, centres: np.ndarray, dims) -> np.ndarray:
+    """Intensity (cd) of each spot light towards each grid cell: the largest of
+    :func:`spot_intensity` at the centres of the cell and its 26 neighbours (a bound over the
+    cell that is cheap to compute)."""
+    from scipy.ndimage import maximum_filter
+
+    spots = {f"spot_{s.name}": s for s in desc.spots}
+    out = np.zeros((len(centres), len(table["keys"])), np.float32)
+    for j, key in enumerate(table["keys"]):
+        if table["kind"][j] == KIND_SPOT:
+            v = spot_intensity(spots[key], centres).reshape(tuple(dims))
+            out[:, j] = maximum_filter(v, size=3, mode="nearest").ravel()
+    return out
+
+
+def cell_weights(table: dict, centres: np.ndarray, half_diag: float,
+                 spot_intensity: np.ndarray | None = None) -> np.ndarray:
+    """Illuminance estimate ``w_j`` (module docstring) of every emitter (columns) over the grid
+    cells of centres ``centres`` (rows, m) and half-diagonal ``half_diag`` (m), bounded over
+    the cell: the distance is at least the cell's half size, a planar area emitter's front
+    half-space (and a spot's cone where ``spot_intensity`` is not given) is widened by the
+    cell's angular radius; ``spot_intensity`` (cells x emitters, cd) is a spot's intensity
+    towards the cell (:func:`_spot_intensity`)."""
+    f32 = np.float32
+    c = table["centre"].astype(f32)
+    ax = table["axis"].astype(f32)
+    axn = np.linalg.norm(ax, axis=1)
+    kind = table["kind"]
+    d2 = np.zeros((len(centres), len(c)), f32)
+    dot = np.zeros_like(d2)
+    for k in range(3):
+        dk = centres[:, k:k + 1].astype(f32) - c[None, :, k]
+        d2 += dk * dk
+        dot += dk * ax[None, :, k]
+    dist = np.sqrt(d2)
+    inv = 1.0 / np.maximum(dist, f32(1e-6))
+    cosang = dot * inv / np.maximum(axn, f32(1e-6))[None]
+    sin_slack = np.minimum(f32(half_diag) * inv, f32(1.0))
+    d2b = np.maximum(np.maximum(d2, table["r2"].astype(f32)[None]), f32(half_diag ** 2 / 3.0))
+    w = table["intensity"].astype(f32)[None] / d2b
+    area = (kind == KIND_AREA) & (axn > 0.9)
+    w[:, area] *= np.clip(cosang[:, area] + sin_slack[:, area], 0.0, 1.0)
+    sp = kind == KIND_SPOT
+    if spot_intensity is not None:
+        w[:, sp] = spot_intensity[:, sp] / d2b[:, sp]
+    else:
+        slack = np.arcsin(sin_slack[:, sp])
+        ok = np.arccos(np.clip(cosang[:, sp], -1, 1)) <= table["cutoff"][None, sp] + slack
+        w[:, sp] = np.where(ok, w[:, sp], 0.0)
+    env = kind == KIND_ENV
+    w[:, env] = table["intensity"][env].astype(f32)[None]
+    return w
+
+
+def build_grid(desc: SceneDescription, table: dict) -> None:
+    """Add the selection grid to ``table``: the scene's bounding box cut into cubic cells of edge
+    ``max(MIN_CELL_M, (volume / MAX_CELLS)^(1/3))`` and :func:`cell_weights` at each."""
+    n = len(table["keys"])
+    lo, hi = table["bounds"]
+    ext = np.maximum(hi - lo, 1e-3)
+    size = max(MIN_CELL_M, float(np.prod(ext) / MAX_CELLS) ** (1.0 / 3.0))
+    dims = np.maximum(np.ceil(ext / size).astype(np.int64), 1)
+    ii = np.stack(np.meshgrid(*[np.arange(k) for k in dims], indexing="ij"), -1).reshape(-1, 3)
+    centres = (lo + (ii + 0.5) * size).astype(np.float32)
+    half = 0.5 * np.sqrt(3.0) * size
+    spot = _spot_intensity(desc, table, centres, dims)
+    table["grid"] = {"w": cell_weights(table, centres, half, spot), "lo": lo, "size": size,
+                     "dims": dims}
 
 
 def integrator(mi, max_depth: int, hide_emitters: bool):
@@ -125,14 +241,26 @@ def integrator(mi, max_depth: int, hide_emitters: bool):
 
 
 def set_lights(integ, mi, scene, table: dict, on) -> None:
-    """Load the emitter table into ``integ`` with only the emitters ``on`` (a bool per table
-    row) selectable: the others get probability 0 (their emission is 0 in this pass)."""
+    """Load the selection grid of ``table`` (:func:`build_grid`) into ``integ`` with only the
+    emitters ``on`` (a bool per table row) selectable: the others get probability 0 (their
+    emission is 0 in this pass). Each cell holds the probabilities ``p_j`` (module docstring);
+    a shading point uses the cell it falls in (clamped to the grid)."""
     import drjit as dr
 
     on = np.asarray(on, bool)
+    n = len(table["keys"])
     sw = np.where(on, table["sampling_weight"], 0.0)
-    inten = np.where(on, table["intensity"], 0.0)
     g = sw / sw.sum() if sw.sum() > 0 else np.where(on, 1.0 / max(on.sum(), 1), 0.0)
+    grid = table["grid"]
+    w = np.where(on[None], grid["w"], np.float32(0.0))
+    ws = w.sum(1, keepdims=True, dtype=np.float64)
+    pmf = np.where(ws > 0, (1.0 - EPS) * w / np.where(ws > 0, ws, 1.0) + EPS * g[None],
+                   g[None])
+    cdf = np.cumsum(pmf, 1)
+    tot = cdf[:, -1:]
+    cdf = cdf / np.where(tot > 0, tot, 1.0)
+    pmf = np.diff(cdf, axis=1, prepend=0.0)
+    size, dims, lo = grid["size"], grid["dims"], grid["lo"]
     rid = np.asarray(dr.reinterpret_array(mi.UInt32, scene.emitters_dr()), np.int64)
     lut = np.zeros(int(rid.max()) + 2 if rid.size else 2, np.uint32)
     lut[rid] = np.arange(rid.size, dtype=np.uint32)
@@ -147,13 +275,10 @@ def set_lights(integ, mi, scene, table: dict, on) -> None:
         dr.make_opaque(x)
         return x
 
-    c = table["centre"]
-    ax = table["axis"]
     integ.lights = {
-        "n": u([rid.size]), "kind": u(table["kind"]), "cx": f(c[:, 0]), "cy": f(c[:, 1]),
-        "cz": f(c[:, 2]), "r2": f(table["r2"]), "I": f(inten), "ax": f(ax[:, 0]),
-        "ay": f(ax[:, 1]), "az": f(ax[:, 2]), "cc": f(table["cos_cutoff"]), "g": f(g),
-        "lut": u(lut), "any": bool(on.any()),
+        "n": n, "pmf": f(pmf), "cdf": f(cdf), "lut": u(lut),
+        "lo": f(lo), "inv": f([1.0 / size]), "dims": u(dims), "any": bool(on.any() and n),
+        "cell_m": size, "cells": int(np.prod(dims)),
     }
 
 
@@ -183,63 +308,31 @@ def _integrator_class(mi):
             self.hide = bool(props.get("hide_emitters", False))
             self.lights = None
 
-        def _w(self, p, j, active):
+        def _row(self, p, active):
+            import drjit as dr
+            import mitsuba as mi
+
             lt = self.lights
-            kind = dr.gather(mi.UInt32, lt["kind"], j, active)
-            c = mi.Point3f(dr.gather(mi.Float, lt["cx"], j, active),
-                           dr.gather(mi.Float, lt["cy"], j, active),
-                           dr.gather(mi.Float, lt["cz"], j, active))
-            a = mi.Vector3f(dr.gather(mi.Float, lt["ax"], j, active),
-                            dr.gather(mi.Float, lt["ay"], j, active),
-                            dr.gather(mi.Float, lt["az"], j, active))
-            d = p - c
-            d2 = dr.squared_norm(d)
-            inten = dr.gather(mi.Float, lt["I"], j, active)
-            w = inten / dr.maximum(d2, dr.gather(mi.Float, lt["r2"], j, active))
-            out_cone = (kind == KIND_SPOT) & (
-                dr.dot(d, a) < dr.gather(mi.Float, lt["cc"], j, active) * dr.sqrt(d2))
-            w = dr.select(out_cone, 0.0, w)
-            return dr.select(kind == KIND_ENV, inten, w)
+            lo = mi.Point3f(*(dr.gather(mi.Float, lt["lo"], mi.UInt32(k)) for k in range(3)))
+            inv = dr.gather(mi.Float, lt["inv"], mi.UInt32(0))
+            q = (p - lo) * inv
+            idx = []
+            for k in range(3):
+                nk = dr.gather(mi.UInt32, lt["dims"], mi.UInt32(k))
+                idx.append(mi.UInt32(dr.clip(mi.Int32(dr.floor(q[k])), 0,
+                                             mi.Int32(nk) - 1)))
+            ny = dr.gather(mi.UInt32, lt["dims"], mi.UInt32(1))
+            nz = dr.gather(mi.UInt32, lt["dims"], mi.UInt32(2))
+            return ((idx[0] * ny + idx[1]) * nz + idx[2]) * lt["n"]
 
-        def _prob(self, p, j, wsum, active):
-            g = dr.gather(mi.Float, self.lights["g"], j, active)
-            spatial = (1.0 - EPS) * self._w(p, j, active) / wsum + EPS * g
-            return dr.select(wsum > 0, spatial, g)
-
-        @dr.syntax
-        def _wsum(self, p, active):
+        def _select(self, row, u, active):
             import drjit as dr
             import mitsuba as mi
 
-            n = dr.gather(mi.UInt32, self.lights["n"], mi.UInt32(0))
-            j = mi.UInt32(0)
-            wsum = mi.Float(0.0)
-            while active & (j < n):
-                wsum += self._w(p, j, active)
-                j += 1
-            return wsum
-
-        @dr.syntax
-        def _select(self, p, wsum, u, active):
-            import drjit as dr
-            import mitsuba as mi
-
-            n = dr.gather(mi.UInt32, self.lights["n"], mi.UInt32(0))
-            j = mi.UInt32(0)
-            acc = mi.Float(0.0)
-            sel = mi.UInt32(0)
-            psel = mi.Float(0.0)
-            found = mi.Bool(False)
-            while active & (j < n) & ~found:
-                pj = self._prob(p, j, wsum, active)
-                acc += pj
-                # the first j with u < acc; the last j with p_j > 0 if rounding leaves u above
-                upd = pj > 0
-                sel = dr.select(upd, j, sel)
-                psel = dr.select(upd, pj, psel)
-                found |= upd & (u < acc)
-                j += 1
-            return sel, psel
+            lt = self.lights
+            j = dr.binary_search(0, lt["n"] - 1, lambda k: dr.gather(
+                mi.Float, lt["cdf"], row + k, active) <= u)
+            return j, dr.gather(mi.Float, lt["pmf"], row + j, active)
 
         @dr.syntax
         def sample(self, scene, sampler, ray, medium=None, active=True):
@@ -257,7 +350,7 @@ def _integrator_class(mi):
             prev_si = dr.zeros(mi.SurfaceInteraction3f)
             prev_pdf = mi.Float(1.0)
             prev_delta = mi.Bool(True)
-            prev_wsum = mi.Float(0.0)
+            prev_row = mi.UInt32(0)
             valid = mi.Bool(False)
             emitters = scene.emitters_dr()
             while active:
@@ -277,7 +370,7 @@ def _integrator_class(mi):
                                 dr.reinterpret_array(mi.UInt32, ds.emitter), hit)
                 nd = hit & ~prev_delta
                 em_pdf = ds.emitter.pdf_direction(prev_si, ds, nd) * \
-                    self._prob(prev_si.p, idx, prev_wsum, nd)
+                    dr.gather(mi.Float, lt["pmf"], prev_row + idx, nd)
                 Le = ds.emitter.eval(si, hit & (prev_pdf > 0))
                 L += dr.select(hit, beta * _mis_weight(prev_pdf, dr.select(nd, em_pdf, 0.0))
                                * Le, 0.0)
@@ -285,12 +378,12 @@ def _integrator_class(mi):
                 active_next = active & si.is_valid() & (depth + 1 < self.max_depth)
                 bsdf = si.bsdf(ray)
                 # next-event estimation with the spatial emitter choice
-                wsum = self._wsum(si.p, active_next)
+                row = self._row(si.p, active_next)
                 active_em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
                 u = sampler.next_1d(active_em)
                 u2 = sampler.next_2d(active_em)
                 if lt["any"]:
-                    j, pj = self._select(si.p, wsum, u, active_em)
+                    j, pj = self._select(row, u, active_em)
                     active_em &= pj > 0
                     em = dr.gather(mi.EmitterPtr, emitters, j, active_em)
                     ds_em, spec = em.sample_direction(si, u2, active_em)
@@ -310,7 +403,7 @@ def _integrator_class(mi):
                 prev_si = dr.detach(si, True)
                 prev_pdf = bs.pdf
                 prev_delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
-                prev_wsum = wsum
+                prev_row = row
                 bmax = dr.max(mi.unpolarized_spectrum(beta))
                 active_next &= bmax != 0
                 rr = depth + 1 >= self.rr_depth

@@ -258,7 +258,8 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     out = {}
     params = mi.traverse(scene)
     eparams = emitter_params(params, emitter_groups)
-    sensor = make_sensor(mi, cam, W, H, spp, centre_sampling=False, sampler=__import__("os").environ.get("XSAMPLER", "independent"))
+    sensor = make_sensor(mi, cam, W, H, spp, centre_sampling=False,
+                         sampler=LS.PATH_SAMPLER if light_sampling == "spatial" else "independent")
     em_sensor = make_sensor(mi, cam, W, H, aux_spp, centre_sampling=False)
     if jit:
         make_opaque(sensor)
@@ -267,6 +268,7 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     if light_sampling == "spatial":
         path = LS.integrator(mi, int(desc.max_depth), bool(split))
         ltable = LS.emitter_table(scene, desc, params)
+        LS.build_grid(desc, ltable)
     else:
         path = mi.load_dict({"type": "path", "max_depth": int(desc.max_depth),
                              "hide_emitters": bool(split)})
