@@ -13,8 +13,10 @@ every scene part with at least ``--min-pixels`` 3x3-interior pixels it prints
   boundaries and shadow edges, where the reference's smoothed luminance changes by more than
   5 % per pixel).
 
-It also prints the render seconds per frame (the renderer's own timers, summed over one
-render). The reference is cached in ``--cache`` (keyed by scene, size and spp).
+It also prints the render seconds per frame, wall and process CPU (all threads), the mean
+of the two renders after a warm-up render. Run from an older checkout (``PYTHONPATH``), it
+measures that code (without the ``light_sampling`` argument). The reference is cached in
+``--cache`` (keyed by scene, size and spp).
 
 Usage: ``python benchmarks/render_noise.py [--scenes tunnel,night_road] [--size 400x225]
 [--spp 8] [--ref-spp 256] [--light-sampling spatial|global] [--denoiser auto|oidn|none]
@@ -64,14 +66,24 @@ def flat(mask: np.ndarray, yref: np.ndarray, sigma: float = 2.0,
     return interior(mask) & (np.hypot(gx, gy) <= max_grad * np.maximum(sm, 1e-12))
 
 
+def _render(desc, w, h, spp, seed, variant, denoiser, light_sampling):
+    """``render_description`` with ``light_sampling`` where this checkout has it (a checkout
+    from before spatial light sampling renders with Mitsuba's path integrator)."""
+    import inspect
+
+    kw = {"denoiser": denoiser}
+    if "light_sampling" in inspect.signature(render_description).parameters:
+        kw["light_sampling"] = light_sampling
+    return render_description(desc, w, h, spp, seed, 0, variant, **kw)
+
+
 def reference(scene: str, w: int, h: int, spp: int, variant: str, cache: Path) -> dict:
     f = cache / f"ref_{scene}_{w}x{h}_{spp}.npz"
     if f.exists():
         z = np.load(f, allow_pickle=False)
         return {"Y": z["Y"], "part_index": z["part_index"], "names": list(z["names"])}
     desc = build_scene(scene, 0, 0)
-    r = render_description(desc, w, h, spp, 3, 0, variant, denoiser="none",
-                           light_sampling="global")
+    r = _render(desc, w, h, spp, 3, variant, "none", "global")
     out = {"Y": r.glare_scene() @ YW, "part_index": r.part_index, "names": r.part_names}
     cache.mkdir(parents=True, exist_ok=True)
     np.savez(f, Y=out["Y"], part_index=out["part_index"], names=np.array(out["names"]))
@@ -82,14 +94,13 @@ def measure(scene: str, w: int, h: int, spp: int, ref_spp: int, light_sampling: 
             denoiser: str, cache: Path, min_pixels: int) -> dict:
     v = select_variant()
     desc = build_scene(scene, 0, 0)
-    render_description(desc, w, h, spp, 9, 0, v, denoiser=denoiser,
-                       light_sampling=light_sampling)  # warm-up: kernel compilation
-    frames, secs = [], []
+    _render(desc, w, h, spp, 9, v, denoiser, light_sampling)  # warm-up: kernel compilation
+    frames, secs, cpu = [], [], []
     for s in (1, 2):
-        t0 = time.perf_counter()
-        fr = render_description(desc, w, h, spp, s, 0, v, denoiser=denoiser,
-                                light_sampling=light_sampling)
+        t0, c0 = time.perf_counter(), time.process_time()
+        fr = _render(desc, w, h, spp, s, v, denoiser, light_sampling)
         secs.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
         frames.append(fr.glare_scene() @ YW)
     ref = reference(scene, w, h, ref_spp, v, cache)
     names = np.array(ref["names"] + ["<none>"])[ref["part_index"]]
@@ -112,7 +123,8 @@ def measure(scene: str, w: int, h: int, spp: int, ref_spp: int, light_sampling: 
         parts[p] = row
     return {"scene": scene, "size": f"{w}x{h}", "spp": spp, "ref_spp": ref_spp,
             "light_sampling": light_sampling, "denoiser": denoiser,
-            "render_s_per_frame": float(np.mean(secs)), "parts": parts}
+            "render_s_per_frame": float(np.mean(secs)), "render_cpu_s_per_frame":
+            float(np.mean(cpu)), "parts": parts}
 
 
 def main(argv=None) -> int:
@@ -136,6 +148,7 @@ def main(argv=None) -> int:
     for r in res:
         print(f"{r['scene']} {r['size']} {r['spp']} spp, light sampling {r['light_sampling']}, "
               f"denoiser {r['denoiser']}: {r['render_s_per_frame']:.2f} s/frame "
+              f"({r['render_cpu_s_per_frame']:.2f} CPU s) "
               f"(reference {r['ref_spp']} spp, path, no denoiser)")
         for p, d in r["parts"].items():
             fl = ("  flat: n/a" if d["flat_noise"] is None else

@@ -1,51 +1,125 @@
-"""Render noise with the OIDN denoiser: relative std between two independent renders (same
-layout, sampler seeds 1 and 2) on flat regions, and the mean against a high-spp reference
-without denoiser; the sources (directly seen emitters) keep their luminance."""
+"""Render noise with the renderer's defaults (OIDN denoiser, spatial light sampling,
+multi-jittered samples): relative std between two independent renders (same layout, sampler
+seeds 1 and 2) on flat regions, and the mean against a high-spp reference rendered by
+Mitsuba's own path integrator without denoiser; the sources (directly seen emitters) keep
+their luminance. Also the parts of the spatial light sampling (simgen/render/lights.py)."""
 
 import numpy as np
 import pytest
 from conftest import interior
 
 from simgen.render import denoise as DN
+from simgen.render import lights as LS
 from simgen.render.renderer import render_description, select_variant
 from simgen.render.scenes import build_scene
 
 YW = np.array([0.2126, 0.7152, 0.0722])
 W, H = 160, 90
-SPP = 50  # the demo's samples per frame (400 x 225 x 8 spp) at this size
+SPP = 48  # the demo's samples per frame (400 x 225 x 8 spp = 160 x 90 x 50) at this size,
+# rounded down to a count the multi-jittered sampler takes as it is (6 x 8)
+REF_SPP = 512
+
+
+def flat(mask: np.ndarray, yref: np.ndarray) -> np.ndarray:
+    """Flat pixels of a part: its 3x3 interior where the reference's luminance, smoothed inside
+    the part (Gaussian, 2 px), changes by at most 5 % of itself per pixel (light-pool
+    boundaries and shadow edges are not flat)."""
+    from scipy.ndimage import gaussian_filter
+
+    sm = (gaussian_filter(np.where(mask, yref, 0.0), 2.0)
+          / np.maximum(gaussian_filter(mask.astype(float), 2.0), 1e-9))
+    gy, gx = np.gradient(sm)
+    return interior(mask) & (np.hypot(gx, gy) <= 0.05 * np.maximum(sm, 1e-12))
+
+
+def rel_noise(ya, yb, m):
+    """std between two independent renders over their mean, on the pixels ``m``."""
+    return np.sqrt(np.mean((ya[m] - yb[m]) ** 2) / 2) / (0.5 * (ya[m] + yb[m]).mean())
+
+
+def _renders(scene):
+    v = select_variant()
+    desc = build_scene(scene, 0, 0)
+    a, b = (render_description(desc, W, H, SPP, s, 0, v, denoiser="oidn") for s in (1, 2))
+    # the reference: Mitsuba's own path integrator (global emitter choice), no denoiser
+    ref = render_description(desc, W, H, REF_SPP, 3, 0, v, denoiser="none",
+                             light_sampling="global")
+    names = np.array(ref.part_names + ["<none>"])[ref.part_index]
+    return a, b, ref, names
 
 
 @pytest.mark.slow
 @pytest.mark.skipif(not DN.available(), reason="pyoidn not importable")
-def test_denoised_noise_and_mean_on_flat_regions_and_sources():
-    v = select_variant()
-    desc = build_scene("tunnel", 0, 0)
-    a = render_description(desc, W, H, SPP, 1, 0, v, denoiser="oidn")
-    b = render_description(desc, W, H, SPP, 2, 0, v, denoiser="oidn")
-    n1 = render_description(desc, W, H, SPP, 1, 0, v, denoiser="none")
-    n2 = render_description(desc, W, H, SPP, 2, 0, v, denoiser="none")
-    ref = render_description(desc, W, H, 512, 3, 0, v, denoiser="none")
-    names = np.array(a.part_names + ["<none>"])[a.part_index]
-    Ya, Yb, Y1, Y2, Yr = (f.glare_scene() @ YW for f in (a, b, n1, n2, ref))
+def test_tunnel_noise_and_mean_on_flat_regions_and_sources():
+    """The tunnel at the demo's samples per frame with the renderer's defaults (OIDN, spatial
+    light sampling): relative noise <= 2 % on flat regions of the road, walkway and walls
+    (measured 0.8-1.3 %), their means within 1 % of the reference; the sources keep their
+    luminance."""
+    a, b, ref, names = _renders("tunnel")
+    assert a.meta["denoise"]["method"] == "oidn"
+    assert a.meta["denoise"]["light_sampling"] == "spatial"
+    Ya, Yb, Yr = (f.glare_scene() @ YW for f in (a, b, ref))
+    for part in ("road", "walkway_r", "wall_r_lower", "wall_l_lower"):
+        m = flat(names == part, Yr)
+        assert m.sum() > 300, part
+        assert rel_noise(Ya, Yb, m) <= 0.02, (part, rel_noise(Ya, Yb, m))
+        assert 0.5 * (Ya[m] + Yb[m]).mean() == pytest.approx(Yr[m].mean(), rel=0.01), part
+    # sources: the luminaires (small: all their pixels and a 1-px ring, so that the split of
+    # an edge pixel's light between the lamp and its neighbour, anti-aliasing noise, cancels)
+    # and the exit sky; the mean of the two renders
+    from scipy.ndimage import binary_dilation
 
-    def rel(x, y, m):
-        return np.sqrt(np.mean((x[m] - y[m]) ** 2) / 2) / (0.5 * (x[m] + y[m]).mean())
-
-    for part, max_noise in (("road", 0.03), ("walkway_r", 0.03), ("wall_r_lower", 0.045)):
-        m = interior(names == part)
-        assert m.sum() > 300
-        assert rel(Ya, Yb, m) <= max_noise
-        print(part, rel(Ya, Yb, m), rel(Y1, Y2, m), 0.5 * (Ya[m] + Yb[m]).mean() / Yr[m].mean())
-        assert rel(Ya, Yb, m) < 0.3 * rel(Y1, Y2, m)
-        assert 0.5 * (Ya[m] + Yb[m]).mean() == pytest.approx(Yr[m].mean(), rel=0.01)
-    # sources: the luminaires (small: all their pixels, edges included) and the exit sky
-    lamps = (np.char.startswith(names.astype(str), "tunnel_lamp_")
-             & ~np.char.startswith(names.astype(str), "tunnel_lamp_housing"))
+    lamps = binary_dilation(np.char.startswith(names.astype(str), "tunnel_lamp_")
+                            & ~np.char.startswith(names.astype(str), "tunnel_lamp_housing"),
+                            np.ones((3, 3), bool))
     sky = interior(names == "exit_portal_sky")
     for m in (lamps, sky):
         assert m.sum() >= 2
-        assert Ya[m].sum() == pytest.approx(Yr[m].sum(), rel=0.01)
-    assert a.meta["denoise"]["method"] == "oidn"
+        assert 0.5 * (Ya[m] + Yb[m]).sum() == pytest.approx(Yr[m].sum(), rel=0.01)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not DN.available(), reason="pyoidn not importable")
+def test_night_road_noise_and_mean_on_flat_regions():
+    """The night road at the demo's samples per frame: relative noise on the flat verge <= 2 %
+    (measured 0.6-0.7 %), on the flat road <= 3 %, NOT the 2 % target: measured 2.2 % here,
+    1.7-2.1 % with other grid settings, 94 % of its squared difference in 1 % of the pixels
+    (the bright pool in front of the oncoming car's headlamps, 17 cd/m^2 against the road's
+    2.6). Means within 1 % of the reference. The whole road interior, the pool's boundary
+    included, against its measured level (2.6 %)."""
+    a, b, ref, names = _renders("night_road")
+    Ya, Yb, Yr = (f.glare_scene() @ YW for f in (a, b, ref))
+    for part, max_noise in (("road", 0.03), ("verge_r", 0.02)):
+        m = flat(names == part, Yr)
+        assert m.sum() > 300, part
+        assert rel_noise(Ya, Yb, m) <= max_noise, (part, rel_noise(Ya, Yb, m))
+        assert 0.5 * (Ya[m] + Yb[m]).mean() == pytest.approx(Yr[m].mean(), rel=0.01), part
+    m = interior(names == "road")
+    assert rel_noise(Ya, Yb, m) <= 0.04
+    assert 0.5 * (Ya[m] + Yb[m]).mean() == pytest.approx(Yr[m].mean(), rel=0.01)
+
+
+@pytest.mark.slow
+def test_spatial_light_sampling_is_unbiased_and_less_noisy_without_denoiser():
+    """Without the denoiser: the spatial emitter choice (lights.py) against Mitsuba's own path
+    integrator with its global choice, same samples: per-part means within 1.5 % (both are
+    unbiased; the tolerance is the two renders' standard error, here about 0.5 %) and the
+    per-pixel noise at most half (measured 0.15 vs 0.45 on the tunnel road, 16 spp)."""
+    v = select_variant()
+    desc = build_scene("tunnel", 0, 0)
+    kw = dict(denoiser="none", groups_to_render=("glare", "ambient"))
+    sp = [render_description(desc, 96, 54, 16, s, 0, v, light_sampling="spatial", **kw)
+          for s in (1, 2)]
+    gl = [render_description(desc, 96, 54, 16, s, 0, v, light_sampling="global", **kw)
+          for s in (1, 2)]
+    hi = render_description(desc, 96, 54, 256, 5, 0, v, light_sampling="global", **kw)
+    names = np.array(hi.part_names + ["<none>"])[hi.part_index]
+    Ys, Yg, Yh = ([f.glare_scene() @ YW for f in fr] for fr in (sp, gl, [hi]))
+    for part in ("road", "wall_r_lower", "wall_l_lower"):
+        m = interior(names == part)
+        assert m.sum() > 100
+        assert rel_noise(*Ys, m) < 0.5 * rel_noise(*Yg, m), part
+        assert 0.5 * (Ys[0][m] + Ys[1][m]).mean() == pytest.approx(Yh[0][m].mean(), rel=0.015)
 
 
 def test_match_part_means_restores_each_parts_noisy_sum():
@@ -80,22 +154,95 @@ def test_match_part_means_restores_each_parts_noisy_sum():
     assert DN.match_part_means(spike, den, None) is den
 
 
-@pytest.mark.slow
-@pytest.mark.skipif(not DN.available(), reason="pyoidn not importable")
-def test_night_road_noise_and_mean_at_the_demos_samples_per_frame():
-    """The night road at the demo's samples per frame: the mean of flat regions within 1 % of a
-    512-spp reference without denoiser. The noise is the measured level (160x90, 50 spp:
-    road 0.14, verge 0.043), NOT the 2 % target: the heavy-tailed direct light of the
-    oncoming headlamps and far street lamps survives the denoiser (README, 'Render noise')."""
-    v = select_variant()
+def test_spot_intensity_matches_mitsubas_spot_emitter():
+    """The selection grid's model of a headlamp beam (lights.spot_intensity: peak x pattern
+    texel x fall-off) against Mitsuba's own spot emitter (independent code: its
+    sample_direction weight x distance^2) at random points around the beam."""
+    import drjit as dr
+    import mitsuba as mi
+
+    from simgen.render.convert import build_mitsuba
+
+    mi.set_variant(select_variant())
     desc = build_scene("night_road", 0, 0)
-    a, b = (render_description(desc, W, H, SPP, s, 0, v, denoiser="oidn") for s in (1, 2))
-    ref = render_description(desc, W, H, 512, 3, 0, v, denoiser="none")
-    names = np.array(ref.part_names + ["<none>"])[ref.part_index]
-    Ya, Yb, Yr = (f.glare_scene() @ YW for f in (a, b, ref))
-    for part, max_noise in (("road", 0.2), ("verge_r", 0.06)):
-        m = interior(names == part)
-        assert m.sum() > 300
-        noise = np.sqrt(np.mean((Ya[m] - Yb[m]) ** 2) / 2) / (0.5 * (Ya[m] + Yb[m]).mean())
-        assert noise <= max_noise, (part, noise)
-        assert 0.5 * (Ya[m] + Yb[m]).mean() == pytest.approx(Yr[m].mean(), rel=0.01)
+    scene, _, _ = build_mitsuba(mi, desc, False)
+    spots = {f"spot_{s.name}": s for s in desc.spots}
+    rng = np.random.default_rng(0)
+    checked = 0
+    for e in scene.emitters():
+        if e.id() not in spots:
+            continue
+        sp = spots[e.id()]
+        pts = (np.asarray(sp.position) + 8.0 * np.asarray(sp.direction)
+               + rng.normal(size=(4000, 3)) * [10.0, 4.0, 1.0])
+        it = dr.zeros(mi.Interaction3f, len(pts))
+        it.p = mi.Point3f(*(mi.Float(pts[:, k].astype(np.float32)) for k in range(3)))
+        ds, spec = e.sample_direction(it, mi.Point2f(0.5, 0.5))
+        ref = (np.stack([np.asarray(spec[k]) for k in range(3)], -1) @ YW) \
+            * np.asarray(ds.dist) ** 2
+        mine = LS.spot_intensity(sp, pts)
+        assert ref.max() > 0.5 * sp.intensity_cd
+        lit = ref > 0.01 * ref.max()
+        # nearest texel vs Mitsuba's bilinear lookup: equal to a few % where the beam is lit
+        assert np.median(np.abs(mine[lit] - ref[lit]) / ref[lit]) < 0.05
+        assert np.corrcoef(mine, ref)[0, 1] > 0.97
+        assert np.all(mine[ref == 0] <= 0.05 * sp.intensity_cd)
+        checked += 1
+    assert checked >= 2
+
+
+def test_emitter_components_split_separate_lenses_only():
+    """Independent data: a part of two quads 1.2 m apart (a vehicle's two lenses) becomes two
+    emitters with their own vertices, faces and areas; a single quad stays as it is."""
+    from simgen.render.convert import emitter_components, part_of_key
+    from simgen.render.scenes.model import Emission, Material, Part
+
+    quad = np.array([[0, 0, 0], [0, 0.1, 0], [0, 0.1, 0.1], [0, 0, 0.1]], float)
+    faces = np.array([[0, 1, 2], [0, 2, 3]])
+    two = Part("lenses", np.vstack([quad, quad + [0, 1.2, 0]]), np.vstack([faces, faces + 4]),
+               Material(), emission=Emission("glare", 1e6, "LED"))
+    comps = emitter_components(two)
+    assert len(comps) == 2
+    for c, y0 in zip(sorted(comps, key=lambda c: c.vertices[:, 1].min()), (0.0, 1.2)):
+        assert c.vertices.shape == (4, 3) and c.faces.shape == (2, 3)
+        assert c.vertices[:, 1].min() == pytest.approx(y0)
+        assert c.faces.max() == 3 and c.emission is two.emission and c.name == "lenses"
+    one = Part("lens", quad, faces, Material(), emission=Emission("glare", 1e6, "LED"))
+    assert emitter_components(one) == [one]
+    assert part_of_key("s0012") == 12 and part_of_key("s0012_1") == 12
+
+
+def test_selection_grid_probabilities():
+    """A synthetic table (independent of any scene): two lamps 40 m apart and a sky. Every cell's
+    probabilities sum to 1; an emitter that is on gets at least EPS of its global share
+    everywhere (the unbiasedness guarantee), one that is off gets 0; the cell at a lamp picks
+    that lamp with more than 80 %."""
+    table = {
+        "keys": ["a", "b", "sky"],
+        "kind": np.array([LS.KIND_AREA, LS.KIND_AREA, LS.KIND_ENV]),
+        "centre": np.array([[0.0, 0.0, 5.0], [40.0, 0.0, 5.0], [0.0, 0.0, 0.0]]),
+        "r2": np.array([0.01, 0.01, 1.0]),
+        "intensity": np.array([3000.0, 3000.0, 0.1]),
+        "axis": np.array([[0.0, 0.0, -1.0], [0.0, 0.0, -1.0], [0.0, 0.0, 0.0]]),
+        "cutoff": np.array([np.pi, np.pi, np.pi]),
+        "sampling_weight": np.array([1.0, 1.0, 0.5]),
+        "bounds": (np.array([-10.0, -5.0, 0.0]), np.array([50.0, 5.0, 6.0])),
+    }
+    LS.build_grid(build_scene("tunnel", 0, 0), table)
+    grid = table["grid"]
+    pmf, cdf = LS.grid_pmf(table, [True, True, True])
+    np.testing.assert_allclose(pmf.sum(1), 1.0, rtol=1e-9)
+    np.testing.assert_allclose(cdf[:, -1], 1.0, rtol=1e-12)
+    g = np.array([1.0, 1.0, 0.5]) / 2.5
+    assert np.all(pmf >= LS.EPS * g[None] * (1 - 1e-9))
+
+    def cell(p):
+        i = np.clip(((np.asarray(p) - grid["lo"]) / grid["size"]).astype(int), 0,
+                    grid["dims"] - 1)
+        return (i[0] * grid["dims"][1] + i[1]) * grid["dims"][2] + i[2]
+
+    assert pmf[cell([0.0, 0.0, 1.0]), 0] > 0.8 and pmf[cell([40.0, 0.0, 1.0]), 1] > 0.8
+    pmf_off, _ = LS.grid_pmf(table, [True, False, True])
+    assert np.all(pmf_off[:, 1] == 0) and np.allclose(pmf_off.sum(1), 1.0)
+    # above the downward-facing lamps (behind their emitting side): only the global share
+    assert pmf[cell([0.0, 0.0, 5.9]), 0] < pmf[cell([0.0, 0.0, 1.0]), 0]

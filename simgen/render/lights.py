@@ -9,33 +9,47 @@ sample, heavy-tailed noise that a denoiser lets through.
 
 ``spatial`` light sampling picks emitter ``j`` at the shading point ``x`` with probability
 
-    p_j(x) = (1 - EPS) * w_j(x) / sum_k w_k(x) + EPS * g_j,
+    p_j(x) = (1 - EPS) * w_j(c) / sum_k w_k(c) + EPS * g_j,
 
-where ``w_j(x)`` estimates the illuminance that emitter ``j`` gives at ``x`` if unoccluded
-(the inverse-square law, e.g. CIE S 017:2020 17-21-035 and Pharr, Jakob & Humphreys, *PBRT*
-4th ed., 12.6 "Light sampling" / 12.6.3 "BVH light sampling", whose light-importance measure
-is the same quantity bounded over a cluster):
+where ``c`` is the cell of a uniform grid over the scene's bounding box that ``x`` falls in
+(:func:`build_grid`, ``MAX_CELLS`` cubic cells) and ``w_j(c)`` estimates the illuminance that
+emitter ``j`` gives in that cell if unoccluded (the inverse-square law, e.g. CIE S 017:2020
+17-21-035, bounded over the cell as in the light-importance measure of Pharr, Jakob &
+Humphreys, *PBRT* 4th ed., 12.6 "Light sampling" / 12.6.3 "BVH light sampling";
+:func:`cell_weights`):
 
-* Lambertian area emitter of luminance ``L`` and area ``A``, centre ``c``: ``w = L A /
-  max(|x - c|^2, r^2)`` with ``r`` half the diagonal of the emitter's bounding box (the
-  on-axis intensity ``L A`` over the squared distance, bounded near the emitter);
-* spot light of peak intensity ``I`` and cut-off angle ``theta``: ``w = I / max(|x - c|^2,
-  r_s^2)`` inside the cone, 0 outside (where Mitsuba's spot emits nothing);
+* Lambertian area emitter of luminance ``L``, area ``A``, centre ``e``: ``w = L A f /
+  max(|c - e|^2, r^2, s^2 / 4)`` with ``r`` half the diagonal of the emitter's bounding box,
+  ``s`` the cell edge, and ``f`` the emitter's cosine towards the cell widened by the cell's
+  angular radius (0 behind a planar emitter; 1 for a non-planar one);
+* spot light: its intensity towards the cell (peak x beam pattern x fall-off,
+  :func:`spot_intensity`, the largest over the cell and its neighbours) over the same
+  bounded squared distance (``r = SPOT_RADIUS_M``);
 * constant (sky) emitter of radiance ``L``: ``w = pi L``, the illuminance of a uniform sky;
 
 and ``g_j`` is the global distribution (the emitters' ``sampling_weight``, normalised over
-the emitters that are on). Any ``p_j(x) > 0`` wherever emitter ``j`` can contribute keeps
-the estimator unbiased (the estimate is divided by ``p_j(x)``, and multiple importance
-sampling with BSDF sampling, Veach 1997, ch. 9, power heuristic, uses the same ``p_j`` at the
-previous vertex when a BSDF-sampled ray hits an emitter); the ``EPS`` share of the global
-distribution guarantees that, whatever the estimate ``w`` misses (occlusion, emitter
-orientation, beam patterns). The path tracer here is otherwise Mitsuba's ``path`` integrator
-(same ``max_depth``, ``rr_depth``, ``hide_emitters`` semantics), written in Python on Dr.Jit so
-that it is JIT-compiled like the built-in one; ``tests/test_render_noise.py`` checks its
-means against the built-in ``path`` at high spp.
+the emitters that are on). Emitters are the connected components of the emissive parts
+(:func:`simgen.render.convert.emitter_components`: a vehicle's two lenses are two emitters).
+Any ``p_j(x) > 0`` wherever emitter ``j`` can contribute keeps the estimator unbiased (the
+estimate is divided by ``p_j(x)``, and multiple importance sampling with BSDF sampling, Veach
+1997, ch. 9, power heuristic, uses the same ``p_j`` of the previous vertex's cell when a
+BSDF-sampled ray hits an emitter); the ``EPS`` share of the global distribution guarantees
+that, whatever ``w`` misses (occlusion, receiver orientation). The path tracer here is
+otherwise Mitsuba's ``path`` integrator (same ``max_depth``, ``rr_depth``, ``hide_emitters``
+semantics, area emitters skipped by camera rays when hidden), written in Python on Dr.Jit so
+that it is JIT-compiled like the built-in one. Its light-group passes use Mitsuba's
+multi-jittered sampler (``PATH_SAMPLER``, Kensler 2013, "Correlated multi-jittered
+sampling"): stratified pixel and light samples, which cut the anti-aliasing noise at light-pool
+and shadow edges. ``tests/test_render_noise.py`` checks the means against the built-in ``path``
+(independent sampler, global emitter choice) at high spp.
 
-``light_sampling``: ``spatial``, ``global`` (Mitsuba's ``path``) or ``auto`` (``spatial`` in
-the JIT variants, ``global`` in the scalar ones, where a Python integrator runs per ray).
+Measured (``benchmarks/render_noise.py``, README "Render noise"): per-pixel noise without
+the denoiser at 160x90 and 16 spp, tunnel road / lower wall 0.45 / 0.50 (global) -> 0.15 /
+0.12 (this, with the independent sampler); the grid costs about 0.1 s per frame to build.
+
+``light_sampling``: ``spatial``, ``global`` (Mitsuba's ``path``, independent sampler) or
+``auto`` (``spatial`` in the JIT variants, ``global`` in the scalar ones, where a Python
+integrator runs per ray).
 """
 
 from __future__ import annotations
@@ -219,7 +233,6 @@ def cell_weights(table: dict, centres: np.ndarray, half_diag: float,
 def build_grid(desc: SceneDescription, table: dict) -> None:
     """Add the selection grid to ``table``: the scene's bounding box cut into cubic cells of edge
     ``max(MIN_CELL_M, (volume / MAX_CELLS)^(1/3))`` and :func:`cell_weights` at each."""
-    n = len(table["keys"])
     lo, hi = table["bounds"]
     ext = np.maximum(hi - lo, 1e-3)
     size = max(MIN_CELL_M, float(np.prod(ext) / MAX_CELLS) ** (1.0 / 3.0))
@@ -240,26 +253,34 @@ def integrator(mi, max_depth: int, hide_emitters: bool):
     return _integrator_class(mi)(props)
 
 
-def set_lights(integ, mi, scene, table: dict, on) -> None:
-    """Load the selection grid of ``table`` (:func:`build_grid`) into ``integ`` with only the
-    emitters ``on`` (a bool per table row) selectable: the others get probability 0 (their
-    emission is 0 in this pass). Each cell holds the probabilities ``p_j`` (module docstring);
-    a shading point uses the cell it falls in (clamped to the grid)."""
-    import drjit as dr
-
+def grid_pmf(table: dict, on) -> tuple:
+    """(pmf, cdf), cells x emitters: the selection probabilities ``p_j`` (module docstring) of
+    each grid cell of ``table`` (:func:`build_grid`) with only the emitters ``on`` (a bool per
+    table row) selectable; each row sums to 1 (a cell where no emitter that is on has any
+    weight takes the global distribution)."""
     on = np.asarray(on, bool)
-    n = len(table["keys"])
     sw = np.where(on, table["sampling_weight"], 0.0)
     g = sw / sw.sum() if sw.sum() > 0 else np.where(on, 1.0 / max(on.sum(), 1), 0.0)
-    grid = table["grid"]
-    w = np.where(on[None], grid["w"], np.float32(0.0))
+    w = np.where(on[None], table["grid"]["w"], np.float32(0.0))
     ws = w.sum(1, keepdims=True, dtype=np.float64)
     pmf = np.where(ws > 0, (1.0 - EPS) * w / np.where(ws > 0, ws, 1.0) + EPS * g[None],
                    g[None])
     cdf = np.cumsum(pmf, 1)
     tot = cdf[:, -1:]
     cdf = cdf / np.where(tot > 0, tot, 1.0)
-    pmf = np.diff(cdf, axis=1, prepend=0.0)
+    return np.diff(cdf, axis=1, prepend=0.0), cdf
+
+
+def set_lights(integ, mi, scene, table: dict, on) -> None:
+    """Load the selection grid of ``table`` into ``integ`` with only the emitters ``on``
+    selectable (:func:`grid_pmf`; the others have emission 0 in this pass). A shading point
+    uses the cell it falls in (clamped to the grid)."""
+    import drjit as dr
+
+    on = np.asarray(on, bool)
+    n = len(table["keys"])
+    pmf, cdf = grid_pmf(table, on)
+    grid = table["grid"]
     size, dims, lo = grid["size"], grid["dims"], grid["lo"]
     rid = np.asarray(dr.reinterpret_array(mi.UInt32, scene.emitters_dr()), np.int64)
     lut = np.zeros(int(rid.max()) + 2 if rid.size else 2, np.uint32)

@@ -7,7 +7,11 @@
   exit portal, street lamps; ``ambient``: every other light) with the ``path`` integrator, each
   group rendered with the other group's emitters switched off (radiance and sampling weight set
   to 0 through ``mi.traverse``; the geometry, and so every occluder and inter-reflection, is the
-  same). Light transport is linear in the emission, so ``glare + ambient`` is the fully lit scene
+  same). Next-event estimation picks emitters by where the shading point is
+  (``light_sampling``, default ``auto`` = ``spatial`` in the JIT variants: a grid of
+  per-emitter selection probabilities with multi-jittered samples, :mod:`simgen.render.lights`;
+  ``global`` = Mitsuba's ``path`` with its scene-wide choice by ``sampling_weight``). Light
+  transport is linear in the emission, so ``glare + ambient`` is the fully lit scene
   and ``fr.mix({...})`` gives any intensity sweep without re-rendering. With a denoiser
   (``render.denoiser``, default ``auto`` = Intel Open Image Denoise when ``pyoidn`` imports) each
   group is the directly seen emission (``max_depth = 1``, never filtered, so sources keep their
@@ -38,8 +42,7 @@ from simgen.errors import InputError
 from simgen.photometry import REC709_Y
 from simgen.render import denoise as DN
 from simgen.render import lights as LS
-from simgen.render.convert import (build_mitsuba, emitter_params, make_opaque, make_sensor,
-                                   part_of_key)
+from simgen.render.convert import build_mitsuba, emitter_params, make_opaque, make_sensor, part_of_key
 from simgen.render.mix import mix_groups
 from simgen.render.scenes import CLASS_IDS, CLASSES, SCENES, load_scene_recipe
 from simgen.render.scenes import labels as LB
@@ -191,7 +194,8 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     """Render a built :class:`SceneDescription` (see module docstring). ``groups_to_render``
     may also contain ``"all"``: every emitter on in one render (used to check linearity).
     ``denoiser`` (default: ``desc.denoiser``) is ``"oidn"``, ``"none"`` or ``"auto"``
-    (:mod:`simgen.render.denoise`)."""
+    (:mod:`simgen.render.denoise`); ``light_sampling`` is ``"spatial"``, ``"global"`` or
+    ``"auto"`` (:mod:`simgen.render.lights`)."""
     denoiser = DN.resolve(desc.denoiser if denoiser is None else denoiser)
     light_sampling = LS.resolve(light_sampling, variant)
     mi = _activate(variant)
@@ -267,8 +271,10 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     split = denoiser != "none"
     if light_sampling == "spatial":
         path = LS.integrator(mi, int(desc.max_depth), bool(split))
-        ltable = LS.emitter_table(scene, desc, params)
-        LS.build_grid(desc, ltable)
+        if set(groups_to_render) & {"glare", "ambient", "all"}:
+            # before any group is switched off: the table keeps every sampling weight
+            ltable = LS.emitter_table(scene, desc, params)
+            LS.build_grid(desc, ltable)
     else:
         path = mi.load_dict({"type": "path", "max_depth": int(desc.max_depth),
                              "hide_emitters": bool(split)})
