@@ -53,8 +53,8 @@ def _renders(scene):
 def test_tunnel_noise_and_mean_on_flat_regions_and_sources():
     """The tunnel at the demo's samples per frame with the renderer's defaults (OIDN, spatial
     light sampling): relative noise <= 2 % on flat regions of the road, walkway and walls
-    (measured 0.8-1.3 %), their means within 1 % of the reference; the sources keep their
-    luminance."""
+    (measured 0.8-1.4 %), their means within 1 % of the reference (measured -0.0 to +0.4 %);
+    the sources keep their luminance."""
     a, b, ref, names = _renders("tunnel")
     assert a.meta["denoise"]["method"] == "oidn"
     assert a.meta["denoise"]["light_sampling"] == "spatial"
@@ -82,11 +82,11 @@ def test_tunnel_noise_and_mean_on_flat_regions_and_sources():
 @pytest.mark.skipif(not DN.available(), reason="pyoidn not importable")
 def test_night_road_noise_and_mean_on_flat_regions():
     """The night road at the demo's samples per frame: relative noise on the flat verge <= 2 %
-    (measured 0.6-0.7 %), on the flat road <= 3 %, NOT the 2 % target: measured 2.2 % here,
+    (measured 0.7 %), on the flat road <= 3 %, NOT the 2 % target: measured 2.2 % here,
     1.7-2.1 % with other grid settings, 94 % of its squared difference in 1 % of the pixels
     (the bright pool in front of the oncoming car's headlamps, 17 cd/m^2 against the road's
     2.6). Means within 1 % of the reference. The whole road interior, the pool's boundary
-    included, against its measured level (2.6 %)."""
+    included, against its measured level (3.3 %)."""
     a, b, ref, names = _renders("night_road")
     Ya, Yb, Yr = (f.glare_scene() @ YW for f in (a, b, ref))
     for part, max_noise in (("road", 0.03), ("verge_r", 0.02)):
@@ -102,9 +102,10 @@ def test_night_road_noise_and_mean_on_flat_regions():
 @pytest.mark.slow
 def test_spatial_light_sampling_is_unbiased_and_less_noisy_without_denoiser():
     """Without the denoiser: the spatial emitter choice (lights.py) against Mitsuba's own path
-    integrator with its global choice, same samples: per-part means within 1.5 % (both are
-    unbiased; the tolerance is the two renders' standard error, here about 0.5 %) and the
-    per-pixel noise at most half (measured 0.15 vs 0.45 on the tunnel road, 16 spp)."""
+    integrator with its global choice and independent sampler, same samples: per-part means
+    within 1.5 % of a 256-spp render of the latter (both are unbiased; measured -0.5 to
+    +0.2 %) and the per-pixel noise at most half (measured 0.06-0.07 against 0.36-0.67 on
+    the road and lower walls, 96x54, 16 spp)."""
     v = select_variant()
     desc = build_scene("tunnel", 0, 0)
     kw = dict(denoiser="none", groups_to_render=("glare", "ambient"))
