@@ -81,12 +81,20 @@ def test_beats_wiener_in_the_unsaturated_halo(disks):
 
 
 def test_no_saturated_pixel_equals_wiener():
+    """Nothing clipped: spa is its step 5 alone, Wiener with the same noise weighting
+    (``keep_noise``, default on in spa) and the plain filter without it; on this noise-free
+    capture the weighting changes nothing (deglare.methods.noise_gain)."""
     X, _ = night_scene(sources=((40, 50, 2, 300.0),))
     Y = direct_capture(X, GSF)
     ref = wiener(Y, GSF)
+    tol = 1e-6 * float(np.abs(ref).max())
     for level in (None, float(Y.max()) * 1.01):
-        out = spa(Y, GSF, saturation=level)
-        np.testing.assert_allclose(out, ref, rtol=0, atol=1e-6 * float(np.abs(ref).max()))
+        np.testing.assert_allclose(spa(Y, GSF, saturation=level), wiener(Y, GSF, keep_noise=True),
+                                   rtol=0, atol=tol)
+        np.testing.assert_allclose(spa(Y, GSF, saturation=level, keep_noise=False), ref, rtol=0,
+                                   atol=tol)
+    np.testing.assert_allclose(wiener(Y, GSF, keep_noise=True), ref, rtol=0,
+                               atol=1e-4 * float(np.abs(ref).max()))
 
 
 def test_noise_keeps_recovery_within_ten_percent():
@@ -267,7 +275,12 @@ def test_mostly_clipped_frame_falls_back_to_wiener_on_the_clipped_capture():
     assert "Wiener on the clipped capture" in res.info["note"]
     assert res.sources == []
     w = np.asarray(wiener_deconvolve(y, g, 1e-4, 0)).reshape(res.output.shape)
-    np.testing.assert_allclose(res.output, w, rtol=1e-5, atol=1e-6)
+    plain = spa_estimate(y, g, saturation=2.0, keep_noise=False)
+    np.testing.assert_allclose(plain.output, w, rtol=1e-5, atol=1e-6)
+    # with the noise weighting (the default): the capture plus the weighted correction
+    from deglare.methods.noise_gain import keep_noise
+
+    np.testing.assert_allclose(res.output, keep_noise(y, w), rtol=1e-5, atol=1e-6)
     # below the threshold the estimate runs
     x2 = rng.uniform(0.5, 1.0, (48, 64, 1))
     x2[20:24, 30:34] = 300.0  # a source: 2 % of the frame clips

@@ -21,15 +21,25 @@ from __future__ import annotations
 
 import numpy as np
 
+from deglare.methods import noise_gain
 from deglare.methods.common import as_image, check_nsr, require_gsf, wiener_deconvolve
 
 PARAMS = {"nsr": "noise-to-signal power ratio of the Wiener filter (default 1e-4)",
-          "refine": "residual-correction steps for the glare that left the frame (default 0)"}
+          "refine": "residual-correction steps for the glare that left the frame (default 0)",
+          "keep_noise": "weight the correction by the local signal-to-noise ratio, so the "
+                        "capture's noise keeps gain 1 (deglare.methods.noise_gain; default "
+                        "false: the plain filter)"}
 
 
-def wiener(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int = 0) -> np.ndarray:
-    """Linear stage: Wiener-deconvolve ``image`` (H x W x C, linear) by ``gsf``; float32 out."""
+def wiener(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int = 0,
+           keep_noise: bool = False) -> np.ndarray:
+    """Linear stage: Wiener-deconvolve ``image`` (H x W x C, linear) by ``gsf``; float32 out.
+    ``keep_noise``: the correction weighted by the local signal-to-noise ratio
+    (:func:`deglare.methods.noise_gain.keep_noise`)."""
     img = as_image(image, "wiener")
     require_gsf(gsf, "wiener", img.shape[2])
     nsr = check_nsr(nsr, "wiener")
-    return wiener_deconvolve(img, gsf, nsr, int(refine)).astype(np.float32)
+    out = wiener_deconvolve(img, gsf, nsr, int(refine))
+    if keep_noise:
+        out = noise_gain.keep_noise(img, out)
+    return out.astype(np.float32)

@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from deglare.methods import noise_gain
 from deglare.methods.common import (
     as_image,
     central_value,
@@ -29,6 +30,9 @@ from simgen.errors import InputError
 PARAMS = {
     "nsr": "noise-to-signal ratio of the final Wiener deconvolution (default 1e-4)",
     "refine": "residual-correction steps of the final Wiener deconvolution (default 0)",
+    "keep_noise": "step 5 weights the deconvolution's correction by the local signal-to-noise "
+                  "ratio, so the capture's noise keeps gain 1 (deglare.methods.noise_gain; "
+                  "default true)",
     "patch_px": "dark-channel patch (He et al.), the smallest cell for D (default 15)",
     "dark_points": "target number of dark pixels D (one per cell; default 800)",
     "cell_px": "cell size for D in pixels (default: from dark_points, at least patch_px)",
@@ -75,7 +79,7 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
                  ring_points: int = 800, tol: float = 0.02, lam: float | None = None,
                  direct_budget: float = 3e7, max_layers: int = 6, scene_glare: bool = True,
                  scene_fraction: float = 0.1, max_saturated_fraction: float = 0.25,
-                 near_clip_px: int | None = None) -> SpaResult:
+                 near_clip_px: int | None = None, keep_noise: bool = True) -> SpaResult:
     """Algorithm 1 with its intermediate estimates (see :mod:`deglare.methods.spa`)."""
     img = as_image(image, "spa")
     H, W, C = img.shape
@@ -94,8 +98,12 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
     levels = saturation_levels(saturation, C, "spa")
     mask = saturated_mask(img, levels)
     check_not_all_saturated(mask, "spa")
+    def deconvolve(y):  # step 5 (and the paths without a source estimate)
+        x = wiener_deconvolve(y, gsf, nsr, refine)
+        return noise_gain.keep_noise(y, x) if keep_noise else x
+
     if not mask.any():
-        out = wiener_deconvolve(img, gsf, nsr, refine)
+        out = deconvolve(img)
         return SpaResult(out.astype(np.float32), [], img,
                          {"saturated_px": 0, "note": "no saturated pixel: Wiener"})
 
@@ -105,7 +113,7 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
         # most of the scene itself clipped: the saturated set is no longer a few light sources
         # and the dark-channel stray-light estimate has nothing to stand on; keep S at the clip
         # level (the least that was there) and deconvolve, i.e. Wiener on the clipped capture
-        out = wiener_deconvolve(img, gsf, nsr, refine)
+        out = deconvolve(img)
         return SpaResult(out.astype(np.float32), [], img,
                          {"saturated_px": int(any_sat.sum()),
                           "note": f"{100 * frac:.1f} % of the pixels clipped (> "
@@ -166,7 +174,7 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
         sc = mask[:, :, c]
         g = r[3] if r[3] is not None else glare_s[:, :, c][sc]
         filled[:, :, c][sc] = np.maximum(g, levels[c])
-    out = wiener_deconvolve(filled, gsf, nsr, refine)
+    out = deconvolve(filled)
     # 6. the output on S: the clip level per channel, a coloured source's fringe colour
     source_px = np.zeros((H, W), bool)
     for c, p in probs.items():

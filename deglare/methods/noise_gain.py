@@ -1,0 +1,94 @@
+"""Keep the capture's noise: a deconvolution's correction weighted by the local signal-to-noise
+ratio (local linear MMSE, Lee 1980).
+
+A GSF ``g = g0 delta + T`` (``g0`` the centre value, ``T`` the tail) has ``|G(f)| ~ g0 < 1`` at
+the high frequencies, where ``T``'s spectrum is ~0, and ``G(0)`` (the lens transmission) below 1:
+a full inverse (Wiener with a small ``nsr``, :mod:`deglare.methods.wiener`) scales everything
+there by ``1 / G``, the capture's noise included (IDS UI-3860CP at 400 px wide: ``g0`` 0.945,
+a noise gain of 0.5 dB; Canon EOS 2000D: 0.85, 1.5 dB). Where nothing glares, that gain is all
+the deconvolution does. Write the deconvolved image as the capture plus a *correction*,
+``X' = Y + c`` with ``c = (delta - G) * X'`` (the stray light removed and the core's lost light
+restored, both linear in the estimate). The correction computed from a noisy capture holds the
+correction of its noise (and of the ISP's rectified noise floor: a dark pixel's value clipped
+at 0 before the colour matrix is not light the lens spread). Weight it by the local linear MMSE
+gain of Lee (1980, "Digital image enhancement and noise filtering by use of local statistics",
+IEEE PAMI 2(2)):
+
+* its smooth part ``c_lo = B * c`` (Gaussian ``B``, ``SMOOTH_PX``) by ``mu^2 / (mu^2 +
+  sigma^2(mu))``: ``mu`` the local mean of the capture (Gaussian window ``WINDOW_PX``) and
+  ``sigma^2(mu)`` its noise variance at that level; a pixel whose level is below its noise
+  carries no light to correct;
+* its detail ``c - c_lo`` (where ``1 / g0`` amplifies the noise) in addition by ``max(0, 1 -
+  sigma^2(mu) / v)`` with ``v`` the local variance of the capture (Lee's gain).
+
+``sigma^2(mu)``, blind (the method receives no camera data): the capture's noise is signal
+dependent (EMVA 1288 Release 4.0, eq. (9): ``sigma_y^2 = K^2 sigma_d^2 + K (mu_y - mu_y.dark)``,
+then white balance and colour matrix), so per channel the pixels are binned by ``mu`` (equal
+counts, ``BINS``) and a bin's noise is the lower quartile of its local variances divided by
+that quartile's expectation for pure noise (the chi-square quantile ``chi2_{0.25}(nu) / nu``
+with ``nu = 4 pi WINDOW_PX^2`` the window's effective sample count): edges and texture only
+raise a bin's variances, so a quartile of flat windows suffices (a median mistook the texture
+of a blocky scene for noise and left its glare in place), made non-decreasing in ``mu``,
+linearly interpolated between the bins' median levels; a noise-free capture gets ~0 and the
+deconvolution unchanged. Where the signal dominates (bright regions, the
+glare of clipped sources), both gains are ~1 and the result is the deconvolution itself; where
+the noise does, the capture itself, its noise at gain 1.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+SMOOTH_PX = 1.5  # Gaussian sigma (px) splitting the correction into its smooth part and detail
+WINDOW_PX = 2.0  # Gaussian sigma (px) of the local mean and variance
+BINS = 24  # signal-level bins of the blind noise estimate
+SAMPLE_STEP = 2  # the noise estimate reads every SAMPLE_STEP-th row and column
+# Immerkaer's (1996) second-difference operator at a stride of 2 px (demosaicing correlates the
+# noise of neighbouring pixels; the 1-px operator read half the noise variance of a Bayer capture)
+_SECOND_DIFF = np.zeros((5, 5))
+_SECOND_DIFF[::2, ::2] = [[1.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 1.0]]
+QUANTILE = 0.25  # a bin's noise: this quantile of its local variances, over its chi2 expectation
+
+
+def _gauss(a: np.ndarray, sigma: float) -> np.ndarray:
+    return cv2.GaussianBlur(a, (0, 0), sigmaX=float(sigma), sigmaY=float(sigma),
+                            borderType=cv2.BORDER_REPLICATE).reshape(a.shape)
+
+
+def noise_variance(mu: np.ndarray, var: np.ndarray, bins: int = BINS) -> np.ndarray:
+    """``sigma^2(mu)`` at every pixel (module docstring): per equal-count bin of ``mu`` the lower
+    quartile of ``var`` over its chi-square expectation, non-decreasing in ``mu``, interpolated
+    at the bins' median levels."""
+    from scipy.stats import chi2
+
+    expect = float(chi2.ppf(QUANTILE, 1))
+    m = mu[::SAMPLE_STEP, ::SAMPLE_STEP].ravel()
+    v = var[::SAMPLE_STEP, ::SAMPLE_STEP].ravel()
+    order = np.argsort(m, kind="stable")
+    m, v = m[order], v[order]
+    parts = np.array_split(np.arange(m.size), max(1, min(int(bins), m.size)))
+    cen = np.array([np.median(m[p]) for p in parts if p.size])
+    med = np.array([np.quantile(v[p], QUANTILE) for p in parts if p.size]) / expect
+    med = np.maximum.accumulate(med)
+    return np.interp(mu, cen, med)
+
+
+def keep_noise(capture: np.ndarray, deconvolved: np.ndarray) -> np.ndarray:
+    """``capture + w_lo (c_lo + w_hi (c - c_lo))`` with ``c = deconvolved - capture`` (module
+    docstring); both ``H x W x C`` float, float64 out."""
+    y = np.asarray(capture, np.float64)
+    x = np.asarray(deconvolved, np.float64)
+    out = np.empty_like(x)
+    for k in range(y.shape[2]):
+        yc = np.ascontiguousarray(y[:, :, k])
+        c = x[:, :, k] - yc
+        c_lo = _gauss(c, SMOOTH_PX)
+        mu = _gauss(yc, WINDOW_PX)
+        var = np.maximum(_gauss(yc * yc, WINDOW_PX) - mu * mu, 0.0)
+        e = cv2.filter2D(yc, -1, _SECOND_DIFF, borderType=cv2.BORDER_REPLICATE)
+        nv = noise_variance(mu, e * e / 36.0)
+        w_lo = np.clip(1.0 - nv / np.maximum(mu * mu, 1e-300), 0.0, 1.0)
+        w_hi = np.clip(1.0 - nv / np.maximum(var, 1e-300), 0.0, 1.0)
+        out[:, :, k] = yc + w_lo * (c_lo + w_hi * (c - c_lo))
+    return out
