@@ -13,8 +13,11 @@ spa are recomputed here with numpy from their definitions (PSNR of the encoded i
 
 Rules, on the level means: at every level ``PSNR(spa) >= PSNR(input) -
 0.2 dB`` and ``logRMSE(spa) <= logRMSE(input)`` (within 5 % at low glare); moderate:
-``logRMSE(spa) <= 0.9 x logRMSE(input)``; high: ``logRMSE(spa) <= logRMSE(wiener)``. Against the
-glare-free capture with the same noise (keys ``psnr_db``, ``log_rmse``).
+``logRMSE(spa) <= 0.9 x logRMSE(input)``; high: ``logRMSE(spa) <= logRMSE(wiener)``. Each
+against both references: the glare-free capture with the same noise (keys ``psnr_db``,
+``log_rmse``) and the noise-free glare-free reference (``psnr_db_ideal``, ``log_rmse_ideal``).
+These captures are well exposed; the low rule on dark captures (the datasets' low level) is
+:func:`test_low_glare_dark_captures_keep_the_input_psnr`.
 """
 
 import numpy as np
@@ -56,10 +59,11 @@ def scene(seed: int, level: str, H: int = 120, W: int = 200) -> np.ndarray:
     return X
 
 
-def make_sample(cam: Camera, seed: int, level: str) -> tuple[Sample, dict]:
+def make_sample(cam: Camera, seed: int, level: str, exposure: float = 1.0
+                ) -> tuple[Sample, dict]:
     X = scene(seed, level)
     prof, sen = cam.profile, cam.profile.sensor
-    t = 0.6 * sen.saturation_dn / (SIGN * cam.dn_per_unit_radiance(1.0)[1])
+    t = exposure * 0.6 * sen.saturation_dn / (SIGN * cam.dn_per_unit_radiance(1.0)[1])
     og, of = cam.optical_image(X), cam.optical_image(X, glare_free=True)
     g = cam.capture(og, t, tf=TF, bits=8, seed=100 + seed)
     f = cam.capture(of, t, tf=TF, bits=8, seed=100 + seed, glare_free=True)
@@ -169,38 +173,49 @@ def _check(rule: str, value: float, bound: float, ok: bool):
     assert ok, f"{rule}: {value:.4f} vs bound {bound:.4f}"
 
 
-@pytest.mark.parametrize("level", LEVELS)
-def test_psnr_at_least_input_minus_0p2(scored, level, request):
-    _, _, means = scored
-    v, b = _level(means, level, "spa", "psnr_db"), _level(means, level, "input", "psnr_db") - 0.2
-    _xfail_known(request, f"psnr-{level}")
-    _check(f"{level}: PSNR(spa) >= PSNR(input) - 0.2", v, b, v >= b)
+REFS = ("", "_ideal")  # the glare-free capture (same noise) and the noise-free reference
 
 
+@pytest.mark.parametrize("ref", REFS)
 @pytest.mark.parametrize("level", LEVELS)
-def test_log_rmse_at_most_input(scored, level, request):
+def test_psnr_at_least_input_minus_0p2(scored, level, ref, request):
     _, _, means = scored
+    k = "psnr_db" + ref
+    v, b = _level(means, level, "spa", k), _level(means, level, "input", k) - 0.2
+    _xfail_known(request, f"psnr{ref}-{level}")
+    _check(f"{level}: {k}(spa) >= {k}(input) - 0.2", v, b, v >= b)
+
+
+@pytest.mark.parametrize("ref", REFS)
+@pytest.mark.parametrize("level", LEVELS)
+def test_log_rmse_at_most_input(scored, level, ref, request):
+    _, _, means = scored
+    k = "log_rmse" + ref
     slack = 1.05 if level == "low" else 1.0
-    v = _level(means, level, "spa", "log_rmse")
-    b = slack * _level(means, level, "input", "log_rmse")
-    _xfail_known(request, f"logrmse-{level}")
-    _check(f"{level}: logRMSE(spa) <= {slack} x logRMSE(input)", v, b, v <= b)
+    v = _level(means, level, "spa", k)
+    b = slack * _level(means, level, "input", k)
+    _xfail_known(request, f"logrmse{ref}-{level}")
+    _check(f"{level}: {k}(spa) <= {slack} x {k}(input)", v, b, v <= b)
 
 
-def test_moderate_log_rmse_at_most_0p9_input(scored, request):
+@pytest.mark.parametrize("ref", REFS)
+def test_moderate_log_rmse_at_most_0p9_input(scored, ref, request):
     _, _, means = scored
-    v = _level(means, "moderate", "spa", "log_rmse")
-    b = 0.9 * _level(means, "moderate", "input", "log_rmse")
-    _xfail_known(request, "logrmse-moderate-0.9")
-    _check("moderate: logRMSE(spa) <= 0.9 x logRMSE(input)", v, b, v <= b)
+    k = "log_rmse" + ref
+    v = _level(means, "moderate", "spa", k)
+    b = 0.9 * _level(means, "moderate", "input", k)
+    _xfail_known(request, f"logrmse{ref}-moderate-0.9")
+    _check(f"moderate: {k}(spa) <= 0.9 x {k}(input)", v, b, v <= b)
 
 
-def test_high_log_rmse_at_most_wiener(scored, request):
+@pytest.mark.parametrize("ref", REFS)
+def test_high_log_rmse_at_most_wiener(scored, ref, request):
     _, _, means = scored
-    v = _level(means, "high", "spa", "log_rmse")
-    b = _level(means, "high", "wiener", "log_rmse")
-    _xfail_known(request, "logrmse-high-wiener")
-    _check("high: logRMSE(spa) <= logRMSE(wiener)", v, b, v <= b)
+    k = "log_rmse" + ref
+    v = _level(means, "high", "spa", k)
+    b = _level(means, "high", "wiener", k)
+    _xfail_known(request, f"logrmse{ref}-high-wiener")
+    _check(f"high: {k}(spa) <= {k}(wiener)", v, b, v <= b)
 
 
 def _xfail_known(request, key):
@@ -208,6 +223,38 @@ def _xfail_known(request, key):
     passes), with the numbers measured on main in the reason."""
     if key in MEASURED:
         request.applymarker(pytest.mark.xfail(reason=MEASURED[key], strict=False))
+
+
+DARK_PROFILE = "canon_eos2000d"  # g0 = 0.85 at this size: plain deconvolution's noise gain 1.5 dB
+DARK_EXPOSURE = 0.03  # the sign at 1.8 % of the clip level: a dataset sweep's darkest exposure
+
+
+def test_low_glare_dark_captures_keep_the_input_psnr():
+    """Low glare on dark captures (the darkest exposure of a sweep, where the datasets' low
+    level lives: the noise and the ISP's rectified noise floor dominate): PSNR(spa) >=
+    PSNR(input) - 0.2 dB against both references, recomputed here with numpy; the same
+    captures through spa without the noise weighting (plain Wiener at step 5: the 1 / g0 noise
+    gain) miss the rule, so these captures test it."""
+    cam = Camera(load_profile(DARK_PROFILE))
+    got = {"input": [], "spa": [], "plain": []}
+    got_id = {"input": [], "spa": [], "plain": []}
+    for seed in SEEDS:
+        s, m = make_sample(cam, seed, "low", exposure=DARK_EXPOSURE)
+        assert s.glare_level == "low", m["stats"]
+        g, f = m["glare"], m["free"]
+        ideal_enc = s.encode(s.load("linear", "glare_free_ideal", ""))
+        lv = s.saturation_dn * np.asarray(s.wb_gains)
+        outs = {"input": g.linear, "spa": spa(g.linear, s.gsf, saturation=lv),
+                "plain": spa(g.linear, s.gsf, saturation=lv, keep_noise=False)}
+        for k, o in outs.items():
+            e = g.encoded if k == "input" else s.encode(o)
+            got[k].append(_psnr(e, f.encoded))
+            got_id[k].append(_psnr(e, ideal_enc))
+    for ref, d in (("glare-free capture", got), ("noise-free reference", got_id)):
+        pi, ps, pp = (float(np.mean(d[k])) for k in ("input", "spa", "plain"))
+        _check(f"low, dark, vs the {ref}: PSNR(spa) >= PSNR(input) - 0.2", ps, pi - 0.2,
+               ps >= pi - 0.2)
+        assert pp < pi - 0.2, (ref, pp, pi)
 
 
 def _bench():

@@ -43,12 +43,13 @@ import numpy as np
 SMOOTH_PX = 1.5  # Gaussian sigma (px) splitting the correction into its smooth part and detail
 WINDOW_PX = 2.0  # Gaussian sigma (px) of the local mean and variance
 BINS = 24  # signal-level bins of the blind noise estimate
-SAMPLE_STEP = 2  # the noise estimate reads every SAMPLE_STEP-th row and column
+SAMPLES = 1 << 17  # the noise estimate reads about this many pixels (a regular subgrid)
 # Immerkaer's (1996) second-difference operator at a stride of 2 px (demosaicing correlates the
 # noise of neighbouring pixels; the 1-px operator read half the noise variance of a Bayer capture)
 _SECOND_DIFF = np.zeros((5, 5))
 _SECOND_DIFF[::2, ::2] = [[1.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 1.0]]
 QUANTILE = 0.25  # a bin's noise: this quantile of its local variances, over its chi2 expectation
+CHI2_1_Q25 = 0.10153104  # chi2.ppf(0.25, 1) = norm.ppf(0.625) ** 2 (a test checks it)
 
 
 def _gauss(a: np.ndarray, sigma: float) -> np.ndarray:
@@ -60,35 +61,41 @@ def noise_variance(mu: np.ndarray, var: np.ndarray, bins: int = BINS) -> np.ndar
     """``sigma^2(mu)`` at every pixel (module docstring): per equal-count bin of ``mu`` the lower
     quartile of ``var`` over its chi-square expectation, non-decreasing in ``mu``, interpolated
     at the bins' median levels."""
-    from scipy.stats import chi2
-
-    expect = float(chi2.ppf(QUANTILE, 1))
-    m = mu[::SAMPLE_STEP, ::SAMPLE_STEP].ravel()
-    v = var[::SAMPLE_STEP, ::SAMPLE_STEP].ravel()
+    step = max(1, int(np.ceil(np.sqrt(mu.size / SAMPLES))))
+    m = mu[::step, ::step].ravel()
+    v = var[::step, ::step].ravel()
     order = np.argsort(m, kind="stable")
     m, v = m[order], v[order]
     parts = np.array_split(np.arange(m.size), max(1, min(int(bins), m.size)))
     cen = np.array([np.median(m[p]) for p in parts if p.size])
-    med = np.array([np.quantile(v[p], QUANTILE) for p in parts if p.size]) / expect
+    med = np.array([np.quantile(v[p], QUANTILE) for p in parts if p.size]) / CHI2_1_Q25
     med = np.maximum.accumulate(med)
     return np.interp(mu, cen, med)
 
 
 def keep_noise(capture: np.ndarray, deconvolved: np.ndarray) -> np.ndarray:
     """``capture + w_lo (c_lo + w_hi (c - c_lo))`` with ``c = deconvolved - capture`` (module
-    docstring); both ``H x W x C`` float, float64 out."""
+    docstring); both ``H x W x C`` float, float64 out (the weights in float32)."""
     y = np.asarray(capture, np.float64)
     x = np.asarray(deconvolved, np.float64)
     out = np.empty_like(x)
+    tiny = np.float32(1e-30)
     for k in range(y.shape[2]):
         yc = np.ascontiguousarray(y[:, :, k])
         c = x[:, :, k] - yc
-        c_lo = _gauss(c, SMOOTH_PX)
-        mu = _gauss(yc, WINDOW_PX)
-        var = np.maximum(_gauss(yc * yc, WINDOW_PX) - mu * mu, 0.0)
-        e = cv2.filter2D(yc, -1, _SECOND_DIFF, borderType=cv2.BORDER_REPLICATE)
-        nv = noise_variance(mu, e * e / 36.0)
-        w_lo = np.clip(1.0 - nv / np.maximum(mu * mu, 1e-300), 0.0, 1.0)
-        w_hi = np.clip(1.0 - nv / np.maximum(var, 1e-300), 0.0, 1.0)
+        if not c.any():
+            out[:, :, k] = yc
+            continue
+        y32 = yc.astype(np.float32)
+        mu = _gauss(y32, WINDOW_PX)
+        d = y32 - mu
+        var = _gauss(d * d, WINDOW_PX)  # the local variance about the local mean
+        e = cv2.filter2D(y32, -1, _SECOND_DIFF, borderType=cv2.BORDER_REPLICATE)
+        e *= e
+        e *= np.float32(1.0 / 36.0)
+        nv = noise_variance(mu, e).astype(np.float32)
+        w_lo = np.clip(1.0 - nv / np.maximum(mu * mu, tiny), 0.0, 1.0)
+        w_hi = np.clip(1.0 - nv / np.maximum(var, tiny), 0.0, 1.0)
+        c_lo = _gauss(c.astype(np.float32), SMOOTH_PX)
         out[:, :, k] = yc + w_lo * (c_lo + w_hi * (c - c_lo))
     return out
