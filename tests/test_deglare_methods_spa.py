@@ -288,22 +288,22 @@ def test_mostly_clipped_frame_falls_back_to_wiener_on_the_clipped_capture():
     assert spa_estimate(y2, g, saturation=2.0).sources
 
 
-def test_guard_threshold_is_the_measured_gap_between_20_and_30_percent_clipped():
-    """The guard criterion (package docstring: spa better than Wiener on every measured capture
-    up to 20 % clipped, worse on every one from 32 %, none in between): about 30 % of the frame
-    clipped falls back to Wiener on the clipped capture, about 20 % is estimated."""
+def test_guard_threshold_is_the_measured_gap_between_8_and_19_percent_clipped():
+    """The guard criterion (package docstring: no measured capture clips between 8.1 and 19.2 %,
+    every one from 19.2 % on is worse with the estimate): about 20 % of the frame clipped falls
+    back to Wiener on the clipped capture, about 10 % is estimated."""
     from deglare.methods.spa.estimate import spa_estimate as est
     from simgen.camera.convolve import convolve
 
     g = ParametricGSF.exp(0.9, 2e-3, 1.0, 0.5)
     rng = np.random.default_rng(2)
-    for share, falls_back in ((0.25, True), (0.15, False)):
+    for share, falls_back in ((0.17, True), (0.10, False)):
         x = rng.uniform(0.2, 0.6, (60, 80, 1))
         cols = int(round(share * 80))
         x[:, :cols] = 50.0  # a bright band over `share` of the frame, far above the clip level
         y = np.minimum(convolve(x, g), 2.0)
         frac = float((y >= 2.0).mean())  # the band's glare clips a few columns more
-        assert (0.27 < frac < 0.33) if falls_back else (0.17 < frac < 0.23), frac
+        assert (0.19 < frac < 0.25) if falls_back else (0.09 < frac < 0.15), frac
         res = est(y, g, saturation=2.0)
         assert ("Wiener on the clipped capture" in res.info.get("note", "")) == falls_back
         assert bool(res.sources) != falls_back

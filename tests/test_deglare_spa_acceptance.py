@@ -145,9 +145,9 @@ def test_spa_working_is_reported_per_capture(scored):
         if r["glare_level"] == "low":
             assert "note" in w  # nothing clipped: spa is Wiener
             continue
-        if "note" in w:  # the guard (package docstring): over 25 % clipped, Wiener
+        if "note" in w:  # the guard (package docstring): over 18 % clipped, Wiener
             assert "Wiener on the clipped capture" in w["note"], w["note"]
-            assert r["saturated_fraction"] > 0.2
+            assert r["saturated_fraction"] > 0.15
             continue
         estimated += 1
         assert w["dark_points"] >= 3
@@ -161,7 +161,7 @@ def test_spa_working_is_reported_per_capture(scored):
 # rules that fail on spa on these captures, with the measured level means (4 captures per
 # level), marked xfail with the numbers; none now
 # (psnr-high failed on d7de62b: 19.92 dB against the input's 21.50, from the two captures whose
-# walls clip over a third of the frame; it holds since spa's guard at 25 % clipped)
+# walls clip over a third of the frame; it holds since spa's guard, now at 18 % clipped)
 MEASURED: dict = {}
 
 

@@ -96,35 +96,42 @@ cut at ``s``); Algorithm 1 estimates ``X_s`` from the stray light it leaves in t
 4. Substitute: ``Y^ = Y`` on ``U`` and ``max(G*X_s, s)`` on ``S`` (a clipped pixel was at least
    ``s``), with ``G*X_s`` summed directly on ``S`` when that
    is cheap, else from one full-size FFT convolution (:func:`simgen.camera.convolve.convolve`).
-5. ``Y' = Wiener(Y^, G, nsr)`` (:mod:`deglare.methods.wiener`, same ``nsr``): with no saturated
-   pixel, ``Y^ = Y`` and spa is exactly Wiener.
+5. ``Y' = Wiener(Y^, G, nsr)`` (:mod:`deglare.methods.wiener`, same ``nsr``), its correction
+   ``Y' - Y^`` weighted by the local signal-to-noise ratio (``keep_noise``, default on:
+   :mod:`deglare.methods.noise_gain`; the full inverse scales the capture's noise by ``1 / g0``
+   where nothing glares, 0.5-1.5 dB of PSNR lost at low glare on the demo's cameras): with no
+   saturated pixel, ``Y^ = Y`` and spa is exactly ``wiener(Y, keep_noise=True)`` (and with
+   ``keep_noise=False`` plain Wiener).
 6. The output on ``S`` (:mod:`~deglare.methods.spa.colour`): each clipped channel at most its
    clip level (the glare-free capture clips there too), and the core of a coloured light
    classed as a source in some channel in its fringe's colour (no hue flips).
 
-Guard (a choice the paper does not face): when more than ``max_saturated_fraction`` (25 %) of
+Guard (a choice the paper does not face): when more than ``max_saturated_fraction`` (18 %) of
 the pixels clip in some channel, ``S`` stays at the clip level and spa is Wiener on the clipped
-capture. Set from a measured curve: spa's log-RMSE minus Wiener's, per capture, with the guard
-off, on the demo dataset and ``datasets/spa_check.toml`` (155 captures with a clipped pixel):
+capture. Set from a measured curve: spa's log-RMSE minus Wiener's, per capture, by spa's own
+clipped share (any channel at its clip level), on the current camera model's ``demo`` and
+``spa_check`` datasets (2026-12-15; 320 captures, both TFs counted), the guard at 25 %:
 
-=====================  ===  ==========================  ===========================
-clipped fraction       n    spa - Wiener log-RMSE       share where spa is better
-=====================  ===  ==========================  ===========================
-up to 0.1 %            61   -0.041 (-0.312 .. +0.002)   0.61 (the rest: equal)
-0.1 - 1 %              30   -0.083 (-0.568 .. +0.000)   0.73
-1 - 3 %                19   -0.107 (-0.603 .. +0.001)   0.89
-3 - 10 %               12   -0.086 (-0.455 .. +0.013)   0.92
-10 - 20 %              2    -0.523 (-0.552 .. -0.495)   1.00
-30 - 50 %              11   +0.150 (+0.089 .. +0.237)   0
-50 - 70 %              5    +0.111 (+0.029 .. +0.290)   0
-above 70 %             15   +0.243 (+0.081 .. +0.499)   0
-=====================  ===  ==========================  ===========================
+=====================  ===  ==========================  ======================================
+spa's clipped share    n    spa - Wiener log-RMSE       where
+=====================  ===  ==========================  ======================================
+1 - 8.1 %              ...  -0.153 .. +0.207 by bin     spa better on most (GoPro tunnel e3:
+                                                        +0.21, surfaces read as sources)
+8.1 - 19.2 %           0    (no capture)
+19.2 % (IDS mono)      2    +0.146                      tunnel, exposure 4: -10.5 dB PSNR
+20.9 %                 2    +0.110                      -11.0 dB
+23.9 %                 2    +0.207                      -13.7 dB
+25.9 % and above       ...  0 (the guard)
+=====================  ===  ==========================  ======================================
 
-No capture of the two sets clips between 20 and 30 %; the threshold sits in that gap. Above
-it the clipped set is the scene itself (tunnel walls, a bus side, the exit) rather than a few
-lights, the dark points' light is the scene's own (``prior_outlier_share`` 0.86-1.0) and the
-fit turns that light into source radiance: 4-20 times too much on the 1.1-4-times-clip
-surfaces of a tunnel frame.
+Every capture from 19 % on is worse with the estimate (its clipped set is the lit tunnel walls,
+the dark points' light the scene's own) and none lies between 8.1 and 19.2 %; 18 % sits in that
+gap, below the three that lost. (An earlier curve, on datasets of an older camera model, had two
+captures at 10-20 % that spa improved and none at 20-30 %, hence the former 25 %.) Above it the
+clipped set is the scene itself (tunnel walls, a bus side, the exit) rather than a few lights,
+the dark points' light is the scene's own (``prior_outlier_share`` 0.86-1.0) and the fit turns
+that light into source radiance: 4-20 times too much on the 1.1-4-times-clip surfaces of a
+tunnel frame.
 
 The basis ``(G * 1[S_k])(p)`` is summed directly at the few hundred/thousand points ``p`` of
 ``D`` and the ring (exact); when ``points x saturated pixels`` exceeds ``direct_budget`` the

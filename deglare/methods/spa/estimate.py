@@ -27,6 +27,8 @@ from deglare.methods.spa.sources import AvoidBand, SourceEstimate, _ChannelProbl
 from simgen.camera.convolve import convolve
 from simgen.errors import InputError
 
+NEAR_CLIP_PX = 2  # demosaicing reach around a clipped pixel of a colour capture (near_clip_px)
+
 PARAMS = {
     "nsr": "noise-to-signal ratio of the final Wiener deconvolution (default 1e-4)",
     "refine": "residual-correction steps of the final Wiener deconvolution (default 0)",
@@ -40,7 +42,7 @@ PARAMS = {
     "margin_px": "D keeps this far from saturated pixels (default 3 px)",
     "max_components": "saturated components with their own radiance (default 24)",
     "max_saturated_fraction": "above this clipped share of the frame, no source estimate "
-                              "(Wiener on the clipped capture; default 0.25, from a measured "
+                              "(Wiener on the clipped capture; default 0.18, from a measured "
                               "curve: see the package docstring)",
     "near_clip_px": "reach (px) of demosaicing around a clipped pixel: no constraint or data "
                     "row there (default: 0 when the channels are identical, a mono sensor, "
@@ -78,7 +80,7 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
                  blur_sigma_px: float = 1.5, margin_px: int = 3, max_components: int = 24,
                  ring_points: int = 800, tol: float = 0.02, lam: float | None = None,
                  direct_budget: float = 3e7, max_layers: int = 6, scene_glare: bool = True,
-                 scene_fraction: float = 0.1, max_saturated_fraction: float = 0.25,
+                 scene_fraction: float = 0.1, max_saturated_fraction: float = 0.18,
                  near_clip_px: int | None = None, keep_noise: bool = True) -> SpaResult:
     """Algorithm 1 with its intermediate estimates (see :mod:`deglare.methods.spa`)."""
     img = as_image(image, "spa")
@@ -129,7 +131,7 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
     # within the demosaicing reach of a clipped pixel no channel is a datum (package docstring)
     if near_clip_px is None:  # a mono sensor's replicated channels were never demosaiced
         mono = C == 1 or all(np.array_equal(img[:, :, 0], img[:, :, c]) for c in range(1, C))
-        near_clip_px = 0 if mono else 2
+        near_clip_px = 0 if mono else NEAR_CLIP_PX
     info["near_clip_px"] = int(near_clip_px)
     avoid = (AvoidBand(_dilate(mask.any(axis=2), int(near_clip_px))) if near_clip_px > 0
              else None)
