@@ -14,10 +14,13 @@ at 0 before the colour matrix is not light the lens spread). Weight it by the lo
 gain of Lee (1980, "Digital image enhancement and noise filtering by use of local statistics",
 IEEE PAMI 2(2)):
 
-* its smooth part ``c_lo = B * c`` (Gaussian ``B``, ``SMOOTH_PX``) by ``mu^2 / (mu^2 +
-  sigma^2(mu))``: ``mu`` the local mean of the capture (Gaussian window ``WINDOW_PX``) and
-  ``sigma^2(mu)`` its noise variance at that level; a pixel whose level is below its noise
-  carries no light to correct;
+* its smooth part ``c_lo = B * c`` (Gaussian ``B``, ``SMOOTH_PX``) by ``max(0, 1 - 2
+  sigma^2(mu) / mu^2)``: ``mu`` the local mean of the capture (Gaussian window ``WINDOW_PX``)
+  and ``sigma^2(mu)`` its noise variance at that level; Lee's gain ``s^2 / mu^2`` with the
+  signal's power ``s^2 = mu^2 - FLOOR_POWER sigma^2``: pure noise, clipped at 0 by the ISP and
+  colour-matrixed, has a local mean of power up to 1.3 sigma^2 (a GoPro night capture), so a
+  level below ``sqrt(2) sigma`` carries no light to correct (with ``FLOOR_POWER`` 1 the demo's
+  low-glare PSNR was 0.1 dB lower);
 * its detail ``c - c_lo`` (where ``1 / g0`` amplifies the noise) in addition by ``max(0, 1 -
   sigma^2(mu) / v)`` with ``v`` the local variance of the capture (Lee's gain).
 
@@ -49,6 +52,10 @@ SAMPLES = 1 << 17  # the noise estimate reads about this many pixels (a regular 
 _SECOND_DIFF = np.zeros((5, 5))
 _SECOND_DIFF[::2, ::2] = [[1.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 1.0]]
 QUANTILE = 0.25  # a bin's noise: this quantile of its local variances, over its chi2 expectation
+# the local mean's power of pure noise after the ISP's clip at 0 and the colour matrix, in units
+# of the noise variance: 0.6-1.3 on a GoPro HERO5 night capture (its dark floor); a level is
+# signal above sqrt(FLOOR_POWER) sigma
+FLOOR_POWER = 2.0
 CHI2_1_Q25 = 0.10153104  # chi2.ppf(0.25, 1) = norm.ppf(0.625) ** 2 (a test checks it)
 
 
@@ -94,7 +101,7 @@ def keep_noise(capture: np.ndarray, deconvolved: np.ndarray) -> np.ndarray:
         e *= e
         e *= np.float32(1.0 / 36.0)
         nv = noise_variance(mu, e).astype(np.float32)
-        w_lo = np.clip(1.0 - nv / np.maximum(mu * mu, tiny), 0.0, 1.0)
+        w_lo = np.clip(1.0 - FLOOR_POWER * nv / np.maximum(mu * mu, tiny), 0.0, 1.0)
         w_hi = np.clip(1.0 - nv / np.maximum(var, tiny), 0.0, 1.0)
         c_lo = _gauss(c.astype(np.float32), SMOOTH_PX)
         out[:, :, k] = yc + w_lo * (c_lo + w_hi * (c - c_lo))
