@@ -81,12 +81,20 @@ def test_beats_wiener_in_the_unsaturated_halo(disks):
 
 
 def test_no_saturated_pixel_equals_wiener():
+    """Nothing clipped: spa is its step 5 alone, Wiener with the same noise weighting
+    (``keep_noise``, default on in spa) and the plain filter without it; on this noise-free
+    capture the weighting changes nothing (deglare.methods.noise_gain)."""
     X, _ = night_scene(sources=((40, 50, 2, 300.0),))
     Y = direct_capture(X, GSF)
     ref = wiener(Y, GSF)
+    tol = 1e-6 * float(np.abs(ref).max())
     for level in (None, float(Y.max()) * 1.01):
-        out = spa(Y, GSF, saturation=level)
-        np.testing.assert_allclose(out, ref, rtol=0, atol=1e-6 * float(np.abs(ref).max()))
+        np.testing.assert_allclose(spa(Y, GSF, saturation=level), wiener(Y, GSF, keep_noise=True),
+                                   rtol=0, atol=tol)
+        np.testing.assert_allclose(spa(Y, GSF, saturation=level, keep_noise=False), ref, rtol=0,
+                                   atol=tol)
+    np.testing.assert_allclose(wiener(Y, GSF, keep_noise=True), ref, rtol=0,
+                               atol=1e-4 * float(np.abs(ref).max()))
 
 
 def test_noise_keeps_recovery_within_ten_percent():
@@ -267,7 +275,12 @@ def test_mostly_clipped_frame_falls_back_to_wiener_on_the_clipped_capture():
     assert "Wiener on the clipped capture" in res.info["note"]
     assert res.sources == []
     w = np.asarray(wiener_deconvolve(y, g, 1e-4, 0)).reshape(res.output.shape)
-    np.testing.assert_allclose(res.output, w, rtol=1e-5, atol=1e-6)
+    plain = spa_estimate(y, g, saturation=2.0, keep_noise=False)
+    np.testing.assert_allclose(plain.output, w, rtol=1e-5, atol=1e-6)
+    # with the noise weighting (the default): the capture plus the weighted correction
+    from deglare.methods.noise_gain import keep_noise
+
+    np.testing.assert_allclose(res.output, keep_noise(y, w), rtol=1e-5, atol=1e-6)
     # below the threshold the estimate runs
     x2 = rng.uniform(0.5, 1.0, (48, 64, 1))
     x2[20:24, 30:34] = 300.0  # a source: 2 % of the frame clips
@@ -275,22 +288,22 @@ def test_mostly_clipped_frame_falls_back_to_wiener_on_the_clipped_capture():
     assert spa_estimate(y2, g, saturation=2.0).sources
 
 
-def test_guard_threshold_is_the_measured_gap_between_20_and_30_percent_clipped():
-    """The guard criterion (package docstring: spa better than Wiener on every measured capture
-    up to 20 % clipped, worse on every one from 32 %, none in between): about 30 % of the frame
-    clipped falls back to Wiener on the clipped capture, about 20 % is estimated."""
+def test_guard_threshold_is_the_measured_gap_between_8_and_19_percent_clipped():
+    """The guard criterion (package docstring: no measured capture clips between 8.1 and 19.2 %,
+    every one from 19.2 % on is worse with the estimate): about 20 % of the frame clipped falls
+    back to Wiener on the clipped capture, about 10 % is estimated."""
     from deglare.methods.spa.estimate import spa_estimate as est
     from simgen.camera.convolve import convolve
 
     g = ParametricGSF.exp(0.9, 2e-3, 1.0, 0.5)
     rng = np.random.default_rng(2)
-    for share, falls_back in ((0.25, True), (0.15, False)):
+    for share, falls_back in ((0.17, True), (0.10, False)):
         x = rng.uniform(0.2, 0.6, (60, 80, 1))
         cols = int(round(share * 80))
         x[:, :cols] = 50.0  # a bright band over `share` of the frame, far above the clip level
         y = np.minimum(convolve(x, g), 2.0)
         frac = float((y >= 2.0).mean())  # the band's glare clips a few columns more
-        assert (0.27 < frac < 0.33) if falls_back else (0.17 < frac < 0.23), frac
+        assert (0.19 < frac < 0.25) if falls_back else (0.09 < frac < 0.15), frac
         res = est(y, g, saturation=2.0)
         assert ("Wiener on the clipped capture" in res.info.get("note", "")) == falls_back
         assert bool(res.sources) != falls_back
