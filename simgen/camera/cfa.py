@@ -43,10 +43,20 @@ def mosaic(rgb: np.ndarray, pattern: str = "RGGB", gains=None, dtype=None, matri
     if pattern not in PATTERNS:
         raise InputError(f"cfa pattern {pattern!r} unknown (one of {', '.join(PATTERNS)})")
     out = np.empty(rgb.shape[:2], dtype=dtype or rgb.dtype)
+    full = None
+    if matrix is not None and np.asarray(rgb).dtype == np.float64:
+        # every channel's response in one pass over the image: OpenCV's transform forms the
+        # same float64 sums m0 a + m1 b + m2 c as the per-site loop below (bit-equal,
+        # tests/test_cfa.py), reading the image once instead of once per site and channel
+        import cv2
+
+        full = cv2.transform(np.ascontiguousarray(rgb), np.asarray(matrix, np.float64))
     for i, ch in enumerate(pattern):
         dy, dx, c = i // 2, i % 2, _IDX[ch]
         dst = out[dy::2, dx::2]
-        if matrix is not None:
+        if full is not None:
+            dst[...] = full[dy::2, dx::2, c]
+        elif matrix is not None:
             row = np.asarray(matrix)[c]
             terms = [j for j in range(3) if row[j] != 0]
             if terms == [c]:  # diagonal: one product, as ``gains``
@@ -111,59 +121,136 @@ def white_balance_gains_from_patch(linear: np.ndarray, patch) -> np.ndarray:
 
 
 # --- Menon 2007 (DDFAPD) -------------------------------------------------------------------------
-# Float32 re-implementation of colour-demosaicing's ``demosaicing_CFA_Bayer_Menon2007`` (same
-# algorithm, same border handling) with OpenCV's SIMD filters.  Border modes of the reference:
-# the 1-D directional filters use scipy ``mode="mirror"`` (d c b | a b c d, edge not repeated) =
-# ``cv2.BORDER_REFLECT_101``; the ``D -> d`` classifier convolution uses ``mode="constant"``
-# (zeros) = ``cv2.BORDER_CONSTANT``; the two-sample shift of ``D_H``/``D_V`` uses ``np.pad``
-# ``mode="reflect"`` (also edge not repeated).  scipy ``convolve`` flips its kernel, OpenCV
-# ``filter2D`` correlates: the asymmetric classifier kernel is flipped here.
+# Re-implementation of colour-demosaicing's ``demosaicing_CFA_Bayer_Menon2007`` (same algorithm,
+# same border handling) on the four quarter-resolution sub-lattices of the mosaic: every
+# quantity is computed only at the sites where the reference reads it (e.g. the directional
+# green estimates and the classifier at red and blue sites only), every filter is a sum of
+# shifted slices.  Border modes of the reference, and what they become on a sub-lattice:
+#
+# * the 1-D directional filters use scipy ``mode="mirror"`` (d c b | a b c d, edge not
+#   repeated, = ``cv2.BORDER_REFLECT_101``): the frame is padded by 2 that way and the
+#   sub-lattices are cut from the padded frame, so each comes with its mirrored neighbours;
+#   a neighbour of the *other* lattice across the edge is then the edge sample itself
+#   (``x[-1] = x[1]``), i.e. an edge-replicated sub-lattice;
+# * the ``D -> d`` classifier convolution uses ``mode="constant"``: zero-padded sub-lattices;
+# * the two-sample shift of ``D_H``/``D_V`` uses ``np.pad`` ``mode="reflect"``: only the last
+#   sample along the axis needs it (:func:`_mirror`).
 
-_M_H5 = np.array([[-0.25, 0.5, 0.5, 0.5, -0.25]], np.float64)  # Menon eq. (3): h_0 + h_1
-_M_H2 = np.array([[0.5, 0.0, 0.5]], np.float32)  # bilinear colour-difference interpolation
-_M_H3 = np.full((1, 3), 1.0 / 3.0, np.float32)  # refining-step FIR (Menon sec. IV)
-_M_K = np.array([[0, 0, 1, 0, 1],
-                 [0, 0, 0, 1, 0],
-                 [0, 0, 3, 0, 3],
-                 [0, 0, 0, 1, 0],
-                 [0, 0, 1, 0, 1]], np.float64)  # classifier neighbourhood (Menon eq. (6))
-_M_KH = np.ascontiguousarray(_M_K[::-1, ::-1])  # flipped: convolution as OpenCV correlation
-_M_KV = np.ascontiguousarray(_M_K.T[::-1, ::-1])
+def _mirror(i: int, n: int) -> int:
+    """Index ``i`` of a length-``n`` axis extended by mirroring about the end samples (numpy
+    ``reflect`` = scipy ``mirror`` = ``cv2.BORDER_REFLECT_101``, repeated as needed)."""
+    if n == 1:
+        return 0
+    period = 2 * (n - 1)
+    i %= period
+    return i if i < n else period - i
 
 
-def _fh(x: np.ndarray, k: np.ndarray) -> np.ndarray:
-    """Horizontal 1-D convolution (symmetric kernel ``k``), mirrored border (scipy 'mirror')."""
+def _edge_pad(x: np.ndarray, axis: int) -> np.ndarray:
+    """``x`` with its first and last sample along ``axis`` repeated once on each side."""
     import cv2
 
-    return cv2.filter2D(x, -1, k, borderType=cv2.BORDER_REFLECT_101)
+    return cv2.copyMakeBorder(x, *((1, 1, 0, 0) if axis == 0 else (0, 0, 1, 1)),
+                              cv2.BORDER_REPLICATE)
 
 
-def _fv(x: np.ndarray, k: np.ndarray) -> np.ndarray:
-    """Vertical 1-D convolution (symmetric kernel ``k``), mirrored border (scipy 'mirror')."""
-    import cv2
-
-    return cv2.filter2D(x, -1, k.T, borderType=cv2.BORDER_REFLECT_101)
+def _take(xp: np.ndarray, axis: int, start: int, n: int) -> np.ndarray:
+    return xp[start:start + n] if axis == 0 else xp[:, start:start + n]
 
 
-def _shift_diff(c: np.ndarray, axis: int) -> np.ndarray:
-    """``|c[j] - c[j + 2]|`` along ``axis``, ``c`` reflected (edge not repeated, ``np.pad``
-    ``mode="reflect"``) past the end."""
-    import cv2
+def _avg2(src: np.ndarray, axis: int, parity: int, n: int) -> np.ndarray:
+    """Mean of the two neighbours along ``axis`` (full-resolution offsets -1 and +1) of the
+    sites of the sub-lattice with coordinate parity ``parity`` along that axis (``n`` of them),
+    read from the other-parity sub-lattice ``src``; the frame's mirrored border makes ``src``
+    edge-replicated.  (``(a + b) / 2`` equals the reference's ``a / 2 + b / 2`` exactly.)"""
+    sp = _edge_pad(src, axis)
+    out = np.add(_take(sp, axis, parity, n), _take(sp, axis, parity + 1, n))
+    out *= np.float32(0.5)
+    return out
 
-    n = c.shape[axis]
-    if n < 3:  # tiny image: numpy's own repeated reflection
-        pad = ((0, 0), (0, 2)) if axis == 1 else ((0, 2), (0, 0))
-        p = np.pad(c, pad, mode="reflect")
-        return np.abs(c - (p[:, 2:] if axis == 1 else p[2:]))
-    d = np.empty_like(c)
-    if axis == 1:
-        cv2.absdiff(c[:, :-2], c[:, 2:], d[:, :-2])
-        d[:, -2] = 0.0  # c[n-2] - c[n-2]
-        np.abs(c[:, -1] - c[:, -3], out=d[:, -1])
+
+def _avg3(centre: np.ndarray, src: np.ndarray, axis: int, parity: int) -> np.ndarray:
+    """3-tap mean ``[1, 1, 1] / 3`` along ``axis`` at the sites of ``centre`` (Menon sec. IV
+    refining FIR): the site itself and its two neighbours from the other sub-lattice ``src``."""
+    n = centre.shape[axis]
+    sp = _edge_pad(src, axis)
+    out = np.add(_take(sp, axis, parity, n), _take(sp, axis, parity + 1, n))
+    out += centre
+    out *= np.float32(1.0 / 3.0)
+    return out
+
+
+def _colour_diff_estimates(Qp, p: int, q: int, n: tuple[int, int], shape):
+    """Green estimates and their colour-difference gradients at the red or blue sites of
+    parity ``(p, q)`` (float64; ``Qp[a][b]``: the ``(a, b)`` sub-lattice of the frame
+    mirror-padded by 2, so with one mirrored sample on each side).
+
+    Returns ``(G_H, G_V, Z_H, Z_V)``: the horizontal and vertical green (Menon eq. 3,
+    ``h_0 + h_1``) and ``D = |C - C shifted by two samples|`` with ``C = CFA - G``, zero-padded
+    by one sample (``Z[1:-1, 1:-1] = D``)."""
+    H, W = shape
+    nI, nJ = n
+    own = Qp[p][q]
+    c = own[1:1 + nI, 1:1 + nJ]
+    out = []
+    for axis in (1, 0):
+        if axis == 1:
+            far = own[1:1 + nI, 0:nJ], own[1:1 + nI, 2:2 + nJ]
+            cross = Qp[p][1 - q][1:1 + nI]
+            near = cross[:, q:q + nJ], cross[:, q + 1:q + 1 + nJ]
+        else:
+            far = own[0:nI, 1:1 + nJ], own[2:2 + nI, 1:1 + nJ]
+            cross = Qp[1 - p][q][:, 1:1 + nJ]
+            near = cross[p:p + nI], cross[p + 1:p + 1 + nI]
+        # C = c - G with G = h_0 + h_1 = (n0 + n1) / 2 + (c / 2 - (f0 + f1) / 4), in place
+        # (each step exact, so the order is free)
+        C = np.add(*far)
+        C *= 0.25
+        g = np.add(*near)
+        g *= 0.5
+        C -= g
+        C *= 2.0
+        C += c
+        C *= 0.5
+        g = np.subtract(c, C, out=g)
+        Z = np.zeros((C.shape[0] + 2, C.shape[1] + 2))  # zero-padded for the classifier
+        D = Z[1:-1, 1:-1]
+        # D[k] = |C[k] - C[k + 1]| along the axis; the last one reads the mirrored C
+        m = W if axis == 1 else H
+        pos = (q if axis == 1 else p) + 2 * (C.shape[axis] - 1)
+        k = (_mirror(pos + 2, m) - (q if axis == 1 else p)) // 2
+        if axis == 1:
+            np.subtract(C[:, :-1], C[:, 1:], out=D[:, :-1])
+            np.subtract(C[:, -1], C[:, k], out=D[:, -1])
+        else:
+            np.subtract(C[:-1], C[1:], out=D[:-1])
+            np.subtract(C[-1], C[k], out=D[-1])
+        np.abs(D, out=D)
+        out.append((g, Z))
+    (G_H, D_H), (G_V, D_V) = out
+    return G_H, G_V, D_H, D_V
+
+
+def _classifier(Z: np.ndarray, Zo: np.ndarray, p: int, q: int, vertical: bool) -> np.ndarray:
+    """Menon eq. (6) neighbourhood sums ``d_H`` (``d_V`` if ``vertical``) at the sites of
+    parity ``(p, q)``, from the zero-padded gradient sub-lattices of these sites (``Z``) and of
+    the other colour's sites (``Zo``, parity ``(1 - p, 1 - q)``): the reference's
+    ``convolve(D_H, k)``, ``k = [[0,0,1,0,1],[0,0,0,1,0],[0,0,3,0,3],[0,0,0,1,0],[0,0,1,0,1]]``
+    (``k^T`` for ``d_V``), i.e. ``d_H(y, x) = sum_{dy=-2,0,2} w_dy (D(y+dy, x) + D(y+dy, x-2))
+    + D(y-1, x-1) + D(y+1, x-1)`` with ``w = 1, 3, 1``; exact in float64 for float32 data."""
+    nI, nJ = Z.shape[0] - 2, Z.shape[1] - 2
+    if not vertical:
+        pair = Z[:, 1:1 + nJ] + Z[:, 0:nJ]  # x and x - 2
+        d = pair[0:nI] + pair[2:2 + nI]
+        d += 3.0 * pair[1:1 + nI]
+        d += Zo[p + 1:p + 1 + nI, q:q + nJ]  # (y + 1, x - 1)
+        d += Zo[p:p + nI, q:q + nJ]  # (y - 1, x - 1)
     else:
-        cv2.absdiff(c[:-2], c[2:], d[:-2])
-        d[-2] = 0.0
-        np.abs(c[-1] - c[-3], out=d[-1])
+        pair = Z[1:1 + nI] + Z[0:nI]  # y and y - 2
+        d = pair[:, 0:nJ] + pair[:, 2:2 + nJ]
+        d += 3.0 * pair[:, 1:1 + nJ]
+        d += Zo[p:p + nI, q + 1:q + 1 + nJ]  # (y - 1, x + 1)
+        d += Zo[p:p + nI, q:q + nJ]  # (y - 1, x - 1)
     return d
 
 
@@ -186,11 +273,13 @@ def demosaic_menon2007(raw: np.ndarray, pattern: str = "RGGB",
        blue/red sites, re-estimated from 3-tap-averaged colour differences.
 
     Follows colour-demosaicing's ``demosaicing_CFA_Bayer_Menon2007`` step by step, including its
-    border handling (see the module comment above), with OpenCV's SIMD filters and sub-lattice
-    (strided) updates.  The decision (steps 1-2) is computed in float64, exactly for float32
-    input, so it agrees with the reference's decision pixel for pixel, ties included; the rest
-    is float32, so the output equals the reference's to float32 rounding (~1e-7 of the signal
-    range).  ~0.35 s for 1936 x 1096 on 2 cores vs ~2.4 s for colour-demosaicing.
+    border handling (see the module comment above), but on the four quarter-resolution
+    sub-lattices, each quantity only where the reference reads it.  The decision (steps 1-2)
+    is computed in float64, exactly for float32 input of a bounded dynamic range (DN), so it
+    agrees with the reference's decision pixel for pixel, ties included; the rest is float32,
+    so the output equals the reference's to float32 rounding (``tests/test_cfa_menon.py``:
+    within 1e-5 of the signal range on random, clipped-HDR, tie and ramp mosaics, all four
+    patterns, odd and even sizes).
     """
     import cv2
 
@@ -199,98 +288,78 @@ def demosaic_menon2007(raw: np.ndarray, pattern: str = "RGGB",
     cfa = np.ascontiguousarray(np.squeeze(np.asarray(raw)), dtype=np.float32)
     if cfa.ndim != 2:
         raise InputError(f"Bayer image must be 2-D, got shape {np.shape(raw)}")
+    H, W = cfa.shape
+    if H < 2 or W < 2:
+        raise InputError(f"Bayer image must be at least 2 x 2, got {H} x {W}")
     pos = {ch: divmod(i, 2) for i, ch in enumerate(pattern) if ch != "G"}
     (ry, rx), (by, bx) = pos["R"], pos["B"]
-    sR = np.s_[ry::2, rx::2]  # red sites
-    sB = np.s_[by::2, bx::2]  # blue sites
-    sGr = np.s_[ry::2, bx::2]  # green sites in red rows (blue columns)
-    sGb = np.s_[by::2, rx::2]  # green sites in blue rows (red columns)
-    sG = (sGr, sGb)
+    sR, sB = np.s_[ry::2, rx::2], np.s_[by::2, bx::2]  # red, blue sites
+    sGr, sGb = np.s_[ry::2, bx::2], np.s_[by::2, rx::2]  # green in red rows, in blue rows
+    cR, cB = np.ascontiguousarray(cfa[sR]), np.ascontiguousarray(cfa[sB])
+    cGr, cGb = np.ascontiguousarray(cfa[sGr]), np.ascontiguousarray(cfa[sGb])
 
-    # 1. directional green estimates (eq. 3).  Steps 1-2 run in float64: for float32 samples
-    # every value up to the directional sums d_H, d_V is then exact (dyadic weights, few
-    # terms), so exact ties d_H = d_V -- common at the edges of clipped plateaus -- are decided
-    # as the reference decides them, not by float32 rounding.
-    cfa64 = cfa.astype(np.float64)
-    one = np.ones((1, 1))
-    F_H = cv2.sepFilter2D(cfa64, -1, _M_H5, one, borderType=cv2.BORDER_REFLECT_101)
-    F_V = cv2.sepFilter2D(cfa64, -1, one, _M_H5, borderType=cv2.BORDER_REFLECT_101)
-    # 2. decision.  The reference zeroes the colour differences at G sites; the classifier
-    # taps of an R/B site and the two-sample shift only ever read R/B sites, and the decision
-    # is used at R/B sites only, so the G sites are left as they come.
-    D_H = _shift_diff(cv2.subtract(cfa64, F_H), axis=1)
-    D_V = _shift_diff(cv2.subtract(cfa64, F_V), axis=0)
-    del cfa64
-    d_H = cv2.filter2D(D_H, -1, _M_KH, borderType=cv2.BORDER_CONSTANT)
-    d_V = cv2.filter2D(D_V, -1, _M_KV, borderType=cv2.BORDER_CONSTANT)
-    del D_H, D_V
-    M = cv2.compare(d_V, d_H, cv2.CMP_GE)  # 255: horizontal (uint8 mask for cv2.copyTo)
-    del d_H, d_V
-    G = cv2.copyTo(F_H, M, F_V).astype(np.float32)
-    del F_H, F_V
-    for s in sG:  # G sites keep the sample
-        G[s] = cfa[s]
+    # 1-2. directional green estimates and the decision, at red and blue sites, in float64:
+    # for float32 samples every value up to the sums d_H, d_V is then exact (dyadic weights,
+    # few terms), so exact ties d_H = d_V -- common at the edges of clipped plateaus -- are
+    # decided as the reference decides them, not by rounding.
+    if min(H, W) >= 3:
+        P = cv2.copyMakeBorder(cfa, 2, 2, 2, 2, cv2.BORDER_REFLECT_101)
+    else:
+        P = np.pad(cfa, 2, mode="reflect")
+    Qp = [[P[a::2, b::2].astype(np.float64) for b in (0, 1)] for a in (0, 1)]
+    del P
+    est = {}
+    for name, (p, q), c in (("R", (ry, rx), cR), ("B", (by, bx), cB)):
+        est[name] = _colour_diff_estimates(Qp, p, q, c.shape, (H, W))
+    del Qp
+    mask = {}  # True where the horizontal estimate is chosen
+    G = {}
+    for name, (p, q), other in (("R", (ry, rx), "B"), ("B", (by, bx), "R")):
+        G_H, G_V, D_H, D_V = est[name]
+        d_H = _classifier(D_H, est[other][2], p, q, vertical=False)
+        d_V = _classifier(D_V, est[other][3], p, q, vertical=True)
+        mask[name] = d_V >= d_H
+        G[name] = np.where(mask[name], G_H, G_V).astype(np.float32)
+    del est
+    mR, mB, GR, GB = mask["R"], mask["B"], G["R"], G["B"]
 
-    # 3. red and blue.  At G sites the neighbours along a row/column are R or B sites only, so
-    # one plane cfa - G carries R - G and B - G where each filter reads it.
-    R = np.empty_like(cfa)
-    B = np.empty_like(cfa)
-    D = cfa - G
-    hD, vD = _fh(D, _M_H2), _fv(D, _M_H2)
-    R[sR], B[sB] = cfa[sR], cfa[sB]
-    np.add(G[sGr], hD[sGr], out=R[sGr])
-    np.add(G[sGr], vD[sGr], out=B[sGr])
-    np.add(G[sGb], vD[sGb], out=R[sGb])
-    np.add(G[sGb], hD[sGb], out=B[sGb])
-    # red at blue sites and blue at red sites from R - B at the (green) neighbours
-    Y = D  # reuse: only G sites are read
-    for s in sG:
-        np.subtract(R[s], B[s], out=Y[s])
-    S = cv2.copyTo(_fh(Y, _M_H2), M, _fv(Y, _M_H2))  # along the chosen direction
-    np.add(cfa[sB], S[sB], out=R[sB])
-    np.subtract(cfa[sR], S[sR], out=B[sR])
-    del D, Y, hD, vD, S
+    # 3. red and blue at green sites from the colour differences at their R/B neighbours:
+    # Gr sites have R neighbours along the row and B neighbours along the column, Gb sites
+    # the other way round
+    nGr, nGb = cGr.shape, cGb.shape
+    DR, DB = cR - GR, cB - GB  # R - G at R sites, B - G at B sites
+    R_Gr = cGr + _avg2(DR, 1, bx, nGr[1])
+    B_Gr = cGr + _avg2(DB, 0, ry, nGr[0])
+    R_Gb = cGb + _avg2(DR, 0, by, nGb[0])
+    B_Gb = cGb + _avg2(DB, 1, rx, nGb[1])
+    # red at blue sites and blue at red sites from R - B at the (green) neighbours, along the
+    # chosen direction
+    Y_Gr, Y_Gb = R_Gr - B_Gr, R_Gb - B_Gb
+    R_B = cB + np.where(mB, _avg2(Y_Gb, 1, bx, cB.shape[1]), _avg2(Y_Gr, 0, by, cB.shape[0]))
+    B_R = cR - np.where(mR, _avg2(Y_Gr, 1, rx, cR.shape[1]), _avg2(Y_Gb, 0, ry, cR.shape[0]))
+    del DR, DB, Y_Gr, Y_Gb
 
-    if refining_step:
-        _menon2007_refine(cfa, R, G, B, M, sR, sB, sGr, sGb)
-    return cv2.merge((R, G, B))
+    if refining_step:  # Menon sec. IV, as colour-demosaicing's ``refining_step_Menon2007``
+        # green at R (B) sites from the 3-tap mean of R - G (B - G) along the chosen direction
+        S = np.where(mR, _avg3(cR - GR, R_Gr - cGr, 1, rx), _avg3(cR - GR, R_Gb - cGb, 0, ry))
+        GR = cR - S
+        S = np.where(mB, _avg3(cB - GB, B_Gb - cGb, 1, bx), _avg3(cB - GB, B_Gr - cGr, 0, by))
+        GB = cB - S
+        # red and blue at G sites from R - G (B - G) at the R (B) neighbours
+        QR, QB = cR - GR, cB - GB
+        R_Gr = cGr + _avg2(QR, 1, bx, nGr[1])
+        B_Gr = cGr + _avg2(QB, 0, ry, nGr[0])
+        R_Gb = cGb + _avg2(QR, 0, by, nGb[0])
+        B_Gb = cGb + _avg2(QB, 1, rx, nGb[1])
+        # red at B sites and blue at R sites from the 3-tap mean of R - B
+        RB_R, RB_B, RB_Gr, RB_Gb = cR - B_R, R_B - cB, R_Gr - B_Gr, R_Gb - B_Gb
+        R_B = cB + np.where(mB, _avg3(RB_B, RB_Gb, 1, bx), _avg3(RB_B, RB_Gr, 0, by))
+        B_R = cR - np.where(mR, _avg3(RB_R, RB_Gr, 1, rx), _avg3(RB_R, RB_Gb, 0, ry))
+        del S, QR, QB, RB_R, RB_B, RB_Gr, RB_Gb
 
-
-def _menon2007_refine(cfa, R, G, B, M, sR, sB, sGr, sGb) -> None:
-    """Menon et al. 2007 sec. IV refining step, in place on the float32 planes R, G, B (as
-    colour-demosaicing's ``refining_step_Menon2007``); ``M`` uint8, 255 where horizontal."""
-    import cv2
-
-    # green at R (B) sites from the 3-tap average of R - G (B - G) along the chosen direction.
-    # Horizontal filter: R - G on red rows, B - G on blue rows; vertical: R - G on red
-    # columns, B - G on blue columns.
-    Ph = np.empty_like(cfa)
-    Pv = np.empty_like(cfa)
-    np.subtract(R[sR], G[sR], out=Ph[sR])
-    Pv[sR] = Ph[sR]
-    np.subtract(B[sB], G[sB], out=Ph[sB])
-    Pv[sB] = Ph[sB]
-    np.subtract(R[sGr], G[sGr], out=Ph[sGr])
-    np.subtract(B[sGr], G[sGr], out=Pv[sGr])
-    np.subtract(B[sGb], G[sGb], out=Ph[sGb])
-    np.subtract(R[sGb], G[sGb], out=Pv[sGb])
-    S = cv2.copyTo(_fh(Ph, _M_H3), M, _fv(Pv, _M_H3))  # along the chosen direction
-    np.subtract(R[sR], S[sR], out=G[sR])
-    np.subtract(B[sB], S[sB], out=G[sB])
-
-    # red and blue at G sites from R - G (B - G) at the R (B) neighbours
-    Q = Ph  # reuse: only R and B sites are read
-    np.subtract(R[sR], G[sR], out=Q[sR])
-    np.subtract(B[sB], G[sB], out=Q[sB])
-    hQ, vQ = _fh(Q, _M_H2), _fv(Q, _M_H2)
-    np.add(G[sGr], hQ[sGr], out=R[sGr])
-    np.add(G[sGr], vQ[sGr], out=B[sGr])
-    np.add(G[sGb], vQ[sGb], out=R[sGb])
-    np.add(G[sGb], hQ[sGb], out=B[sGb])
-
-    # red at B sites and blue at R sites from the 3-tap average of R - B
-    RB = Pv
-    np.subtract(R, B, out=RB)
-    S = cv2.copyTo(_fh(RB, _M_H3), M, _fv(RB, _M_H3))
-    np.add(B[sB], S[sB], out=R[sB])
-    np.subtract(R[sR], S[sR], out=B[sR])
+    out = np.empty((H, W, 3), np.float32)
+    for s, rgb in ((sR, (cR, GR, B_R)), (sB, (R_B, GB, cB)), (sGr, (R_Gr, cGr, B_Gr)),
+                   (sGb, (R_Gb, cGb, B_Gb))):
+        for ch in range(3):
+            out[s + (ch,)] = rgb[ch]
+    return out

@@ -352,8 +352,13 @@ def colour_process(lin: np.ndarray, gains, ccm, sat: float) -> tuple[np.ndarray,
     gains = np.asarray(gains, np.float64)
     if ccm is None and np.all(gains == 1.0):
         return lin, float(sat)
+    import cv2
+
     white = float(sat * gains.min())
-    out = lin * gains.astype(np.float32)[None, None, :]
+    # per-channel gains with OpenCV (bit-equal to the float32 product; numpy's broadcast over
+    # a last axis of 3 is ~4x slower)
+    out = cv2.multiply(np.ascontiguousarray(lin, np.float32),
+                       tuple(float(v) for v in gains.astype(np.float32)) + (0.0,))
     np.minimum(out, np.float32(white), out=out)
     if ccm is not None:
         out = out @ np.asarray(ccm, np.float32).T
