@@ -134,3 +134,37 @@ def test_cfa_capture_demosaics_to_rgb():
     mono = dataclasses.replace(prof, sensor=dataclasses.replace(prof.sensor, cfa=None))
     cap = Camera(mono, gsf=ParametricGSF.delta(), effects=[]).expose(rad, 1.0, seed=0)
     assert cap.raw.shape == (32, 40, 3)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+@pytest.mark.parametrize("pattern", ["RGGB", "BGGR", "GRBG", "GBRG"])
+def test_mosaic_with_matrix_equals_per_site_sums_bit_for_bit(pattern, dtype):
+    # the colour-matrix mosaic (one cv2.transform pass for float64 images) against the sums
+    # written out here site by site, in the image's precision, term order m0 a + m1 b + m2 c
+    rng = np.random.default_rng(7)
+    rgb = (rng.random((37, 51, 3)) * 4e3).astype(dtype)
+    matrix = rng.uniform(-0.3, 1.5, (3, 3)).astype(np.float32)
+    out = mosaic(rgb, pattern, matrix=matrix, dtype=np.float32)
+    idx = {"R": 0, "G": 1, "B": 2}
+    want = np.empty((37, 51), np.float32)
+    for y in range(37):
+        for x in range(51):
+            k = idx[pattern[2 * (y % 2) + x % 2]]
+            a, b, c = (rgb[y, x, j] for j in range(3))
+            m = matrix[k].astype(dtype)
+            want[y, x] = (a * m[0] + b * m[1]) + c * m[2]
+    np.testing.assert_array_equal(out, want)
+
+
+def test_colour_process_gains_bit_equal_to_float32_products():
+    from simgen.camera.model import colour_process
+
+    rng = np.random.default_rng(8)
+    lin = (rng.random((9, 13, 3)) * 4000).astype(np.float32)
+    gains = np.array([2.0239, 1.0, 1.6883])
+    out, white = colour_process(lin, gains, None, 4000.0)
+    g32 = gains.astype(np.float32)
+    want = np.minimum(np.stack([lin[:, :, c] * g32[c] for c in range(3)], axis=2),
+                      np.float32(4000.0))
+    assert white == 4000.0 and out.dtype == np.float32
+    np.testing.assert_array_equal(out, want)

@@ -27,6 +27,7 @@ from simgen.camera.cfa import demosaic, mosaic
 from simgen.camera.convolve import Convolver
 from simgen.camera.effects import EffectContext, resolve
 from simgen.camera.gsf import GSF, ParametricGSF
+from simgen.camera.memory import small_pages
 from simgen.camera.profile import CameraProfile
 from simgen.camera.sensor import electrons_to_dn, fixed_patterns, read_out, simulate_charge
 from simgen.camera.spectral import electrons_per_unit_radiance
@@ -125,6 +126,7 @@ class Camera:
         return g
 
     # -- stages ----------------------------------------------------------------------------
+    @small_pages()
     def optical_image(self, radiance: np.ndarray, glare_free: bool = False, ideal: bool = False
                       ) -> np.ndarray:
         """Sensor-plane image in radiance units: ``L conv g`` plus optical effects (float64)."""
@@ -139,6 +141,7 @@ class Camera:
             img = eff.apply(img, ctx, **params)
         return np.clip(img, 0.0, None)  # FFT round-off can give -1e-12 next to zeros
 
+    @small_pages()
     def capture(self, optical: np.ndarray, exposure_ms: float, *, tf: str | None = None,
                 bits: int | None = None, seed: int = 0, ideal: bool = False,
                 glare_free: bool = False, white_balance=None, tf_params: dict | None = None,
@@ -248,6 +251,7 @@ class Camera:
         }
         return CameraCapture(lin32, enc.astype(np.float32), code, raw, saturated, meta)
 
+    @small_pages()
     def mean_linear(self, optical: np.ndarray, exposure_ms: float, glare_free: bool = False,
                     frame: int = 0) -> np.ndarray:
         """Noise-free expected DN above black (float64, H x W x 3): the camera model with its
@@ -316,6 +320,7 @@ class Camera:
         optical = self.optical_image(radiance, glare_free=glare_free, ideal=ideal)
         return self.capture(optical, exposure_ms, ideal=ideal, glare_free=glare_free, **kw)
 
+    @small_pages()
     def sweep(self, radiance: np.ndarray, exposures_ms, *, glare_free: bool = False,
               ideal: bool = False, threads: int | None = None, **kw) -> list[CameraCapture]:
         """Many exposures of one radiance map with a single optics pass.
