@@ -43,20 +43,27 @@ def mosaic(rgb: np.ndarray, pattern: str = "RGGB", gains=None, dtype=None, matri
     if pattern not in PATTERNS:
         raise InputError(f"cfa pattern {pattern!r} unknown (one of {', '.join(PATTERNS)})")
     out = np.empty(rgb.shape[:2], dtype=dtype or rgb.dtype)
-    full = None
     if matrix is not None and np.asarray(rgb).dtype == np.float64:
         # every channel's response in one pass over the image: OpenCV's transform forms the
         # same float64 sums m0 a + m1 b + m2 c as the per-site loop below (bit-equal,
-        # tests/test_cfa.py), reading the image once instead of once per site and channel
+        # tests/test_cfa.py), reading the image once instead of once per site and channel;
+        # in bands of rows, so the float64 work array stays small and is reused
         import cv2
 
-        full = cv2.transform(np.ascontiguousarray(rgb), np.asarray(matrix, np.float64))
+        m = np.asarray(matrix, np.float64)
+        band = 64  # even: each band starts on a row of the pattern's first row
+        buf = np.empty((band,) + rgb.shape[1:], np.float64)
+        for y0 in range(0, rgb.shape[0], band):
+            n = min(band, rgb.shape[0] - y0)
+            full = cv2.transform(np.ascontiguousarray(rgb[y0:y0 + n]), m, dst=buf[:n])
+            for i, ch in enumerate(pattern):
+                dy, dx = i // 2, i % 2
+                out[y0 + dy:y0 + n:2, dx::2] = full[dy::2, dx::2, _IDX[ch]]
+        return out
     for i, ch in enumerate(pattern):
         dy, dx, c = i // 2, i % 2, _IDX[ch]
         dst = out[dy::2, dx::2]
-        if full is not None:
-            dst[...] = full[dy::2, dx::2, c]
-        elif matrix is not None:
+        if matrix is not None:
             row = np.asarray(matrix)[c]
             terms = [j for j in range(3) if row[j] != 0]
             if terms == [c]:  # diagonal: one product, as ``gains``
@@ -182,8 +189,8 @@ def _avg3(centre: np.ndarray, src: np.ndarray, axis: int, parity: int) -> np.nda
 
 def _colour_diff_estimates(Qp, p: int, q: int, n: tuple[int, int], shape):
     """Green estimates and their colour-difference gradients at the red or blue sites of
-    parity ``(p, q)`` (float64; ``Qp[a][b]``: the ``(a, b)`` sub-lattice of the frame
-    mirror-padded by 2, so with one mirrored sample on each side).
+    parity ``(p, q)`` (computed in float64; ``Qp[a][b]``: the float32 ``(a, b)`` sub-lattice of
+    the frame mirror-padded by 2, so with one mirrored sample on each side).
 
     Returns ``(G_H, G_V, Z_H, Z_V)``: the horizontal and vertical green (Menon eq. 3,
     ``h_0 + h_1``) and ``D = |C - C shifted by two samples|`` with ``C = CFA - G``, zero-padded
@@ -204,15 +211,15 @@ def _colour_diff_estimates(Qp, p: int, q: int, n: tuple[int, int], shape):
             near = cross[p:p + nI], cross[p + 1:p + 1 + nI]
         # C = c - G with G = h_0 + h_1 = (n0 + n1) / 2 + (c / 2 - (f0 + f1) / 4), in place
         # (each step exact, so the order is free)
-        C = np.add(*far)
+        C = np.add(*far, dtype=np.float64)
         C *= 0.25
-        g = np.add(*near)
+        g = np.add(*near, dtype=np.float64)
         g *= 0.5
         C -= g
         C *= 2.0
         C += c
         C *= 0.5
-        g = np.subtract(c, C, out=g)
+        g = np.subtract(c, C, out=g).astype(np.float32)  # G: only selected and stored
         Z = np.zeros((C.shape[0] + 2, C.shape[1] + 2))  # zero-padded for the classifier
         D = Z[1:-1, 1:-1]
         # D[k] = |C[k] - C[k + 1]| along the axis; the last one reads the mirrored C
@@ -306,7 +313,7 @@ def demosaic_menon2007(raw: np.ndarray, pattern: str = "RGGB",
         P = cv2.copyMakeBorder(cfa, 2, 2, 2, 2, cv2.BORDER_REFLECT_101)
     else:
         P = np.pad(cfa, 2, mode="reflect")
-    Qp = [[P[a::2, b::2].astype(np.float64) for b in (0, 1)] for a in (0, 1)]
+    Qp = [[np.ascontiguousarray(P[a::2, b::2]) for b in (0, 1)] for a in (0, 1)]
     del P
     est = {}
     for name, (p, q), c in (("R", (ry, rx), cR), ("B", (by, bx), cB)):
@@ -319,7 +326,7 @@ def demosaic_menon2007(raw: np.ndarray, pattern: str = "RGGB",
         d_H = _classifier(D_H, est[other][2], p, q, vertical=False)
         d_V = _classifier(D_V, est[other][3], p, q, vertical=True)
         mask[name] = d_V >= d_H
-        G[name] = np.where(mask[name], G_H, G_V).astype(np.float32)
+        G[name] = np.where(mask[name], G_H, G_V)  # float32: exact conversions, then chosen
     del est
     mR, mB, GR, GB = mask["R"], mask["B"], G["R"], G["B"]
 

@@ -218,7 +218,7 @@ class Camera:
 
         lin32 = lin.astype(np.float32, copy=False)
         enc = encode_dn(lin32, sat, tf, **tfp)
-        code = quantise(enc, bits)
+        code = quantise(enc, bits, overwrite=not ideal)  # a capture keeps enc only if ideal
         if not ideal:
             enc = code.astype(np.float32)
             enc *= np.float32(1.0 / (2**bits - 1))
@@ -249,7 +249,8 @@ class Camera:
             "shape": [H, W, 3],
             "versions": package_versions(),
         }
-        return CameraCapture(lin32, enc.astype(np.float32), code, raw, saturated, meta)
+        return CameraCapture(lin32, enc.astype(np.float32, copy=False), code, raw, saturated,
+                             meta)
 
     @small_pages()
     def mean_linear(self, optical: np.ndarray, exposure_ms: float, glare_free: bool = False,

@@ -62,6 +62,11 @@ def encode(linear, tf: str = "gamma", **params) -> np.ndarray:
     p = _params(tf, params)
     v = np.asarray(linear)
     v = np.clip(v if v.dtype in (np.float32, np.float64) else v.astype(np.float64), 0.0, 1.0)
+    return _encode_clipped(v, tf, p)
+
+
+def _encode_clipped(v, tf: str, p: dict) -> np.ndarray:
+    """:func:`encode` of values already clipped to [0, 1] (``v`` may be overwritten)."""
     if tf == "gamma":
         if isinstance(v, np.ndarray):  # in place: v is np.clip's new array
             return np.power(v, v.dtype.type(1.0 / p["gamma"]), out=v)
@@ -113,13 +118,15 @@ def check_bits(bits: int, source: str = "bits") -> int:
     return int(bits)
 
 
-def quantise(encoded, bits: int = 8) -> np.ndarray:
-    """Round encoded values in [0, 1] to integer codes (uint8 for 8 bits, else uint16)."""
+def quantise(encoded, bits: int = 8, overwrite: bool = False) -> np.ndarray:
+    """Round encoded values in [0, 1] to integer codes (uint8 for 8 bits, else uint16).
+    ``overwrite``: a float ``encoded`` may be used as the work array (the caller drops it)."""
     bits = check_bits(bits)
     e = np.asarray(encoded)
     if e.dtype not in (np.float32, np.float64):
         e = e.astype(np.float64)
-    codes = np.clip(e, 0.0, 1.0)
+        overwrite = True
+    codes = np.clip(e, 0.0, 1.0, out=e if overwrite and e.ndim else None)
     codes *= codes.dtype.type(2**bits - 1)
     np.rint(codes, out=codes)
     return codes.astype(np.uint8 if bits == 8 else np.uint16)
@@ -144,7 +151,10 @@ def encode_dn(linear_dn, saturation_dn, tf: str = "gamma", **params) -> np.ndarr
     if v.dtype not in (np.float32, np.float64):
         v = v.astype(np.float64)
     sat = np.asarray(saturation_dn, np.float64)
-    return encode(v * (1.0 / sat).astype(v.dtype), tf, **params)
+    p = _params(tf, params)
+    v = v * (1.0 / sat).astype(v.dtype)  # a new array: clipped and encoded in place
+    return _encode_clipped(np.clip(v, 0.0, 1.0, out=v if isinstance(v, np.ndarray) else None),
+                           tf, p)
 
 
 def encode_codes(linear_dn, saturation_dn, tf: str, bits: int, **params) -> np.ndarray:
