@@ -174,3 +174,18 @@ def test_bad_bits(bits):
         quantise(0.5, bits)
     with pytest.raises(InputError):
         check_bits(bits)
+
+
+def test_quantise_overwrite_gives_the_same_codes_and_only_then_reuses_the_input():
+    from simgen.camera.transfer import encode_dn
+
+    rng = np.random.default_rng(4)
+    lin = (rng.random((7, 9, 3)) * 5000 - 500).astype(np.float32)  # below 0 and above white
+    enc = encode_dn(lin, 4000.0, "gamma")
+    kept = enc.copy()
+    codes = quantise(enc, 8)
+    np.testing.assert_array_equal(enc, kept)  # the default leaves the input alone
+    by_hand = np.rint(np.clip(np.clip(lin * np.float32(1 / 4000.0), 0, 1) ** np.float32(1 / 2.2),
+                              0, 1) * np.float32(255)).astype(np.uint8)
+    np.testing.assert_array_equal(codes, by_hand)
+    np.testing.assert_array_equal(quantise(enc, 8, overwrite=True), codes)
