@@ -10,7 +10,7 @@ For each size (the demo's, from datasets/demo.toml, and the IMX290's full 1936x1
   convolution, 20 sensor captures) / time of rendering that frame, both measured in this run.
   Target: at most 0.25 (the camera model is cheap next to the render it reuses). For a Bayer
   profile the same sweep is also timed with bilinear instead of the profile's demosaicing
-  (``sweep_cost_ratio_bilinear``), since Menon 2007 dominates the camera stage.
+  (``sweep_cost_ratio_bilinear``): what Menon 2007 adds to the camera stage.
 * the same ratios in process CPU time (all threads: the renderer's, the FFT's, the noise
   draw's), ``sweep_cost_ratio_cpu`` and ``sweep_cost_ratio_bilinear_cpu``: on a machine shared
   with other jobs, wall time depends on when each stage ran, CPU time much less.
