@@ -53,6 +53,10 @@ def register(sub) -> None:
                    "half as many per out-of-registry effect and per pair)")
     v.add_argument("--cases", help="comma-separated case labels to run (effect names, null, "
                    "oor, pair; default all)")
+    v.add_argument("--scenes", help="comma-separated scenes (analytic, tunnel, night_road; "
+                   "default all; trial k of each case on scene k mod n)")
+    v.add_argument("--dataset", help="generated dataset whose frames are the rendered scenes "
+                   "(default: tiny built-in Mitsuba renders, made once at the start)")
     v.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     v.add_argument("--seed", type=int, default=0)
     v.add_argument("--out", help="report directory")
@@ -173,9 +177,19 @@ def run_validate(args) -> int:
     prof = load_profile(args.camera)
     if args.trials < 1:
         raise InputError(f"--trials {args.trials}: at least 1")
+    from simgen.gap.scenes import SCENE_NAMES
+
     cases = [c.strip() for c in args.cases.split(",") if c.strip()] if args.cases else None
+    scenes = [c.strip() for c in args.scenes.split(",") if c.strip()] if args.scenes else \
+        list(SCENE_NAMES)
+    for s in scenes:
+        if s not in SCENE_NAMES:
+            raise InputError(f"--scenes: unknown scene {s!r} (one of {', '.join(SCENE_NAMES)})")
+    if not scenes:
+        raise InputError("--scenes: empty")
     res = validate_trials(prof, args.trials, args.seed, cases=cases,
-                          progress=not args.json and args.workers == 1, workers=args.workers)
+                          progress=not args.json and args.workers == 1, workers=args.workers,
+                          scenes=scenes, dataset=args.dataset)
     res["acceptance"] = {k: {"threshold": t, "value": res.get(k),
                              "met": res.get(k) is None or res[k] >= t} for k, t in ACCEPT.items()}
     if args.out:
@@ -185,6 +199,9 @@ def run_validate(args) -> int:
     else:
         for case, row in res["confusion"].items():
             print(f"{case:16s} " + ", ".join(f"{k}: {v}" for k, v in sorted(row.items())))
+        for sc, m in res["per_scene"].items():
+            print(f"scene {sc:12s} " + ", ".join(
+                f"{k} {'n/a' if m[k] is None else format(m[k], '.2f')}" for k in ACCEPT))
         for k, a in res["acceptance"].items():
             val = "n/a" if a["value"] is None else f"{a['value']:.2f}"
             print(f"{k:20s} {val} (>= {a['threshold']}) {'ok' if a['met'] else 'MISSED'}")

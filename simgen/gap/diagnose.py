@@ -162,17 +162,20 @@ class GapProblem(NoiseFloor):
     def part(self, name: str = "all") -> np.ndarray:
         """Valid samples of ``"all"`` pixels, the ``"fit"`` tiles (a checkerboard of
         ``tile_px`` tiles) or the held-out ``"test"`` tiles."""
-        if name == "all":
-            return self.mask
+        return self.mask if name == "all" else self.mask & self.split(name)
+
+    def split(self, name: str) -> np.ndarray:
+        """H x W x 1 bool: the ``"fit"`` tiles (a checkerboard of ``tile_px`` tiles) or the
+        held-out ``"test"`` tiles, whatever their validity (all True for ``"all"``)."""
         H, W = self.mask.shape[:2]
+        if name == "all":
+            return np.ones((H, W, 1), bool)
         t = self.tile_px
         yy, xx = np.mgrid[:H, :W]
         fit = ((yy // t + xx // t) % 2 == 0)[:, :, None]
-        if name == "fit":
-            return self.mask & fit
-        if name == "test":
-            return self.mask & ~fit
-        raise ValueError(name)
+        if name not in ("fit", "test"):
+            raise ValueError(name)
+        return fit if name == "fit" else ~fit
 
     @property
     def log_real(self) -> np.ndarray:

@@ -23,6 +23,8 @@ import numpy as np
 from simgen.camera.model import Camera
 from simgen.gap.verdict import NO_GAP_MARGIN, Z_NO_GAP
 
+P_NO_GAP = 0.5 * math.erfc(Z_NO_GAP / math.sqrt(2.0))  # one-sided normal p of z = Z_NO_GAP
+
 
 class NoiseFloor:
     """Noise-floor measurement and the excess / improvement tests (see the module docstring)."""
@@ -99,10 +101,10 @@ class NoiseFloor:
         m = self.mask
         if np.allclose(sim[m], self.base_sim[m], rtol=1e-4, atol=0.0):
             # the candidate changes nothing that is scored (amplitude 0): the base floor
-            floors[id(sim)] = (sim, self._draw_sq(), self.noise_sq())
+            floors[id(sim)] = (sim, self._draw_sq(), self.noise_sq(), None)
             return
         q = self._sq_against(self.noise_draws(camera), sim)
-        floors[id(sim)] = (sim, q, self._combine(q, sim))
+        floors[id(sim)] = (sim, q, self._combine(q, sim), camera)
 
     def noise_sq(self, sim: np.ndarray | None = None) -> np.ndarray:
         """Per-sample squared log residual of a perfect simulator (mean over the draws that are
@@ -129,42 +131,117 @@ class NoiseFloor:
         m = self.part(part)
         return float(np.sqrt(self.noise_sq(sim)[m].mean())) if m.any() else 0.0
 
+    null_draw_count = 6
+
+    def _exchangeable(self) -> bool:
+        """Can the no-gap test draw captures exactly as the real one was made (a plain
+        :class:`~simgen.gap.diagnose.GapProblem`: its mask is the validity test and nothing
+        else)? Subclasses with their own draws or extra mask conditions use the two-draw
+        test."""
+        from simgen.gap.diagnose import GapProblem
+
+        return type(self) is GapProblem and "_tile_px" not in self.__dict__
+
+    def null_draws(self, sim: np.ndarray | None = None) -> list:
+        """``null_draw_count`` further captures of the simulator whose mean is ``sim`` (the
+        base one, or a candidate measured by :meth:`measure_floor`), seeded apart from the
+        floor's draws (:meth:`noise_draws`): stand-ins for a real capture under "no gap"."""
+        rec = self._floor_record(sim)
+        cam = self.camera if rec is None or rec[3] is None else rec[3]
+        cache = self.__dict__.setdefault("_null_cache", {})
+        key = id(cam)
+        if key not in cache or cache[key][0] is not cam:
+            fpn = getattr(self.camera, "_fpn", None)
+            if cam is not self.camera and fpn:
+                cam._fpn = fpn
+            opt = self.optical(cam)
+            cache[key] = (cam, [cam.capture(opt, self.exposure_ms, seed=2**21 + 31 * i,
+                                            white_balance="none").linear.astype(np.float64)
+                                for i in range(self.null_draw_count)])
+        return cache[key][1]
+
     def excess_test(self, sim: np.ndarray, part: str = "all") -> dict:
-        """Is the squared gap above the measured floor? Ratio estimate of the excess per sample,
-        ``e = sum(d^2 - n^2) / N``, with its standard error from the spread of the per-tile sums
-        (tiles are much larger than the demosaicing's noise correlation, so they are close to
-        independent): ``z = e / se``. The test accounts for the number of pixels through the
-        number of tiles; ``excess_rel = e / floor^2``. The standard error is taken under "no
-        gap": from the tile sums of the difference of two noise draws."""
+        """Is the squared gap above the noise floor? (The stated no-gap test.)
+
+        ``e = sum(d^2 - n^2) / N`` over the valid samples of ``part`` (``n^2``: the floor of
+        :meth:`noise_sq`, from the two floor draws). Under "no gap" the real capture is one
+        more capture of the simulator; the test compares it with ``null_draw_count`` (6) such
+        captures made here (:meth:`null_draws`), each selected by the same validity test and
+        scored by the same ``e`` against the same floor: ``excess = e_real - mean_j e_j``.
+        The comparison is exact whatever the selection does. (Against the floor directly, ``e``
+        was biased upward by ~5 % of the floor's square on rendered frames: samples next to a
+        clipped source read it through the demosaicing, lie near the 0.95 x saturation
+        validity limit, and count in the real capture when just below it while the draws at
+        the same place are often above it and drop out; ``z`` of the null case averaged 3.6
+        on a tunnel frame.) Its standard error comes from the spread of the per-tile sums over
+        the null draws, ``se^2 = (1 + 1/K) sum_t s_t^2 / N^2`` (tiles are much larger than the
+        demosaicing's correlation), so the test accounts for the number of pixels through the
+        tiles and their spread; ``z = excess / se`` is referred to Student's t with the
+        Welch-Satterthwaite degrees of freedom ``nu = (K - 1) (sum_t s_t^2)^2 / sum_t s_t^4``
+        (a few dominant tiles leave few degrees of freedom). Significant when the one-sided
+        ``p`` is below that of ``z = Z_NO_GAP`` under the normal law (0.00135) and
+        ``excess_rel = excess / floor^2 >= NO_GAP_MARGIN``.
+
+        Problems whose draws are not plain captures (:meth:`_exchangeable`: photo pairs,
+        joint folders, pyramid levels) use the two-draw test: ``e`` against the floor, the
+        standard error from the tile sums of the difference of the two floor draws."""
+        from scipy import stats
+
         m = self.part(part)
         d = self.residual(sim)
         n2 = self.noise_sq(sim)
-        x = np.where(m, d * d - n2, 0.0).sum(axis=2).ravel()
-        n = m.sum(axis=2).ravel().astype(np.float64)
         tid = self.tiles().ravel()
-        S = np.bincount(tid, weights=x)
-        N = np.bincount(tid, weights=n)
-        q = self._draw_sq(sim)
-        if len(q) >= 2:
-            # the spread of (draw 1 - draw 2) per tile: the tile sums' variance under no gap
-            diff = np.where(m, np.nan_to_num(q[0] - q[1]), 0.0).sum(axis=2).ravel()
-            T = np.bincount(tid, weights=diff)
-        else:
-            T = None
+        ntiles = int(tid.max()) + 1
+
+        def tile_sums(x, mask):
+            return (np.bincount(tid, weights=np.where(mask, x, 0.0).sum(axis=2).ravel(),
+                                minlength=ntiles),
+                    np.bincount(tid, weights=mask.sum(axis=2).ravel().astype(np.float64),
+                                minlength=ntiles))
+
+        S, N = tile_sums(d * d - n2, m)
         keep = N > 0
-        S, N = S[keep], N[keep]
         k = int(keep.sum())
         e = float(S.sum() / N.sum())
-        if T is not None:
-            # Var(d^2 - (n1^2 + n2^2) / 2) = 1.5 Var(n^2) = 0.75 Var(n1^2 - n2^2) per tile
-            se = float(np.sqrt(0.75 * (T[keep] ** 2).sum()) / N.sum())
-        else:
-            se = float(np.sqrt(((S - e * N) ** 2).sum() * k / max(k - 1, 1)) / N.sum())
         f2 = float(n2[m].mean()) if m.any() else 0.0
-        z = e / se if se > 0 else (math.inf if e > 0 else 0.0)
-        rel = e / f2 if f2 > 0 else math.inf
-        return {"excess": e, "z": float(z), "tiles": k, "excess_rel": float(rel),
-                "significant": bool(z >= Z_NO_GAP and rel >= NO_GAP_MARGIN)}
+        out = {"tiles": k}
+        if self._exchangeable():
+            ls = np.log(np.clip(sim, 1e-12, None))
+            base = self.base_sim
+            simok = (base > self.snr_floor * self.noise_sigma(base)) & (base < 0.95 * self.sat)
+            geom = self.split(part) & simok
+            X, E = [], []
+            for dr in self.null_draws(sim):
+                mj = geom & (dr > self.snr_floor * self.noise_sigma(dr)) & (dr < 0.95 * self.sat)
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    q = (np.log(np.clip(dr, 1e-12, None)) - ls) ** 2 - n2
+                Sj, Nj = tile_sums(np.where(mj, q, 0.0), mj)
+                X.append(Sj)
+                E.append(Sj.sum() / max(Nj.sum(), 1.0))
+            K = len(X)
+            offset = float(np.mean(E))
+            v = np.var(np.stack(X)[:, keep], axis=0, ddof=1)
+            excess = e - offset
+            se = float(np.sqrt((1.0 + 1.0 / K) * v.sum()) / N.sum())
+            dof = float((K - 1) * v.sum() ** 2 / (v**2).sum()) if (v**2).sum() > 0 else math.inf
+            out.update(null_draws=K, null_offset=offset / f2 if f2 > 0 else 0.0, dof=dof)
+        else:
+            q = self._draw_sq(sim)
+            excess = e
+            if len(q) >= 2:
+                # Var(d^2 - (n1^2 + n2^2) / 2) = 1.5 Var(n^2) = 0.75 Var(n1^2 - n2^2) per tile
+                T, _ = tile_sums(np.nan_to_num(q[0] - q[1]), m)
+                se = float(np.sqrt(0.75 * (T[keep] ** 2).sum()) / N.sum())
+            else:
+                se = float(np.sqrt(((S[keep] - e * N[keep]) ** 2).sum() * k / max(k - 1, 1))
+                           / N.sum())
+            dof = math.inf
+        z = excess / se if se > 0 else (math.inf if excess > 0 else 0.0)
+        p = float(stats.t.sf(z, dof)) if math.isfinite(dof) else float(stats.norm.sf(z))
+        rel = excess / f2 if f2 > 0 else math.inf
+        out.update(excess=float(excess), z=float(z), p=p, excess_rel=float(rel),
+                   significant=bool(p < P_NO_GAP and rel >= NO_GAP_MARGIN))
+        return out
 
     def explained_share(self, sim: np.ndarray, part: str = "test", base=None) -> float:
         """Share of the excess over the floor on ``part`` that ``sim`` removes: ``1 - (g1^2 -

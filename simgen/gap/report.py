@@ -133,15 +133,24 @@ def validation_markdown(res: dict, camera_name: str) -> str:
               "unexplained_correct", "pair_recall"):
         v = res.get(k)
         md.append(f"* {k}: " + ("n/a" if v is None else f"**{v:.2f}**"))
+    keys = ("top1_accuracy", "median_explained", "null_correct", "unexplained_correct",
+            "pair_recall")
+    if res.get("per_scene"):
+        md += ["", "## Per scene", "", "| scene | cases | " + " | ".join(keys) + " |",
+               "|---|---|" + "---|" * len(keys)]
+        for sc, m in res["per_scene"].items():
+            md.append(f"| {sc} | {m['n_cases']} | " + " | ".join(
+                "n/a" if m[k] is None else f"{m[k]:.2f}" for k in keys) + " |")
     md += ["", "## Confusion (withheld case -> verdict)", "", "| case | verdicts |", "|---|---|"]
     md += [f"| {case} | {', '.join(f'{k}: {v}' for k, v in sorted(row.items()))} |"
            for case, row in res["confusion"].items()]
-    md += ["", "## Trials", "", "| case | truth | verdict | held-out explained |", "|---|---|---|---|"]
+    md += ["", "## Trials", "", "| case | scene | truth | verdict | held-out explained |",
+           "|---|---|---|---|---|"]
     for r in res["rows"]:
         truth = "; ".join(", ".join(f"{k}={v:.3g}" if isinstance(v, float) else str(v)
                                     for k, v in t.items()) for t in r["truth"]) or "-"
         ex = r.get("explained_test")
-        md.append(f"| {r['case']} | {truth} | {r['verdict_text']} | "
+        md.append(f"| {r['case']} | {r.get('scene', 'analytic')} | {truth} | {r['verdict_text']} | "
                   f"{'-' if ex is None else f'{100 * ex:.0f} %'} |")
     return "\n".join(md) + "\n"
 

@@ -1,9 +1,12 @@
 """Validation of the gap diagnosis that can fail (``simgen gap validate``).
 
 Each trial makes a "real" capture with the camera model's full noise path (shot, read and dark
-noise, fixed patterns, CFA, demosaicing) of an analytic night scene (seed, size and exposure drawn
-per trial), with something withheld from the simulator, and diagnoses it against the simulator
-without it. Cases:
+noise, fixed patterns, CFA, demosaicing) of a scene (:mod:`simgen.gap.scenes`: the analytic night
+scene, or a rendered tunnel or night-road frame, built in or from a generated dataset; crop,
+size and exposure drawn per trial), with something withheld from the simulator, and diagnoses
+it against the simulator without it. The trials of each case cycle through the scenes (trial
+``k`` of a case on scene ``k mod n``), so every case runs on every scene once there are as many
+trials as scenes; the measures are reported overall and per scene (``per_scene``). Cases:
 
 * **registry effects** at random parameters drawn within :data:`TRIAL_BOUNDS` (inside the
   registry's bounds, where the effect is visible at all); correct: ranked first (``top1``) and
@@ -32,6 +35,7 @@ from collections import Counter, defaultdict
 import numpy as np
 
 from simgen.camera.model import Camera
+from simgen.gap.scenes import SCENE_NAMES
 
 TRIAL_BOUNDS = {  # kind, lo, hi: "log" / "lin" uniform, "int" inclusive
     "ghosts": {"reflectance": ("log", 1e-3, 6e-3), "blur_px": ("lin", 1.0, 6.0),
@@ -50,7 +54,6 @@ OUT_OF_REGISTRY = ("ring", "hot_pixels", "column_step", "row_offsets")
 SIZES = ((128, 80), (144, 88))
 VISIBLE_FRACTION = 0.5  # a withheld effect must change the capture by this share of the floor
 MAX_REDRAWS = 20
-EXPOSURES_MS = (20.0, 30.0, 45.0)
 
 
 def draw_params(name: str, rng: np.random.Generator) -> dict:
@@ -121,22 +124,29 @@ def inject_out_of_registry(kind: str, optical: np.ndarray, rng: np.random.Genera
     return img
 
 
-def _case_list(trials: int) -> list[tuple[str, object]]:
-    cases = [(name, name) for name in TRIAL_BOUNDS for _ in range(trials)]
-    cases += [("null", None)] * trials
-    cases += [("oor:" + k, k) for k in OUT_OF_REGISTRY for _ in range(max(2, trials // 2))]
-    cases += [("pair", p) for p in PAIRS for _ in range(max(2, trials // 2))]
+def _case_list(trials: int, scenes=("analytic",)) -> list[tuple[str, object, str]]:
+    """``(label, what, scene)``: trial ``k`` of each case on ``scenes[k % len(scenes)]``."""
+    n = len(scenes)
+    cases = [(name, name, scenes[k % n]) for name in TRIAL_BOUNDS for k in range(trials)]
+    cases += [("null", None, scenes[k % n]) for k in range(trials)]
+    half = max(2, trials // 2)
+    cases += [("oor:" + o, o, scenes[k % n]) for o in OUT_OF_REGISTRY for k in range(half)]
+    cases += [("pair", p, scenes[(k + i) % n]) for i, p in enumerate(PAIRS)
+              for k in range(half)]
     return cases
 
 
-def run_trial(profile, label, what, seed: int, candidates=None) -> dict:
+def run_trial(profile, label, what, seed: int, candidates=None, scene: str = "analytic",
+              frames=None) -> dict:
+    """One trial of case ``label`` (``what``: the effect, pair or out-of-registry kind) on
+    ``scene`` (``frames``: its :class:`~simgen.gap.scenes.SceneFrame` list, ``None`` for the
+    analytic scene)."""
     from simgen.gap.diagnose import GapProblem
-    from simgen.render.analytic import night_scene
+    from simgen.gap.scenes import draw_scene
 
     rng = np.random.default_rng([seed, 11])
     W, H = SIZES[int(rng.integers(len(SIZES)))]
-    T = float(EXPOSURES_MS[int(rng.integers(len(EXPOSURES_MS)))])
-    rad = night_scene(W, H, seed=int(rng.integers(1 << 30)))
+    rad, T, source = draw_scene(frames, (W, H), rng)
     truth: list = []
     names = list(what) if label == "pair" else [] if label == "null" or \
         label.startswith("oor:") else [what]
@@ -157,7 +167,8 @@ def run_trial(profile, label, what, seed: int, candidates=None) -> dict:
     cands = {c["effect"]: c for c in rep["candidates"]}
     top = rep["candidates"][0]["effect"] if rep["candidates"] else None
     names = [n for n, _ in truth]
-    row = {"case": label, "truth": [{"effect": n, **p} for n, p in truth], "size": [W, H],
+    row = {"case": label, "scene": scene, "scene_source": source,
+           "truth": [{"effect": n, **p} for n, p in truth], "size": [W, H],
            "exposure_ms": T, "verdict": v["kind"], "verdict_effects": v.get("effects", []),
            "verdict_text": v["text"], "top1": top, "gap_before": rep["gap_before"],
            "noise_floor": rep["noise_floor"], "z": rep["excess_test"]["z"],
@@ -182,14 +193,42 @@ def _verdict_label(row) -> str:
         " + ".join(row["verdict_effects"])
 
 
+def _measures(rows) -> dict:
+    """The validation's measures over ``rows`` (``None`` where a case is absent: n/a)."""
+    reg = [r for r in rows if r["case"] in TRIAL_BOUNDS]
+    nul = [r for r in rows if r["case"] == "null"]
+    oor = [r for r in rows if r["case"].startswith("oor:")]
+    par = [r for r in rows if r["case"] == "pair"]
+
+    def frac(xs, key="correct"):
+        return float(np.mean([x[key] for x in xs])) if xs else None
+
+    conf: dict = defaultdict(Counter)
+    for r in rows:
+        conf[r["case"]][_verdict_label(r)] += 1
+    return {"n_cases": len(rows), "top1_accuracy": frac(reg, "top1_correct"),
+            "verdict_accuracy": frac(reg),
+            "median_explained": float(np.median([r["explained_test"] for r in reg]))
+            if reg else None,
+            "null_correct": frac(nul), "unexplained_correct": frac(oor), "pair_recall": frac(par),
+            "confusion": {k: dict(v) for k, v in conf.items()}}
+
+
 def validate_trials(profile, trials: int = 10, seed: int = 0, candidates=None,
-                    cases=None, progress: bool = False, workers: int = 1) -> dict:
+                    cases=None, progress: bool = False, workers: int = 1,
+                    scenes=SCENE_NAMES, dataset=None) -> dict:
     """Run the validation (see the module docstring); ``cases`` restricts the case labels
-    (e.g. ``["null", "ghosts"]``)."""
-    todo = [(lab, what) for lab, what in _case_list(trials)
+    (e.g. ``["null", "ghosts"]``), ``scenes`` the scenes (:data:`simgen.gap.scenes.
+    SCENE_NAMES`); ``dataset``: a generated dataset whose frames are the rendered scenes
+    (default: the built-in renders, :func:`simgen.gap.scenes.builtin_frames`)."""
+    from simgen.gap.scenes import scene_frames
+
+    scenes = tuple(scenes)
+    frames = scene_frames(profile, scenes, dataset)
+    todo = [(lab, what, sc) for lab, what, sc in _case_list(trials, scenes)
             if cases is None or lab in cases or lab.split(":")[0] in cases]
-    args = [(profile, lab, what, seed * 100003 + i, candidates) for i, (lab, what) in
-            enumerate(todo)]
+    args = [(profile, lab, what, seed * 100003 + i, candidates, sc, frames[sc]) for i, (lab, what, sc)
+            in enumerate(todo)]
     if workers > 1:
         from concurrent.futures import ProcessPoolExecutor
 
@@ -202,30 +241,19 @@ def validate_trials(profile, trials: int = 10, seed: int = 0, candidates=None,
 
             it = tqdm(args, desc="gap validate", unit="trial")
         rows = [_run(a) for a in it]
-    conf: dict = defaultdict(Counter)
-    for r in rows:
-        conf[r["case"]][_verdict_label(r)] += 1
     reg = [r for r in rows if r["case"] in TRIAL_BOUNDS]
-    nul = [r for r in rows if r["case"] == "null"]
-    oor = [r for r in rows if r["case"].startswith("oor:")]
-    par = [r for r in rows if r["case"] == "pair"]
-
-    def frac(xs, key="correct"):
-        return float(np.mean([x[key] for x in xs])) if xs else None
-
-    per_effect = {n: {"top1": frac([r for r in reg if r["case"] == n], "top1_correct"),
-                      "verdict_correct": frac([r for r in reg if r["case"] == n]),
+    per_effect = {n: {"top1": float(np.mean([r["top1_correct"] for r in reg if r["case"] == n])),
+                      "verdict_correct": float(np.mean([r["correct"] for r in reg
+                                                        if r["case"] == n])),
                       "median_explained": float(np.median([r["explained_test"] for r in reg
                                                            if r["case"] == n]))}
                   for n in TRIAL_BOUNDS if any(r["case"] == n for r in reg)}
-    return {"camera": profile.id, "trials": trials, "seed": seed, "n_cases": len(rows),
-            "top1_accuracy": frac(reg, "top1_correct"),
-            "verdict_accuracy": frac(reg),
-            "median_explained": float(np.median([r["explained_test"] for r in reg]))
-            if reg else None,
-            "null_correct": frac(nul), "unexplained_correct": frac(oor), "pair_recall": frac(par),
-            "per_effect": per_effect,
-            "confusion": {k: dict(v) for k, v in conf.items()}, "rows": rows}
+    sources = {sc: "analytic night scene (simgen.render.analytic), a seed per trial"
+               if frames[sc] is None else [f.source for f in frames[sc]] for sc in scenes}
+    return {"camera": profile.id, "trials": trials, "seed": seed, **_measures(rows),
+            "per_effect": per_effect, "scenes": sources,
+            "per_scene": {sc: _measures([r for r in rows if r["scene"] == sc]) for sc in scenes},
+            "rows": rows}
 
 
 def _run(a):
