@@ -239,7 +239,7 @@ class NoiseFloor:
         z = excess / se if se > 0 else (math.inf if excess > 0 else 0.0)
         p = float(stats.t.sf(z, dof)) if math.isfinite(dof) else float(stats.norm.sf(z))
         rel = excess / f2 if f2 > 0 else math.inf
-        out.update(excess=float(excess), z=float(z), p=p, excess_rel=float(rel),
+        out.update(excess=float(excess), se=float(se), z=float(z), p=p, excess_rel=float(rel),
                    significant=bool(p < P_NO_GAP and rel >= NO_GAP_MARGIN))
         return out
 

@@ -11,16 +11,15 @@ trials as scenes; the measures are reported overall and per scene (``per_scene``
 * **registry effects** at random parameters drawn within :data:`TRIAL_BOUNDS` (inside the
   registry's bounds, where the effect is visible at all); correct: ranked first (``top1``) and
   the verdict ``explained by`` it. A draw is kept only when the withheld effect is *visible*
-  (:func:`visible`): it changes the noise-free capture by an rms log ratio of at least
-  ``VISIBLE_FRACTION`` (0.5) of the EMVA 1288 noise floor on the valid pixels; else it is drawn
-  again (at most ``MAX_REDRAWS`` times; ``redraws`` in the row). An invisible effect tests
+  (:func:`visible`): the no-gap test would see its change with margin (:func:`detectable`);
+  else it is drawn again (at most ``MAX_REDRAWS`` times; ``redraws`` in the row). An invisible effect tests
   nothing: ``no gap`` is then the right verdict (in ``TRIAL_BOUNDS`` most ``extra_glare`` draws
   were invisible and counted as top-1 misses);
 * **the null case**: nothing withheld; correct: ``no gap``;
 * **out-of-registry effects**, written here directly on the optical image and not through
   :mod:`simgen.camera.effects` (a ring around the brightest source, a hot-pixel cluster, a column
-  gain step, random row offsets); correct: ``unexplained`` or ``partly explained`` (never
-  ``explained by`` and not ``no gap``);
+  gain step, random row offsets), redrawn like the registry effects until visible; correct:
+  ``unexplained`` or ``partly explained`` (never ``explained by`` and not ``no gap``);
 * **pairs** of registry effects, each visible on top of the other; correct when both are in
   the verdict's combination.
 
@@ -52,7 +51,8 @@ PAIRS = [("ghosts", "vignetting"), ("starburst", "vignetting"), ("ghosts", "star
          ("extra_glare", "vignetting"), ("defocus", "ghosts")]
 OUT_OF_REGISTRY = ("ring", "hot_pixels", "column_step", "row_offsets")
 SIZES = ((128, 80), (144, 88))
-VISIBLE_FRACTION = 0.5  # a withheld effect must change the capture by this share of the floor
+VISIBLE_Z = 6.0  # a withheld effect's expected excess, in standard errors of the no-gap test
+VISIBLE_REL = 0.1  # ... and as a share of the floor's square (detectable)
 MAX_REDRAWS = 20
 
 
@@ -68,24 +68,51 @@ def draw_params(name: str, rng: np.random.Generator) -> dict:
     return out
 
 
-def visible(profile, radiance, exposure_ms: float, truth) -> bool:
+def detectable(prob) -> bool:
+    """Would the no-gap test see the difference between ``prob``'s "real" capture (here the
+    noise-free mean *with* the effect) and its simulator (without it)? With ``delta`` the log
+    change and ``r`` the mean log residual of the simulator's own draws (what a perfect
+    simulator leaves: noise and the demosaicing's bias, common to real and draws), a noisy
+    capture with the effect would show the expected excess ``mean(delta^2 + 2 delta r)`` over
+    the valid samples. Detectable when it is at least ``VISIBLE_Z`` (6, twice ``Z_NO_GAP``)
+    standard errors of the test (:meth:`~simgen.gap.floor.NoiseFloor.excess_test`) and at
+    least ``VISIBLE_REL`` (0.1, twice ``NO_GAP_MARGIN``) of the floor's square."""
+    import warnings
+
+    m = prob.mask
+    delta = prob.residual(prob.base_sim)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # no valid draw at a sample: NaN
+        r = np.nan_to_num(np.nanmean(np.stack(prob._draw_res()), axis=0))
+    ex = float((delta * delta + 2.0 * delta * r)[m].mean())
+    t = prob.excess_test(prob.base_sim)
+    return ex >= VISIBLE_Z * t["se"] and ex >= VISIBLE_REL * prob.noise_floor() ** 2
+
+
+def visible(profile, radiance, exposure_ms: float, truth, inject=None) -> bool:
     """Does every effect of ``truth`` (``[(name, params)]``) show on top of the others? The
-    noise-free mean capture with all of them is compared with the one without that effect
-    (:class:`simgen.gap.diagnose.GapProblem`, the "real" capture noise-free): visible when the
-    rms log ratio over the valid pixels is at least ``VISIBLE_FRACTION`` of the EMVA 1288
-    floor there (``predicted_noise_floor``)."""
+    noise-free mean capture with all of them (and ``inject`` applied to its optical image, an
+    out-of-registry effect) is compared with the simulator without that effect (without
+    anything, with ``inject``) by :func:`detectable`. (Before, the rule was an rms log change
+    of half the EMVA 1288 floor; on a rendered tunnel frame the measured floor is ~7x the
+    EMVA one, most of it the demosaicing at the frame's sharp edges, and effects that passed
+    were below the test's noise: ``no gap`` was then the right verdict.)"""
     from simgen.errors import InputError
     from simgen.gap.diagnose import GapProblem
 
     cam = Camera(profile, effects=truth)
-    full = cam.mean_linear(cam.optical_image(radiance), exposure_ms)
-    for i in range(len(truth)):
+    opt = cam.optical_image(radiance)
+    if inject is not None:
+        opt = inject(opt)
+    full = cam.mean_linear(opt, exposure_ms)
+    withouts = [[]] if inject is not None else \
+        [truth[:i] + truth[i + 1:] for i in range(len(truth))]
+    for without in withouts:
         try:
-            prob = GapProblem(radiance, full, Camera(profile, effects=truth[:i] + truth[i + 1:]),
-                              exposure_ms)
+            prob = GapProblem(radiance, full, Camera(profile, effects=without), exposure_ms)
         except InputError:  # too few valid pixels: nothing to see
             return False
-        if prob.gap(prob.base_sim) < VISIBLE_FRACTION * prob.predicted_noise_floor():
+        if not detectable(prob):
             return False
     return True
 
@@ -111,7 +138,10 @@ def inject_out_of_registry(kind: str, optical: np.ndarray, rng: np.random.Genera
         n = int(rng.integers(20, 60))
         ys = np.clip(cy + rng.normal(0, 3, n).round().astype(int), 0, H - 1)
         xs = np.clip(cx + rng.normal(0, 3, n).round().astype(int), 0, W - 1)
-        img[ys, xs] += rng.uniform(5.0, 30.0, n)[:, None] * bg
+        # relative to the signal it lies on (a cluster on a lit wall at a few times the
+        # frame's median is lost in its noise)
+        level = max(bg, float(np.median(img[ys, xs])))
+        img[ys, xs] += rng.uniform(5.0, 30.0, n)[:, None] * level
     elif kind == "column_step":  # the columns right of x0 read a different gain
         x0 = int(rng.integers(W // 4, 3 * W // 4))
         s = rng.choice([-1.0, 1.0]) * rng.uniform(0.15, 0.4)
@@ -122,6 +152,13 @@ def inject_out_of_registry(kind: str, optical: np.ndarray, rng: np.random.Genera
     else:
         raise ValueError(kind)
     return img
+
+
+def _injector(kind: str, seed: int):
+    """``optical -> optical`` with out-of-registry effect ``kind`` drawn from ``seed``."""
+    def inject(optical):
+        return inject_out_of_registry(kind, optical, np.random.default_rng(seed))
+    return inject
 
 
 def _case_list(trials: int, scenes=("analytic",)) -> list[tuple[str, object, str]]:
@@ -156,10 +193,15 @@ def run_trial(profile, label, what, seed: int, candidates=None, scene: str = "an
         while redraws < MAX_REDRAWS and not visible(profile, rad, T, truth):
             truth = [(n, draw_params(n, rng)) for n in names]
             redraws += 1
+    if label.startswith("oor:"):
+        inject = _injector(what, int(rng.integers(1 << 30)))
+        while redraws < MAX_REDRAWS and not visible(profile, rad, T, [], inject):
+            inject = _injector(what, int(rng.integers(1 << 30)))
+            redraws += 1
     cam = Camera(profile, effects=truth)
     opt = cam.optical_image(rad)
     if label.startswith("oor:"):
-        opt = inject_out_of_registry(what, opt, rng)
+        opt = inject(opt)
     real = cam.capture(opt, T, seed=int(rng.integers(1 << 30)), white_balance="none").linear
     prob = GapProblem(rad, real, Camera(profile, effects=[]), T)
     rep = prob.diagnose(candidates)
