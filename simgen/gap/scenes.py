@@ -19,9 +19,10 @@ A rendered frame's *recommended exposure* ``t_rec`` is the dataset generator's
 (:mod:`simgen.dataset.plan`, 'Exposures': the 99th percentile of the lit scene off the sources at
 half of saturation, capped by the uniform-light truth); a dataset frame takes it from its capture
 records of the validated camera. A trial takes a random crop of the trial size
-(:data:`simgen.gap.validation.SIZES`), mirrored left-right at random (a mirrored scene is as
-physical as the scene), exposed ``t_rec`` times one of ``RENDERED_EXPOSURE_FACTORS`` (1, 2 or
-4: at ``t_rec`` the luminaires and headlamps clip, as at night).
+(:data:`simgen.gap.validation.SIZES`; a smaller frame whole), mirrored left-right at random
+(a mirrored scene is as physical as the scene), exposed ``t_rec`` times one of
+``RENDERED_EXPOSURE_FACTORS`` (1, 2 or 4: at ``t_rec`` the luminaires and headlamps clip, as at
+night).
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ RENDER_SIZE = (176, 99)  # W x H of the built-in renders (16:9), cropped per tri
 RENDER_SPP = 16
 RENDER_SEEDS = (0, 1)  # layout seeds of the built-in renders, frame 0 each
 RENDERED_EXPOSURE_FACTORS = (1.0, 2.0, 4.0)
+MIN_SIZE = 32
 
 
 @dataclass(frozen=True)
@@ -129,9 +131,10 @@ def dataset_frames(root, profile) -> dict[str, list[SceneFrame]]:
                              f"positive recommended_exposure_ms ({t_rec!r})")
         rad = f.mix(weights)
         k = bin_factor(rad.shape[1], rad.shape[0])
-        if rad.shape[1] // k < 144 or rad.shape[0] // k < 88:
+        if rad.shape[1] < MIN_SIZE or rad.shape[0] < MIN_SIZE:
             raise InputError(f"--dataset {root}: frame {f.id} is {rad.shape[1]}x"
-                             f"{rad.shape[0]}; the validation needs at least 144x88")
+                             f"{rad.shape[0]}; the validation needs at least "
+                             f"{MIN_SIZE}x{MIN_SIZE}")
         out.setdefault(f.scene, []).append(SceneFrame(
             f.scene, _bin(rad.astype(np.float64), k).astype(np.float32), float(t_rec),
             f"dataset {root} frame {f.id} binned {k}x{k}"))
@@ -174,8 +177,7 @@ def draw_scene(frames: list[SceneFrame] | None, size: tuple[int, int],
         return night_scene(W, H, seed=seed), T, f"analytic seed {seed}"
     fr = frames[int(rng.integers(len(frames)))]
     h, w = fr.radiance.shape[:2]
-    if w < W or h < H:
-        raise InputError(f"gap validate: frame {fr.source} is {w}x{h}, smaller than {W}x{H}")
+    W, H = min(W, w), min(H, h)  # a smaller frame is taken whole
     y0, x0 = int(rng.integers(h - H + 1)), int(rng.integers(w - W + 1))
     rad = fr.radiance[y0:y0 + H, x0:x0 + W]
     flip = bool(rng.integers(2))

@@ -184,6 +184,7 @@ def run_trial(profile, label, what, seed: int, candidates=None, scene: str = "an
     rng = np.random.default_rng([seed, 11])
     W, H = SIZES[int(rng.integers(len(SIZES)))]
     rad, T, source = draw_scene(frames, (W, H), rng)
+    H, W = rad.shape[:2]
     truth: list = []
     names = list(what) if label == "pair" else [] if label == "null" or \
         label.startswith("oor:") else [what]
