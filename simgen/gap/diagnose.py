@@ -162,9 +162,9 @@ class GapProblem(NoiseFloor):
     def part(self, name: str = "all") -> np.ndarray:
         """Valid samples of ``"all"`` pixels, the ``"fit"`` tiles (a checkerboard of
         ``tile_px`` tiles) or the held-out ``"test"`` tiles."""
-        return self.mask if name == "all" else self.mask & self.split(name)
+        return self.mask if name == "all" else self.mask & self.tile_split(name)
 
-    def split(self, name: str) -> np.ndarray:
+    def tile_split(self, name: str) -> np.ndarray:
         """H x W x 1 bool: the ``"fit"`` tiles (a checkerboard of ``tile_px`` tiles) or the
         held-out ``"test"`` tiles, whatever their validity (all True for ``"all"``)."""
         H, W = self.mask.shape[:2]

@@ -209,7 +209,7 @@ class NoiseFloor:
             ls = np.log(np.clip(sim, 1e-12, None))
             base = self.base_sim
             simok = (base > self.snr_floor * self.noise_sigma(base)) & (base < 0.95 * self.sat)
-            geom = self.split(part) & simok
+            geom = self.tile_split(part) & simok
             X, E = [], []
             for dr in self.null_draws(sim):
                 mj = geom & (dr > self.snr_floor * self.noise_sigma(dr)) & (dr < 0.95 * self.sat)
