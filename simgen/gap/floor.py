@@ -134,13 +134,11 @@ class NoiseFloor:
     null_draw_count = 6
 
     def _exchangeable(self) -> bool:
-        """Can the no-gap test draw captures exactly as the real one was made (a plain
-        :class:`~simgen.gap.diagnose.GapProblem`: its mask is the validity test and nothing
-        else)? Subclasses with their own draws or extra mask conditions use the two-draw
-        test."""
-        from simgen.gap.diagnose import GapProblem
-
-        return type(self) is GapProblem and "_tile_px" not in self.__dict__
+        """Can the no-gap test draw captures exactly as the real one was made (the draws are
+        plain captures of the camera, :meth:`noise_draws`, and the mask is the validity test
+        at full resolution)? Subclasses with their own draws (photo pairs, joint folders) and
+        pyramid levels use the two-draw test."""
+        return type(self).noise_draws is NoiseFloor.noise_draws and "_tile_px" not in self.__dict__
 
     def null_draws(self, sim: np.ndarray | None = None) -> list:
         """``null_draw_count`` further captures of the simulator whose mean is ``sim`` (the
