@@ -12,9 +12,13 @@ trials as scenes; the measures are reported overall and per scene (``per_scene``
   registry's bounds, where the effect is visible at all); correct: ranked first (``top1``) and
   the verdict ``explained by`` it. A draw is kept only when the withheld effect is *visible*
   (:func:`visible`): the no-gap test would see its change with margin (:func:`detectable`);
-  else it is drawn again (at most ``MAX_REDRAWS`` times; ``redraws`` in the row). An invisible effect tests
-  nothing: ``no gap`` is then the right verdict (in ``TRIAL_BOUNDS`` most ``extra_glare`` draws
-  were invisible and counted as top-1 misses);
+  else it is drawn again (at most ``MAX_REDRAWS`` times; ``redraws`` in the row). An invisible
+  effect tests nothing (``no gap`` is then the right verdict): a trial whose last draw is still
+  invisible is ``testable: false``, kept in the confusion matrix (as ``untestable: <verdict>``)
+  and counted in ``untestable``, but not in the measures. (In ``TRIAL_BOUNDS`` most
+  ``extra_glare`` draws were invisible on the analytic scene; on the tunnel frames, whose
+  clipped luminaires are small against lamp-lit walls, ghosts, starburst and chromatic GSF
+  changes mostly stay under the noise floor);
 * **the null case**: nothing withheld; correct: ``no gap``;
 * **out-of-registry effects**, written here directly on the optical image and not through
   :mod:`simgen.camera.effects` (a ring around the brightest source, a hot-pixel cluster, a column
@@ -188,15 +192,15 @@ def run_trial(profile, label, what, seed: int, candidates=None, scene: str = "an
     truth: list = []
     names = list(what) if label == "pair" else [] if label == "null" or \
         label.startswith("oor:") else [what]
-    redraws = 0
+    redraws, seen = 0, True
     if names:
         truth = [(n, draw_params(n, rng)) for n in names]
-        while redraws < MAX_REDRAWS and not visible(profile, rad, T, truth):
+        while not (seen := visible(profile, rad, T, truth)) and redraws < MAX_REDRAWS:
             truth = [(n, draw_params(n, rng)) for n in names]
             redraws += 1
     if label.startswith("oor:"):
         inject = _injector(what, int(rng.integers(1 << 30)))
-        while redraws < MAX_REDRAWS and not visible(profile, rad, T, [], inject):
+        while not (seen := visible(profile, rad, T, [], inject)) and redraws < MAX_REDRAWS:
             inject = _injector(what, int(rng.integers(1 << 30)))
             redraws += 1
     cam = Camera(profile, effects=truth)
@@ -215,7 +219,7 @@ def run_trial(profile, label, what, seed: int, candidates=None, scene: str = "an
            "exposure_ms": T, "verdict": v["kind"], "verdict_effects": v.get("effects", []),
            "verdict_text": v["text"], "top1": top, "gap_before": rep["gap_before"],
            "noise_floor": rep["noise_floor"], "z": rep["excess_test"]["z"],
-           "structure": v.get("structure"), "redraws": redraws}
+           "structure": v.get("structure"), "redraws": redraws, "testable": bool(seen)}
     if label == "null":
         row["correct"] = v["kind"] == "no gap"
     elif label.startswith("oor:"):
@@ -237,7 +241,14 @@ def _verdict_label(row) -> str:
 
 
 def _measures(rows) -> dict:
-    """The validation's measures over ``rows`` (``None`` where a case is absent: n/a)."""
+    """The validation's measures over the testable ``rows`` (``None`` where a case is absent:
+    n/a); the confusion matrix over all rows, untestable ones as ``untestable: <verdict>``."""
+    conf: dict = defaultdict(Counter)
+    for r in rows:
+        conf[r["case"]][("" if r.get("testable", True) else "untestable: ")
+                        + _verdict_label(r)] += 1
+    untestable = sum(not r.get("testable", True) for r in rows)
+    rows = [r for r in rows if r.get("testable", True)]
     reg = [r for r in rows if r["case"] in TRIAL_BOUNDS]
     nul = [r for r in rows if r["case"] == "null"]
     oor = [r for r in rows if r["case"].startswith("oor:")]
@@ -246,11 +257,8 @@ def _measures(rows) -> dict:
     def frac(xs, key="correct"):
         return float(np.mean([x[key] for x in xs])) if xs else None
 
-    conf: dict = defaultdict(Counter)
-    for r in rows:
-        conf[r["case"]][_verdict_label(r)] += 1
-    return {"n_cases": len(rows), "top1_accuracy": frac(reg, "top1_correct"),
-            "verdict_accuracy": frac(reg),
+    return {"n_cases": len(rows) + untestable, "untestable": untestable,
+            "top1_accuracy": frac(reg, "top1_correct"), "verdict_accuracy": frac(reg),
             "median_explained": float(np.median([r["explained_test"] for r in reg]))
             if reg else None,
             "null_correct": frac(nul), "unexplained_correct": frac(oor), "pair_recall": frac(par),
@@ -284,12 +292,14 @@ def validate_trials(profile, trials: int = 10, seed: int = 0, candidates=None,
 
             it = tqdm(args, desc="gap validate", unit="trial")
         rows = [_run(a) for a in it]
-    reg = [r for r in rows if r["case"] in TRIAL_BOUNDS]
+    reg = [r for r in rows if r["case"] in TRIAL_BOUNDS and r["testable"]]
     per_effect = {n: {"top1": float(np.mean([r["top1_correct"] for r in reg if r["case"] == n])),
                       "verdict_correct": float(np.mean([r["correct"] for r in reg
                                                         if r["case"] == n])),
                       "median_explained": float(np.median([r["explained_test"] for r in reg
-                                                           if r["case"] == n]))}
+                                                           if r["case"] == n])),
+                      "n": sum(r["case"] == n for r in reg),
+                      "untestable": sum(r["case"] == n and not r["testable"] for r in rows)}
                   for n in TRIAL_BOUNDS if any(r["case"] == n for r in reg)}
     sources = {sc: "analytic night scene (simgen.render.analytic), a seed per trial"
                if frames[sc] is None else [f.source for f in frames[sc]] for sc in scenes}
