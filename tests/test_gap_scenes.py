@@ -176,3 +176,27 @@ def test_validation_on_dataset_frames(ci, prof):
         assert m["null_correct"] == 1.0, (sc, m["confusion"])
         assert m["top1_accuracy"] == 1.0, (sc, m["confusion"])
     assert all("dataset" in s for v in res["scenes"].values() for s in v)
+
+
+def test_measures_leave_out_untestable_trials_and_say_na():
+    """A trial whose effect stayed invisible is in the confusion matrix and counted, not in
+    the measures; a measure over no trials is n/a (None), never 1.0."""
+    from simgen.gap.validation import _measures
+
+    def row(case, verdict, effects=(), correct=True, testable=True, top1=None):
+        r = {"case": case, "verdict": verdict, "verdict_effects": list(effects),
+             "correct": correct, "testable": testable}
+        if top1 is not None:
+            r.update(top1_correct=top1, explained_test=0.9 if top1 else 0.0)
+        return r
+
+    rows = [row("ghosts", "explained", ["ghosts"], True, True, True),
+            row("ghosts", "no gap", correct=False, testable=False, top1=False),
+            row("ghosts", "partly explained", ["starburst"], False, True, False),
+            row("null", "no gap")]
+    m = _measures(rows)
+    assert m["n_cases"] == 4 and m["untestable"] == 1
+    assert m["top1_accuracy"] == 0.5 and m["null_correct"] == 1.0
+    assert m["pair_recall"] is None and m["unexplained_correct"] is None
+    assert m["confusion"]["ghosts"] == {"explained: ghosts": 1, "untestable: no gap": 1,
+                                        "partly: starburst": 1}
