@@ -200,3 +200,21 @@ def test_measures_leave_out_untestable_trials_and_say_na():
     assert m["pair_recall"] is None and m["unexplained_correct"] is None
     assert m["confusion"]["ghosts"] == {"explained: ghosts": 1, "untestable: no gap": 1,
                                         "partly: starburst": 1}
+
+
+def test_amplitude_bounds_escalate_within_the_registry():
+    """After every 5 invisible draws the log-uniform (amplitude) bounds double; never beyond
+    the registry's upper bound; the other parameters keep their trial bounds."""
+    from simgen.camera.effects import EFFECTS
+    from simgen.gap.validation import TRIAL_BOUNDS, amplitude_scale, draw_params
+
+    assert [amplitude_scale(k) for k in (0, 4, 5, 10, 15, 20)] == [1, 1, 2, 4, 8, 16]
+    rng = np.random.default_rng(0)
+    lo, hi = TRIAL_BOUNDS["ghosts"]["reflectance"][1:]
+    cap = EFFECTS["ghosts"].params["reflectance"].hi
+    r4 = [draw_params("ghosts", rng, 4.0)["reflectance"] for _ in range(50)]
+    assert min(r4) >= 4 * lo and max(r4) <= 4 * hi and max(r4) > 2 * hi
+    r64 = [draw_params("ghosts", rng, 64.0) for _ in range(20)]
+    assert all(p["reflectance"] <= cap for p in r64)
+    b = TRIAL_BOUNDS["ghosts"]["blur_px"][1:]
+    assert all(b[0] <= p["blur_px"] <= b[1] for p in r64)

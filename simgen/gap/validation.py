@@ -12,7 +12,8 @@ trials as scenes; the measures are reported overall and per scene (``per_scene``
   registry's bounds, where the effect is visible at all); correct: ranked first (``top1``) and
   the verdict ``explained by`` it. A draw is kept only when the withheld effect is *visible*
   (:func:`visible`): the no-gap test would see its change with margin (:func:`detectable`);
-  else it is drawn again (at most ``MAX_REDRAWS`` times; ``redraws`` in the row). An invisible
+  else it is drawn again (at most ``MAX_REDRAWS`` times; ``redraws`` in the row; the amplitude
+  bounds double after every 5 invisible draws, :func:`amplitude_scale`). An invisible
   effect tests nothing (``no gap`` is then the right verdict): a trial whose last draw is still
   invisible is ``testable: false``, kept in the confusion matrix (as ``untestable: <verdict>``)
   and counted in ``untestable``, but not in the measures. (In ``TRIAL_BOUNDS`` most
@@ -58,18 +59,34 @@ SIZES = ((128, 80), (144, 88))
 VISIBLE_Z = 6.0  # a withheld effect's expected excess, in standard errors of the no-gap test
 VISIBLE_REL = 0.1  # ... and as a share of the floor's square (detectable)
 MAX_REDRAWS = 20
+ESCALATE_EVERY = 5  # invisible draws before the amplitude bounds double (amplitude_scale)
 
 
-def draw_params(name: str, rng: np.random.Generator) -> dict:
+def draw_params(name: str, rng: np.random.Generator, scale: float = 1.0) -> dict:
+    """Random parameters of ``name`` within :data:`TRIAL_BOUNDS`; ``scale`` multiplies the
+    bounds of its log-uniform (amplitude) parameters, capped at the registry's upper bound
+    (:func:`amplitude_scale`)."""
+    from simgen.camera.effects import EFFECTS
+
     out = {}
     for k, (kind, lo, hi) in TRIAL_BOUNDS[name].items():
         if kind == "log":
-            out[k] = float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+            cap = float(EFFECTS[name].params[k].hi)
+            lo, hi = min(lo * scale, cap), min(hi * scale, cap)
+            out[k] = float(min(math.exp(rng.uniform(math.log(lo), math.log(hi))), hi))
         elif kind == "int":
             out[k] = float(rng.integers(lo, hi + 1))
         else:
             out[k] = float(rng.uniform(lo, hi))
     return out
+
+
+def amplitude_scale(redraws: int) -> float:
+    """The amplitude bounds double after every ``ESCALATE_EVERY`` (5) invisible draws: on a
+    scene where the effect at the bounds' amplitudes is lost in the noise (a tunnel frame's
+    small luminaires against lamp-lit walls) the trial still tests it, at an amplitude that
+    shows there (at most 8x after 15 draws, and never beyond the registry's bounds)."""
+    return float(2.0 ** (redraws // ESCALATE_EVERY))
 
 
 def detectable(prob) -> bool:
@@ -196,8 +213,8 @@ def run_trial(profile, label, what, seed: int, candidates=None, scene: str = "an
     if names:
         truth = [(n, draw_params(n, rng)) for n in names]
         while not (seen := visible(profile, rad, T, truth)) and redraws < MAX_REDRAWS:
-            truth = [(n, draw_params(n, rng)) for n in names]
             redraws += 1
+            truth = [(n, draw_params(n, rng, amplitude_scale(redraws))) for n in names]
     if label.startswith("oor:"):
         inject = _injector(what, int(rng.integers(1 << 30)))
         while not (seen := visible(profile, rad, T, [], inject)) and redraws < MAX_REDRAWS:
