@@ -133,6 +133,9 @@ def validation_markdown(res: dict, camera_name: str) -> str:
               "unexplained_correct", "pair_recall"):
         v = res.get(k)
         md.append(f"* {k}: " + ("n/a" if v is None else f"**{v:.2f}**"))
+    if res.get("untestable"):
+        md.append(f"* untestable (the withheld effect stayed invisible; not in the measures): "
+                  f"{res['untestable']}")
     keys = ("top1_accuracy", "median_explained", "null_correct", "unexplained_correct",
             "pair_recall")
     if res.get("per_scene"):
