@@ -237,3 +237,11 @@ def test_contamination_adds_a_wide_uneven_veil():
     veil = eff.apply(img, ctx, **p) - img
     assert veil[24, 45, 1] > 0 and veil[24, 45, 1] < veil[24, 36, 1]
     assert veil.sum() == pytest.approx(100.0 * 3 * 0.1, rel=0.6)
+
+
+@pytest.mark.parametrize("radius", [0.0, 0.01])
+def test_defocus_kernel_of_a_vanishing_disk_is_a_delta(radius):
+    """A radius the fit may try at its lower bound: finite, all light in the centre pixel."""
+    k = pillbox_kernel(radius)
+    assert np.isfinite(k).all()
+    assert k.sum() == pytest.approx(1.0) and k[k.shape[0] // 2, k.shape[1] // 2] == pytest.approx(1.0)

@@ -132,6 +132,8 @@ def pillbox_kernel(radius_px: float) -> np.ndarray:
     u = (np.arange(-n * sub, (n + 1) * sub) + 0.5) / sub - 0.5
     inside = (u[:, None] ** 2 + u[None, :] ** 2) <= radius_px**2
     k = inside.reshape(2 * n + 1, sub, 2 * n + 1, sub).mean(axis=(1, 3))
+    if k.sum() == 0.0:  # a disk smaller than one sub-sample: all its light in its own pixel
+        return np.ones((1, 1))
     return k / k.sum()
 
 
