@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from simgen.camera.model import Camera
 from simgen.camera.transfer import decode
 from simgen.errors import InputError
 from simgen.gap.pairbase import CLIP, SOURCE_LEVEL, PairGapProblem
@@ -355,6 +356,76 @@ class RobustPairGapProblem(PairGapProblem):
             raise InputError(f"gap pair: only {int(self.mask.sum())} valid pixels once the scene "
                              "changes are set aside")
 
+    # -- the photo-pair starburst (simgen.gap.streaks) -----------------------------------------
+    def fit_effect(self, name: str, sweeps=None, grid=None, base=None, start=None) -> dict:
+        """``starburst`` is fitted as the photo-pair starburst of :mod:`simgen.gap.streaks`
+        (per-source centres, spike directions from the angular profile, per-spike amplitudes),
+        on the fit tiles; every other candidate as in :meth:`GapProblem.fit_effect`."""
+        if name != "starburst":
+            return super().fit_effect(name, sweeps, grid, base=base, start=start)
+        from simgen.gap.streaks import fit_source_spikes
+
+        base_effects = list(self.camera.effects) if base is None else list(base)
+        base_cam = Camera(self.camera.profile, gsf=self.camera.gsf,
+                          effects=[(e.name, p) for e, p in base_effects],
+                          convolver=self.camera.convolver)
+        sim0 = self.base_sim if not base_effects else self.simulate(base_cam)
+        # the directions are found on the fit tiles' unclipped pixels, edges included (a
+        # streak crossing an edge of the clear shot is still a line); amplitudes on the
+        # valid fit samples
+        H, W = self.mask.shape[:2]
+        t = self.tile_px
+        yy, xx = np.mgrid[:H, :W]
+        detect = ((yy // t + xx // t) % 2 == 0) & ~self.sources & ~self.scene_change & \
+            (self.real.max(axis=2) < CLIP) & (self.radiance.min(axis=2) > 1e-3)
+        # the emitters and their directions are found once (on the first residual: its thin
+        # part, which another effect's smooth light does not change) and reused in combinations
+        m = fit_source_spikes(self.real, sim0, self.part("fit"), self.sources, self.tile_px,
+                              self.sat, detect=detect, emitters=self.__dict__.get("_emitters"))
+        if m is not None:
+            self._emitters = m.pop("emitters")
+        flux = float(self.radiance[self.sources].sum())
+        if m is None:
+            params = {"strength": 0.0, "blades": 6.0, "width_px": 1.5, "rotation_deg": 0.0,
+                      "falloff": 2.0}
+            field, extra = np.zeros_like(sim0), {"spikes": [], "n_params": 1}
+        else:
+            field = m.pop("field")
+            first = m["spikes"][0]["angles_deg"][0] if m["spikes"] else 0.0
+            params = {"strength": float(min(max(field.sum() / max(flux, 1e-12), 0.0), 0.1)),
+                      "blades": float(min(max(m["n_spikes"], 3), 18)),
+                      "width_px": float(min(max(m["width_px"], 0.3), 12.0)),
+                      "rotation_deg": float(first % 180.0), "falloff": m["falloff"]}
+            extra = m
+        self.__dict__.setdefault("_spike_fields", {})[_spike_key(params)] = field
+        cam = Camera(self.camera.profile, gsf=self.camera.gsf,
+                     effects=[(e.name, p) for e, p in base_effects] + [("starburst", params)],
+                     convolver=self.camera.convolver)
+        sim = self.simulate(cam)
+        return {"effect": name, "params": params, "gap_after": self.gap(sim),
+                "gap_fit": self.gap(sim, "fit"), "gap_test": self.gap(sim, "test"),
+                "n_params": int(extra["n_params"]), "model": "photo-pair starburst "
+                "(simgen.gap.streaks)", "spikes": extra["spikes"],
+                **{k: extra[k] for k in ("width_px", "falloff", "colour") if k in extra},
+                "camera": cam, "sim": sim}
+
+    def optical(self, camera: Camera) -> np.ndarray:
+        """A ``starburst`` fitted by :meth:`fit_effect` adds its stored field (the per-source
+        spikes, which the registry's kernel cannot express); the rest as in
+        :meth:`GapProblem.optical`."""
+        fields = self.__dict__.get("_spike_fields", {})
+        hit = [p for e, p in camera.effects if e.name == "starburst" and
+               _spike_key(p) in fields]
+        if not hit:
+            return super().optical(camera)
+        rest = [(e.name, p) for e, p in camera.effects
+                if not (e.name == "starburst" and _spike_key(p) in fields)]
+        img = super().optical(Camera(camera.profile, gsf=camera.gsf, effects=rest,
+                                     convolver=camera.convolver))
+        for p in hit:
+            img = img + fields[_spike_key(p)]
+        return img
+
     def _rel_sigma(self, mean: np.ndarray) -> np.ndarray:
         """Measured relative processing noise per channel at signal ``mean`` (step 5)."""
         out = np.empty(mean.shape, dtype=np.float64)
@@ -374,6 +445,10 @@ class RobustPairGapProblem(PairGapProblem):
         return {"area_fraction": float(self.scene_change.mean()), "regions": int(n),
                 "rule": {"z": SCENE_Z, "opening_disk_share_of_width": SCENE_OPEN,
                          "min_area_share": SCENE_MIN_AREA}}
+
+
+def _spike_key(params: dict) -> tuple:
+    return tuple(sorted((k, float(v)) for k, v in params.items()))
 
 
 def diagnose_pair_robust(flare_path, clear_path, width: int = 200,

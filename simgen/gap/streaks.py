@@ -1,0 +1,364 @@
+"""The ``starburst`` of a real photo pair: diffraction spikes through each light source, with
+the unknowns of an LDR photo left free (:func:`fit_source_spikes`).
+
+Physics. A straight edge of the aperture (a blade, or the edge of a filter's scratch or a
+smear on the cover glass, which acts as an aperture edge) diffracts light into a thin spike
+perpendicular to it, one on each side of the source: the Fraunhofer pattern of an aperture is
+the squared modulus of its Fourier transform (Goodman, *Introduction to Fourier Optics*, 3rd ed.,
+sec. 4.2-4.4), and the transform of a straight edge is concentrated on the line through the
+origin perpendicular to it, falling as ``r**-2`` for a clean edge (Born & Wolf, *Principles of
+Optics*, sec. 8.5); rendered the same way by Hullin, Eisemann, Seidel & Lee, "Physically-based
+real-time lens flare rendering", ACM TOG 30(4), 2011, sec. 5 (the starburst as the aperture's
+Fourier power spectrum). The registry's ``starburst`` (:func:`simgen.camera.effects.optics.
+starburst_kernel`) is the special case of a *regular* polygon: ``N`` equally spaced, equally
+bright spikes through every source, each source's spikes scaled by its flux.
+
+In a phone photo pair three of those assumptions are unknown, so they are free here:
+
+* **where the emitter is**: a lamp is much smaller than its clipped blob (its own saturated
+  glare core, :func:`simgen.gap.photo.point_sources`), so each of the ``MAX_SOURCES`` largest
+  sources gets its own centre, searched within ``CENTRE_SEARCH_PX`` of the blob's centroid at
+  ``CENTRE_STEP_PX`` steps;
+* **which edges diffract**: an irregular aperture (blades not equal, a scratch, a smear) gives
+  spikes at unequal angles with unequal strengths; the spike directions are the peaks of the
+  excess's **angular profile** around the centre (a polar transform of flare minus clear: the
+  mean excess per ``1`` degree bin over radii from just outside the blob to ``PROFILE_REACH`` of
+  the image), at least ``SPIKE_Z`` robust sigmas above a running median and ``SPIKE_SEP_DEG``
+  apart, at most ``MAX_SPIKES`` per source; the centre is the one whose profile is sharpest
+  (largest sum of its ``SHARP_PEAKS`` highest peaks above the running median): a line seen from a
+  point off it spreads over angles;
+* **how bright**: every (source, spike) pair has its own non-negative amplitude (the flux of a
+  clipped source is unknown, and so is each edge's length), with one colour (3 channel gains)
+  shared by all spikes.
+
+Each spike is a Gaussian cross-section of FWHM ``width_px`` and falls as ``along**-falloff``
+along its length (:func:`spike_basis`); ``width_px`` and ``falloff`` are shared and chosen on a
+grid (``WIDTHS_PX``, ``FALLOFFS``). Amplitudes are non-negative least squares in the linear
+domain weighted by ``1 / real`` (the first-order form of the log residual the diagnosis scores),
+then all amplitudes are rescaled together on the fit tiles' log gap.
+
+Held out. The directions, the centres, the amplitudes and the grid choice use the *fit* tiles
+only (:meth:`simgen.gap.diagnose.GapProblem.part`); the candidate is scored on the held-out
+tiles like every other. Its parameter count (``n_params``) is honest: 2 per centre, 2 per spike
+(angle and amplitude) of every detected spike, 2 colour ratios, the width and the falloff.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+MAX_SOURCES = 12  # candidate emitters (the sharpest over all sources) ...
+CENTRES_PER_SOURCE = 3  # ... at most this many per clipped region ...
+CENTRE_SEP_PX = 2.0  # ... at least this far apart
+EMITTER_REACH_PX = 4  # an emitter lies within this many pixels of its clipped region
+RIDGE_PX = 5  # the ridge image: the excess less its median over this square
+PROFILE_BINS = 360  # angular profile: 1 degree bins
+PROFILE_R0_PX = 3.0  # ... over radii from this ...
+PROFILE_REACH = 0.6  # ... up to this share of the image's larger side
+PROFILE_MEDIAN_DEG = 31  # running mean (the profile's background) over this many degrees
+BRIGHT_QUANTILE = 0.9  # the profile sums the ridge of the pixels above this quantile
+SPIKE_SEP_DEG = 4  # candidate directions: peaks at least this far from a higher one ...
+MAX_CANDIDATES = 8  # ... at most this many per emitter
+SHARP_PEAKS = 4  # centre sharpness: the sum of this many highest peaks
+BIC_FACTOR = 2.0  # a spike joins when it lowers the weighted SSE by BIC_FACTOR * log(n) sigma^2
+WIDTHS_PX = (0.8, 1.4)  # spike FWHM grid (analysis pixels)
+FALLOFFS = (0.0, 1.0, 2.0)  # decay exponent grid along a spike
+MAX_SPIKES_TOTAL = 40  # at most this many spikes in all
+R_CORE_PX = 2.0  # the fall-off is flat inside this radius
+FINE_WIDTHS_PX = (0.6, 0.8, 1.0, 1.2, 1.5, 2.0)  # then width and fall-off on a finer grid
+FINE_FALLOFFS = (0.0, 0.5, 1.0, 1.5, 2.0)
+SCALES = np.geomspace(0.5, 2.0, 7)
+REFINE_DEG = np.linspace(-1.0, 1.0, 9)  # a kept spike's direction refined over these offsets
+REFINE_OFFSET_PX = np.linspace(-2.0, 2.0, 17)  # ... and its line shifted across by these
+
+
+def _geometry(ys, xs, cy, cx, theta):
+    dx, dy = xs - cx, ys - cy
+    return dx * np.cos(theta) + dy * np.sin(theta), -dx * np.sin(theta) + dy * np.cos(theta)
+
+
+def _profile(along, across, width_px, falloff):
+    s = width_px / 2.3548
+    return np.where(along > 0, np.exp(-0.5 * (across / s) ** 2)
+                    * np.maximum(along, R_CORE_PX) ** (-falloff), 0.0)
+
+
+def spike_basis(shape, cy: float, cx: float, theta: float, width_px: float, falloff: float
+                ) -> np.ndarray:
+    """One spike from ``(cy, cx)`` in direction ``theta`` (radians, from +x towards +y): a
+    Gaussian cross-section of FWHM ``width_px`` and ``max(along, R_CORE_PX)**-falloff`` along
+    it, zero behind the centre (see the module docstring)."""
+    H, W = shape
+    yy, xx = np.mgrid[:H, :W].astype(np.float64)
+    return _profile(*_geometry(yy, xx, cy, cx, theta), width_px, falloff)
+
+
+def _sharpness(q: np.ndarray) -> np.ndarray:
+    """Per row of ``q`` (profiles less their running median): the sum of the ``SHARP_PEAKS``
+    highest local maxima."""
+    peak = (q >= np.roll(q, 1, axis=1)) & (q > np.roll(q, -1, axis=1)) & (q > 0)
+    v = np.sort(np.where(peak, q, 0.0), axis=1)[:, ::-1]
+    return v[:, :SHARP_PEAKS].sum(axis=1)
+
+
+def angular_profiles(ys, xs, vals, cy: np.ndarray, cx: np.ndarray, r1: float) -> np.ndarray:
+    """Angular profiles (``len(cy)`` x ``PROFILE_BINS``) of the excess samples ``vals`` at
+    ``(ys, xs)`` around each centre: the sum of ``vals * r`` per 1-degree bin of direction, at
+    radii ``PROFILE_R0_PX .. r1``, less its running mean over ``PROFILE_MEDIAN_DEG``."""
+    from scipy.ndimage import uniform_filter1d
+
+    dy = ys[None, :] - cy[:, None]
+    dx = xs[None, :] - cx[:, None]
+    r = np.hypot(dy, dx)
+    ok = (r >= PROFILE_R0_PX) & (r <= r1)
+    b = ((np.degrees(np.arctan2(dy, dx)) % 360.0) * (PROFILE_BINS / 360.0)).astype(int)
+    b = np.minimum(b, PROFILE_BINS - 1) + PROFILE_BINS * np.arange(len(cy))[:, None]
+    p = np.bincount(b[ok], weights=np.broadcast_to(vals[None, :], r.shape)[ok],
+                    minlength=PROFILE_BINS * len(cy)).reshape(len(cy), PROFILE_BINS)
+    return p - uniform_filter1d(p, PROFILE_MEDIAN_DEG, axis=1, mode="wrap")
+
+
+def _candidate_angles(q: np.ndarray) -> list[float]:
+    """Up to ``MAX_CANDIDATES`` peak directions of one profile (radians, sub-bin)."""
+    loc = np.flatnonzero((q >= np.roll(q, 1)) & (q > np.roll(q, -1)) & (q > 0))
+    kept = []
+    for i in loc[np.argsort(q[loc])[::-1]]:
+        if all(min(abs(i - j), PROFILE_BINS - abs(i - j)) >= SPIKE_SEP_DEG for j in kept):
+            kept.append(int(i))
+        if len(kept) >= MAX_CANDIDATES:
+            break
+    out = []
+    for i in kept:
+        a, b, c = q[(i - 1) % PROFILE_BINS], q[i], q[(i + 1) % PROFILE_BINS]
+        den = a - 2 * b + c
+        off = float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) if den < 0 else 0.0
+        out.append(float(np.deg2rad((i + 0.5 + off) * 360.0 / PROFILE_BINS)))
+    return out
+
+
+def thin_part(excess: np.ndarray, use: np.ndarray) -> np.ndarray:
+    """The thin structure of ``excess`` (H x W or H x W x C) seen from the pixels ``use``:
+    the excess less its median over ``RIDGE_PX`` x ``RIDGE_PX`` (a smooth veil, the sky's tone
+    residual and wide glare go; a streak under ``RIDGE_PX / 2`` pixels wide stays whole), with
+    the pixels off ``use`` filled from their neighbours on it first (normalised Gaussian
+    convolution of sigma ``RIDGE_PX``), so nothing off ``use`` is read; 0 off ``use``."""
+    import cv2
+    from scipy.ndimage import median_filter
+
+    m = use.astype(np.float32)
+    gm = cv2.GaussianBlur(m, (0, 0), RIDGE_PX)
+    e3 = excess if excess.ndim == 3 else excess[:, :, None]
+    out = np.empty(e3.shape)
+    for c in range(e3.shape[2]):
+        e = np.where(use, e3[:, :, c], 0.0).astype(np.float32)
+        fill = cv2.GaussianBlur(e, (0, 0), RIDGE_PX) / np.maximum(gm, 1e-6)
+        e = np.where(use, e, fill)
+        out[:, :, c] = np.where(use, e - median_filter(e, size=RIDGE_PX, mode="nearest"), 0.0)
+    return out if excess.ndim == 3 else out[:, :, 0]
+
+
+def ridge(excess: np.ndarray, use: np.ndarray) -> np.ndarray:
+    """:func:`thin_part` of ``excess`` clipped at 0 (streaks only add light)."""
+    return np.clip(thin_part(excess, use), 0.0, None)
+
+
+def find_emitters(rdg: np.ndarray, sources: np.ndarray) -> list[dict]:
+    """Emitters and their candidate spike directions from the ridge image ``rdg``
+    (:func:`ridge` of the excess on the fit pixels): for every connected region of ``sources``
+    the point within ``EMITTER_REACH_PX`` of it whose angular profile is sharpest (whole
+    pixels), the ``MAX_SOURCES`` sharpest of those refined to a quarter pixel."""
+    from scipy import ndimage
+
+    H, W = rdg.shape
+    lab, n = ndimage.label(sources)
+    pos = rdg[rdg > 0]
+    if not n or pos.size < 10:
+        return []
+    thr = float(np.quantile(pos, BRIGHT_QUANTILE))
+    ys, xs = np.nonzero(rdg > thr)
+    vals = rdg[ys, xs]
+    ys, xs = ys.astype(float), xs.astype(float)
+    r1 = PROFILE_REACH * max(H, W)
+    found = []
+    for j, sl in enumerate(ndimage.find_objects(lab)):
+        y0, x0 = max(sl[0].start - EMITTER_REACH_PX, 0), max(sl[1].start - EMITTER_REACH_PX, 0)
+        sub = lab[y0:sl[0].stop + EMITTER_REACH_PX, x0:sl[1].stop + EMITTER_REACH_PX] == j + 1
+        reg = ndimage.binary_dilation(sub, iterations=EMITTER_REACH_PX)
+        cy, cx = (a.astype(float) for a in np.nonzero(reg))
+        sh = _sharpness(angular_profiles(ys, xs, vals, cy + y0, cx + x0, r1))
+        kept: list = []
+        for k in np.argsort(sh)[::-1]:  # the region's CENTRES_PER_SOURCE sharpest, apart
+            if all(np.hypot(cy[k] - a, cx[k] - b) >= CENTRE_SEP_PX for a, b in kept):
+                kept.append((cy[k], cx[k]))
+                found.append((float(sh[k]), cy[k] + y0, cx[k] + x0))
+            if len(kept) >= CENTRES_PER_SOURCE:
+                break
+    found.sort(key=lambda t: -t[0])
+    out = []
+    for _, cy0, cx0 in found:
+        if any(np.hypot(cy0 - e["centre"][0], cx0 - e["centre"][1]) < CENTRE_SEP_PX
+               for e in out):
+            continue
+        oy, ox = (a.ravel() for a in np.meshgrid(np.arange(-2, 3) * 0.25, np.arange(-2, 3) * 0.25))
+        cy, cx = cy0 + oy, cx0 + ox
+        q = angular_profiles(ys, xs, vals, cy, cx, r1)
+        k = int(np.argmax(_sharpness(q)))
+        out.append({"centre": [float(cy[k]), float(cx[k])], "angles": _candidate_angles(q[k])})
+        if len(out) >= MAX_SOURCES:
+            break
+    return out
+
+
+def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty: float) -> np.ndarray:
+    """Greedy non-negative forward selection of the columns of ``B`` (weighted basis) for
+    ``y``: the column with the largest drop of the squared residual joins while that drop
+    exceeds ``penalty`` *and* a quarter of it on each of the two ``halves`` of the rows (True /
+    False: a spike must be a line on both, not a blob on one); amplitudes by NNLS on the
+    active set. Returns the amplitudes (0 for columns left out)."""
+    from scipy.optimize import nnls
+
+    amp = np.zeros(B.shape[1])
+    active: list[int] = []
+    H2 = np.stack([halves, ~halves], axis=1).astype(B.dtype)
+    n2 = (B * B).T @ H2 + 1e-30  # each column's squared norm on each half
+    r = y.copy()
+    while len(active) < min(B.shape[1], MAX_SPIKES_TOTAL):
+        c = B.T @ (H2 * r[:, None])
+        gains = np.where(c > 0, c * c / n2, 0.0)
+        g = gains.sum(axis=1)
+        ok = (g > penalty) & (gains.min(axis=1) > 0.25 * penalty)
+        ok[active] = False
+        if not ok.any():
+            break
+        active.append(int(np.argmax(np.where(ok, g, -1.0))))
+        sol, _ = nnls(B[:, active].astype(np.float64), y, maxiter=50 * len(active) + 100)
+        amp[:] = 0.0
+        amp[active] = sol
+        r = y - B @ amp
+    return amp
+
+
+def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sources: np.ndarray,
+                      tile_px: int, sat: float = 1.0, detect: np.ndarray | None = None,
+                      emitters: list | None = None) -> dict | None:
+    """Fit the photo-pair starburst (module docstring) to ``real`` on top of ``sim0`` on the
+    fit pixels ``fit`` (H x W x 3, bool; directions found on ``detect``, H x W, default the
+    same pixels, unless ``emitters`` (:func:`find_emitters`) are given); ``None`` when no spike
+    is kept. Returns ``field`` (H x W x 3, what the spikes add), ``spikes`` (per emitter:
+    centre, angles in degrees, amplitudes), ``width_px``, ``falloff``, ``colour``,
+    ``n_spikes``, ``n_candidates``, ``n_params`` and ``emitters``."""
+    H, W = real.shape[:2]
+    use = fit.all(axis=2)
+    if detect is None:
+        detect = use
+    excess = real - sim0
+    ems = emitters if emitters is not None else find_emitters(
+        ridge(excess.mean(axis=2), detect), sources)
+    cols = [(e, a) for e in ems for a in e["angles"]]
+    if not cols or use.sum() < 50:
+        return None
+    ys, xs = np.nonzero(use)
+    w = 1.0 / np.clip(real[ys, xs].mean(axis=1), 1e-4, None)
+    thin = thin_part(excess, detect)[ys, xs]  # rows x 3
+    y = thin.mean(axis=1) * w
+    # the fit tiles (a checkerboard) in two halves that alternate along every tile row and
+    # column, so that a horizontal or vertical spike crosses both
+    halves = ((ys // tile_px) // 2 + (xs // tile_px) // 2) % 2 == 0
+    sig = 1.4826 * float(np.median(np.abs(y - np.median(y))))
+    n = y.size
+    penalty = BIC_FACTOR * np.log(n) * max(sig, 1e-9) ** 2
+    geo = [_geometry(ys.astype(float), xs.astype(float), e["centre"][0], e["centre"][1], a)
+           for e, a in cols]
+    best = None
+    logal = np.log(np.maximum(np.stack([al for al, _ in geo], axis=1), R_CORE_PX))
+    along = [np.exp(-fall * logal) * w[:, None] for fall in FALLOFFS]
+    for width in WIDTHS_PX:
+        s = width / 2.3548
+        across = np.stack([np.exp(-0.5 * (ac / s) ** 2) * (al > 0) for al, ac in geo], axis=1)
+        for fall, alg in zip(FALLOFFS, along):
+            B = across * alg
+            amp = _select(B, y, halves, penalty)
+            k_on = int((amp > 0).sum())
+            sse = float(((y - B @ amp) ** 2).sum())
+            bic = n * np.log(max(sse, 1e-300) / n) + 2 * k_on * np.log(n)
+            if k_on and (best is None or bic < best[0]):
+                f = B @ amp
+                # one colour for all spikes: per-channel gains by least squares, mean 1
+                yc = thin * w[:, None]
+                colour = np.clip((yc * f[:, None]).sum(0) / ((f * f).sum() + 1e-30), 0, None)
+                colour = colour / colour.mean() if colour.mean() > 0 else np.ones(3)
+                best = (bic, width, fall, amp, colour)
+    if best is None:
+        return None
+    _, width, fall, amp, colour = best
+    lr = np.log(np.clip(real[ys, xs], 1e-12, None))
+    s0 = sim0[ys, xs]
+    # refine each kept spike's direction and offset (a line one pixel off its streak explains
+    # little of it), one spike at a time against the others, then the amplitudes again
+    on = np.flatnonzero(amp > 0)
+    ysf, xsf = ys.astype(float), xs.astype(float)
+
+    def column(e, a, off):
+        cy = e["centre"][0] + off * np.cos(a)
+        cx = e["centre"][1] - off * np.sin(a)
+        al, ac = _geometry(ysf, xsf, cy, cx, a)
+        return _profile(al, ac, width, fall) * w, (cy, cx)
+
+    cols = list(cols)
+    B = np.stack([column(cols[j][0], cols[j][1], 0.0)[0] for j in on], axis=1)
+    a_on = amp[on].copy()
+    for i, j in enumerate(on):
+        r = y - B @ a_on + B[:, i] * a_on[i]
+        e, a = cols[j]
+        bestg, bestc = -1.0, None
+        for da in np.deg2rad(REFINE_DEG):
+            for off in REFINE_OFFSET_PX:
+                b, cen = column(e, a + da, off)
+                c = float(b @ r)
+                g = c * c / (float(b @ b) + 1e-30) if c > 0 else 0.0
+                if g > bestg:
+                    bestg, bestc = g, (b, a + da, cen)
+        B[:, i] = bestc[0]
+        cols[j] = ({"centre": [float(bestc[2][0]), float(bestc[2][1])]}, bestc[1])
+        a_on[i] = max(float(bestc[0] @ r) / (float(bestc[0] @ bestc[0]) + 1e-30), 0.0)
+    from scipy.optimize import nnls
+
+    # then the width and fall-off of the kept spikes on a finer grid
+    geo_on = [_geometry(ysf, xsf, cols[j][0]["centre"][0], cols[j][0]["centre"][1], cols[j][1])
+              for j in on]
+    fine = None
+    for wd in FINE_WIDTHS_PX:
+        for fo in FINE_FALLOFFS:
+            Bf = np.stack([_profile(al, ac, wd, fo) for al, ac in geo_on], axis=1) * w[:, None]
+            a_f, _ = nnls(Bf, y, maxiter=50 * len(on) + 100)
+            # judged on the fit pixels' log gap, the score of the diagnosis
+            add = (Bf @ a_f / w)[:, None] * colour[None, :]
+            for k in SCALES:  # and one common scale (the linearised fit's bias)
+                g = float(((lr - np.log(np.clip(s0 + k * add, 1e-12, sat))) ** 2).sum())
+                if fine is None or g < fine[0]:
+                    fine = (g, wd, fo, a_f * k)
+    _, width, fall, a_on = fine
+    amp = np.zeros(len(cols))
+    amp[on] = a_on
+    field = np.zeros((H, W))
+    spikes, i, n_emit = [], 0, 0
+    for e in ems:
+        ang, a_s, cen = [], [], []
+        for _ in e["angles"]:
+            if amp[i] > 0:
+                (cy, cx), a = cols[i][0]["centre"], cols[i][1]
+                field += amp[i] * spike_basis((H, W), cy, cx, a, width, fall)
+                ang.append(float(np.degrees(a)) % 360.0)
+                a_s.append(float(amp[i]))
+                cen.append([float(cy), float(cx)])
+            i += 1
+        if ang:
+            n_emit += 1
+            spikes.append({"centre": e["centre"], "angles_deg": ang, "amplitudes": a_s,
+                           "origins": cen})
+    n_spk = int((amp > 0).sum())
+    return {"field": field[:, :, None] * colour[None, None, :], "spikes": spikes,
+            "width_px": float(width), "falloff": float(fall),
+            "colour": [float(c) for c in colour], "n_spikes": n_spk,
+            "n_candidates": len(cols), "n_params": 2 * n_emit + 2 * n_spk + 2 + 2,
+            "emitters": ems}

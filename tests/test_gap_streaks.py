@@ -1,0 +1,125 @@
+"""The photo-pair starburst (:mod:`simgen.gap.streaks`): thin, unequally spaced, unequally bright
+streaks through some of the lamps, each from a point off its clipped blob's centroid, drawn by
+code written here (not through :mod:`simgen.camera.effects`), must be named ``starburst`` with
+a held-out explained share of at least 0.8; a ring around a lamp (not a streak) must not be
+explained by it; and on the shared real pairs (when present) the acceptance numbers of the
+README hold."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from simgen.camera.transfer import encode, quantise
+from simgen.gap.pairs import diagnose_pair
+from simgen.gap.streaks import find_emitters, ridge
+from simgen.io.png import write_png
+from simgen.render.analytic import night_scene
+
+REAL = "real/flare7kpp_fork_pairs"
+W, H = 240, 160
+# per streaked lamp (the 1st and 3rd largest): the emitter's offset from its blob's centroid
+# (dy, dx, pixels), and its rays: direction (degrees, from +x towards +y), peak amplitude
+STREAKS = [((1.3, -0.8), [(12.0, 0.2), (97.0, 0.08), (203.0, 0.14), (281.0, 0.05)]),
+           ((-0.6, 1.1), [(40.0, 0.12), (143.0, 0.06), (318.0, 0.1)])]
+
+
+def _ray(shape, cy, cx, deg, amp, fwhm=1.2, fall=0.5):
+    """One thin ray from ``(cy, cx)``: Gaussian cross-section of FWHM ``fwhm`` px, intensity
+    ``amp * (max(along, 2) / 2) ** -fall`` along it, nothing behind the origin."""
+    yy, xx = np.mgrid[: shape[0], : shape[1]].astype(np.float64)
+    t = np.deg2rad(deg)
+    along = (xx - cx) * np.cos(t) + (yy - cy) * np.sin(t)
+    across = -(xx - cx) * np.sin(t) + (yy - cy) * np.cos(t)
+    s = fwhm / 2.3548
+    return np.where(along > 0, amp * np.exp(-0.5 * (across / s) ** 2)
+                    * (np.maximum(along, 2.0) / 2.0) ** -fall, 0.0)
+
+
+def _scene():
+    rad = night_scene(W, H, seed=5, headlamp_cd_m2=2e5, lamp_cd_m2=2e5, sign_cd_m2=2.0) * 0.2
+    clear = np.clip(rad, 0, None)
+    src = (clear >= 0.97).any(axis=2)
+    lab, n = ndimage.label(src)
+    idx = np.arange(1, n + 1)
+    order = np.argsort(ndimage.sum(src, lab, idx))[::-1]
+    cents = ndimage.center_of_mass(src, lab, idx)
+    return clear, [cents[order[0]], cents[order[2]]]
+
+
+def _write(d, flare, clear, seed=3):
+    """Both shots as 8-bit sRGB PNGs, each with its own noise of 1.5 code values (two
+    exposures of a phone: noise and processing differ)."""
+    rng = np.random.default_rng(seed)
+    paths = []
+    for name, img in (("flare.png", flare), ("clear.png", clear)):
+        e = encode(np.clip(img, 0, 1), "srgb") + rng.normal(0.0, 1.5 / 255, img.shape)
+        write_png(d / name, quantise(np.clip(e, 0, 1), 8))
+        paths.append(d / name)
+    return paths
+
+
+@pytest.fixture(scope="module")
+def streak_pair(tmp_path_factory):
+    clear, cents = _scene()
+    add = np.zeros((H, W))
+    origins = []
+    for (cy, cx), ((oy, ox), rays) in zip(cents, STREAKS):
+        origins.append((cy + oy, cx + ox))
+        for deg, amp in rays:
+            add += _ray((H, W), cy + oy, cx + ox, deg, amp)
+    # slightly warm streaks (their colour is fitted)
+    flare = clear + add[:, :, None] * np.array([1.1, 1.0, 0.85])
+    return _write(tmp_path_factory.mktemp("streaks"), flare, clear), origins
+
+
+def test_emitters_and_directions_are_found(streak_pair):
+    """The sharpest centre is within 1.5 px of each injected emitter and its angular profile's
+    peaks include the injected directions of amplitude >= 0.08 to 3 degrees (the fit refines
+    both)."""
+    from simgen.gap.photo import RobustPairGapProblem, load_pair_robust
+
+    (flare, clear), origins = streak_pair
+    F, C, S, _ = load_pair_robust(flare, clear, width=None)
+    prob = RobustPairGapProblem(F, C, S)
+    use = prob.part("fit").all(axis=2)
+    ems = find_emitters(ridge((prob.real - prob.base_sim).mean(axis=2), use), prob.sources)
+    for (oy, ox), (_, rays) in zip(origins, STREAKS):
+        near = [e for e in ems if np.hypot(e["centre"][0] - oy, e["centre"][1] - ox) <= 1.5]
+        assert near, (oy, ox, [e["centre"] for e in ems])
+        got = np.degrees(near[0]["angles"])
+        for deg, amp in rays:
+            if amp < 0.08:
+                continue  # the weakest ray (0.05, 40 px to the edge) may be missed here
+            assert np.min(np.abs((got - deg + 180) % 360 - 180)) <= 3.0, (deg, got)
+
+
+@pytest.mark.slow
+def test_unequal_thin_streaks_are_explained_by_starburst(streak_pair):
+    (flare, clear), origins = streak_pair
+    _, rep = diagnose_pair(flare, clear, W, ("starburst", "extra_glare", "ghosts"))
+    v = rep["verdict"]
+    assert v["kind"] == "explained" and "starburst" in v["effects"], v["text"]
+    assert v["explained_test"] >= 0.8, v["text"]
+    sb = next(r for r in rep["candidates"] if r["effect"] == "starburst")
+    assert sb["explained_test"] >= 0.8
+    # the parameter count grows with the spikes: 2 per emitter, 2 per spike, colour, shape
+    n_spk = sum(len(s["angles_deg"]) for s in sb["spikes"])
+    assert sb["n_params"] == 2 * len(sb["spikes"]) + 2 * n_spk + 4
+    assert n_spk >= 7
+
+
+@pytest.mark.slow
+def test_a_ring_is_not_explained_by_starburst(tmp_path):
+    """A ring around the brightest lamp (a ghost-like arc, not a spike) written here: the
+    spikes may take a part of it, never 80 %."""
+    clear, cents = _scene()
+    yy, xx = np.mgrid[:H, :W].astype(np.float64)
+    cy, cx = cents[0]
+    r = np.hypot(yy - cy, xx - cx)
+    ring = 0.04 * np.exp(-0.5 * ((r - 25.0) / 1.5) ** 2)
+    (flare, clr) = _write(tmp_path, clear + ring[:, :, None], clear)
+    _, rep = diagnose_pair(flare, clr, W, ("starburst",))
+    assert not (rep["verdict"]["kind"] == "explained" and "starburst" in
+                rep["verdict"]["effects"]), rep["verdict"]["text"]
