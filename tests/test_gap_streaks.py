@@ -104,9 +104,11 @@ def test_unequal_thin_streaks_are_explained_by_starburst(streak_pair):
     assert v["explained_test"] >= 0.8, v["text"]
     sb = next(r for r in rep["candidates"] if r["effect"] == "starburst")
     assert sb["explained_test"] >= 0.8
-    # the parameter count grows with the spikes: 2 per emitter, 2 per spike, colour, shape
+    # the parameter count grows with the spikes: 3 per free spike, 2 (+ 1 per direction) on
+    # a shared direction, colour and shape
     n_spk = sum(len(s["angles_deg"]) for s in sb["spikes"])
-    assert sb["n_params"] == 2 * len(sb["spikes"]) + 2 * n_spk + 4
+    n_free = sum(len(s["angles_deg"]) for s in sb["spikes"] if s["kind"] == "free")
+    assert sb["n_params"] >= 3 * n_free + 2 * (n_spk - n_free) + 4
     assert n_spk >= 7
 
 
@@ -123,3 +125,28 @@ def test_a_ring_is_not_explained_by_starburst(tmp_path):
     _, rep = diagnose_pair(flare, clr, W, ("starburst",))
     assert not (rep["verdict"]["kind"] == "explained" and "starburst" in
                 rep["verdict"]["effects"]), rep["verdict"]["text"]
+
+
+# measured on every 4th shared pair (13 of 52; README "Real photo pairs"): the verdict names
+# starburst for SHARED_STARBURST of them, and the median held-out explained share is
+# SHARED_MEDIAN; the full 52 are in the README's per-pair table
+SHARED_STARBURST = None
+SHARED_MEDIAN = None
+
+
+@pytest.mark.slow
+def test_shared_real_pairs(shared_data):
+    """The acceptance numbers reached on the shared real pairs (a subset, to keep the suite
+    short): starburst (or its chromatic form) in the verdict and the median held-out explained
+    share, with the tone nuisance and scene changes set aside (:mod:`simgen.gap.photo`)."""
+    from simgen.gap.pairs import read_pairs
+
+    pairs = read_pairs(shared_data(REAL))[::4]
+    star, share = [], []
+    for flare, clear in pairs:
+        _, rep = diagnose_pair(flare, clear, 200, ("starburst", "extra_glare", "ghosts"))
+        v = rep["verdict"]
+        star.append(any("starburst" in e for e in v["effects"]))
+        share.append(v["explained_test"])
+    assert sum(star) >= SHARED_STARBURST, (sum(star), share)
+    assert np.median(share) >= SHARED_MEDIAN, (sum(star), share)

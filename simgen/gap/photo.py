@@ -41,8 +41,14 @@ before the diagnosis, each by a stated rule:
    noise draws, the excess test and every explained share use this floor.
 
 The flare is then explained by the registry effects exactly as for a simulated capture
-(:meth:`simgen.gap.diagnose.GapProblem.diagnose`): the explained share is that of the excess left
-once the tone nuisance and the scene changes are set aside.
+(:meth:`simgen.gap.diagnose.GapProblem.diagnose`), except ``starburst``, which is fitted in its
+photo-pair form (:mod:`simgen.gap.streaks`: an emitter per source where its streaks meet,
+unequal spike directions from the angular profile of the excess, per-spike amplitudes;
+:meth:`RobustPairGapProblem.fit_effect`). The explained share is that of the excess left once
+the tone nuisance and the scene changes are set aside: the simulation's baseline is the *toned*
+clear shot ``T(C)`` (so the tone curve and the exposure are in the baseline, not in the
+excess), and the scene-change pixels, like clipped and edge pixels, are out of the scored
+samples (``mask``), on the fit and the held-out tiles alike.
 """
 
 from __future__ import annotations

@@ -1,46 +1,61 @@
-"""The ``starburst`` of a real photo pair: diffraction spikes through each light source, with
+"""The ``starburst`` of a real photo pair: diffraction spikes through the light sources, with
 the unknowns of an LDR photo left free (:func:`fit_source_spikes`).
 
-Physics. A straight edge of the aperture (a blade, or the edge of a filter's scratch or a
-smear on the cover glass, which acts as an aperture edge) diffracts light into a thin spike
-perpendicular to it, one on each side of the source: the Fraunhofer pattern of an aperture is
-the squared modulus of its Fourier transform (Goodman, *Introduction to Fourier Optics*, 3rd ed.,
+Physics. A straight edge of the aperture (a blade, or the edge of a scratch or a smear on a
+filter or cover glass, which acts as an aperture edge) diffracts light into a thin spike
+perpendicular to it, on both sides of the source: the Fraunhofer pattern of an aperture is the
+squared modulus of its Fourier transform (Goodman, *Introduction to Fourier Optics*, 3rd ed.,
 sec. 4.2-4.4), and the transform of a straight edge is concentrated on the line through the
 origin perpendicular to it, falling as ``r**-2`` for a clean edge (Born & Wolf, *Principles of
 Optics*, sec. 8.5); rendered the same way by Hullin, Eisemann, Seidel & Lee, "Physically-based
 real-time lens flare rendering", ACM TOG 30(4), 2011, sec. 5 (the starburst as the aperture's
 Fourier power spectrum). The registry's ``starburst`` (:func:`simgen.camera.effects.optics.
 starburst_kernel`) is the special case of a *regular* polygon: ``N`` equally spaced, equally
-bright spikes through every source, each source's spikes scaled by its flux.
+bright spikes through every source, each source's spikes scaled by its assumed flux.
 
-In a phone photo pair three of those assumptions are unknown, so they are free here:
+In a phone photo pair three of those are unknown, so they are free here:
 
-* **where the emitter is**: a lamp is much smaller than its clipped blob (its own saturated
-  glare core, :func:`simgen.gap.photo.point_sources`), so each of the ``MAX_SOURCES`` largest
-  sources gets its own centre, searched within ``CENTRE_SEARCH_PX`` of the blob's centroid at
-  ``CENTRE_STEP_PX`` steps;
+* **where each emitter is**: a lamp is much smaller than its clipped blob (its own saturated
+  glare core, :func:`simgen.gap.photo.point_sources`), and blobs of nearby lamps merge. For
+  every clipped region the centre is the whole pixel within ``EMITTER_REACH_PX`` of it whose
+  **angular profile** of the excess is sharpest (the sum of its ``SHARP_PEAKS`` highest peaks
+  above a running mean over ``PROFILE_MEDIAN_DEG``): a line seen from a point off it spreads
+  over angles. The profile is a polar transform of the excess's *thin part* (:func:`thin_part`:
+  the excess less its ``RIDGE_PX`` median, which removes the veiling glare, the sky's tone
+  residual and wide structure): the sum per 1-degree bin over radii ``PROFILE_R0_PX`` to
+  ``PROFILE_REACH`` of the image, of the pixels above the ``BRIGHT_QUANTILE`` of the positive
+  thin part. ``CENTRES_PER_SOURCE`` centres per region and the ``MAX_SOURCES`` sharpest overall
+  are refined to a quarter pixel;
 * **which edges diffract**: an irregular aperture (blades not equal, a scratch, a smear) gives
-  spikes at unequal angles with unequal strengths; the spike directions are the peaks of the
-  excess's **angular profile** around the centre (a polar transform of flare minus clear: the
-  mean excess per ``1`` degree bin over radii from just outside the blob to ``PROFILE_REACH`` of
-  the image), at least ``SPIKE_Z`` robust sigmas above a running median and ``SPIKE_SEP_DEG``
-  apart, at most ``MAX_SPIKES`` per source; the centre is the one whose profile is sharpest
-  (largest sum of its ``SHARP_PEAKS`` highest peaks above the running median): a line seen from a
-  point off it spreads over angles;
-* **how bright**: every (source, spike) pair has its own non-negative amplitude (the flux of a
-  clipped source is unknown, and so is each edge's length), with one colour (3 channel gains)
-  shared by all spikes.
+  spikes at unequal angles with unequal strengths. Candidate directions are the peaks of each
+  centre's profile (``MAX_CANDIDATES``, at least ``SPIKE_SEP_DEG`` apart): *free* spikes. One
+  aperture serves every source, so directions are also taken from the sum of the profiles of
+  the ``MAX_SHARED_SOURCES`` largest regions' centres (each scaled to its own peak): *shared*
+  spikes through every one of those sources (``MAX_SHARED_DIRS``);
+* **how bright**: every spike has its own non-negative amplitude (the flux of a clipped source
+  is unknown, and so is each edge's length), with one colour (3 channel gains) for all.
 
-Each spike is a Gaussian cross-section of FWHM ``width_px`` and falls as ``along**-falloff``
-along its length (:func:`spike_basis`); ``width_px`` and ``falloff`` are shared and chosen on a
-grid (``WIDTHS_PX``, ``FALLOFFS``). Amplitudes are non-negative least squares in the linear
-domain weighted by ``1 / real`` (the first-order form of the log residual the diagnosis scores),
-then all amplitudes are rescaled together on the fit tiles' log gap.
+Each spike is a Gaussian cross-section of FWHM ``width_px`` (cut at ``CUT_SIGMA``) that falls as
+``max(along, R_CORE_PX)**-falloff`` along its length (:func:`spike_basis`).
 
-Held out. The directions, the centres, the amplitudes and the grid choice use the *fit* tiles
-only (:meth:`simgen.gap.diagnose.GapProblem.part`); the candidate is scored on the held-out
-tiles like every other. Its parameter count (``n_params``) is honest: 2 per centre, 2 per spike
-(angle and amplitude) of every detected spike, 2 colour ratios, the width and the falloff.
+Fit (all on the *fit* tiles, :meth:`simgen.gap.diagnose.GapProblem.part`; the candidate is
+scored on the held-out tiles like every other). The thin part of the excess against the
+spikes, weighted by ``1 / real`` (the first-order form of the log residual the diagnosis
+scores), by greedy non-negative forward selection (:func:`_select`): a spike joins while it
+lowers the weighted squared residual by more than the BIC penalty (Schwarz, "Estimating the
+dimension of a model", Ann. Stat. 6, 1978) of its parameters, ``BIC_FACTOR * log(n) *
+sigma^2`` each (``sigma``: the robust spread of the weighted residual), *and* by a quarter of it
+on each of two halves of the fit tiles that alternate along every tile row and column (a
+line on both, not a blob on one), seen on at least ``MIN_SUPPORT_PX`` pixels; amplitudes by
+NNLS on the spikes chosen so far. Width and fall-off on the grid ``WIDTHS_PX`` x ``FALLOFFS``,
+by BIC. Then each kept spike's offset across its line (``REFINE_OFFSET_PX``) and, for a free
+spike, its direction (``REFINE_DEG``) are refined, and the width, the fall-off
+(``FINE_WIDTHS_PX`` x ``FINE_FALLOFFS``) and one common scale (``SCALES``) are chosen on the
+fit tiles' log gap.
+
+Parameter count (``n_params``): 3 per free spike (direction, offset, amplitude), 2 per spike on
+a shared direction (offset, amplitude) plus 1 per shared direction used, 2 colour ratios, the
+width and the fall-off.
 """
 
 from __future__ import annotations
@@ -59,15 +74,19 @@ PROFILE_MEDIAN_DEG = 31  # running mean (the profile's background) over this man
 BRIGHT_QUANTILE = 0.9  # the profile sums the ridge of the pixels above this quantile
 SPIKE_SEP_DEG = 4  # candidate directions: peaks at least this far from a higher one ...
 MAX_CANDIDATES = 8  # ... at most this many per emitter
+MAX_SHARED_SOURCES = 40  # shared directions: through the sharpest centre of this many sources
+MAX_SHARED_DIRS = 6  # ... at most this many directions
 SHARP_PEAKS = 4  # centre sharpness: the sum of this many highest peaks
 BIC_FACTOR = 2.0  # a spike joins when it lowers the weighted SSE by BIC_FACTOR * log(n) sigma^2
 WIDTHS_PX = (0.8, 1.4)  # spike FWHM grid (analysis pixels)
 FALLOFFS = (0.0, 1.0, 2.0)  # decay exponent grid along a spike
 MAX_SPIKES_TOTAL = 40  # at most this many spikes in all
-R_CORE_PX = 2.0  # the fall-off is flat inside this radius
+MIN_SUPPORT_PX = 1  # a spike is seen on at least this many fit pixels within its FWHM
+R_CORE_PX = 4.0  # the fall-off is flat inside this radius
+CUT_SIGMA = 4.0  # a spike's cross-section is 0 beyond this many sigma (a tail of 3e-4)
 FINE_WIDTHS_PX = (0.6, 0.8, 1.0, 1.2, 1.5, 2.0)  # then width and fall-off on a finer grid
 FINE_FALLOFFS = (0.0, 0.5, 1.0, 1.5, 2.0)
-SCALES = np.geomspace(0.5, 2.0, 7)
+SCALES = np.geomspace(0.5, 2.0, 7)  # the common scale of all amplitudes, last
 REFINE_DEG = np.linspace(-1.0, 1.0, 9)  # a kept spike's direction refined over these offsets
 REFINE_OFFSET_PX = np.linspace(-2.0, 2.0, 17)  # ... and its line shifted across by these
 
@@ -79,7 +98,8 @@ def _geometry(ys, xs, cy, cx, theta):
 
 def _profile(along, across, width_px, falloff):
     s = width_px / 2.3548
-    return np.where(along > 0, np.exp(-0.5 * (across / s) ** 2)
+    return np.where((along > 0) & (np.abs(across) < CUT_SIGMA * s),
+                    np.exp(-0.5 * (across / s) ** 2)
                     * np.maximum(along, R_CORE_PX) ** (-falloff), 0.0)
 
 
@@ -179,7 +199,8 @@ def find_emitters(rdg: np.ndarray, sources: np.ndarray) -> list[dict]:
     vals = rdg[ys, xs]
     ys, xs = ys.astype(float), xs.astype(float)
     r1 = PROFILE_REACH * max(H, W)
-    found = []
+    found, per_blob = [], []
+    area = ndimage.sum(np.ones(sources.shape), lab, np.arange(1, n + 1))
     for j, sl in enumerate(ndimage.find_objects(lab)):
         y0, x0 = max(sl[0].start - EMITTER_REACH_PX, 0), max(sl[1].start - EMITTER_REACH_PX, 0)
         sub = lab[y0:sl[0].stop + EMITTER_REACH_PX, x0:sl[1].stop + EMITTER_REACH_PX] == j + 1
@@ -189,6 +210,8 @@ def find_emitters(rdg: np.ndarray, sources: np.ndarray) -> list[dict]:
         kept: list = []
         for k in np.argsort(sh)[::-1]:  # the region's CENTRES_PER_SOURCE sharpest, apart
             if all(np.hypot(cy[k] - a, cx[k] - b) >= CENTRE_SEP_PX for a, b in kept):
+                if not kept:
+                    per_blob.append((float(area[j]), cy[k] + y0, cx[k] + x0))
                 kept.append((cy[k], cx[k]))
                 found.append((float(sh[k]), cy[k] + y0, cx[k] + x0))
             if len(kept) >= CENTRES_PER_SOURCE:
@@ -203,30 +226,46 @@ def find_emitters(rdg: np.ndarray, sources: np.ndarray) -> list[dict]:
         cy, cx = cy0 + oy, cx0 + ox
         q = angular_profiles(ys, xs, vals, cy, cx, r1)
         k = int(np.argmax(_sharpness(q)))
-        out.append({"centre": [float(cy[k]), float(cx[k])], "angles": _candidate_angles(q[k])})
+        out.append({"centre": [float(cy[k]), float(cx[k])], "angles": _candidate_angles(q[k]),
+                    "kind": "free"})
         if len(out) >= MAX_SOURCES:
             break
+    # one aperture for all sources: directions shared by every source's sharpest centre, from
+    # the sum of their profiles (each scaled to its own peak, so that many faint lamps count)
+    per_blob.sort(key=lambda t: -t[0])
+    per_blob = per_blob[:MAX_SHARED_SOURCES]
+    if len(per_blob) >= 2:
+        cy = np.array([t[1] for t in per_blob])
+        cx = np.array([t[2] for t in per_blob])
+        q = angular_profiles(ys, xs, vals, cy, cx, r1)
+        q = q / np.maximum(q.max(axis=1, keepdims=True), 1e-30)
+        shared = _candidate_angles(q.sum(axis=0))[:MAX_SHARED_DIRS]
+        out += [{"centre": [float(a), float(b)], "angles": shared, "kind": "shared"}
+                for a, b in zip(cy, cx)]
     return out
 
 
-def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty: float) -> np.ndarray:
+def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support) -> np.ndarray:
     """Greedy non-negative forward selection of the columns of ``B`` (weighted basis) for
     ``y``: the column with the largest drop of the squared residual joins while that drop
-    exceeds ``penalty`` *and* a quarter of it on each of the two ``halves`` of the rows (True /
+    exceeds ``penalty`` (per column) *and* a quarter of it on each of the two ``halves`` of the rows (True /
     False: a spike must be a line on both, not a blob on one); amplitudes by NNLS on the
-    active set. Returns the amplitudes (0 for columns left out)."""
+    active set. ``support``: per column, the fit pixels within its line's FWHM (at least
+    ``MIN_SUPPORT_PX``). Returns the amplitudes (0 for columns left out)."""
     from scipy.optimize import nnls
 
     amp = np.zeros(B.shape[1])
     active: list[int] = []
     H2 = np.stack([halves, ~halves], axis=1).astype(B.dtype)
     n2 = (B * B).T @ H2 + 1e-30  # each column's squared norm on each half
+
     r = y.copy()
     while len(active) < min(B.shape[1], MAX_SPIKES_TOTAL):
         c = B.T @ (H2 * r[:, None])
         gains = np.where(c > 0, c * c / n2, 0.0)
         g = gains.sum(axis=1)
-        ok = (g > penalty) & (gains.min(axis=1) > 0.25 * penalty)
+        # a spike must be seen on both halves (gain) and over some length (support)
+        ok = (g > penalty) & (gains.min(axis=1) > 0.25 * penalty) & (support >= MIN_SUPPORT_PX)
         ok[active] = False
         if not ok.any():
             break
@@ -266,7 +305,10 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     halves = ((ys // tile_px) // 2 + (xs // tile_px) // 2) % 2 == 0
     sig = 1.4826 * float(np.median(np.abs(y - np.median(y))))
     n = y.size
-    penalty = BIC_FACTOR * np.log(n) * max(sig, 1e-9) ** 2
+    # BIC (Schwarz 1978) per parameter: a free spike has 3 (direction, offset, amplitude), a
+    # spike along a shared direction 2 (offset, amplitude)
+    p1 = BIC_FACTOR * np.log(n) * max(sig, 1e-9) ** 2
+    penalty = np.array([(3.0 if e["kind"] == "free" else 2.0) * p1 for e, _ in cols])
     geo = [_geometry(ys.astype(float), xs.astype(float), e["centre"][0], e["centre"][1], a)
            for e, a in cols]
     best = None
@@ -274,10 +316,12 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     along = [np.exp(-fall * logal) * w[:, None] for fall in FALLOFFS]
     for width in WIDTHS_PX:
         s = width / 2.3548
-        across = np.stack([np.exp(-0.5 * (ac / s) ** 2) * (al > 0) for al, ac in geo], axis=1)
+        across = np.stack([np.exp(-0.5 * (ac / s) ** 2) * ((al > 0) & (np.abs(ac) < CUT_SIGMA * s))
+                           for al, ac in geo], axis=1)
+        support = (across >= 0.5).sum(axis=0)
         for fall, alg in zip(FALLOFFS, along):
             B = across * alg
-            amp = _select(B, y, halves, penalty)
+            amp = _select(B, y, halves, penalty, support)
             k_on = int((amp > 0).sum())
             sse = float(((y - B @ amp) ** 2).sum())
             bic = n * np.log(max(sse, 1e-300) / n) + 2 * k_on * np.log(n)
@@ -311,7 +355,7 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
         r = y - B @ a_on + B[:, i] * a_on[i]
         e, a = cols[j]
         bestg, bestc = -1.0, None
-        for da in np.deg2rad(REFINE_DEG):
+        for da in np.deg2rad(REFINE_DEG if e["kind"] == "free" else [0.0]):
             for off in REFINE_OFFSET_PX:
                 b, cen = column(e, a + da, off)
                 c = float(b @ r)
@@ -319,7 +363,8 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
                 if g > bestg:
                     bestg, bestc = g, (b, a + da, cen)
         B[:, i] = bestc[0]
-        cols[j] = ({"centre": [float(bestc[2][0]), float(bestc[2][1])]}, bestc[1])
+        cols[j] = ({"centre": [float(bestc[2][0]), float(bestc[2][1])], "kind": e["kind"]},
+                   bestc[1])
         a_on[i] = max(float(bestc[0] @ r) / (float(bestc[0] @ bestc[0]) + 1e-30), 0.0)
     from scipy.optimize import nnls
 
@@ -341,24 +386,33 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     amp = np.zeros(len(cols))
     amp[on] = a_on
     field = np.zeros((H, W))
-    spikes, i, n_emit = [], 0, 0
+    spikes, i = [], 0
+    n_free = n_shared = 0
+    dirs_used = set()
     for e in ems:
         ang, a_s, cen = [], [], []
-        for _ in e["angles"]:
+        for a0 in e["angles"]:
             if amp[i] > 0:
                 (cy, cx), a = cols[i][0]["centre"], cols[i][1]
                 field += amp[i] * spike_basis((H, W), cy, cx, a, width, fall)
                 ang.append(float(np.degrees(a)) % 360.0)
                 a_s.append(float(amp[i]))
                 cen.append([float(cy), float(cx)])
+                if e["kind"] == "free":
+                    n_free += 1
+                else:
+                    n_shared += 1
+                    dirs_used.add(round(a0, 9))
             i += 1
         if ang:
-            n_emit += 1
-            spikes.append({"centre": e["centre"], "angles_deg": ang, "amplitudes": a_s,
-                           "origins": cen})
+            spikes.append({"centre": e["centre"], "kind": e["kind"], "angles_deg": ang,
+                           "amplitudes": a_s, "origins": cen})
     n_spk = int((amp > 0).sum())
     return {"field": field[:, :, None] * colour[None, None, :], "spikes": spikes,
             "width_px": float(width), "falloff": float(fall),
             "colour": [float(c) for c in colour], "n_spikes": n_spk,
-            "n_candidates": len(cols), "n_params": 2 * n_emit + 2 * n_spk + 2 + 2,
+            "n_candidates": len(cols),
+            # 3 per free spike, 2 per spike on a shared direction, 1 per shared direction
+            # used, 2 colour ratios, the width and the fall-off
+            "n_params": 3 * n_free + 2 * n_shared + len(dirs_used) + 4,
             "emitters": ems}
