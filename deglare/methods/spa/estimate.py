@@ -28,6 +28,8 @@ from simgen.camera.convolve import convolve
 from simgen.errors import InputError
 
 NEAR_CLIP_PX = 2  # demosaicing reach around a clipped pixel of a colour capture (near_clip_px)
+BOUND_PX = 1  # a row's bound: the largest unclipped capture in its 3 x 3 (sources._row_bounds)
+FLOOR_PX = 1.5  # no row at the ISP's 0 floor or this near it (sources._off_floor)
 
 PARAMS = {
     "nsr": "noise-to-signal ratio of the final Wiener deconvolution (default 1e-4)",
@@ -47,6 +49,11 @@ PARAMS = {
     "near_clip_px": "reach (px) of demosaicing around a clipped pixel: no constraint or data "
                     "row there (default: 0 when the channels are identical, a mono sensor, "
                     "else 2)",
+    "bound_px": "each non-exceedance row's bound is the largest unclipped capture within this "
+                "many px (Chebyshev) of it, against the demosaicing's zipper undershoot "
+                "(default: 0 when the channels are identical, a mono sensor, else 1)",
+    "floor_px": "no data or constraint row at a pixel at the ISP's 0 floor or within this "
+                "many px of one (a censored value; default 1.5; negative: keep them)",
     "max_layers": "nested footprint layers per component (default 6)",
     "scene_glare": "remove the scene's own stray light at D and re-estimate (default true)",
     "scene_fraction": "pixels whose estimated source glare is below this fraction of the capture "
@@ -81,7 +88,8 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
                  ring_points: int = 800, tol: float = 0.02, lam: float | None = None,
                  direct_budget: float = 3e7, max_layers: int = 6, scene_glare: bool = True,
                  scene_fraction: float = 0.1, max_saturated_fraction: float = 0.18,
-                 near_clip_px: int | None = None, keep_noise: bool = True) -> SpaResult:
+                 near_clip_px: int | None = None, keep_noise: bool = True,
+                 bound_px: int | None = None, floor_px: float = FLOOR_PX) -> SpaResult:
     """Algorithm 1 with its intermediate estimates (see :mod:`deglare.methods.spa`)."""
     img = as_image(image, "spa")
     H, W, C = img.shape
@@ -129,16 +137,19 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
     info: dict = {"saturated_px": int(any_sat.sum()), "dark_points": int(dy.size),
                   "cell_px": cell, "channels": []}
     # within the demosaicing reach of a clipped pixel no channel is a datum (package docstring)
+    mono = C == 1 or all(np.array_equal(img[:, :, 0], img[:, :, c]) for c in range(1, C))
     if near_clip_px is None:  # a mono sensor's replicated channels were never demosaiced
-        mono = C == 1 or all(np.array_equal(img[:, :, 0], img[:, :, c]) for c in range(1, C))
         near_clip_px = 0 if mono else NEAR_CLIP_PX
-    info["near_clip_px"] = int(near_clip_px)
+    if bound_px is None:
+        bound_px = 0 if mono else BOUND_PX
+    floor = None if floor_px is None or float(floor_px) < 0 else float(floor_px)
+    info.update(near_clip_px=int(near_clip_px), bound_px=int(bound_px), floor_px=floor)
     avoid = (AvoidBand(_dilate(mask.any(axis=2), int(near_clip_px))) if near_clip_px > 0
              else None)
     probs = {c: _ChannelProblem(
         img[:, :, c], blurred_n[:, :, c] * norm[c], mask[:, :, c], float(levels[c]), gsf, c, W,
         (dy, dx), blur_sigma_px, max_components, ring_points, tol, lam, direct_budget,
-        max(int(max_layers), 1), central_value(gsf, H, W, c), avoid)
+        max(int(max_layers), 1), central_value(gsf, H, W, c), avoid, int(bound_px), floor)
         for c in range(C) if mask[:, :, c].any()}
     results = {c: p.solve(final=not scene_glare) for c, p in probs.items()}
     if scene_glare:

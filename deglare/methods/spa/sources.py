@@ -153,14 +153,69 @@ def _near_points(labels, groups, sat, band, quota_total):
     return ring, (cy[k], cx[k]), (fy[k], fx[k])
 
 
+def _row_bounds(y, sat, py, px, bound_px):
+    """How far each row's bound lies above its own value: ``max(Y over the unclipped pixels
+    within bound_px (Chebyshev) of p) - Y(p)``, added to the tolerance (0 where
+    ``bound_px`` is 0).
+
+    Why: a colour capture is demosaiced from a Bayer mosaic (period 2) and colour-matrixed
+    after it; Menon's directional demosaicing (Menon, Andriani and Calvagno 2007, IEEE TIP
+    16(1)) interpolates a missing colour from the photosites within 2 px along the chosen
+    direction, and next to clipped photosites or a strong colour edge it leaves *zipper*
+    artefacts of the mosaic's period, alternate pixels far below and above the light
+    underneath (the demo's Canon EOS 2000D: red or blue 3-5 px from a lamp's clipped set at
+    0-0.2 of ``G * truth`` beside pixels at 1.4-1.6, a column at a time; the colour matrix
+    then takes red to 0 next to clipped green). A non-exceedance row at such a pixel is an
+    upper bound the true source breaks (the demo's lamps were capped at a median 0.06 of
+    their radiance). Every 3 x 3 neighbourhood (``bound_px`` 1) holds both phases of the
+    period-2 pattern, so its largest unclipped value is a bound the zipper does not push
+    below the light; where the capture is smooth it loosens the row by the local gradient
+    only. The data rows (the quantile fit at ``D``, the halo pairs) keep the raw value."""
+    if bound_px <= 0 or py.size == 0:
+        return np.zeros(py.size)
+    H, W = y.shape
+    yy = np.where(sat, -np.inf, y)
+    b = np.full(py.size, -np.inf)
+    for ey, ex in ((0, 1), (1, 0)):
+        for r in range(1, int(bound_px) + 1):
+            ay, ax = np.clip(py - r * ey, 0, H - 1), np.clip(px - r * ex, 0, W - 1)
+            cy, cx = np.clip(py + r * ey, 0, H - 1), np.clip(px + r * ex, 0, W - 1)
+            b = np.maximum(b, np.minimum(yy[ay, ax], yy[cy, cx]))
+    return np.maximum(b - y[py, px], 0.0)
+
+
+def _off_floor(y, floor_px, dark, ring, pairs):
+    """The rows that are data: none at the ISP's 0 floor or within ``floor_px`` of a pixel
+    there (same channel). A capture clipped at 0 is censored, not measured: it says only
+    ``G * X_s + X_u <= 0``, and after the colour matrix ``X_u`` of a saturated colour's other
+    channels is negative (and next to clipped photosites the demosaicing's undershoot that
+    reached 0 also pulled its neighbours down), so it bounds nothing of the sources.
+    ``dark``: (dy, dx); ``ring``: (ry, rx); ``pairs``: (ny, nx, fy, fx), a pair dropped when
+    either point is."""
+    bad = y <= 0
+    if not bad.any():
+        return dark, ring, pairs
+    if floor_px > 0:
+        bad = _distance(bad) <= floor_px
+    (dy, dx), (ry, rx), (ny, nx, fy, fx) = dark, ring, pairs
+    kd, kr, kp = ~bad[dy, dx], ~bad[ry, rx], ~bad[ny, nx] & ~bad[fy, fx]
+    if not kd.any():  # every dark point at the floor: keep them (the fit needs its data)
+        kd[:] = True
+    return (dy[kd], dx[kd]), (ry[kr], rx[kr]), (ny[kp], nx[kp], fy[kp], fx[kp])
+
+
 class _ChannelProblem:
     """One channel's source-radiance problem: basis at D and the ring, data, tolerances."""
 
     def __init__(self, y, yb, sat, s, gsf, c, W, dark_yx, blur_sigma, max_components,
-                 ring_points, tol, lam, direct_budget, max_layers, g0=1.0, avoid=None):
-        # avoid: an AvoidBand shared by the channels (it covers every channel's S), or None
+                 ring_points, tol, lam, direct_budget, max_layers, g0=1.0, avoid=None,
+                 bound_px=0, floor_px=None):
+        # avoid: an AvoidBand shared by the channels (it covers every channel's S), or None;
+        # bound_px, floor_px: see _row_bounds and _off_floor
         self._band = avoid if avoid is not None else AvoidBand(sat)
         self.g0 = float(g0)
+        self._bound_px = int(bound_px)
+        self._floor_px = floor_px
         self._build(y, yb, sat, s, gsf, c, W, dark_yx, blur_sigma, max_components, ring_points,
                     tol, lam, direct_budget, max_layers)
 
@@ -173,6 +228,9 @@ class _ChannelProblem:
         dy, dx = dark_yx
         (ry, rx), (ny, nx), (fy2, fx2) = _near_points(labels, groups, sat, self._band,
                                                       ring_points)
+        if self._floor_px is not None:
+            (dy, dx), (ry, rx), (ny, nx, fy2, fx2) = _off_floor(
+                y, self._floor_px, (dy, dx), (ry, rx), (ny, nx, fy2, fx2))
         py = np.concatenate([dy, ry, ny, fy2]).astype(np.int64)
         px = np.concatenate([dx, rx, nx, fx2]).astype(np.int64)
         nd = dy.size
@@ -189,7 +247,7 @@ class _ChannelProblem:
         vmed = max(float(np.median(vals[:nd])), 1e-30)
         sig_p = sigma * np.sqrt(np.maximum(vals / vmed, 1.0))
         sigma_blur = sigma
-        tau = tol * np.abs(vals) + 3.0 * sig_p
+        tau = tol * np.abs(vals) + 3.0 * sig_p + _row_bounds(y, sat, py, px, self._bound_px) / s
         # per group: shells (disjoint footprints, outermost first), thresholds, core
         comps = []
         for ids, merged in groups:
