@@ -74,7 +74,15 @@ cut at ``s``); Algorithm 1 estimates ``X_s`` from the stray light it leaves in t
    ``"constraint_violation"``, ``"prior_outlier_share"``: the share of ``D`` whose light the
    fit leaves to the scene, a measure of how far the dark-channel prior fails there).
    ``tau = tol * Y + 3 sigma`` with ``sigma`` the noise at ``D`` (Immerkaer's second-difference
-   estimator, scaled as shot noise for brighter points).
+   estimator, scaled as shot noise for brighter points), plus, on a colour capture, how far the
+   row's value lies below the lesser of its two neighbours along a row or a column
+   (``bound_px`` 1; :func:`~deglare.methods.spa.sources._row_bounds`): the demosaicing's
+   zipper next to clipped photosites takes alternate pixels far below the light underneath
+   (the Bayer mosaic's period 2), and those rows capped the demo's lamps at a median 0.06 of
+   their radiance; a smooth halo (monotone outwards, a maximum along its tangent) never lies
+   below both neighbours, so there nothing moves. No row lies at the ISP's 0 floor or within
+   ``floor_px`` (1.5) of it (:func:`~deglare.methods.spa.sources._off_floor`): a 0 is
+   censored, and after the colour matrix the scene's part of it can be negative.
    Sources and surfaces (:mod:`~deglare.methods.spa.sources`): a saturated component is a glare
    *source* only if its halo asks for more light than its clipped capture holds: its fitted
    integrated radiance is at least ``SOURCE_FACTOR`` (2) times the clip-level content of its
