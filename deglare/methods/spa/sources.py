@@ -154,23 +154,24 @@ def _near_points(labels, groups, sat, band, quota_total):
 
 
 def _row_bounds(y, sat, py, px, bound_px):
-    """How far each row's bound lies above its own value: ``max(Y over the unclipped pixels
-    within bound_px (Chebyshev) of p) - Y(p)``, added to the tolerance (0 where
-    ``bound_px`` is 0).
+    """How far each row's bound lies above its own value: ``max(0, max over the row and the
+    column axes and r = 1..bound_px of min(Y(p - r e), Y(p + r e)) - Y(p))`` (clipped
+    neighbours count as absent), added to the tolerance (0 where ``bound_px`` is 0).
 
     Why: a colour capture is demosaiced from a Bayer mosaic (period 2) and colour-matrixed
     after it; Menon's directional demosaicing (Menon, Andriani and Calvagno 2007, IEEE TIP
     16(1)) interpolates a missing colour from the photosites within 2 px along the chosen
-    direction, and next to clipped photosites or a strong colour edge it leaves *zipper*
-    artefacts of the mosaic's period, alternate pixels far below and above the light
-    underneath (the demo's Canon EOS 2000D: red or blue 3-5 px from a lamp's clipped set at
-    0-0.2 of ``G * truth`` beside pixels at 1.4-1.6, a column at a time; the colour matrix
-    then takes red to 0 next to clipped green). A non-exceedance row at such a pixel is an
-    upper bound the true source breaks (the demo's lamps were capped at a median 0.06 of
-    their radiance). Every 3 x 3 neighbourhood (``bound_px`` 1) holds both phases of the
-    period-2 pattern, so its largest unclipped value is a bound the zipper does not push
-    below the light; where the capture is smooth it loosens the row by the local gradient
-    only. The data rows (the quantile fit at ``D``, the halo pairs) keep the raw value."""
+    direction, and next to clipped photosites it leaves *zipper* artefacts of the mosaic's
+    period, alternate pixels far below and above the light underneath (the demo's Canon EOS
+    2000D: red or blue 3-5 px from a lamp's clipped set at 0.01-0.3 of ``G * truth`` beside
+    pixels at 0.96-1.5, a column at a time; the colour matrix takes some red to 0). A
+    non-exceedance row at such a pixel is an upper bound the true source breaks (the demo's
+    lamps were capped at a median 0.06 of their radiance). A pixel of the low phase lies below
+    both of its neighbours along the zipper's axis, and the lesser of them is a bound the
+    zipper does not push below the light. A smooth halo never lies below both neighbours
+    along an axis (it falls monotonically outwards and is a maximum along its tangent), so on
+    it nothing moves; noise moves a row by about its own ``sigma`` (``tau`` holds 3). The
+    data rows (the quantile fit at ``D``, the halo pairs) keep the raw value."""
     if bound_px <= 0 or py.size == 0:
         return np.zeros(py.size)
     H, W = y.shape
