@@ -146,10 +146,16 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
     info.update(near_clip_px=int(near_clip_px), bound_px=int(bound_px), floor_px=floor)
     avoid = (AvoidBand(_dilate(mask.any(axis=2), int(near_clip_px))) if near_clip_px > 0
              else None)
+    rel = img / np.where(np.isfinite(levels) & (levels > 0), levels, np.inf)[None, None, :]
+
+    def others(c):  # the largest other channel relative to its clip level (the floor rule)
+        return np.delete(rel, c, axis=2).max(axis=2) if C > 1 else None
+
     probs = {c: _ChannelProblem(
         img[:, :, c], blurred_n[:, :, c] * norm[c], mask[:, :, c], float(levels[c]), gsf, c, W,
         (dy, dx), blur_sigma_px, max_components, ring_points, tol, lam, direct_budget,
-        max(int(max_layers), 1), central_value(gsf, H, W, c), avoid, int(bound_px), floor)
+        max(int(max_layers), 1), central_value(gsf, H, W, c), avoid, int(bound_px), floor,
+        others(c) if floor is not None else None)
         for c in range(C) if mask[:, :, c].any()}
     results = {c: p.solve(final=not scene_glare) for c, p in probs.items()}
     if scene_glare:

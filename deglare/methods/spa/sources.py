@@ -185,19 +185,30 @@ def _row_bounds(y, sat, py, px, bound_px):
     return np.maximum(b - y[py, px], 0.0)
 
 
-def _off_floor(y, floor_px, dark, ring, pairs):
-    """The rows that are data: none at the ISP's 0 floor or within ``floor_px`` of a pixel
-    there (same channel). A capture clipped at 0 is censored, not measured: it says only
-    ``G * X_s + X_u <= 0``, and after the colour matrix ``X_u`` of a saturated colour's other
-    channels is negative (and next to clipped photosites the demosaicing's undershoot that
-    reached 0 also pulled its neighbours down), so it bounds nothing of the sources.
-    ``dark``: (dy, dx); ``ring``: (ry, rx); ``pairs``: (ny, nx, fy, fx), a pair dropped when
-    either point is."""
-    bad = y <= 0
+FLOOR_REACH = HALO_NEAR[1] + HALO_GAP + 0.5  # px outside the avoided band: the floor rule
+FLOOR_LIT = 10.0  # a 0 is censored where another channel reads this many noise sigmas
+
+
+def _off_floor(y, lit, floor_px, da, dark, ring, pairs):
+    """The rows that are data: none at a *censored* 0 or within ``floor_px`` of one (same
+    channel), within ``FLOOR_REACH`` of the avoided band (``da``: the distance to it), where
+    the halo pairs reach. A 0 is censored where the pixel is lit: another channel reads above
+    ``lit`` there (the boolean map given). Next to a clipped set such a 0 is not measured:
+    it says only ``G * X_s + X_u <= 0``, and there the colour matrix takes the channel below 0
+    beside a bright one (the demo's Canon EOS 2000D: red 0 where green reads 0.13 of its clip
+    level and ``G * truth`` in red 0.12; the demosaicing's undershoot that reached 0 pulled
+    its neighbours down too), so it bounds nothing of the sources; the dark channel picks
+    those pixels as dark points first. A 0 where every channel is dark is the rectified noise
+    floor and stays a datum, and so does any 0 farther out: without those rows the lower
+    envelope rose into the noise's upper half (spa_check's GoPro night captures at low glare,
+    1-3 clipped pixels: 2-10 dB lost). ``dark``: (dy, dx); ``ring``: (ry, rx); ``pairs``:
+    (ny, nx, fy, fx), a pair dropped when either point is."""
+    bad = (y <= 0) & lit
     if not bad.any():
         return dark, ring, pairs
     if floor_px > 0:
         bad = _distance(bad) <= floor_px
+    bad &= da <= FLOOR_REACH
     (dy, dx), (ry, rx), (ny, nx, fy, fx) = dark, ring, pairs
     kd, kr, kp = ~bad[dy, dx], ~bad[ry, rx], ~bad[ny, nx] & ~bad[fy, fx]
     if not kd.any():  # every dark point at the floor: keep them (the fit needs its data)
@@ -210,9 +221,11 @@ class _ChannelProblem:
 
     def __init__(self, y, yb, sat, s, gsf, c, W, dark_yx, blur_sigma, max_components,
                  ring_points, tol, lam, direct_budget, max_layers, g0=1.0, avoid=None,
-                 bound_px=0, floor_px=None):
+                 bound_px=0, floor_px=None, others=None):
         # avoid: an AvoidBand shared by the channels (it covers every channel's S), or None;
-        # bound_px, floor_px: see _row_bounds and _off_floor
+        # bound_px, floor_px: see _row_bounds and _off_floor; others: H x W, the largest
+        # other channel relative to its clip level (None: a single channel)
+        self._others = others
         self._band = avoid if avoid is not None else AvoidBand(sat)
         self.g0 = float(g0)
         self._bound_px = int(bound_px)
@@ -230,8 +243,14 @@ class _ChannelProblem:
         (ry, rx), (ny, nx), (fy2, fx2) = _near_points(labels, groups, sat, self._band,
                                                       ring_points)
         if self._floor_px is not None:
+            # lit: another channel above FLOOR_LIT noise sigmas (this channel's, at D)
+            e0 = cv2.filter2D(y.astype(np.float64), -1, _IMMERKAER,
+                              borderType=cv2.BORDER_REPLICATE)
+            sig0 = 1.4826 * float(np.median(np.abs(e0[dy, dx]))) / 6.0 / s
+            lit = (self._others > FLOOR_LIT * sig0 if self._others is not None
+                   else np.zeros(y.shape, bool))
             (dy, dx), (ry, rx), (ny, nx, fy2, fx2) = _off_floor(
-                y, self._floor_px, (dy, dx), (ry, rx), (ny, nx, fy2, fx2))
+                y, lit, self._floor_px, self._band.da, (dy, dx), (ry, rx), (ny, nx, fy2, fx2))
         py = np.concatenate([dy, ry, ny, fy2]).astype(np.int64)
         px = np.concatenate([dx, rx, nx, fx2]).astype(np.int64)
         nd = dy.size
