@@ -98,3 +98,19 @@ def test_mono_capture_keeps_its_rows():
     M = np.repeat(Y[:, :, 1:2], 3, axis=2)
     r = spa_estimate(M, GSF, saturation=SAT)
     assert r.info["bound_px"] == 0
+
+
+def test_a_dark_zero_stays_a_datum(lamp):
+    """A 0 in every channel (the rectified noise floor of a dark pixel, not the colour
+    matrix's undershoot beside a lit channel) is not censored: the same rows as without the
+    floor rule."""
+    X, Y, true = lamp
+    Z = Y.copy()
+    d = ndimage.distance_transform_edt(~(Y >= SAT).any(axis=2))
+    dark = (d > 2.5) & (d <= 3.5)
+    dark[1::3, :] = False
+    Z[dark] = 0.0
+    a = spa_estimate(Z, GSF, saturation=SAT, floor_px=-1)
+    b = spa_estimate(Z, GSF, saturation=SAT)
+    for c in range(3):
+        assert _lamp(b, c) == pytest.approx(_lamp(a, c), rel=1e-9)

@@ -80,9 +80,12 @@ cut at ``s``); Algorithm 1 estimates ``X_s`` from the stray light it leaves in t
    zipper next to clipped photosites takes alternate pixels far below the light underneath
    (the Bayer mosaic's period 2), and those rows capped the demo's lamps at a median 0.06 of
    their radiance; a smooth halo (monotone outwards, a maximum along its tangent) never lies
-   below both neighbours, so there nothing moves. No row lies at the ISP's 0 floor or within
-   ``floor_px`` (1.5) of it (:func:`~deglare.methods.spa.sources._off_floor`): a 0 is
-   censored, and after the colour matrix the scene's part of it can be negative.
+   below both neighbours, so there nothing moves. Within 7.5 px of the avoided band no row
+   lies at a *censored* 0 or within ``floor_px`` (1.5) of one
+   (:func:`~deglare.methods.spa.sources._off_floor`): a 0 where another channel is lit
+   (above 10 noise sigmas) is the colour matrix's or the demosaicing's undershoot cut at the
+   ISP's floor, and the scene's part of it can be negative; a 0 where every channel is dark
+   is the rectified noise floor and stays a datum.
    Sources and surfaces (:mod:`~deglare.methods.spa.sources`): a saturated component is a glare
    *source* only if its halo asks for more light than its clipped capture holds: its fitted
    integrated radiance is at least ``SOURCE_FACTOR`` (2) times the clip-level content of its
