@@ -52,8 +52,9 @@ PARAMS = {
     "bound_px": "each non-exceedance row's bound is the largest unclipped capture within this "
                 "many px (Chebyshev) of it, against the demosaicing's zipper undershoot "
                 "(default: 0 when the channels are identical, a mono sensor, else 1)",
-    "floor_px": "no data or constraint row at a pixel at the ISP's 0 floor or within this "
-                "many px of one (a censored value; default 1.5; negative: keep them)",
+    "floor_px": "near the clipped set, no data or constraint row at a censored 0 (another "
+                "channel lit: the colour matrix's undershoot cut at the ISP's floor) or within "
+                "this many px of one (sources._off_floor; default 1.5; negative: keep them)",
     "max_layers": "nested footprint layers per component (default 6)",
     "scene_glare": "remove the scene's own stray light at D and re-estimate (default true)",
     "scene_fraction": "pixels whose estimated source glare is below this fraction of the capture "
