@@ -153,14 +153,83 @@ def _near_points(labels, groups, sat, band, quota_total):
     return ring, (cy[k], cx[k]), (fy[k], fx[k])
 
 
+def _row_bounds(y, sat, py, px, bound_px):
+    """How far each row's bound lies above its own value: ``max(0, max over the row and the
+    column axes and r = 1..bound_px of min(Y(p - r e), Y(p + r e)) - Y(p))`` (clipped
+    neighbours count as absent), added to the tolerance (0 where ``bound_px`` is 0).
+
+    Why: a colour capture is demosaiced from a Bayer mosaic (period 2) and colour-matrixed
+    after it; Menon's directional demosaicing (Menon, Andriani and Calvagno 2007, IEEE TIP
+    16(1)) interpolates a missing colour from the photosites within 2 px along the chosen
+    direction, and next to clipped photosites it leaves *zipper* artefacts of the mosaic's
+    period, alternate pixels far below and above the light underneath (the demo's Canon EOS
+    2000D: red or blue 3-5 px from a lamp's clipped set at 0.01-0.3 of ``G * truth`` beside
+    pixels at 0.96-1.5, a column at a time; the colour matrix takes some red to 0). A
+    non-exceedance row at such a pixel is an upper bound the true source breaks (the demo's
+    lamps were capped at a median 0.06 of their radiance). A pixel of the low phase lies below
+    both of its neighbours along the zipper's axis, and the lesser of them is a bound the
+    zipper does not push below the light. A smooth halo never lies below both neighbours
+    along an axis (it falls monotonically outwards and is a maximum along its tangent), so on
+    it nothing moves; noise moves a row by about its own ``sigma`` (``tau`` holds 3). The
+    data rows (the quantile fit at ``D``, the halo pairs) keep the raw value."""
+    if bound_px <= 0 or py.size == 0:
+        return np.zeros(py.size)
+    H, W = y.shape
+    yy = np.where(sat, -np.inf, y)
+    b = np.full(py.size, -np.inf)
+    for ey, ex in ((0, 1), (1, 0)):
+        for r in range(1, int(bound_px) + 1):
+            ay, ax = np.clip(py - r * ey, 0, H - 1), np.clip(px - r * ex, 0, W - 1)
+            cy, cx = np.clip(py + r * ey, 0, H - 1), np.clip(px + r * ex, 0, W - 1)
+            b = np.maximum(b, np.minimum(yy[ay, ax], yy[cy, cx]))
+    return np.maximum(b - y[py, px], 0.0)
+
+
+FLOOR_REACH = HALO_NEAR[1] + HALO_GAP + 0.5  # px outside the avoided band: the floor rule
+FLOOR_LIT = 10.0  # a 0 is censored where another channel reads this many noise sigmas
+
+
+def _off_floor(y, lit, floor_px, da, dark, ring, pairs):
+    """The rows that are data: none at a *censored* 0 or within ``floor_px`` of one (same
+    channel), within ``FLOOR_REACH`` of the avoided band (``da``: the distance to it), where
+    the halo pairs reach. A 0 is censored where the pixel is lit: another channel reads above
+    ``lit`` there (the boolean map given). Next to a clipped set such a 0 is not measured:
+    it says only ``G * X_s + X_u <= 0``, and there the colour matrix takes the channel below 0
+    beside a bright one (the demo's Canon EOS 2000D: red 0 where green reads 0.13 of its clip
+    level and ``G * truth`` in red 0.12; the demosaicing's undershoot that reached 0 pulled
+    its neighbours down too), so it bounds nothing of the sources; the dark channel picks
+    those pixels as dark points first. A 0 where every channel is dark is the rectified noise
+    floor and stays a datum, and so does any 0 farther out: without those rows the lower
+    envelope rose into the noise's upper half (spa_check's GoPro night captures at low glare,
+    1-3 clipped pixels: 2-10 dB lost). ``dark``: (dy, dx); ``ring``: (ry, rx); ``pairs``:
+    (ny, nx, fy, fx), a pair dropped when either point is."""
+    bad = (y <= 0) & lit
+    if not bad.any():
+        return dark, ring, pairs
+    if floor_px > 0:
+        bad = _distance(bad) <= floor_px
+    bad &= da <= FLOOR_REACH
+    (dy, dx), (ry, rx), (ny, nx, fy, fx) = dark, ring, pairs
+    kd, kr, kp = ~bad[dy, dx], ~bad[ry, rx], ~bad[ny, nx] & ~bad[fy, fx]
+    if not kd.any():  # every dark point at the floor: keep them (the fit needs its data)
+        kd[:] = True
+    return (dy[kd], dx[kd]), (ry[kr], rx[kr]), (ny[kp], nx[kp], fy[kp], fx[kp])
+
+
 class _ChannelProblem:
     """One channel's source-radiance problem: basis at D and the ring, data, tolerances."""
 
     def __init__(self, y, yb, sat, s, gsf, c, W, dark_yx, blur_sigma, max_components,
-                 ring_points, tol, lam, direct_budget, max_layers, g0=1.0, avoid=None):
-        # avoid: an AvoidBand shared by the channels (it covers every channel's S), or None
+                 ring_points, tol, lam, direct_budget, max_layers, g0=1.0, avoid=None,
+                 bound_px=0, floor_px=None, others=None):
+        # avoid: an AvoidBand shared by the channels (it covers every channel's S), or None;
+        # bound_px, floor_px: see _row_bounds and _off_floor; others: H x W, the largest
+        # other channel relative to its clip level (None: a single channel)
+        self._others = others
         self._band = avoid if avoid is not None else AvoidBand(sat)
         self.g0 = float(g0)
+        self._bound_px = int(bound_px)
+        self._floor_px = floor_px
         self._build(y, yb, sat, s, gsf, c, W, dark_yx, blur_sigma, max_components, ring_points,
                     tol, lam, direct_budget, max_layers)
 
@@ -173,6 +242,15 @@ class _ChannelProblem:
         dy, dx = dark_yx
         (ry, rx), (ny, nx), (fy2, fx2) = _near_points(labels, groups, sat, self._band,
                                                       ring_points)
+        if self._floor_px is not None:
+            # lit: another channel above FLOOR_LIT noise sigmas (this channel's, at D)
+            e0 = cv2.filter2D(y.astype(np.float64), -1, _IMMERKAER,
+                              borderType=cv2.BORDER_REPLICATE)
+            sig0 = 1.4826 * float(np.median(np.abs(e0[dy, dx]))) / 6.0 / s
+            lit = (self._others > FLOOR_LIT * sig0 if self._others is not None
+                   else np.zeros(y.shape, bool))
+            (dy, dx), (ry, rx), (ny, nx, fy2, fx2) = _off_floor(
+                y, lit, self._floor_px, self._band.da, (dy, dx), (ry, rx), (ny, nx, fy2, fx2))
         py = np.concatenate([dy, ry, ny, fy2]).astype(np.int64)
         px = np.concatenate([dx, rx, nx, fx2]).astype(np.int64)
         nd = dy.size
@@ -189,7 +267,7 @@ class _ChannelProblem:
         vmed = max(float(np.median(vals[:nd])), 1e-30)
         sig_p = sigma * np.sqrt(np.maximum(vals / vmed, 1.0))
         sigma_blur = sigma
-        tau = tol * np.abs(vals) + 3.0 * sig_p
+        tau = tol * np.abs(vals) + 3.0 * sig_p + _row_bounds(y, sat, py, px, self._bound_px) / s
         # per group: shells (disjoint footprints, outermost first), thresholds, core
         comps = []
         for ids, merged in groups:
