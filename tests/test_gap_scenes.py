@@ -115,7 +115,7 @@ def test_no_gap_test_on_a_rendered_tunnel_frame(prof):
         offs.append(t["null_offset"])
         zs.append(t["z"])
     # the bias being taken off is there (0.014 on every seed with the spatial light sampling's
-    # cleaner render, 0.02-0.03 before it)
+    # cleaner render, above 0.02 before it)
     assert min(offs) > 0.01
     assert abs(np.mean(zs)) < 1.5
 
