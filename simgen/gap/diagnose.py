@@ -43,8 +43,8 @@ from simgen.camera.convolve import forward
 from simgen.camera.effects import EFFECTS, resolve
 from simgen.camera.model import Camera
 from simgen.errors import InputError
+from simgen.gap.combo import grow_combination
 from simgen.gap.floor import NoiseFloor
-from simgen.gap.verdict import MAX_COMBO, combo_step
 from simgen.gap.where import localise, structure
 
 DEFAULT_CANDIDATES = ("vignetting", "chromatic_gsf", "ghosts", "blooming", "defocus",
@@ -194,12 +194,13 @@ class GapProblem(NoiseFloor):
         d = self.residual(sim)
         return float(np.sqrt((d[m] ** 2).mean())) if m.any() else 0.0
 
-    def _next_effect(self, pool, base) -> dict:
+    def _next_effect(self, pool, base, every: bool = False):
         """The candidate of ``pool`` that, fitted on top of the effects ``base``, explains the
         most of the held-out excess (its :meth:`fit_effect` result with ``explained_test``).
         On a pyramid (:meth:`coarse`) the candidates that can be fitted there are screened on
         the coarse level (its fit-tile gap) and only the best of them is refined at full
-        resolution; the others (:func:`_pyramid_ok`) are fitted at full resolution."""
+        resolution; the others (:func:`_pyramid_ok`) are fitted at full resolution. ``every``:
+        all the fitted candidates, best first."""
         coarse = self.coarse()
         pyr = [c for c in pool if coarse is not None and _pyramid_ok(c, base)]
         trials = []
@@ -217,7 +218,8 @@ class GapProblem(NoiseFloor):
                 r["sim"] = self.simulate(r["camera"])
             self.measure_floor(r["camera"], r["sim"])
             r["explained_test"] = self.explained_share(r["sim"], "test")
-        return max(trials, key=lambda r: r["explained_test"])
+        trials.sort(key=lambda r: -r["explained_test"])
+        return trials if every else trials[0]
 
     # -- where (simgen.gap.where) -------------------------------------------------------------
     def localise(self, sim: np.ndarray) -> dict:
@@ -440,30 +442,7 @@ class GapProblem(NoiseFloor):
                 ranked.append(r)
         ranked.sort(key=lambda r: (-r["explained_test"], r["gap_after"]))
         best = ranked[0] if ranked else None
-        combo = None
-        if best is not None:
-            combo = {"effects": [best["effect"]], "params": [best["params"]],
-                     "explained_test": best["explained_test"], "gap_after": best["gap_after"]}
-            combo_cam, combo_sim = cameras[best["effect"]], sims[best["effect"]]
-            # every other candidate may join: a weak second effect explains ~0 alone (the
-            # first one's gap masks it) and shows only on top of the first
-            pool = [r["effect"] for r in ranked[1:]]
-            while combine and len(combo["effects"]) < MAX_COMBO and pool and \
-                    self.excess_test(combo_sim, "test")["significant"]:
-                nxt = self._next_effect(pool, combo_cam.effects)
-                step = combo_step(combo["explained_test"], nxt["explained_test"],
-                                  self.improvement_test(combo_sim, nxt["sim"], "test"))
-                combo.setdefault("steps", []).append({"effect": nxt["effect"], **step})
-                if not step["accepted"]:
-                    break
-                combo["effects"].append(nxt["effect"])
-                combo["params"].append(nxt["params"])
-                combo["explained_test"] = nxt["explained_test"]
-                combo["gap_after"] = nxt["gap_after"]
-                combo_cam, combo_sim = nxt["camera"], nxt["sim"]
-                pool.remove(nxt["effect"])
-            combo["shrink"] = 1.0 - combo["gap_after"] / g0 if g0 > 0 else 0.0
-        final_sim = self.base_sim if combo is None else combo_sim
+        combo, final_sim = grow_combination(self, ranked, cameras, sims, g0, combine)
         report = {
             "gap_before": g0,
             "noise_floor": floor,
