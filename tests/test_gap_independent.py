@@ -174,3 +174,61 @@ def test_validation_keeps_only_visible_draws():
     assert not visible(prof, rad, T, [faint])
     assert visible(prof, rad, T, [vig])
     assert not visible(prof, rad, T, [faint, vig])
+
+
+def _exp_veil(rad, share, radius_px):
+    """A wide veiling glare by hand: the radiance convolved (scipy FFT) with an exponential
+    kernel ``exp(-r / radius_px)`` carrying ``share`` of the flux (not the registry's
+    ``b exp(-a r^c)`` GSF term)."""
+    from scipy import signal
+
+    yy, xx = np.mgrid[-(H - 1):H, -(W - 1):W].astype(float)
+    k = np.exp(-np.hypot(yy, xx) / radius_px)
+    k *= share / k.sum()
+    return np.stack([signal.fftconvolve(rad[:, :, c], k, mode="same") for c in range(3)], 2)
+
+
+@pytest.mark.slow
+def test_independent_vignetting_and_veil_need_the_joint_refit(scene, monkeypatch):
+    """cos^4 vignetting and a wide exponential veil, both written here (20 ms): a blurred ghost
+    fitted alone stands in for most of the veil, and vignetting then fitted on its fixed
+    residual removes only ~16 % of what remains (refused). With the joint refit
+    (:func:`simgen.gap.combo.joint_refit`: the ghost refitted on top of the vignetting, then
+    the vignetting again) the vignetting and then the glare term both join. Without it
+    (``JOINT_TOP = 0``) the combination stops at the ghost."""
+    import simgen.gap.combo as combo
+
+    prof, rad, opt = scene
+    t = 20.0
+    o = _cos4(opt, prof, 1.0) + _cos4(_exp_veil(rad, 0.005, 15.0), prof, 1.0)
+    real = Camera(prof, effects=[]).capture(o, t, seed=5, white_balance="none").linear
+    cands = ["vignetting", "ghosts", "starburst", "extra_glare", "defocus"]
+    rep = GapProblem(rad, real, Camera(prof, effects=[]), t).diagnose(cands)
+    v = rep["verdict"]
+    assert {"vignetting", "extra_glare"} <= set(v["effects"]), v["text"]
+    assert v["explained_test"] >= 0.9
+    assert any(s["accepted"] and s["joint"] for s in rep["combination"]["steps"])
+    monkeypatch.setattr(combo, "JOINT_TOP", 0)
+    rep0 = GapProblem(rad, real, Camera(prof, effects=[]), t).diagnose(cands)
+    assert not {"vignetting", "extra_glare"} <= set(rep0["verdict"]["effects"])
+
+
+def test_parsimonious_step_takes_the_fewest_parameters_among_ties():
+    """The stated tie rule of :func:`simgen.gap.combo.parsimonious`: shares within 10 % of the
+    remaining excess tie, the fewest parameters win among the fits that would join; a fit
+    that would not join never wins, and a clear winner stays."""
+    from simgen.gap.combo import parsimonious
+
+    class Prob:  # every difference significant: only the share window makes ties
+        def improvement_test(self, a, b, part):
+            return {"z": 50.0}
+
+    def fit(name, share, n, ok=True):
+        return {"effect": name, "explained_test": share, "n_params": n, "sim": None,
+                "step": {"accepted": ok}}
+
+    fits = [fit("starburst", 1.004, 4), fit("extra_glare", 1.002, 3)]
+    assert parsimonious(Prob(), fits, 0.972)["effect"] == "extra_glare"  # 0.002 < 0.0028
+    assert parsimonious(Prob(), fits, 0.99)["effect"] == "starburst"  # window 0.001
+    fits = [fit("ghosts", 0.723, 3), fit("blooming", 0.70, 1, ok=False)]
+    assert parsimonious(Prob(), fits, 0.69)["effect"] == "ghosts"
