@@ -16,9 +16,12 @@ candidate, the greedy combination, the excess tests and the structure of what re
    and what kind of structure it has (radial, azimuthal, row, column, channel, signal level,
    signal-dependent variance; :meth:`~simgen.gap.diagnose.GapProblem.structure`).
 
-The combination (:func:`combo_step`) grows greedily, at most ``MAX_COMBO`` (3) effects. Each
-step fits every remaining candidate on top of the effects chosen so far (on the fit tiles) and
-takes the one with the highest held-out share. It joins only if all three hold:
+The combination (:func:`simgen.gap.combo.grow_combination`) grows greedily, at most
+``MAX_COMBO`` (3) effects. Each step fits every remaining candidate on top of the effects chosen
+so far (on the fit tiles), refits the best of them jointly with those
+(:func:`simgen.gap.combo.joint_refit`) and takes the one with the highest held-out share
+(ties within the noise: the fewest parameters, :func:`simgen.gap.combo.parsimonious`). It
+joins (:func:`combo_step`) only if all three hold:
 
 * the excess left by the effects chosen so far is still significant on the held-out tiles (the
   ``no gap`` test above, on the held-out tiles only);
