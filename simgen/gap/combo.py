@@ -70,7 +70,11 @@ def parsimonious(prob, fits: list[dict], share_before: float) -> dict:
     same = [r for r in fits if r is best or (r["step"]["accepted"] and (
         r["explained_test"] >= best["explained_test"] - tol
         or prob.improvement_test(r["sim"], best["sim"], "test")["z"] < Z_COMBO))]
-    return min(same, key=lambda r: (r["n_params"], -r["explained_test"]))
+
+    def n_params(r):
+        return r["n_params"] if "n_params" in r else len(r.get("params") or {})
+
+    return min(same, key=lambda r: (n_params(r), -r["explained_test"]))
 
 
 def grow_combination(prob, ranked: list[dict], cameras: dict, sims: dict, g0: float,
