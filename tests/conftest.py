@@ -16,16 +16,6 @@ REPO = Path(__file__).resolve().parent.parent
 SHARED_DATA = REPO.parent / "shared" / "data"
 
 
-def interior(mask: np.ndarray) -> np.ndarray:
-    """Pixels whose 3x3 neighbourhood is inside ``mask`` (fully covered by one surface)."""
-    m = mask.copy()
-    for dy in (-1, 0, 1):
-        for dx in (-1, 0, 1):
-            m &= np.roll(np.roll(mask, dy, 0), dx, 1)
-    m[0, :] = m[-1, :] = m[:, 0] = m[:, -1] = False
-    return m
-
-
 def generate_and_kill_after_first_frame(recipe, out: Path, env=None) -> subprocess.Popen:
     """Run ``simgen generate RECIPE --out OUT`` in a subprocess and SIGKILL it as soon as the
     first frame record is on disk (polled a bounded number of times, no wall-clock limit)."""

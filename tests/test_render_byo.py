@@ -3,9 +3,9 @@ by the mesh-name rule, labels from the mesh names."""
 
 import numpy as np
 import pytest
-from conftest import interior
 
 from simgen.errors import ProfileError
+from simgen.render.regions import interior
 from simgen.render.renderer import render_frame, select_variant
 from simgen.render.scenes import build_scene, load_scene_recipe
 

@@ -3,9 +3,9 @@ variant selection and the spectral mode."""
 
 import numpy as np
 import pytest
-from conftest import interior
 
 from simgen.errors import InputError
+from simgen.render.regions import interior
 from simgen.render.renderer import render_description, render_frame, select_variant
 from simgen.render.scenes import build_scene, load_scene_recipe
 from simgen.render.scenes.spectra import emitter_rgb

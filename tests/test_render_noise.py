@@ -6,10 +6,10 @@ their luminance. Also the parts of the spatial light sampling (simgen/render/lig
 
 import numpy as np
 import pytest
-from conftest import interior
 
 from simgen.render import denoise as DN
 from simgen.render import lights as LS
+from simgen.render.regions import flat, interior
 from simgen.render.renderer import render_description, select_variant
 from simgen.render.scenes import build_scene
 
@@ -18,18 +18,6 @@ W, H = 160, 90
 SPP = 48  # the demo's samples per frame (400 x 225 x 8 spp = 160 x 90 x 50) at this size,
 # rounded down to a count the multi-jittered sampler takes as it is (6 x 8)
 REF_SPP = 512
-
-
-def flat(mask: np.ndarray, yref: np.ndarray) -> np.ndarray:
-    """Flat pixels of a part: its 3x3 interior where the reference's luminance, smoothed inside
-    the part (Gaussian, 2 px), changes by at most 5 % of itself per pixel (light-pool
-    boundaries and shadow edges are not flat)."""
-    from scipy.ndimage import gaussian_filter
-
-    sm = (gaussian_filter(np.where(mask, yref, 0.0), 2.0)
-          / np.maximum(gaussian_filter(mask.astype(float), 2.0), 1e-9))
-    gy, gx = np.gradient(sm)
-    return interior(mask) & (np.hypot(gx, gy) <= 0.05 * np.maximum(sm, 1e-12))
 
 
 def rel_noise(ya, yb, m):

@@ -83,17 +83,17 @@ def noise_variance(mu: np.ndarray, var: np.ndarray, bins: int = BINS) -> np.ndar
 def keep_noise(capture: np.ndarray, deconvolved: np.ndarray) -> np.ndarray:
     """``capture + w_lo (c_lo + w_hi (c - c_lo))`` with ``c = deconvolved - capture`` (module
     docstring); both ``H x W x C`` float, float64 out (the weights in float32)."""
-    y = np.asarray(capture, np.float64)
+    cap = np.asarray(capture)
     x = np.asarray(deconvolved, np.float64)
     out = np.empty_like(x)
     tiny = np.float32(1e-30)
-    for k in range(y.shape[2]):
-        yc = np.ascontiguousarray(y[:, :, k])
+    for k in range(cap.shape[2]):
+        yc = cap[:, :, k].astype(np.float64)
         c = x[:, :, k] - yc
         if not c.any():
             out[:, :, k] = yc
             continue
-        y32 = yc.astype(np.float32)
+        y32 = np.ascontiguousarray(cap[:, :, k], dtype=np.float32)
         mu = _gauss(y32, WINDOW_PX)
         d = y32 - mu
         var = _gauss(d * d, WINDOW_PX)  # the local variance about the local mean

@@ -75,6 +75,17 @@ def _size(text):
     return w, h
 
 
+def _numbers(flag: str, text: str, n: int, what: str) -> list:
+    """``n`` comma-separated numbers of option ``flag``, or a clear error."""
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise InputError(f"{flag} {text!r}: expected {n} numbers ({what})") from None
+    if len(v) != n:
+        raise InputError(f"{flag} {text!r}: expected {n} numbers ({what}), got {len(v)}")
+    return v
+
+
 def _colour_of_real(args):
     """White-balance gains and CCM the real capture had applied (both undone before the
     comparison): ``--wb-gains`` / ``--ccm``, else its ``simgen expose`` sidecar
@@ -85,19 +96,9 @@ def _colour_of_real(args):
 
     gains = ccm = None
     if args.wb_gains:
-        try:
-            gains = [float(x) for x in args.wb_gains.split(",")]
-        except ValueError:
-            raise InputError(f"--wb-gains {args.wb_gains!r}: expected R,G,B") from None
-        if len(gains) != 3:
-            raise InputError(f"--wb-gains {args.wb_gains!r}: expected 3 numbers")
+        gains = _numbers("--wb-gains", args.wb_gains, 3, "R,G,B")
     if args.ccm:
-        try:
-            v = [float(x) for x in args.ccm.split(",")]
-        except ValueError:
-            raise InputError(f"--ccm {args.ccm!r}: expected 9 numbers") from None
-        if len(v) != 9:
-            raise InputError(f"--ccm {args.ccm!r}: expected 9 numbers, got {len(v)}")
+        v = _numbers("--ccm", args.ccm, 9, "a row-major 3 x 3 matrix")
         ccm = [v[0:3], v[3:6], v[6:9]]
         if abs(np.linalg.det(np.asarray(ccm))) < 1e-9:
             raise InputError(f"--ccm {args.ccm!r}: the matrix is singular")

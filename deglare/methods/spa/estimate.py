@@ -147,10 +147,11 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
     info.update(near_clip_px=int(near_clip_px), bound_px=int(bound_px), floor_px=floor)
     avoid = (AvoidBand(_dilate(mask.any(axis=2), int(near_clip_px))) if near_clip_px > 0
              else None)
-    rel = img / np.where(np.isfinite(levels) & (levels > 0), levels, np.inf)[None, None, :]
+    rel = (img / np.where(np.isfinite(levels) & (levels > 0), levels, np.inf)[None, None, :]
+           if floor is not None and C > 1 else None)
 
     def others(c):  # the largest other channel relative to its clip level (the floor rule)
-        return np.delete(rel, c, axis=2).max(axis=2) if C > 1 else None
+        return np.delete(rel, c, axis=2).max(axis=2) if rel is not None else None
 
     probs = {c: _ChannelProblem(
         img[:, :, c], blurred_n[:, :, c] * norm[c], mask[:, :, c], float(levels[c]), gsf, c, W,
