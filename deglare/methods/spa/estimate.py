@@ -5,6 +5,7 @@ See :mod:`deglare.methods.spa` for the model and the steps.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -151,7 +152,9 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
            if floor is not None and C > 1 else None)
 
     def others(c):  # the largest other channel relative to its clip level (the floor rule)
-        return np.delete(rel, c, axis=2).max(axis=2) if rel is not None else None
+        if rel is None:
+            return None
+        return functools.reduce(np.maximum, (rel[:, :, k] for k in range(C) if k != c))
 
     probs = {c: _ChannelProblem(
         img[:, :, c], blurred_n[:, :, c] * norm[c], mask[:, :, c], float(levels[c]), gsf, c, W,
