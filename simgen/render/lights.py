@@ -43,6 +43,19 @@ sampling"): stratified pixel and light samples, which cut the anti-aliasing nois
 and shadow edges. ``tests/test_render_noise.py`` checks the means against the built-in ``path``
 (independent sampler, global emitter choice) at high spp.
 
+Light samples: each path vertex takes ``n`` next-event estimates (``LIGHT_SAMPLES``: 4 in the
+``glare`` group, 1 in ``ambient``), each with its own emitter choice and point on the emitter,
+averaged. Multiple importance sampling counts them as ``n`` samples of the light strategy
+against the one BSDF sample (Veach 1997, 9.2.2, the power heuristic with ``n_i p_i``): the
+light estimate's weight is ``(n p_j p_e)^2 / ((n p_j p_e)^2 + p_bsdf^2)`` and a BSDF-sampled
+ray that hits an emitter is weighted by ``p_bsdf^2 / ((n p_j p_e)^2 + p_bsdf^2)`` (the
+weights of a path still sum to 1: unbiased). A shadow ray is cheaper than a path sample (no
+camera ray, no BSDF sampling, no further bounces), and the direct light from many small lamps
+is where the noise is: at 400x225, 8 spp, the glare group's four estimates cut the noise left
+by the denoiser on the night road's flat road from 2.1 to 1.5 % (16 spp: 1.4 %) and on the
+tunnel's ceiling from 3.2 to 2.4 % (16 spp: 2.8 %). The ``ambient`` group (sky, moon, fill)
+keeps one: its share of the noise was below 0.2 % of the luminance on every flat region.
+
 Measured (``benchmarks/render_noise.py``, README "Render noise"): per-pixel noise without
 the denoiser at 160x90 and 16 spp, tunnel road / lower wall 0.45 / 0.50 (global) -> 0.15 /
 0.12 (this, with the independent sampler); the grid costs about 0.1 s per frame to build.
@@ -71,6 +84,8 @@ SPOT_RADIUS_M = 0.5
 MAX_CELLS = 8192
 MIN_CELL_M = 0.5
 KIND_AREA, KIND_SPOT, KIND_ENV = 0, 1, 2
+#: next-event estimates per path vertex, per light group (module docstring, "Light samples")
+LIGHT_SAMPLES = {"glare": 4, "ambient": 1, "all": 4}
 
 
 def resolve(name: str, variant: str) -> str:
@@ -245,11 +260,15 @@ def build_grid(desc: SceneDescription, table: dict) -> None:
                      "dims": dims}
 
 
-def integrator(mi, max_depth: int, hide_emitters: bool):
-    """A new spatial-light-sampling path integrator of the active variant."""
+def integrator(mi, max_depth: int, hide_emitters: bool, light_samples: int = 1):
+    """A new spatial-light-sampling path integrator of the active variant, taking
+    ``light_samples`` next-event estimates at each path vertex (module docstring)."""
+    if int(light_samples) < 1:
+        raise InputError(f"light_samples: must be an integer >= 1, got {light_samples!r}")
     props = mi.Properties()
     props["max_depth"] = int(max_depth)
     props["hide_emitters"] = bool(hide_emitters)
+    props["light_samples"] = int(light_samples)
     return _integrator_class(mi)(props)
 
 
@@ -327,6 +346,7 @@ def _integrator_class(mi):
             self.max_depth = int(props.get("max_depth", 3))
             self.rr_depth = int(props.get("rr_depth", 5))
             self.hide = bool(props.get("hide_emitters", False))
+            self.nl = int(props.get("light_samples", 1))
             self.lights = None
 
         def _row(self, p, active):
@@ -390,7 +410,7 @@ def _integrator_class(mi):
                 idx = dr.gather(mi.UInt32, lt["lut"],
                                 dr.reinterpret_array(mi.UInt32, ds.emitter), hit)
                 nd = hit & ~prev_delta
-                em_pdf = ds.emitter.pdf_direction(prev_si, ds, nd) * \
+                em_pdf = self.nl * ds.emitter.pdf_direction(prev_si, ds, nd) * \
                     dr.gather(mi.Float, lt["pmf"], prev_row + idx, nd)
                 Le = ds.emitter.eval(si, hit & (prev_pdf > 0))
                 L += dr.select(hit, beta * _mis_weight(prev_pdf, dr.select(nd, em_pdf, 0.0))
@@ -401,20 +421,22 @@ def _integrator_class(mi):
                 # next-event estimation with the spatial emitter choice
                 row = self._row(si.p, active_next)
                 active_em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
-                u = sampler.next_1d(active_em)
-                u2 = sampler.next_2d(active_em)
                 if lt["any"]:
-                    j, pj = self._select(row, u, active_em)
-                    active_em &= pj > 0
-                    em = dr.gather(mi.EmitterPtr, emitters, j, active_em)
-                    ds_em, spec = em.sample_direction(si, u2, active_em)
-                    active_em &= ds_em.pdf != 0
-                    occluded = scene.ray_test(si.spawn_ray_to(ds_em.p), active_em)
-                    active_em &= ~occluded
-                    wo = si.to_local(ds_em.d)
-                    f_em, pdf_em = bsdf.eval_pdf(ctx, si, wo, active_em)
-                    mis = dr.select(ds_em.delta, 1.0, _mis_weight(ds_em.pdf * pj, pdf_em))
-                    L += dr.select(active_em, beta * mis * f_em * spec / pj, 0.0)
+                    for _k in range(self.nl):
+                        u = sampler.next_1d(active_em)
+                        u2 = sampler.next_2d(active_em)
+                        j, pj = self._select(row, u, active_em)
+                        a_em = active_em & (pj > 0)
+                        em = dr.gather(mi.EmitterPtr, emitters, j, a_em)
+                        ds_em, spec = em.sample_direction(si, u2, a_em)
+                        a_em &= ds_em.pdf != 0
+                        occluded = scene.ray_test(si.spawn_ray_to(ds_em.p), a_em)
+                        a_em &= ~occluded
+                        wo = si.to_local(ds_em.d)
+                        f_em, pdf_em = bsdf.eval_pdf(ctx, si, wo, a_em)
+                        mis = dr.select(ds_em.delta, 1.0,
+                                        _mis_weight(self.nl * ds_em.pdf * pj, pdf_em))
+                        L += dr.select(a_em, beta * mis * f_em * spec / (self.nl * pj), 0.0)
                 # BSDF sampling
                 bs, bw = bsdf.sample(ctx, si, sampler.next_1d(active_next),
                                      sampler.next_2d(active_next), active_next)

@@ -190,12 +190,14 @@ def _sources_meta(desc: SceneDescription) -> list:
 def render_description(desc: SceneDescription, width: int, height: int, spp: int, seed: int,
                        frame_index: int, variant: str, groups_to_render=GROUPS,
                        denoiser: str | None = None,
-                       light_sampling: str = "auto") -> RenderedFrame:
+                       light_sampling: str = "auto",
+                       light_samples: int | None = None) -> RenderedFrame:
     """Render a built :class:`SceneDescription` (see module docstring). ``groups_to_render``
     may also contain ``"all"``: every emitter on in one render (used to check linearity).
     ``denoiser`` (default: ``desc.denoiser``) is ``"oidn"``, ``"none"`` or ``"auto"``
     (:mod:`simgen.render.denoise`); ``light_sampling`` is ``"spatial"``, ``"global"`` or
-    ``"auto"`` (:mod:`simgen.render.lights`)."""
+    ``"auto"`` (:mod:`simgen.render.lights`); ``light_samples`` (spatial only): next-event
+    estimates per path vertex in every group (default: ``lights.LIGHT_SAMPLES`` per group)."""
     denoiser = DN.resolve(desc.denoiser if denoiser is None else denoiser)
     light_sampling = LS.resolve(light_sampling, variant)
     mi = _activate(variant)
@@ -270,7 +272,10 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
         make_opaque(em_sensor)
     split = denoiser != "none"
     if light_sampling == "spatial":
-        path = LS.integrator(mi, int(desc.max_depth), bool(split))
+        paths = {g: LS.integrator(mi, int(desc.max_depth), bool(split),
+                                  LS.LIGHT_SAMPLES[g] if light_samples is None
+                                  else int(light_samples))
+                 for g in ("glare", "ambient", "all") if g in groups_to_render}
         if set(groups_to_render) & {"glare", "ambient", "all"}:
             # before any group is switched off: the table keeps every sampling weight
             ltable = LS.emitter_table(scene, desc, params)
@@ -278,6 +283,7 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     else:
         path = mi.load_dict({"type": "path", "max_depth": int(desc.max_depth),
                              "hide_emitters": bool(split)})
+        paths = {g: path for g in ("glare", "ambient", "all")}
     seen = mi.load_dict({"type": "path", "max_depth": 1, "hide_emitters": False})
     # an emitter of a group that is off gets radiance 0 and sampling weight 0; in spectral
     # variants a spectrum must keep some mass (its wavelength-sampling distribution is
@@ -285,7 +291,9 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     off = 1e-20 if spectral else 0.0
     denoise_meta = {"method": denoiser, "guides": ["albedo", "sh_normal"] if split else [],
                     "emission_spp": aux_spp if split else None,
-                    "light_sampling": light_sampling}
+                    "light_sampling": light_sampling,
+                    "light_samples": ({g: paths[g].nl for g in paths}
+                                      if light_sampling == "spatial" else None)}
     for gi, g in enumerate(("glare", "ambient", "all")):
         if g not in groups_to_render:
             continue
@@ -301,9 +309,9 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
                 dr.make_opaque(params[pk])  # no recompilation when only the values change
         params.update()
         if light_sampling == "spatial":
-            LS.set_lights(path, mi, scene, ltable,
+            LS.set_lights(paths[g], mi, scene, ltable,
                           [g == "all" or emitter_groups[k] == g for k in ltable["keys"]])
-        img = mi.render(scene, sensor=sensor, integrator=path, spp=int(spp),
+        img = mi.render(scene, sensor=sensor, integrator=paths[g], spp=int(spp),
                         seed=_render_seed(seed, frame_index, gi + 1, variant))
         refl = np.array(img, dtype=np.float32)[..., :3]
         if split:
