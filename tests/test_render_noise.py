@@ -40,17 +40,24 @@ def _renders(scene):
 @pytest.mark.skipif(not DN.available(), reason="pyoidn not importable")
 def test_tunnel_noise_and_mean_on_flat_regions_and_sources():
     """The tunnel at the demo's samples per frame with the renderer's defaults (OIDN, spatial
-    light sampling): relative noise <= 2 % on flat regions of the road, walkway and walls
-    (measured 0.8-1.4 %), their means within 1 % of the reference (measured -0.0 to +0.4 %);
-    the sources keep their luminance."""
+    light sampling, 4 light samples per vertex in the glare group): the target, relative noise
+    <= 2 % on the flat regions of the road, walkway and walls (measured 0.7-1.0 %) and their
+    means within 1 % of the reference (measured -0.3 to +0.4 %). The ceiling meets the mean
+    (measured -0.2 %) but NOT the noise target: it is lit only by light reflected from the walls
+    and road (the lamps face down), measured 3.4 % here (3.9 % with one light sample); held at
+    <= 4 % as a regression bound. The sources keep their luminance."""
     a, b, ref, names = _renders("tunnel")
     assert a.meta["denoise"]["method"] == "oidn"
     assert a.meta["denoise"]["light_sampling"] == "spatial"
+    assert a.meta["denoise"]["light_samples"] == {"glare": 4, "ambient": 1}
     Ya, Yb, Yr = (f.glare_scene() @ YW for f in (a, b, ref))
-    for part in ("road", "walkway_r", "wall_r_lower", "wall_l_lower"):
+    for part, min_px, max_noise in (("road", 300, 0.02), ("walkway_r", 300, 0.02),
+                                    ("wall_r_lower", 300, 0.02), ("wall_l_lower", 300, 0.02),
+                                    ("wall_r_upper", 150, 0.02), ("wall_l_upper", 150, 0.02),
+                                    ("ceiling", 300, 0.04)):
         m = flat(names == part, Yr)
-        assert m.sum() > 300, part
-        assert rel_noise(Ya, Yb, m) <= 0.02, (part, rel_noise(Ya, Yb, m))
+        assert m.sum() > min_px, part
+        assert rel_noise(Ya, Yb, m) <= max_noise, (part, rel_noise(Ya, Yb, m))
         assert 0.5 * (Ya[m] + Yb[m]).mean() == pytest.approx(Yr[m].mean(), rel=0.01), part
     # sources: the luminaires (small: all their pixels and a 1-px ring, so that the split of
     # an edge pixel's light between the lamp and its neighbour, anti-aliasing noise, cancels)
@@ -69,21 +76,20 @@ def test_tunnel_noise_and_mean_on_flat_regions_and_sources():
 @pytest.mark.slow
 @pytest.mark.skipif(not DN.available(), reason="pyoidn not importable")
 def test_night_road_noise_and_mean_on_flat_regions():
-    """The night road at the demo's samples per frame: relative noise on the flat verge <= 2 %
-    (measured 0.7 %), on the flat road <= 3 %, NOT the 2 % target: measured 2.2 % here,
-    1.7-2.1 % with other grid settings, 94 % of its squared difference in 1 % of the pixels
-    (the bright pool in front of the oncoming car's headlamps, 17 cd/m^2 against the road's
-    2.6). Means within 1 % of the reference. The whole road interior, the pool's boundary
-    included, against its measured level (3.3 %)."""
+    """The night road at the demo's samples per frame: the target, relative noise <= 2 % on the
+    flat road (measured 1.3 %; 2.2 % with one light sample per vertex, where 94 % of the squared
+    difference was in the bright pool in front of the oncoming car's headlamps) and on the flat
+    verge (0.5 %), their means within 1 % of the reference. The whole road interior, the pool's
+    boundary included, <= 3 % (measured 2.1 %; 3.2 % with one light sample)."""
     a, b, ref, names = _renders("night_road")
     Ya, Yb, Yr = (f.glare_scene() @ YW for f in (a, b, ref))
-    for part, max_noise in (("road", 0.03), ("verge_r", 0.02)):
+    for part in ("road", "verge_r"):
         m = flat(names == part, Yr)
         assert m.sum() > 300, part
-        assert rel_noise(Ya, Yb, m) <= max_noise, (part, rel_noise(Ya, Yb, m))
+        assert rel_noise(Ya, Yb, m) <= 0.02, (part, rel_noise(Ya, Yb, m))
         assert 0.5 * (Ya[m] + Yb[m]).mean() == pytest.approx(Yr[m].mean(), rel=0.01), part
     m = interior(names == "road")
-    assert rel_noise(Ya, Yb, m) <= 0.04
+    assert rel_noise(Ya, Yb, m) <= 0.03
     assert 0.5 * (Ya[m] + Yb[m]).mean() == pytest.approx(Yr[m].mean(), rel=0.01)
 
 
@@ -91,24 +97,41 @@ def test_night_road_noise_and_mean_on_flat_regions():
 def test_spatial_light_sampling_is_unbiased_and_less_noisy_without_denoiser():
     """Without the denoiser: the spatial emitter choice (lights.py) against Mitsuba's own path
     integrator with its global choice and independent sampler, same samples: per-part means
-    within 1.5 % of a 256-spp render of the latter (both are unbiased; measured -0.5 to
-    +0.2 %) and the per-pixel noise at most half (measured 0.06-0.07 against 0.36-0.67 on
-    the road and lower walls, 96x54, 16 spp)."""
+    within 1.5 % of a 256-spp render of the latter (both are unbiased; measured -0.6 to
+    +0.3 % with the default light samples, -0.5 to +0.2 % with one) and the per-pixel noise
+    at most half (measured 0.03-0.04 against 0.36-0.67 on the road and lower walls, 96x54,
+    16 spp). Several light samples per vertex (the default, 4 in the glare group) against
+    one: the same means (the MIS weights count them) and less noise (measured 0.033-0.044
+    against 0.056-0.072: at most 0.8 of it)."""
     v = select_variant()
     desc = build_scene("tunnel", 0, 0)
     kw = dict(denoiser="none", groups_to_render=("glare", "ambient"))
     sp = [render_description(desc, 96, 54, 16, s, 0, v, light_sampling="spatial", **kw)
           for s in (1, 2)]
+    one = [render_description(desc, 96, 54, 16, s, 0, v, light_sampling="spatial",
+                              light_samples=1, **kw) for s in (1, 2)]
     gl = [render_description(desc, 96, 54, 16, s, 0, v, light_sampling="global", **kw)
           for s in (1, 2)]
     hi = render_description(desc, 96, 54, 256, 5, 0, v, light_sampling="global", **kw)
+    assert sp[0].meta["denoise"]["light_samples"]["glare"] == LS.LIGHT_SAMPLES["glare"] > 1
+    assert one[0].meta["denoise"]["light_samples"] == {"glare": 1, "ambient": 1}
     names = np.array(hi.part_names + ["<none>"])[hi.part_index]
-    Ys, Yg, Yh = ([f.glare_scene() @ YW for f in fr] for fr in (sp, gl, [hi]))
+    Ys, Y1, Yg, Yh = ([f.glare_scene() @ YW for f in fr] for fr in (sp, one, gl, [hi]))
     for part in ("road", "wall_r_lower", "wall_l_lower"):
         m = interior(names == part)
         assert m.sum() > 100
         assert rel_noise(*Ys, m) < 0.5 * rel_noise(*Yg, m), part
-        assert 0.5 * (Ys[0][m] + Ys[1][m]).mean() == pytest.approx(Yh[0][m].mean(), rel=0.015)
+        assert rel_noise(*Ys, m) < 0.8 * rel_noise(*Y1, m), part
+        for Y in (Ys, Y1):
+            assert 0.5 * (Y[0][m] + Y[1][m]).mean() == pytest.approx(Yh[0][m].mean(), rel=0.015)
+
+
+def test_light_samples_must_be_positive():
+    """The integrator refuses fewer than one next-event estimate per vertex."""
+    from simgen.errors import InputError
+
+    with pytest.raises(InputError, match="light_samples"):
+        LS.integrator(None, 3, False, 0)
 
 
 def test_match_part_means_restores_each_parts_noisy_sum():
