@@ -54,9 +54,9 @@ camera ray, no BSDF sampling, no further bounces), and the direct light from man
 is where the noise is: at 400x225, 8 spp, the glare group's four estimates cut the noise left
 by the denoiser on the night road's flat road from 2.1 to 1.5 % (16 spp: 1.4 %) and on the
 tunnel's ceiling from 3.2 to 2.4 % (16 spp: 2.8 %), for 17-19 % more CPU time per frame
-(16 spp: about twice). The ``ambient`` group (sky, moon, fill) keeps one: with one, its noise
-was at most 0.45 % of the luminance on the flat roads, verges, lane markings, treelines, walls
-and ceiling (the glare group's: 0.9-3.6 %).
+(16 spp: 1.85 times, without the denoiser). The ``ambient`` group (sky, moon, fill) keeps
+one: with one, its noise was at most 0.45 % of the luminance on the flat roads, verges, lane
+markings, treelines, walls and ceiling (the glare group's: 1.2-3.6 %).
 
 Measured (``benchmarks/render_noise.py``, README "Render noise"): per-pixel noise without
 the denoiser at 160x90 and 16 spp, tunnel road / lower wall 0.45 / 0.50 (global) -> 0.15 /
