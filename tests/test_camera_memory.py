@@ -36,13 +36,13 @@ def test_numpy_has_the_switch():
 
 def test_capture_runs_without_the_advice_and_restores_it(monkeypatch, advice_on):
     seen = []
-    real = model.simulate_charge
+    real = model.read_dn
 
     def spy(*a, **k):
         seen.append(advised())
         return real(*a, **k)
 
-    monkeypatch.setattr(model, "simulate_charge", spy)
+    monkeypatch.setattr(model, "read_dn", spy)
     cam = model.Camera(load_profile("ids_ui3860cp"), effects=[])
     rad = np.full((16, 24, 3), 5.0, np.float32)
     cam.sweep(rad, [1.0, 2.0, 4.0, 8.0], seed=1, threads=2)

@@ -92,6 +92,27 @@ def demosaic(raw: np.ndarray, pattern: str = "RGGB", method: str = "menon2007") 
     return demosaic_menon2007(raw, pattern)
 
 
+# How far an output row of :func:`demosaic` reaches into the mosaic: Menon 2007 reads up to 8
+# rows away (the 5-tap green filter, the two-sample gradients, the 5 x 5 classifier, then the
+# colour-difference and refining averages; measured by perturbing one row), bilinear 1.  A slab
+# with this many more rows on each side (even, so the Bayer phase is kept) gives the interior
+# rows bit-equal to the whole frame's (``tests/test_cfa_menon.py``).
+ROW_HALO = 16
+
+
+def demosaic_rows(raw: np.ndarray, y0: int, y1: int, pattern: str = "RGGB",
+                  method: str = "menon2007") -> np.ndarray:
+    """Rows ``y0:y1`` of ``demosaic(raw, pattern, method)`` (float32 ``(y1 - y0) x W x 3``),
+    from the slab of ``raw`` that reaches :data:`ROW_HALO` rows beyond them (the frame's own
+    borders where the slab meets them): the same values, with the work and temporaries of the
+    slab only, so that a frame can be demosaiced (and processed) band by band in cache."""
+    H = np.shape(raw)[0]
+    if y0 % 2:
+        raise InputError(f"demosaic_rows: y0 = {y0} must be even (the Bayer phase)")
+    a, b = max(0, y0 - ROW_HALO), min(H, y1 + ROW_HALO)
+    return demosaic(raw[a:b], pattern, method)[y0 - a:y1 - a]
+
+
 _K_RB = np.array([[1, 2, 1], [2, 4, 2], [1, 2, 1]], np.float32) / 4
 _K_G = np.array([[0, 1, 0], [1, 4, 1], [0, 1, 0]], np.float32) / 4
 
@@ -155,16 +176,28 @@ def _mirror(i: int, n: int) -> int:
     return i if i < n else period - i
 
 
-def _edge_pad(x: np.ndarray, axis: int) -> np.ndarray:
-    """``x`` with its first and last sample along ``axis`` repeated once on each side."""
-    import cv2
-
-    return cv2.copyMakeBorder(x, *((1, 1, 0, 0) if axis == 0 else (0, 0, 1, 1)),
-                              cv2.BORDER_REPLICATE)
+def _line(x: np.ndarray, axis: int, start: int, n: int) -> np.ndarray:
+    return x[start:start + n] if axis == 0 else x[:, start:start + n]
 
 
-def _take(xp: np.ndarray, axis: int, start: int, n: int) -> np.ndarray:
-    return xp[start:start + n] if axis == 0 else xp[:, start:start + n]
+def _pair_sum(src: np.ndarray, axis: int, parity: int, n: int) -> np.ndarray:
+    """``src[j + parity - 1] + src[j + parity]`` along ``axis`` for ``j < n``, indices clipped
+    to ``src``'s ends (the edge-replicated sub-lattice that the frame's mirrored border gives):
+    the two neighbours (full-resolution offsets -1 and +1) of the sites with coordinate parity
+    ``parity``, read from the other-parity sub-lattice ``src``.  Interior lines are one sum of
+    two shifted views; only the border lines read clipped indices (no padded copy)."""
+    m = src.shape[axis]
+    shape = list(src.shape)
+    shape[axis] = n
+    out = np.empty(shape, src.dtype)
+    j0, j1 = 1 - parity, min(n, m - parity)  # j0 <= j < j1: both neighbours inside ``src``
+    if j1 > j0:
+        np.add(_line(src, axis, j0 + parity - 1, j1 - j0), _line(src, axis, j0 + parity, j1 - j0),
+               out=_line(out, axis, j0, j1 - j0))
+    for j in (*range(min(j0, n)), *range(max(j1, j0), n)):
+        lo, hi = (min(max(i, 0), m - 1) for i in (j + parity - 1, j + parity))
+        np.add(_line(src, axis, lo, 1), _line(src, axis, hi, 1), out=_line(out, axis, j, 1))
+    return out
 
 
 def _avg2(src: np.ndarray, axis: int, parity: int, n: int) -> np.ndarray:
@@ -172,27 +205,25 @@ def _avg2(src: np.ndarray, axis: int, parity: int, n: int) -> np.ndarray:
     sites of the sub-lattice with coordinate parity ``parity`` along that axis (``n`` of them),
     read from the other-parity sub-lattice ``src``; the frame's mirrored border makes ``src``
     edge-replicated.  (``(a + b) / 2`` equals the reference's ``a / 2 + b / 2`` exactly.)"""
-    sp = _edge_pad(src, axis)
-    out = np.add(_take(sp, axis, parity, n), _take(sp, axis, parity + 1, n))
-    out *= np.float32(0.5)
+    out = _pair_sum(src, axis, parity, n)
+    out *= out.dtype.type(0.5)
     return out
 
 
 def _avg3(centre: np.ndarray, src: np.ndarray, axis: int, parity: int) -> np.ndarray:
     """3-tap mean ``[1, 1, 1] / 3`` along ``axis`` at the sites of ``centre`` (Menon sec. IV
     refining FIR): the site itself and its two neighbours from the other sub-lattice ``src``."""
-    n = centre.shape[axis]
-    sp = _edge_pad(src, axis)
-    out = np.add(_take(sp, axis, parity, n), _take(sp, axis, parity + 1, n))
+    out = _pair_sum(src, axis, parity, centre.shape[axis])
     out += centre
     out *= np.float32(1.0 / 3.0)
     return out
 
 
-def _colour_diff_estimates(Qp, p: int, q: int, n: tuple[int, int], shape):
+def _colour_diff_estimates(Qp, p: int, q: int, n: tuple[int, int], shape, dtype=np.float64):
     """Green estimates and their colour-difference gradients at the red or blue sites of
-    parity ``(p, q)`` (computed in float64; ``Qp[a][b]``: the float32 ``(a, b)`` sub-lattice of
-    the frame mirror-padded by 2, so with one mirrored sample on each side).
+    parity ``(p, q)`` (computed in ``dtype``, see :func:`_decision_dtype`; ``Qp[a][b]``: the
+    float32 ``(a, b)`` sub-lattice of the frame mirror-padded by 2, so with one mirrored sample
+    on each side).
 
     Returns ``(G_H, G_V, Z_H, Z_V)``: the horizontal and vertical green (Menon eq. 3,
     ``h_0 + h_1``) and ``D = |C - C shifted by two samples|`` with ``C = CFA - G``, zero-padded
@@ -213,16 +244,16 @@ def _colour_diff_estimates(Qp, p: int, q: int, n: tuple[int, int], shape):
             near = cross[p:p + nI], cross[p + 1:p + 1 + nI]
         # C = c - G with G = h_0 + h_1 = (n0 + n1) / 2 + (c / 2 - (f0 + f1) / 4), in place
         # (each step exact, so the order is free)
-        C = np.add(*far, dtype=np.float64)
+        C = np.add(*far, dtype=dtype)
         C *= 0.25
-        g = np.add(*near, dtype=np.float64)
+        g = np.add(*near, dtype=dtype)
         g *= 0.5
         C -= g
         C *= 2.0
         C += c
         C *= 0.5
-        g = np.subtract(c, C, out=g).astype(np.float32)  # G: only selected and stored
-        Z = np.zeros((C.shape[0] + 2, C.shape[1] + 2))  # zero-padded for the classifier
+        g = np.subtract(c, C, out=g).astype(np.float32, copy=False)  # G: selected, stored
+        Z = np.zeros((C.shape[0] + 2, C.shape[1] + 2), dtype)  # zero-padded for the classifier
         D = Z[1:-1, 1:-1]
         # D[k] = |C[k] - C[k + 1]| along the axis; the last one reads the mirrored C
         m = W if axis == 1 else H
@@ -246,7 +277,8 @@ def _classifier(Z: np.ndarray, Zo: np.ndarray, p: int, q: int, vertical: bool) -
     the other colour's sites (``Zo``, parity ``(1 - p, 1 - q)``): the reference's
     ``convolve(D_H, k)``, ``k = [[0,0,1,0,1],[0,0,0,1,0],[0,0,3,0,3],[0,0,0,1,0],[0,0,1,0,1]]``
     (``k^T`` for ``d_V``), i.e. ``d_H(y, x) = sum_{dy=-2,0,2} w_dy (D(y+dy, x) + D(y+dy, x-2))
-    + D(y-1, x-1) + D(y+1, x-1)`` with ``w = 1, 3, 1``; exact in float64 for float32 data."""
+    + D(y-1, x-1) + D(y+1, x-1)`` with ``w = 1, 3, 1``; in the dtype of ``Z`` (exact, see
+    :func:`_decision_dtype`)."""
     nI, nJ = Z.shape[0] - 2, Z.shape[1] - 2
     if not vertical:
         pair = Z[:, 1:1 + nJ] + Z[:, 0:nJ]  # x and x - 2
@@ -263,8 +295,41 @@ def _classifier(Z: np.ndarray, Zo: np.ndarray, p: int, q: int, vertical: bool) -
     return d
 
 
+_EXACT32_MAX = 2.0**15
+
+
+def _select(mask: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.where(mask, a, b)`` for float32 2-D arrays of one shape (a copy of ``b`` with
+    ``a`` copied in where ``mask``; bit-equal, ~10x faster than ``np.where`` here)."""
+    import cv2
+
+    out = np.array(b, np.float32, order="C")
+    cv2.copyTo(np.ascontiguousarray(a, np.float32), mask.view(np.uint8), out)
+    return out
+
+
+
+def _decision_dtype(cfa: np.ndarray) -> np.dtype:
+    """The dtype in which Menon's steps 1-2 are exact for this float32 mosaic: float32 if every
+    sample is an integer of magnitude at most ``M = 2**15`` (DN of an ADC up to 15 bits after
+    black-level subtraction), else float64.
+
+    Rule: with integer samples every quantity of the decision is a multiple of 1/4 (weights
+    1/4, 1/2), bounded by ``|G| <= 2M``, ``|C| <= 3M``, ``D <= 6M`` and ``d_H, d_V <= 12 x 6M
+    = 72M`` (the classifier's weights sum to 12), so at most ``4 x 72M < 2**24`` quarters: all
+    exactly representable in float32's 24-bit significand, whatever the order of operations,
+    hence bit-equal to the float64 computation. Any other input (fractional samples, larger
+    values, NaN) takes float64."""
+    import cv2
+
+    lo, hi, _, _ = cv2.minMaxLoc(cfa)
+    if not (max(-lo, hi) <= _EXACT32_MAX) or not np.array_equal(cfa, np.rint(cfa)):
+        return np.dtype(np.float64)
+    return np.dtype(np.float32)
+
+
 def demosaic_menon2007(raw: np.ndarray, pattern: str = "RGGB",
-                       refining_step: bool = True) -> np.ndarray:
+                       refining_step: bool = True, decision_dtype=None) -> np.ndarray:
     """DDFAPD demosaicing of an ``H x W`` Bayer image -> float32 ``H x W x 3`` (same units as
     ``raw``, e.g. DN; not clipped, so interpolation over-/undershoots remain).
 
@@ -284,8 +349,10 @@ def demosaic_menon2007(raw: np.ndarray, pattern: str = "RGGB",
     Follows colour-demosaicing's ``demosaicing_CFA_Bayer_Menon2007`` step by step, including its
     border handling (see the module comment above), but on the four quarter-resolution
     sub-lattices, each quantity only where the reference reads it.  The decision (steps 1-2)
-    is computed in float64, exactly for float32 input of a bounded dynamic range (DN), so it
-    agrees with the reference's decision pixel for pixel, ties included; the rest is float32,
+    is computed exactly -- in float32 for integer samples up to ``2**15`` in magnitude (the
+    camera's DN), else in float64, for float32 input of a bounded dynamic range
+    (:func:`_decision_dtype`; ``decision_dtype`` overrides the choice) -- so it agrees with the
+    reference's decision pixel for pixel, ties included; the rest is float32,
     so the output equals the reference's to float32 rounding (``tests/test_cfa_menon.py``:
     within 1e-5 of the signal range on random, clipped-HDR, tie and ramp mosaics, all four
     patterns, odd and even sizes).
@@ -304,23 +371,28 @@ def demosaic_menon2007(raw: np.ndarray, pattern: str = "RGGB",
     (ry, rx), (by, bx) = pos["R"], pos["B"]
     sR, sB = np.s_[ry::2, rx::2], np.s_[by::2, bx::2]  # red, blue sites
     sGr, sGb = np.s_[ry::2, bx::2], np.s_[by::2, rx::2]  # green in red rows, in blue rows
-    cR, cB = np.ascontiguousarray(cfa[sR]), np.ascontiguousarray(cfa[sB])
-    cGr, cGb = np.ascontiguousarray(cfa[sGr]), np.ascontiguousarray(cfa[sGb])
 
-    # 1-2. directional green estimates and the decision, at red and blue sites, in float64:
-    # for float32 samples every value up to the sums d_H, d_V is then exact (dyadic weights,
-    # few terms), so exact ties d_H = d_V -- common at the edges of clipped plateaus -- are
-    # decided as the reference decides them, not by rounding.
+    # 1-2. directional green estimates and the decision, at red and blue sites, exactly (in
+    # float32 where that is exact, else float64; :func:`_decision_dtype`): every value up to
+    # the sums d_H, d_V is then exact (dyadic weights, few terms), so exact ties d_H = d_V --
+    # common at the edges of clipped plateaus -- are decided as the reference decides them,
+    # not by rounding.
+    dtype = _decision_dtype(cfa) if decision_dtype is None else np.dtype(decision_dtype)
     if min(H, W) >= 3:
         P = cv2.copyMakeBorder(cfa, 2, 2, 2, 2, cv2.BORDER_REFLECT_101)
     else:
         P = np.pad(cfa, 2, mode="reflect")
+    # the sub-lattices of the padded frame; the frame's own sites are their interiors
     Qp = [[np.ascontiguousarray(P[a::2, b::2]) for b in (0, 1)] for a in (0, 1)]
     del P
+
+    def sites(a, b):
+        return Qp[a][b][1:1 + (H - a + 1) // 2, 1:1 + (W - b + 1) // 2]
+
+    cR, cB, cGr, cGb = sites(ry, rx), sites(by, bx), sites(ry, bx), sites(by, rx)
     est = {}
     for name, (p, q), c in (("R", (ry, rx), cR), ("B", (by, bx), cB)):
-        est[name] = _colour_diff_estimates(Qp, p, q, c.shape, (H, W))
-    del Qp
+        est[name] = _colour_diff_estimates(Qp, p, q, c.shape, (H, W), dtype)
     mask = {}  # True where the horizontal estimate is chosen
     G = {}
     for name, (p, q), other in (("R", (ry, rx), "B"), ("B", (by, bx), "R")):
@@ -328,7 +400,7 @@ def demosaic_menon2007(raw: np.ndarray, pattern: str = "RGGB",
         d_H = _classifier(D_H, est[other][2], p, q, vertical=False)
         d_V = _classifier(D_V, est[other][3], p, q, vertical=True)
         mask[name] = d_V >= d_H
-        G[name] = np.where(mask[name], G_H, G_V)  # float32: exact conversions, then chosen
+        G[name] = _select(mask[name], G_H, G_V)  # float32: exact conversions, then chosen
     del est
     mR, mB, GR, GB = mask["R"], mask["B"], G["R"], G["B"]
 
@@ -344,15 +416,15 @@ def demosaic_menon2007(raw: np.ndarray, pattern: str = "RGGB",
     # red at blue sites and blue at red sites from R - B at the (green) neighbours, along the
     # chosen direction
     Y_Gr, Y_Gb = R_Gr - B_Gr, R_Gb - B_Gb
-    R_B = cB + np.where(mB, _avg2(Y_Gb, 1, bx, cB.shape[1]), _avg2(Y_Gr, 0, by, cB.shape[0]))
-    B_R = cR - np.where(mR, _avg2(Y_Gr, 1, rx, cR.shape[1]), _avg2(Y_Gb, 0, ry, cR.shape[0]))
+    R_B = cB + _select(mB, _avg2(Y_Gb, 1, bx, cB.shape[1]), _avg2(Y_Gr, 0, by, cB.shape[0]))
+    B_R = cR - _select(mR, _avg2(Y_Gr, 1, rx, cR.shape[1]), _avg2(Y_Gb, 0, ry, cR.shape[0]))
     del DR, DB, Y_Gr, Y_Gb
 
     if refining_step:  # Menon sec. IV, as colour-demosaicing's ``refining_step_Menon2007``
         # green at R (B) sites from the 3-tap mean of R - G (B - G) along the chosen direction
-        S = np.where(mR, _avg3(cR - GR, R_Gr - cGr, 1, rx), _avg3(cR - GR, R_Gb - cGb, 0, ry))
+        S = _select(mR, _avg3(cR - GR, R_Gr - cGr, 1, rx), _avg3(cR - GR, R_Gb - cGb, 0, ry))
         GR = cR - S
-        S = np.where(mB, _avg3(cB - GB, B_Gb - cGb, 1, bx), _avg3(cB - GB, B_Gr - cGr, 0, by))
+        S = _select(mB, _avg3(cB - GB, B_Gb - cGb, 1, bx), _avg3(cB - GB, B_Gr - cGr, 0, by))
         GB = cB - S
         # red and blue at G sites from R - G (B - G) at the R (B) neighbours
         QR, QB = cR - GR, cB - GB
@@ -362,8 +434,8 @@ def demosaic_menon2007(raw: np.ndarray, pattern: str = "RGGB",
         B_Gb = cGb + _avg2(QB, 1, rx, nGb[1])
         # red at B sites and blue at R sites from the 3-tap mean of R - B
         RB_R, RB_B, RB_Gr, RB_Gb = cR - B_R, R_B - cB, R_Gr - B_Gr, R_Gb - B_Gb
-        R_B = cB + np.where(mB, _avg3(RB_B, RB_Gb, 1, bx), _avg3(RB_B, RB_Gr, 0, by))
-        B_R = cR - np.where(mR, _avg3(RB_R, RB_Gr, 1, rx), _avg3(RB_R, RB_Gb, 0, ry))
+        R_B = cB + _select(mB, _avg3(RB_B, RB_Gb, 1, bx), _avg3(RB_B, RB_Gr, 0, by))
+        B_R = cR - _select(mR, _avg3(RB_R, RB_Gr, 1, rx), _avg3(RB_R, RB_Gb, 0, ry))
         del S, QR, QB, RB_R, RB_B, RB_Gr, RB_Gb
 
     out = np.empty((H, W, 3), np.float32)

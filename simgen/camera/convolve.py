@@ -24,6 +24,7 @@ from simgen.camera.gsf import GSF, ParametricGSF
 from simgen.errors import InputError
 
 WORKERS = int(os.environ.get("SIMGEN_FFT_WORKERS", os.cpu_count() or 1))
+STREAM_ROWS = 128  # rows per band of the row transforms in :meth:`Convolver._streamed`
 
 
 def padded_shape(height: int, width: int) -> tuple[int, int]:
@@ -84,6 +85,7 @@ class Convolver:
         self._cache: OrderedDict = OrderedDict()
         self.max_cached = max_cached
         self.workers = WORKERS if workers is None else workers
+        self._buffer = None  # the spectrum buffer of :meth:`_streamed`
 
     def spectrum(self, gsf: GSF, height: int, width: int, channel: int = 0) -> np.ndarray:
         """Real-FFT spectrum of the circularly laid kernel (cached)."""
@@ -115,7 +117,10 @@ class Convolver:
         if isinstance(gsf, ParametricGSF) and gsf.is_delta():
             out = img.astype(out_dtype, copy=True)
             return out[:, :, 0] if squeeze else out
-        X = forward(img, self.workers) if image_spectrum is None else image_spectrum.copy()
+        if image_spectrum is None:
+            out = self._streamed(img, gsf, out_dtype)
+            return out[:, :, 0] if squeeze else out
+        X = image_spectrum.copy()
         if gsf.chromatic:
             for c in range(C):
                 X[c] *= self.spectrum(gsf, H, W, c)
@@ -125,6 +130,37 @@ class Convolver:
         del X
         out = np.moveaxis(y, 0, 2).astype(out_dtype)
         return out[:, :, 0] if squeeze else out
+
+
+    def _streamed(self, img: np.ndarray, gsf: GSF, out_dtype) -> np.ndarray:
+        """:func:`forward`, the kernel product and :func:`inverse`, channel by channel in one
+        reused ``P x (Q//2 + 1)`` spectrum buffer (kept by the convolver for its next call):
+        the same 1-D transforms on the same values, so bit-equal to them, but the row passes
+        run in bands of :data:`STREAM_ROWS` rows (float64 copies of the input made band by
+        band), the column passes in place, and no multi-channel spectrum, padded copy or
+        moved-axis copy is made -- a frame's convolution then allocates little more than its
+        output (each fresh page costs a fault; the arrays of the batched path are above the
+        allocator's reuse limit, so every call faulted ~0.8 GB in again)."""
+        H, W, C = img.shape
+        P, Q = padded_shape(H, W)
+        w = self.workers
+        buf, self._buffer = self._buffer, None  # taken while in use (another thread: its own)
+        if buf is None or buf.shape != (P, Q // 2 + 1):
+            buf = np.empty((P, Q // 2 + 1), np.complex128)
+        out = np.empty((H, W, C), out_dtype)
+        bands = [(y0, min(H, y0 + STREAM_ROWS)) for y0 in range(0, H, STREAM_ROWS)]
+        for c in range(C):
+            for y0, y1 in bands:
+                buf[y0:y1] = sfft.rfft(img[y0:y1, :, c].astype(np.float64), n=Q, axis=-1,
+                                       workers=w)
+            buf[H:] = 0.0
+            sfft.fft(buf, axis=0, workers=w, overwrite_x=True)  # in place
+            buf *= self.spectrum(gsf, H, W, c)
+            sfft.ifft(buf, axis=0, workers=w, overwrite_x=True)
+            for y0, y1 in bands:
+                out[y0:y1, :, c] = sfft.irfft(buf[y0:y1], n=Q, axis=-1, workers=w)[:, :W]
+        self._buffer = buf
+        return out
 
 
 _default = Convolver()

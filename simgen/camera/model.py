@@ -23,13 +23,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from simgen.camera.cfa import demosaic, mosaic
+from simgen.camera.cfa import demosaic_rows, mosaic
 from simgen.camera.convolve import Convolver
 from simgen.camera.effects import EffectContext, resolve
 from simgen.camera.gsf import GSF, ParametricGSF
 from simgen.camera.memory import small_pages
 from simgen.camera.profile import CameraProfile
-from simgen.camera.sensor import electrons_to_dn, fixed_patterns, read_out, simulate_charge
+from simgen.camera.sensor import electrons_to_dn, fixed_patterns, read_dn, read_out, simulate_charge
 from simgen.camera.spectral import electrons_per_unit_radiance
 from simgen.camera.transfer import check_bits, encode_dn, quantise
 from simgen.errors import InputError
@@ -45,16 +45,29 @@ class CameraCapture:
     ``linear``: float32 DN above black (H x W x 3); ``encoded``: float32 in [0, 1] after the TF
     (quantised unless ideal); ``code``: integer codes (uint8 / uint16); ``raw``: uint16 DN with
     black level (H x W mosaic for CFA sensors, else H x W x C); ``saturated``: H x W bool;
-    ``meta``: the sidecar dictionary."""
+    ``meta``: the sidecar dictionary.
+
+    For a quantised capture ``encoded`` is ``code / (2**bits - 1)`` (float32), made from
+    ``code`` when first read (pass None): a sweep that keeps only codes or linear values (the
+    dataset writer reads ``linear``) does not hold a second float copy of every frame."""
 
     linear: np.ndarray
-    encoded: np.ndarray
+    _encoded: np.ndarray | None
     code: np.ndarray | None
     raw: np.ndarray
     saturated: np.ndarray
     meta: dict
 
+    @property
+    def encoded(self) -> np.ndarray:
+        if self._encoded is None:
+            enc = self.code.astype(np.float32)
+            enc *= np.float32(1.0 / (2 ** int(self.meta["bits"]) - 1))
+            self._encoded = enc
+        return self._encoded
 
+
+PROCESS_ROWS = 256  # rows per band of :meth:`Camera._process_bands` (even: the Bayer phase)
 SWEEP_THREADS = int(os.environ.get("SIMGEN_SWEEP_THREADS", min(2, os.cpu_count() or 1)))
 
 
@@ -133,13 +146,17 @@ class Camera:
         validate_radiance(radiance, "radiance", channels=3)
         H, W, _ = radiance.shape
         ctx = self.context(H, W)
-        img = radiance.astype(np.float64, copy=False)
-        for eff, params in self._active("radiance", ideal, glare_free):
+        effects = self._active("radiance", ideal, glare_free)
+        # without radiance effects the convolver converts to float64 band by band (exact)
+        img = radiance.astype(np.float64, copy=False) if effects else radiance
+        for eff, params in effects:
             img = eff.apply(img, ctx, **params)
-        img = self.convolver(img, self.effective_gsf(H, W, glare_free, ideal))
+        img = self.convolver(img, self.effective_gsf(H, W, glare_free, ideal))  # a new array
         for eff, params in self._active("irradiance", ideal, glare_free):
             img = eff.apply(img, ctx, **params)
-        return np.clip(img, 0.0, None)  # FFT round-off can give -1e-12 next to zeros
+        if img is radiance:  # defensive: never clip the caller's array in place
+            img = img.astype(np.float64)
+        return np.clip(img, 0.0, None, out=img)  # FFT round-off can give -1e-12 next to zeros
 
     @small_pages()
     def capture(self, optical: np.ndarray, exposure_ms: float, *, tf: str | None = None,
@@ -176,52 +193,48 @@ class Camera:
             white = sat
         else:
             p_e = (m_dn / s.conversion_gain_dn_per_e).astype(np.float32)
-            if s.cfa:
-                mean_e = mosaic(optical, s.cfa, matrix=p_e, dtype=np.float32)
-            elif s.mono:
-                mean_e = (optical @ p_e[0].astype(np.float64)).astype(np.float32)
-            else:
-                mean_e = (optical @ p_e.T.astype(np.float64)).astype(np.float32)
-            key = mean_e.shape
+
+            def mean_rows(r0: int, r1: int) -> np.ndarray:  # mean photo-electrons of rows
+                if s.cfa:  # from an even row: the mosaic's phase
+                    return mosaic(optical[r0 - r0 % 2:r1], s.cfa, matrix=p_e,
+                                  dtype=np.float32)[r0 % 2:]
+                if s.mono:
+                    return (optical[r0:r1] @ p_e[0].astype(np.float64)).astype(np.float32)
+                return (optical[r0:r1] @ p_e.T.astype(np.float64)).astype(np.float32)
+
+            key = (H, W) if s.cfa or s.mono else (H, W, p_e.shape[0])
             if key not in self._fpn:
                 self._fpn = {key: fixed_patterns(s, key)}
             rng = np.random.default_rng(_seed_for(seed, exposure_ms))
-            e = simulate_charge(mean_e, s, t_s, rng, self._fpn[key])
-            ctx = self.context(H, W)
-            ctx.extra.update(exposure_ms=float(exposure_ms), noisy=True, seed=int(seed),
-                             frame=int(frame))
-            for eff, params in self._active("electrons", ideal, glare_free):
-                e = eff.apply(e, ctx, **params)
-            e = read_out(e, s, rng, self._fpn[key])  # full-well clip, then DSNU + read noise
-            dn = electrons_to_dn(e, s)
-            del e
+            effects = self._active("electrons", ideal, glare_free)
+            if not effects:  # the noise draws a few rows at a time (the same values)
+                dn = read_dn(mean_rows, key, s, t_s, rng, self._fpn[key])
+            else:
+                e = simulate_charge(mean_rows(0, H), s, t_s, rng, self._fpn[key])
+                ctx = self.context(H, W)
+                ctx.extra.update(exposure_ms=float(exposure_ms), noisy=True, seed=int(seed),
+                                 frame=int(frame))
+                for eff, params in effects:
+                    e = eff.apply(e, ctx, **params)
+                e = read_out(e, s, rng, self._fpn[key])  # full-well clip, then DSNU + read noise
+                dn = electrons_to_dn(e, s)
+                del e
             raw = dn.astype(np.uint16)
             above = dn
             above -= np.float32(s.black_level_dn)
             # the white level: every sample at or above it is saturated and clipped to it
             sat_sites = above >= sat
             np.clip(above, 0.0, sat, out=above)
-            if s.cfa:
-                saturated = sat_sites
-                lin = demosaic(above, s.cfa, p.demosaic)
-                # interpolation over- and undershoots next to clipped sources (Menon: down to
-                # -4e3 DN); an ISP clips to the white level, and so do we
-                lin = np.clip(lin, 0.0, sat, out=lin)
-            elif s.mono:
-                saturated = sat_sites
-                lin = np.repeat(above[:, :, None], 3, axis=2)
-            else:
-                saturated = sat_sites.any(axis=2)
-                lin = above
+            saturated = sat_sites.any(axis=2) if above.ndim == 3 else sat_sites
             gains, ccm = self._colour(white_balance)
-            lin, white = colour_process(lin, gains, ccm, sat)
+            lin, code, white = self._process_bands(above, gains, ccm, tf, tfp, bits)
 
-        lin32 = lin.astype(np.float32, copy=False)
-        enc = encode_dn(lin32, sat, tf, **tfp)
-        code = quantise(enc, bits, overwrite=not ideal)  # a capture keeps enc only if ideal
-        if not ideal:
-            enc = code.astype(np.float32)
-            enc *= np.float32(1.0 / (2**bits - 1))
+        if ideal:
+            lin32 = lin.astype(np.float32, copy=False)
+            enc = encode_dn(lin32, sat, tf, **tfp)
+            code = quantise(enc, bits)
+        else:
+            lin32, enc = lin, None  # encoded: from the codes when read (CameraCapture)
         meta = {
             "camera": p.id,
             "camera_name": p.name,
@@ -249,8 +262,39 @@ class Camera:
             "shape": [H, W, 3],
             "versions": package_versions(),
         }
-        return CameraCapture(lin32, enc.astype(np.float32, copy=False), code, raw, saturated,
-                             meta)
+        return CameraCapture(lin32, None if enc is None else enc.astype(np.float32, copy=False),
+                             code, raw, saturated, meta)
+
+    def _process_bands(self, above: np.ndarray, gains, ccm, tf: str, tfp: dict, bits: int):
+        """The samples above black (clipped to the white level) -> (linear float32 H x W x 3,
+        integer codes, linear white level): demosaicing (CFA sensors; then clipped to the white
+        level: interpolation over- and undershoots next to clipped sources, Menon down to -4e3
+        DN, which an ISP clips, and so do we), white balance and CCM
+        (:func:`colour_process`), the transfer function and quantisation.
+
+        Done in bands of :data:`PROCESS_ROWS` rows (:func:`simgen.camera.cfa.demosaic_rows` for
+        the CFA), every step per pixel, so the values equal the whole frame's while each
+        band's temporaries stay in cache (and in memory the allocator reuses: no page faults
+        for a frame's worth of temporaries per step)."""
+        p, s = self.profile, self.profile.sensor
+        sat = s.saturation_dn
+        H, W = above.shape[:2]
+        lin = np.empty((H, W, 3), np.float32)
+        code = np.empty((H, W, 3), np.uint8 if bits == 8 else np.uint16)
+        white = float(sat)
+        for y0 in range(0, H, PROCESS_ROWS):
+            y1 = min(H, y0 + PROCESS_ROWS)
+            if s.cfa:
+                part = demosaic_rows(above, y0, y1, s.cfa, p.demosaic)
+                np.clip(part, 0.0, sat, out=part)
+            elif s.mono:
+                part = np.repeat(above[y0:y1, :, None], 3, axis=2)
+            else:
+                part = above[y0:y1]
+            part, white = colour_process(part, gains, ccm, sat)
+            lin[y0:y1] = part
+            code[y0:y1] = quantise(encode_dn(lin[y0:y1], sat, tf, **tfp), bits, overwrite=True)
+        return lin, code, white
 
     @small_pages()
     def mean_linear(self, optical: np.ndarray, exposure_ms: float, glare_free: bool = False,

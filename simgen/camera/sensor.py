@@ -123,6 +123,31 @@ def _run_bands(n: int, band) -> None:
         list(pool.map(band, range(n)))
 
 
+CHUNK_ROWS = 32  # rows per step within a band: its temporaries stay in cache
+
+
+def _chunks(start: int, stop: int):
+    for r in range(start, stop, CHUNK_ROWS):
+        yield slice(r, min(stop, r + CHUNK_ROWS))
+
+
+def _charge_rows(mean: np.ndarray, prnu: np.ndarray, dark_e, stream, out: np.ndarray) -> None:
+    """Shot noise of some rows: ``out = Poisson(mean * prnu + dark)`` (float32)."""
+    lam = mean * prnu
+    lam += dark_e
+    out[...] = stream.poisson(lam)
+
+
+def _readout_rows(e: np.ndarray, params: SensorParams, dsnu: np.ndarray, stream) -> None:
+    """Readout of some rows, in place: full-well clip, DSNU offset, Gaussian read noise."""
+    np.minimum(e, np.float32(params.full_well_e), out=e)
+    e += dsnu
+    if params.read_noise_e > 0:
+        read = stream.standard_normal(e.shape, dtype=np.float32)
+        read *= np.float32(params.read_noise_e)
+        e += read
+
+
 def simulate_charge(mean_photoelectrons: np.ndarray, params: SensorParams, exposure_s: float,
                     rng: np.random.Generator, fpn: tuple | None = None,
                     noise: bool = True) -> np.ndarray:
@@ -142,15 +167,13 @@ def simulate_charge(mean_photoelectrons: np.ndarray, params: SensorParams, expos
     prnu = fpn[1]
     out = np.empty(mean.shape, dtype=np.float32)
     # row bands drawn in parallel threads (numpy's generators release the GIL), each from its own
-    # child stream of ``rng``
+    # child stream of ``rng`` (drawn in chunks of rows: the same values as one draw per band)
     n, edges = _bands(mean.shape)
     streams = rng.spawn(n)
 
     def band(i):
-        sl = slice(edges[i], edges[i + 1])
-        lam = mean[sl] * prnu[sl]
-        lam += dark_e
-        out[sl] = streams[i].poisson(lam)
+        for sl in _chunks(edges[i], edges[i + 1]):
+            _charge_rows(mean[sl], prnu[sl], dark_e, streams[i], out[sl])
 
     _run_bands(n, band)
     return out
@@ -166,9 +189,8 @@ def read_out(charge: np.ndarray, params: SensorParams, rng: np.random.Generator 
     saturated pixel therefore keeps the temporal variance ``sigma_d^2`` of the readout. Without
     ``noise`` only the clip is applied."""
     e = np.asarray(charge, dtype=np.float32)
-    e = np.minimum(e, np.float32(params.full_well_e), out=e if e is charge else None)
     if not noise:
-        return e
+        return np.minimum(e, np.float32(params.full_well_e), out=e if e is charge else None)
     if fpn is None:
         fpn = fixed_patterns(params, e.shape)
     dsnu = fpn[0]
@@ -176,15 +198,47 @@ def read_out(charge: np.ndarray, params: SensorParams, rng: np.random.Generator 
     streams = rng.spawn(n)
 
     def band(i):
-        sl = slice(edges[i], edges[i + 1])
-        e[sl] += dsnu[sl]
-        if params.read_noise_e > 0:
-            read = streams[i].standard_normal(e[sl].shape, dtype=np.float32)
-            read *= np.float32(params.read_noise_e)
-            e[sl] += read
+        for sl in _chunks(edges[i], edges[i + 1]):
+            _readout_rows(e[sl], params, dsnu[sl], streams[i])
 
     _run_bands(n, band)
     return e
+
+
+def read_dn(mean_rows, shape: tuple[int, ...], params: SensorParams, exposure_s: float,
+            rng: np.random.Generator, fpn: tuple) -> np.ndarray:
+    """Digital numbers of one noisy exposure (float32, ``shape``): ``electrons_to_dn(read_out(
+    simulate_charge(mean, ...), ...))`` with the same streams and values, bit for bit
+    (``tests/test_sensor_emva1288.py``), but computed a few rows at a time within each band, so
+    that no frame-sized temporary (mean, charge, Poisson counts, read noise) is made.
+
+    ``mean_rows(r0, r1)``: the mean photo-electrons of rows ``r0:r1`` (float32), made when those
+    rows are drawn. For a sensor without electron-stage effects (those need the whole charge
+    image between the two noise draws)."""
+    dark_e = np.float32(params.dark_current_e_per_s * exposure_s)
+    dsnu, prnu = fpn
+    out = np.empty(shape, dtype=np.float32)
+    n, edges = _bands(shape)
+    charge_streams, read_streams = rng.spawn(n), rng.spawn(n)  # as simulate_charge, read_out
+
+    def band(i):
+        for sl in _chunks(edges[i], edges[i + 1]):
+            e = out[sl]
+            _charge_rows(mean_rows(sl.start, sl.stop), prnu[sl], dark_e, charge_streams[i], e)
+            _readout_rows(e, params, dsnu[sl], read_streams[i])
+            _to_dn(e, params)
+
+    _run_bands(n, band)
+    return out
+
+
+def _to_dn(y: np.ndarray, params: SensorParams, quantise: bool = True) -> np.ndarray:
+    """:func:`electrons_to_dn` in place."""
+    y *= y.dtype.type(params.conversion_gain_dn_per_e)
+    y += y.dtype.type(params.black_level_dn)
+    if quantise:
+        np.rint(y, out=y)
+    return np.clip(y, 0.0, params.max_dn, out=y)
 
 
 def simulate_electrons(mean_photoelectrons: np.ndarray, params: SensorParams, exposure_s: float,
@@ -203,8 +257,4 @@ def electrons_to_dn(electrons: np.ndarray, params: SensorParams, quantise: bool 
     """Conversion gain K, black level, ADC rounding and range clip (DN; float32 for float32
     input, computed on a copy). The full-well clip happens before, in :func:`read_out`."""
     y = np.array(electrons, dtype=np.result_type(np.asarray(electrons).dtype, np.float32))
-    y *= y.dtype.type(params.conversion_gain_dn_per_e)
-    y += y.dtype.type(params.black_level_dn)
-    if quantise:
-        np.rint(y, out=y)
-    return np.clip(y, 0.0, params.max_dn, out=y)
+    return _to_dn(y, params, quantise)
