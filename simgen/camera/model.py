@@ -154,8 +154,6 @@ class Camera:
         img = self.convolver(img, self.effective_gsf(H, W, glare_free, ideal))  # a new array
         for eff, params in self._active("irradiance", ideal, glare_free):
             img = eff.apply(img, ctx, **params)
-        if img is radiance:  # defensive: never clip the caller's array in place
-            img = img.astype(np.float64)
         return np.clip(img, 0.0, None, out=img)  # FFT round-off can give -1e-12 next to zeros
 
     @small_pages()
