@@ -28,7 +28,8 @@ from simgen.camera.convolve import Convolver, forward, inverse
 from simgen.camera.gsf import ParametricGSF
 from simgen.camera.profile import load_profile
 from simgen.camera.sensor import (
-    CHUNK_ROWS,
+    _bands,
+    chunk_rows,
     electrons_to_dn,
     fixed_patterns,
     read_dn,
@@ -90,12 +91,12 @@ def sensor():
     return load_profile("ids_ui3860cp").sensor
 
 
-@pytest.mark.parametrize("shape", [(3 * CHUNK_ROWS + 70, 33), (257, 20, 3), (9, 7)])
+@pytest.mark.parametrize("shape", [(300, 1000), (257, 900, 3), (9, 7), (5000,)])
 def test_read_dn_equals_the_composed_stages(shape):
     s = sensor()
     rng = np.random.default_rng(4)
     mean = (rng.random(shape) * 3e4).astype(np.float32)  # dark to far beyond full well
-    mean[:, :3] = 0.2
+    mean[..., :3] = 0.2
     fpn = fixed_patterns(s, shape)
     g = np.random.default_rng(9)
     ref = electrons_to_dn(read_out(simulate_charge(mean, s, 0.01, g, fpn), s, g, fpn), s)
@@ -108,7 +109,40 @@ def test_read_dn_equals_the_composed_stages(shape):
     got = read_dn(rows, shape, s, 0.01, np.random.default_rng(9), fpn)
     np.testing.assert_array_equal(got, ref)
     assert sorted(calls)[0][0] == 0 and max(r1 for _, r1 in calls) == shape[0]
-    assert all(r1 - r0 <= CHUNK_ROWS for r0, r1 in calls)  # never the whole frame at once
+    # each band in steps of chunk_rows rows: never the whole frame at once
+    _, edges = _bands(shape)
+    step = chunk_rows(shape)
+    assert len(calls) == sum(-(-(b - a) // step) for a, b in zip(edges[:-1], edges[1:]))
+    assert all(r1 - r0 <= step for r0, r1 in calls)
+    assert len(calls) > 4 or shape[0] < 4 * step
+
+
+def test_chunked_draws_equal_one_draw_per_band():
+    # the noise stream's definition: band i of the rows drawn from child stream i of the
+    # generator, in one call per band (what the camera drew before the draws were chunked)
+    s, shape = sensor(), (300, 1000)
+    mean = (np.random.default_rng(1).random(shape) * 2e4).astype(np.float32)
+    dsnu, prnu = fpn = fixed_patterns(s, shape)
+    n, edges = _bands(shape)
+    g = np.random.default_rng(3)
+    qs, rs = g.spawn(n), g.spawn(n)
+    ref = np.empty(shape, np.float32)
+    for i in range(n):
+        sl = slice(edges[i], edges[i + 1])
+        lam = mean[sl] * prnu[sl]
+        lam += np.float32(s.dark_current_e_per_s * 0.01)
+        ref[sl] = qs[i].poisson(lam)
+    charge = simulate_charge(mean, s, 0.01, np.random.default_rng(3), fpn)
+    np.testing.assert_array_equal(charge, ref)
+    np.minimum(ref, np.float32(s.full_well_e), out=ref)
+    for i in range(n):
+        sl = slice(edges[i], edges[i + 1])
+        ref[sl] += dsnu[sl]
+        ref[sl] += rs[i].standard_normal(ref[sl].shape, dtype=np.float32) * np.float32(
+            s.read_noise_e)
+    g = np.random.default_rng(3)
+    g.spawn(n)  # the charge's streams
+    np.testing.assert_array_equal(read_out(charge, s, g, fpn), ref)
 
 
 @pytest.mark.parametrize("chromatic", [False, True])

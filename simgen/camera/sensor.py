@@ -123,12 +123,18 @@ def _run_bands(n: int, band) -> None:
         list(pool.map(band, range(n)))
 
 
-CHUNK_ROWS = 32  # rows per step within a band: its temporaries stay in cache
+CHUNK_SAMPLES = 1 << 16  # samples per step within a band (whole rows): temporaries in cache
 
 
-def _chunks(start: int, stop: int):
-    for r in range(start, stop, CHUNK_ROWS):
-        yield slice(r, min(stop, r + CHUNK_ROWS))
+def chunk_rows(shape) -> int:
+    """Rows per step of a band of an array of ``shape`` (at least one)."""
+    return max(1, CHUNK_SAMPLES // max(1, int(np.prod(shape[1:], dtype=np.int64))))
+
+
+def _chunks(start: int, stop: int, shape):
+    step = chunk_rows(shape)
+    for r in range(start, stop, step):
+        yield slice(r, min(stop, r + step))
 
 
 def _charge_rows(mean: np.ndarray, prnu: np.ndarray, dark_e, stream, out: np.ndarray) -> None:
@@ -172,7 +178,7 @@ def simulate_charge(mean_photoelectrons: np.ndarray, params: SensorParams, expos
     streams = rng.spawn(n)
 
     def band(i):
-        for sl in _chunks(edges[i], edges[i + 1]):
+        for sl in _chunks(edges[i], edges[i + 1], mean.shape):
             _charge_rows(mean[sl], prnu[sl], dark_e, streams[i], out[sl])
 
     _run_bands(n, band)
@@ -198,7 +204,7 @@ def read_out(charge: np.ndarray, params: SensorParams, rng: np.random.Generator 
     streams = rng.spawn(n)
 
     def band(i):
-        for sl in _chunks(edges[i], edges[i + 1]):
+        for sl in _chunks(edges[i], edges[i + 1], e.shape):
             _readout_rows(e[sl], params, dsnu[sl], streams[i])
 
     _run_bands(n, band)
@@ -222,7 +228,7 @@ def read_dn(mean_rows, shape: tuple[int, ...], params: SensorParams, exposure_s:
     charge_streams, read_streams = rng.spawn(n), rng.spawn(n)  # as simulate_charge, read_out
 
     def band(i):
-        for sl in _chunks(edges[i], edges[i + 1]):
+        for sl in _chunks(edges[i], edges[i + 1], shape):
             e = out[sl]
             _charge_rows(mean_rows(sl.start, sl.stop), prnu[sl], dark_e, charge_streams[i], e)
             _readout_rows(e, params, dsnu[sl], read_streams[i])
