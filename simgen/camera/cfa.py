@@ -7,10 +7,11 @@
   doi:10.1109/TIP.2006.884928 -- the method Alam, Kaleem and Kelouwani 2024 use).
   :func:`demosaic_menon2007` is a float32 re-implementation of colour-demosaicing's
   ``demosaicing_CFA_Bayer_Menon2007`` (BSD-3-Clause, Colour Developers) with the same steps and
-  border handling, on the four quarter-resolution Bayer sub-lattices (0.14-0.17 s of CPU for
-  1936 x 1096 on this project's machine under load, 2026-12-15; the previous full-frame OpenCV
-  version 0.18-0.37 s in the same runs); ``tests/test_cfa_menon.py`` checks it against
-  colour-demosaicing.
+  border handling, on the four quarter-resolution Bayer sub-lattices, with the decision in
+  float32 where that is exact (integer DN) and in row bands (:func:`demosaic_rows`, as the
+  camera calls it): 46-48 ms of CPU for 1936 x 1096 on this project's machine at load 9,
+  2026-12-21, against 147-200 ms for the previous whole-frame float64-decision version in the
+  same runs; ``tests/test_cfa_menon.py`` checks it against colour-demosaicing.
 * White balance: per-channel gains; :func:`white_balance_gains_from_patch` computes them from a
   neutral (white/grey) patch so that its mean becomes neutral (green gain 1), as the paper does
   with a colour-checker patch.
