@@ -15,6 +15,7 @@ so transforms are float64 (relative error ~1e-10 in the darkest pixel of a 1.6e6
 from __future__ import annotations
 
 import os
+import threading
 from collections import OrderedDict
 
 import numpy as np
@@ -86,6 +87,7 @@ class Convolver:
         self.max_cached = max_cached
         self.workers = WORKERS if workers is None else workers
         self._buffer = None  # the spectrum buffer of :meth:`_streamed`
+        self._lock = threading.Lock()
 
     def spectrum(self, gsf: GSF, height: int, width: int, channel: int = 0) -> np.ndarray:
         """Real-FFT spectrum of the circularly laid kernel (cached)."""
@@ -140,11 +142,13 @@ class Convolver:
         band), the column passes in place, and no multi-channel spectrum, padded copy or
         moved-axis copy is made -- a frame's convolution then allocates little more than its
         output (each fresh page costs a fault; the arrays of the batched path are above the
-        allocator's reuse limit, so every call faulted ~0.8 GB in again)."""
+        allocator's reuse limit, so every call faulted ~0.8 GB in again). The buffer (70 MB
+        for 1936 x 1096) stays with the convolver, as its kernel spectra do."""
         H, W, C = img.shape
         P, Q = padded_shape(H, W)
         w = self.workers
-        buf, self._buffer = self._buffer, None  # taken while in use (another thread: its own)
+        with self._lock:  # taken while in use (a concurrent call makes its own)
+            buf, self._buffer = self._buffer, None
         if buf is None or buf.shape != (P, Q // 2 + 1):
             buf = np.empty((P, Q // 2 + 1), np.complex128)
         out = np.empty((H, W, C), out_dtype)
