@@ -136,6 +136,36 @@ def test_scene_change_keeps_thin_lines_and_drops_blobs():
     assert not m[50, 100:].any()
 
 
+def test_scene_change_keeps_brighter_blobs_at_a_source():
+    """A blob brighter in the flare shot that touches a light source is its glare (a wide bar,
+    the veil) and stays in; the same blob darker, or brighter away from any source, is set
+    aside."""
+    z = np.zeros((100, 200))
+    src = np.zeros((100, 200), bool)
+    src[45:55, 95:105] = True  # a lamp
+    z[40:60, 105:160] = 8.0  # a wide bar out of it
+    z[10:40, 20:45] = 8.0  # a blob far from it
+    for sign, kept in ((1.0, True), (-1.0, False)):
+        m = scene_change_mask(np.abs(z), ~src, sign * z, src)
+        assert m[45:55, 120:150].any() != kept
+        assert m[10:40, 20:45].all()
+
+
+def test_edge_rule_keeps_edges_while_the_residual_stays_near_the_smooth_one():
+    """The measured edge rule (``_edge_rule``): a residual whose spread is 0.01 up to the
+    gradient's median and 0.05 above (written here) keeps the lower half of the gradient
+    (within a decile) and gives those pixels an edge factor of about 1."""
+    from simgen.gap.photo import _edge_rule
+
+    rng = np.random.default_rng(1)
+    grad = rng.uniform(0.0, 1.0, (200, 200))
+    d = rng.standard_normal(grad.shape) * np.where(grad < 0.5, 0.01, 0.05)
+    lim, fac, rec = _edge_rule(grad, d, np.ones(grad.shape, bool), 2.0)
+    assert 0.45 <= lim <= 0.55, rec
+    assert np.all(np.abs(fac[grad < 0.4] - 1.0) < 0.15)
+    assert rec["kept_share"] == pytest.approx((grad <= lim).mean())
+
+
 def test_point_sources_conserve_the_assumed_flux():
     clipped = np.zeros((100, 100), bool)
     clipped[40:50, 60:70] = True  # 100 px at full resolution, centroid (44.5, 64.5)

@@ -112,6 +112,42 @@ def test_unequal_thin_streaks_are_explained_by_starburst(streak_pair):
     assert n_spk >= 7
 
 
+def _bars(shape, cy, cx, radius, rays):
+    """Bars from a round lamp of ``radius`` px (an extended emitter): each ray's cross-section
+    is the lamp's chord across it, ``sqrt(radius^2 - across^2) / radius`` (a uniform disk seen
+    along the ray), times ``amp * (max(along, radius) / radius) ** -0.5``, nothing behind."""
+    yy, xx = np.mgrid[: shape[0], : shape[1]].astype(np.float64)
+    out = np.zeros(shape)
+    for deg, amp in rays:
+        t = np.deg2rad(deg)
+        along = (xx - cx) * np.cos(t) + (yy - cy) * np.sin(t)
+        across = -(xx - cx) * np.sin(t) + (yy - cy) * np.cos(t)
+        chord = np.sqrt(np.clip(radius**2 - across**2, 0.0, None)) / radius
+        out += np.where(along > 0, amp * chord * (np.maximum(along, radius) / radius) ** -0.5,
+                        0.0)
+    return out
+
+
+@pytest.mark.slow
+def test_wide_bars_from_a_big_lamp_are_explained_by_starburst(tmp_path):
+    """Bars as wide as their lamp (a disk of 11 px diameter, written here with its chord as
+    the cross-section) are not thin lines: the extended emitter of :mod:`simgen.gap.streaks`
+    (the clipped region's shape projected across each spike) explains them."""
+    clear, _ = _scene()
+    yy, xx = np.mgrid[:H, :W].astype(np.float64)
+    cy, cx, rad = 50.0, 150.0, 5.5
+    clear = clear.copy()
+    clear[np.hypot(yy - cy, xx - cx) <= rad] = 1.0
+    add = _bars((H, W), cy, cx, rad, [(8.0, 0.15), (101.0, 0.1), (188.0, 0.12), (275.0, 0.08)])
+    flare = clear + add[:, :, None] * np.array([1.0, 1.0, 0.9])
+    (fl, cl) = _write(tmp_path, flare, clear)
+    _, rep = diagnose_pair(fl, cl, W, ("starburst", "extra_glare", "ghosts"))
+    v = rep["verdict"]
+    assert "starburst" in v["effects"] and v["explained_test"] >= 0.8, v["text"]
+    sb = next(r for r in rep["candidates"] if r["effect"] == "starburst")
+    assert any(s["kind"] == "region" for s in sb["spikes"]), sb["spikes"]
+
+
 @pytest.mark.slow
 def test_a_ring_is_not_explained_by_starburst(tmp_path):
     """A ring around the brightest lamp (a ghost-like arc, not a spike) written here: the

@@ -88,13 +88,24 @@ def load_pair(flare_path, clear_path, width: int | None = 310) -> tuple[np.ndarr
     return F, C, info
 
 
+def edge_gradient(clear_linear: np.ndarray) -> np.ndarray:
+    """The clear shot's edge strength: the Sobel gradient magnitude of its log luminance,
+    dilated by 3 x 3 (H x W, float32)."""
+    import cv2
+
+    logc = np.log(clear_linear.mean(axis=2) + 1e-3).astype(np.float32)
+    grad = np.hypot(cv2.Sobel(logc, cv2.CV_32F, 1, 0), cv2.Sobel(logc, cv2.CV_32F, 0, 1))
+    return cv2.dilate(grad, np.ones((3, 3), np.uint8))
+
+
 class PairGapProblem(GapProblem):
     """:class:`GapProblem` for an LDR photo pair (see the module docstring)."""
 
     fit_sweeps, fit_grid = 2, 7
 
     def __init__(self, flare_linear: np.ndarray, clear_linear: np.ndarray, snr_floor: float = 3.0,
-                 jpeg_noise_codes: float = 1.0, edge_quantile: float = 0.7):
+                 jpeg_noise_codes: float = 1.0, edge_quantile: float = 0.7,
+                 edge_grad_max: float | None = None):
         H, W = flare_linear.shape[:2]
         self.radiance = clear_linear
         self.real = flare_linear
@@ -110,13 +121,11 @@ class PairGapProblem(GapProblem):
         self.mask = self._valid(self.base_sim)
         self.mask &= (clear_linear < 1.0) & (flare_linear < CLIP)
         # edges: where sub-pixel misregistration and the phone's sharpening differ between the
-        # two shots (an alignment gap, not glare); keep the smooth (1 - edge_quantile) share
-        import cv2
-
-        logc = np.log(clear_linear.mean(axis=2) + 1e-3).astype(np.float32)
-        grad = np.hypot(cv2.Sobel(logc, cv2.CV_32F, 1, 0), cv2.Sobel(logc, cv2.CV_32F, 0, 1))
-        grad = cv2.dilate(grad, np.ones((3, 3), np.uint8))
-        self.mask &= (grad <= np.quantile(grad, 1 - edge_quantile))[:, :, None]
+        # two shots (an alignment gap, not glare); keep the smooth (1 - edge_quantile) share,
+        # or the pixels of gradient up to edge_grad_max when given (simgen.gap.photo's rule)
+        grad = edge_gradient(clear_linear)
+        lim = np.quantile(grad, 1 - edge_quantile) if edge_grad_max is None else edge_grad_max
+        self.mask &= (grad <= lim)[:, :, None]
         if self.mask.sum() < 100:
             raise InputError(f"gap pair: only {int(self.mask.sum())} valid pixels")
 

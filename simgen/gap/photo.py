@@ -58,7 +58,7 @@ import numpy as np
 from simgen.camera.model import Camera
 from simgen.camera.transfer import decode
 from simgen.errors import InputError
-from simgen.gap.pairbase import CLIP, SOURCE_LEVEL, PairGapProblem
+from simgen.gap.pairbase import CLIP, SOURCE_LEVEL, PairGapProblem, edge_gradient
 from simgen.io.png import read_png
 
 TONE_KNOTS = 8  # segments of the piecewise-linear log-log tone curve
@@ -72,6 +72,10 @@ SCENE_OPEN = 0.025  # ... surviving an opening with a disk of this share of the 
 SCENE_MIN_AREA = 0.001  # ... in a region of at least this share of the frame
 SOURCE_GAMMA = 0.5  # a source's flux ~ (clipped area) ** (1 + SOURCE_GAMMA)
 LEVEL_BINS = 12  # signal-level bins of the measured processing floor
+EDGE_BINS = 10  # edges: gradient bins (deciles) of the measured residual spread ...
+EDGE_SIGMA_RATIO = 2.0  # ... kept up to the last one within this factor of the smoothest's
+EDGE_SPREAD_Q = 0.9  # ... the spread: this quantile of the absolute residual (tails count)
+EDGE_MIN_KEEP = 0.3  # ... and never fewer than this share of the pixels (the old rule's)
 
 
 def _read_linear(path) -> np.ndarray:
@@ -294,10 +298,14 @@ def _level_sigma(level: np.ndarray, d: np.ndarray, keep: np.ndarray):
     return np.asarray(mids), np.maximum(np.asarray(sig), 1e-4)
 
 
-def scene_change_mask(z: np.ndarray, valid: np.ndarray) -> np.ndarray:
+def scene_change_mask(z: np.ndarray, valid: np.ndarray, signed: np.ndarray | None = None,
+                      sources: np.ndarray | None = None) -> np.ndarray:
     """Blobs of ``|z| > SCENE_Z`` (H x W, max over channels) that survive an opening with a disk
     of ``SCENE_OPEN`` of the width and cover ``SCENE_MIN_AREA`` of the frame, grown by the disk
-    (step 4 of the module docstring)."""
+    (step 4 of the module docstring). With ``signed`` (H x W, the residual's sign-carrying
+    channel mean) and ``sources`` (H x W), a blob that is *brighter* in the flare shot (median
+    ``signed`` > 0) and touches a light source (grown by the disk's radius plus one pixel) is
+    glare, not scene change, and stays in."""
     import cv2
     from scipy import ndimage
 
@@ -311,8 +319,16 @@ def scene_change_mask(z: np.ndarray, valid: np.ndarray) -> np.ndarray:
     lab, n = ndimage.label(opened)
     if n == 0:
         return np.zeros((H, W), bool)
-    area = ndimage.sum(np.ones_like(lab), lab, index=np.arange(1, n + 1))
-    keep = np.flatnonzero(area >= SCENE_MIN_AREA * H * W) + 1
+    idx = np.arange(1, n + 1)
+    area = ndimage.sum(np.ones_like(lab), lab, index=idx)
+    big_enough = area >= SCENE_MIN_AREA * H * W
+    if signed is not None and sources is not None and sources.any():
+        near = cv2.dilate(sources.astype(np.uint8), cv2.getStructuringElement(
+            cv2.MORPH_ELLIPSE, (2 * r + 3, 2 * r + 3))).astype(bool)
+        touches = ndimage.maximum(near, lab, index=idx).astype(bool)
+        brighter = np.asarray(ndimage.median(signed, lab, index=idx)) > 0
+        big_enough &= ~(touches & brighter)
+    keep = np.flatnonzero(big_enough) + 1
     mask = np.isin(lab, keep).astype(np.uint8)
     return cv2.dilate(mask, disk).astype(bool)
 
@@ -322,9 +338,11 @@ class RobustPairGapProblem(PairGapProblem):
     the measured processing floor (see the module docstring)."""
 
     def __init__(self, flare_linear: np.ndarray, clear_linear: np.ndarray, sources: np.ndarray,
-                 snr_floor: float = 3.0, edge_quantile: float = 0.7):
+                 snr_floor: float = 3.0, edge_quantile: float = 0.7,
+                 edge_sigma_ratio: float | None = EDGE_SIGMA_RATIO):
         from scipy import ndimage
 
+        self._gfac = None
         H, W = flare_linear.shape[:2]
         unclipped = (flare_linear.max(axis=2) < CLIP) & ~sources & \
             (clear_linear.max(axis=2) < CLIP) & (clear_linear.min(axis=2) > 1e-3) & \
@@ -349,8 +367,16 @@ class RobustPairGapProblem(PairGapProblem):
                             for c in range(3)]
         z = np.abs(d / self._rel_sigma(toned)).max(axis=2)
         z = np.where(np.abs(d).max(axis=2) > SCENE_MIN_LOG, z, 0.0)
-        self.scene_change = scene_change_mask(z, unclipped)
-        super().__init__(flare_linear, toned, snr_floor=snr_floor, edge_quantile=edge_quantile)
+        # a brighter blob touching a source is its glare (a wide bar, the veil), not a change
+        self.scene_change = scene_change_mask(z, unclipped, d.mean(axis=2), sources)
+        grad_max = None
+        if edge_sigma_ratio is not None:
+            grad = edge_gradient(toned)
+            grad_max, self._gfac, self.edge_rule = _edge_rule(
+                grad, d.mean(axis=2), use & ~self.scene_change, edge_sigma_ratio)
+            d = d / self._gfac[:, :, None]  # the floor per level, of the edge-normalised residual
+        super().__init__(flare_linear, toned, snr_floor=snr_floor, edge_quantile=edge_quantile,
+                         edge_grad_max=grad_max)
         self.sources = sources | self.sources
         # partly clipped blocks (a source's edge at the analysis resolution) are not scored
         self.mask &= ~(self.scene_change | self.sources)[:, :, None]
@@ -433,11 +459,15 @@ class RobustPairGapProblem(PairGapProblem):
         return img
 
     def _rel_sigma(self, mean: np.ndarray) -> np.ndarray:
-        """Measured relative processing noise per channel at signal ``mean`` (step 5)."""
+        """Measured relative processing noise per channel at signal ``mean`` (step 5), times the
+        measured edge factor of each pixel when ``mean`` is an image of the pair."""
         out = np.empty(mean.shape, dtype=np.float64)
         lv = np.log(np.clip(mean, 1e-6, None))
         for c, (mids, sig) in enumerate(self._sig_tables):
             out[..., c] = np.interp(lv[..., c], mids, sig)
+        g = self.__dict__.get("_gfac")
+        if g is not None and out.ndim == 3 and out.shape[:2] == g.shape:
+            out *= g[:, :, None]
         return out
 
     def noise_sigma(self, mean: np.ndarray) -> np.ndarray:
@@ -451,6 +481,36 @@ class RobustPairGapProblem(PairGapProblem):
         return {"area_fraction": float(self.scene_change.mean()), "regions": int(n),
                 "rule": {"z": SCENE_Z, "opening_disk_share_of_width": SCENE_OPEN,
                          "min_area_share": SCENE_MIN_AREA}}
+
+
+def _tail_spread(r: np.ndarray) -> float:
+    """The ``EDGE_SPREAD_Q`` quantile of ``|r - median(r)|``: a spread that sees heavy tails (a
+    misregistered edge's residual) yet ignores a minority above it (streaks on a few % of the
+    pixels)."""
+    return float(np.quantile(np.abs(r - np.median(r)), EDGE_SPREAD_Q)) if r.size else 0.0
+
+
+def _edge_rule(grad: np.ndarray, d: np.ndarray, use: np.ndarray, ratio: float):
+    """Which edges are set aside, measured on the pair (step 6 of the module docstring): the
+    robust spread of the residual ``d`` per decile of the clear shot's gradient ``grad`` over
+    the pixels ``use`` (away from the sources, no scene change); deciles are kept from the
+    smoothest up while their spread stays within ``ratio`` of the smoothest's (at least the
+    ``EDGE_MIN_KEEP`` smoothest share of all pixels). Returns the gradient limit, the per-pixel
+    edge factor of the floor (the kept deciles' spread over the smoothest's, non-decreasing,
+    interpolated; 1 at most smooth pixels) and the rule's record."""
+    g, r = grad[use], d[use]
+    if g.size < 20 * EDGE_BINS:
+        lim = float(np.quantile(grad, EDGE_MIN_KEEP))
+        return lim, np.ones(grad.shape), {"grad_max": lim, "kept_deciles": None}
+    edges = np.quantile(g, np.linspace(0, 1, EDGE_BINS + 1))
+    sig = np.array([_tail_spread(r[(g >= a) & (g <= b)]) for a, b in zip(edges[:-1], edges[1:])])
+    rel = np.maximum.accumulate(np.maximum(sig / max(sig[0], 1e-6), 1.0))
+    k = int(np.flatnonzero(rel <= ratio).max())
+    lim = max(float(edges[k + 1]), float(np.quantile(grad, EDGE_MIN_KEEP)))
+    mids = 0.5 * (edges[:-1] + edges[1:])
+    fac = np.interp(grad, mids, rel)
+    return lim, fac, {"grad_max": lim, "kept_deciles": k + 1, "spread_ratio": rel.tolist(),
+                      "kept_share": float((grad <= lim).mean())}
 
 
 def _spike_key(params: dict) -> tuple:

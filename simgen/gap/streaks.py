@@ -89,6 +89,9 @@ FINE_FALLOFFS = (0.0, 0.5, 1.0, 1.5, 2.0)
 SCALES = np.geomspace(0.5, 2.0, 7)  # the common scale of all amplitudes, last
 REFINE_DEG = np.linspace(-1.0, 1.0, 9)  # a kept spike's direction refined over these offsets
 REFINE_OFFSET_PX = np.linspace(-2.0, 2.0, 17)  # ... and its line shifted across by these
+REGION_MIN_DIAM_PX = 3.0  # a clipped region this wide (equivalent diameter) or more is also ...
+MAX_REGIONS = 4  # ... an extended emitter (the largest this many): its spikes are its shape's
+RIDGE_MAX_PX = 21  # the thin part's median window grows to twice the widest such region, to this
 
 
 def _geometry(ys, xs, cy, cx, theta):
@@ -96,21 +99,43 @@ def _geometry(ys, xs, cy, cx, theta):
     return dx * np.cos(theta) + dy * np.sin(theta), -dx * np.sin(theta) + dy * np.cos(theta)
 
 
-def _profile(along, across, width_px, falloff):
+def _cross(across, s, proj=None):
+    """A spike's cross-section at ``across``: a Gaussian of sigma ``s`` cut at ``CUT_SIGMA``
+    (a point emitter), or, for an extended emitter, its pixels' across-coordinates ``proj``
+    (the region projected along the spike) each spread by a Gaussian of sigma
+    ``sqrt(s^2 + 1/12)`` (the pixel's width), peak 1."""
+    if proj is None:
+        return np.where(np.abs(across) < CUT_SIGMA * s, np.exp(-0.5 * (across / s) ** 2), 0.0)
+    se = np.sqrt(s * s + 1.0 / 12.0)
+    grid = np.arange(proj.min() - CUT_SIGMA * se, proj.max() + CUT_SIGMA * se + 0.25, 0.25)
+    prof = np.exp(-0.5 * ((grid[:, None] - proj[None, :]) / se) ** 2).sum(axis=1)
+    return np.interp(across, grid, prof / prof.max(), left=0.0, right=0.0)
+
+
+def _projection(e: dict, theta: float):
+    """The across-coordinates of an extended emitter's pixels for a spike in direction
+    ``theta`` (``None`` for a point emitter)."""
+    if e.get("pixels") is None:
+        return None
+    py, px = e["pixels"]
+    return _geometry(py, px, e["centre"][0], e["centre"][1], theta)[1]
+
+
+def _profile(along, across, width_px, falloff, proj=None, core=R_CORE_PX):
     s = width_px / 2.3548
-    return np.where((along > 0) & (np.abs(across) < CUT_SIGMA * s),
-                    np.exp(-0.5 * (across / s) ** 2)
-                    * np.maximum(along, R_CORE_PX) ** (-falloff), 0.0)
+    return np.where(along > 0, _cross(across, s, proj)
+                    * np.maximum(along, core) ** (-falloff), 0.0)
 
 
-def spike_basis(shape, cy: float, cx: float, theta: float, width_px: float, falloff: float
-                ) -> np.ndarray:
+def spike_basis(shape, cy: float, cx: float, theta: float, width_px: float, falloff: float,
+                proj=None, core: float = R_CORE_PX) -> np.ndarray:
     """One spike from ``(cy, cx)`` in direction ``theta`` (radians, from +x towards +y): a
-    Gaussian cross-section of FWHM ``width_px`` and ``max(along, R_CORE_PX)**-falloff`` along
-    it, zero behind the centre (see the module docstring)."""
+    Gaussian cross-section of FWHM ``width_px`` (or, for an extended emitter, its shape
+    projected across the spike, ``proj``: :func:`_cross`) and ``max(along, core)**-falloff``
+    along it, zero behind the centre (see the module docstring)."""
     H, W = shape
     yy, xx = np.mgrid[:H, :W].astype(np.float64)
-    return _profile(*_geometry(yy, xx, cy, cx, theta), width_px, falloff)
+    return _profile(*_geometry(yy, xx, cy, cx, theta), width_px, falloff, proj, core)
 
 
 def _sharpness(q: np.ndarray) -> np.ndarray:
@@ -156,30 +181,74 @@ def _candidate_angles(q: np.ndarray) -> list[float]:
     return out
 
 
-def thin_part(excess: np.ndarray, use: np.ndarray) -> np.ndarray:
+def thin_part(excess: np.ndarray, use: np.ndarray, ridge_px: int = RIDGE_PX) -> np.ndarray:
     """The thin structure of ``excess`` (H x W or H x W x C) seen from the pixels ``use``:
     the excess less its median over ``RIDGE_PX`` x ``RIDGE_PX`` (a smooth veil, the sky's tone
     residual and wide glare go; a streak under ``RIDGE_PX / 2`` pixels wide stays whole), with
     the pixels off ``use`` filled from their neighbours on it first (normalised Gaussian
     convolution of sigma ``RIDGE_PX``), so nothing off ``use`` is read; 0 off ``use``."""
     import cv2
-    from scipy.ndimage import median_filter
 
     m = use.astype(np.float32)
-    gm = cv2.GaussianBlur(m, (0, 0), RIDGE_PX)
+    gm = cv2.GaussianBlur(m, (0, 0), ridge_px)
     e3 = excess if excess.ndim == 3 else excess[:, :, None]
     out = np.empty(e3.shape)
     for c in range(e3.shape[2]):
         e = np.where(use, e3[:, :, c], 0.0).astype(np.float32)
-        fill = cv2.GaussianBlur(e, (0, 0), RIDGE_PX) / np.maximum(gm, 1e-6)
+        fill = cv2.GaussianBlur(e, (0, 0), ridge_px) / np.maximum(gm, 1e-6)
         e = np.where(use, e, fill)
-        out[:, :, c] = np.where(use, e - median_filter(e, size=RIDGE_PX, mode="nearest"), 0.0)
+        out[:, :, c] = np.where(use, e - _median(e, ridge_px), 0.0)
     return out if excess.ndim == 3 else out[:, :, 0]
 
 
-def ridge(excess: np.ndarray, use: np.ndarray) -> np.ndarray:
+def _median(e: np.ndarray, size: int) -> np.ndarray:
+    """The running median over ``size`` x ``size``; above ``RIDGE_PX`` (a background for wide
+    bars, smooth on that scale) taken on the image binned 2 x 2 over ``size // 2`` (odd) and
+    interpolated back (bilinear), ~8x cheaper."""
+    import cv2
+    from scipy.ndimage import median_filter
+
+    if size <= RIDGE_PX:
+        return median_filter(e, size=size, mode="nearest")
+    H, W = e.shape
+    h2, w2 = (H + 1) // 2, (W + 1) // 2
+    small = cv2.resize(e.astype(np.float32), (w2, h2), interpolation=cv2.INTER_AREA)
+    med = median_filter(small, size=(size // 2) | 1, mode="nearest")
+    return cv2.resize(med, (W, H), interpolation=cv2.INTER_LINEAR)
+
+
+def ridge(excess: np.ndarray, use: np.ndarray, ridge_px: int = RIDGE_PX) -> np.ndarray:
     """:func:`thin_part` of ``excess`` clipped at 0 (streaks only add light)."""
-    return np.clip(thin_part(excess, use), 0.0, None)
+    return np.clip(thin_part(excess, use, ridge_px), 0.0, None)
+
+
+def extended_regions(sources: np.ndarray) -> list[tuple]:
+    """The ``MAX_REGIONS`` largest clipped regions of equivalent diameter at least
+    ``REGION_MIN_DIAM_PX``: (diameter, centroid y, centroid x, pixel ys, pixel xs)."""
+    from scipy import ndimage
+
+    lab, n = ndimage.label(sources)
+    if not n:
+        return []
+    area = ndimage.sum(np.ones(sources.shape), lab, np.arange(1, n + 1))
+    out = []
+    for j in np.argsort(area)[::-1][:MAX_REGIONS]:
+        d = 2.0 * np.sqrt(area[j] / np.pi)
+        if d < REGION_MIN_DIAM_PX:
+            break
+        py, px = (a.astype(float) for a in np.nonzero(lab == j + 1))
+        out.append((float(d), float(py.mean()), float(px.mean()), py, px))
+    return out
+
+
+def ridge_window(sources: np.ndarray) -> int:
+    """The thin part's median window: ``RIDGE_PX``, or twice the widest extended emitter
+    (:func:`extended_regions`) plus one, odd, at most ``RIDGE_MAX_PX`` (a bar as wide as its
+    lamp must survive the median)."""
+    regs = extended_regions(sources)
+    if not regs:
+        return RIDGE_PX
+    return int(min(max(RIDGE_PX, 2 * int(np.ceil(regs[0][0])) + 1), RIDGE_MAX_PX))
 
 
 def find_emitters(rdg: np.ndarray, sources: np.ndarray) -> list[dict]:
@@ -242,7 +311,32 @@ def find_emitters(rdg: np.ndarray, sources: np.ndarray) -> list[dict]:
         shared = _candidate_angles(q.sum(axis=0))[:MAX_SHARED_DIRS]
         out += [{"centre": [float(a), float(b)], "angles": shared, "kind": "shared"}
                 for a, b in zip(cy, cx)]
+    # extended emitters: the largest clipped regions as themselves, spikes as wide as they are
+    for _, cy0, cx0, py, px in extended_regions(sources):
+        q = angular_profiles(ys, xs, vals, np.array([cy0]), np.array([cx0]), r1)
+        out.append({"centre": [cy0, cx0], "angles": _candidate_angles(q[0]), "kind": "region",
+                    "pixels": (py, px)})
     return out
+
+
+def _nnls_gram(G: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Non-negative least squares ``min ||B x - y||``, ``x >= 0``, from the Gram matrix ``G =
+    B^T B`` and ``b = B^T y`` alone: with ``G = L L^T`` (Cholesky) it is ``min ||L^T x - z||``,
+    ``L z = b`` (the same objective less a constant), a k x k problem."""
+    from scipy.linalg import solve_triangular
+    from scipy.optimize import nnls
+
+    G = np.asarray(G, np.float64)
+    L = np.linalg.cholesky(G + (1e-10 * np.trace(G) / len(G) + 1e-300) * np.eye(len(G)))
+    z = solve_triangular(L, np.asarray(b, np.float64), lower=True)
+    sol, _ = nnls(L.T, z, maxiter=50 * len(G) + 100)
+    return sol
+
+
+def _nnls_tall(B: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Non-negative least squares of a tall ``B`` (n x k, n >> k), :func:`_nnls_gram`."""
+    B = np.asarray(B, np.float64)
+    return _nnls_gram(B.T @ B, B.T @ y)
 
 
 def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support) -> np.ndarray:
@@ -252,16 +346,19 @@ def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support) 
     False: a spike must be a line on both, not a blob on one); amplitudes by NNLS on the
     active set. ``support``: per column, the fit pixels within its line's FWHM (at least
     ``MIN_SUPPORT_PX``). Returns the amplitudes (0 for columns left out)."""
-    from scipy.optimize import nnls
+
+    from scipy import sparse
 
     amp = np.zeros(B.shape[1])
     active: list[int] = []
-    H2 = np.stack([halves, ~halves], axis=1).astype(B.dtype)
-    n2 = (B * B).T @ H2 + 1e-30  # each column's squared norm on each half
+    B = sparse.csc_matrix(B)  # a spike covers a few % of the pixels
+    H2 = np.stack([halves, ~halves], axis=1).astype(np.float64)
+    n2 = np.asarray(B.multiply(B).T @ H2) + 1e-30  # each column's squared norm on each half
 
     r = y.copy()
+    G = np.zeros((0, 0))
     while len(active) < min(B.shape[1], MAX_SPIKES_TOTAL):
-        c = B.T @ (H2 * r[:, None])
+        c = np.asarray(B.T @ (H2 * r[:, None]))
         gains = np.where(c > 0, c * c / n2, 0.0)
         g = gains.sum(axis=1)
         # a spike must be seen on both halves (gain) and over some length (support)
@@ -269,12 +366,24 @@ def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support) 
         ok[active] = False
         if not ok.any():
             break
-        active.append(int(np.argmax(np.where(ok, g, -1.0))))
-        sol, _ = nnls(B[:, active].astype(np.float64), y, maxiter=50 * len(active) + 100)
+        j = int(np.argmax(np.where(ok, g, -1.0)))
+        # the active columns' Gram matrix, grown by the new column
+        gj = (B[:, active + [j]].T @ B[:, j]).toarray().ravel()
+        G = np.block([[G, gj[:-1, None]], [gj[None, :-1], gj[-1:, None]]])
+        active.append(j)
+        sol = _nnls_gram(G, np.asarray(B[:, active].T @ y).ravel())
         amp[:] = 0.0
         amp[active] = sol
-        r = y - B @ amp
+        r = y - np.asarray(B @ amp).ravel()
     return amp
+
+
+def _shifted_projection(e: dict, theta: float, cy: float, cx: float):
+    """:func:`_projection` of ``e``'s pixels about the shifted origin ``(cy, cx)``."""
+    if e.get("pixels") is None:
+        return None
+    py, px = e["pixels"]
+    return _geometry(py, px, cy, cx, theta)[1]
 
 
 def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sources: np.ndarray,
@@ -291,14 +400,15 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     if detect is None:
         detect = use
     excess = real - sim0
+    rpx = ridge_window(sources)
     ems = emitters if emitters is not None else find_emitters(
-        ridge(excess.mean(axis=2), detect), sources)
+        ridge(excess.mean(axis=2), detect, rpx), sources)
     cols = [(e, a) for e in ems for a in e["angles"]]
     if not cols or use.sum() < 50:
         return None
     ys, xs = np.nonzero(use)
     w = 1.0 / np.clip(real[ys, xs].mean(axis=1), 1e-4, None)
-    thin = thin_part(excess, detect)[ys, xs]  # rows x 3
+    thin = thin_part(excess, detect, rpx)[ys, xs]  # rows x 3
     y = thin.mean(axis=1) * w
     # the fit tiles (a checkerboard) in two halves that alternate along every tile row and
     # column, so that a horizontal or vertical spike crosses both
@@ -308,16 +418,23 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     # BIC (Schwarz 1978) per parameter: a free spike has 3 (direction, offset, amplitude), a
     # spike along a shared direction 2 (offset, amplitude)
     p1 = BIC_FACTOR * np.log(n) * max(sig, 1e-9) ** 2
-    penalty = np.array([(3.0 if e["kind"] == "free" else 2.0) * p1 for e, _ in cols])
+    penalty = np.array([(2.0 if e["kind"] == "shared" else 3.0) * p1 for e, _ in cols])
     geo = [_geometry(ys.astype(float), xs.astype(float), e["centre"][0], e["centre"][1], a)
            for e, a in cols]
     best = None
-    logal = np.log(np.maximum(np.stack([al for al, _ in geo], axis=1), R_CORE_PX))
+    # no extrapolation towards the source: a spike is flat from its emitter out to the nearest
+    # fit pixel that sees it (within its FWHM at the wider grid width), never brighter inside
+    core = []
+    for (al, ac), (e, a) in zip(geo, cols):
+        seen = (al > 0) & (_cross(ac, WIDTHS_PX[-1] / 2.3548, _projection(e, a)) >= 0.5)
+        core.append(max(R_CORE_PX, float(al[seen].min())) if seen.any() else R_CORE_PX)
+    core = np.array(core)
+    logal = np.log(np.maximum(np.stack([al for al, _ in geo], axis=1), core[None, :]))
     along = [np.exp(-fall * logal) * w[:, None] for fall in FALLOFFS]
     for width in WIDTHS_PX:
         s = width / 2.3548
-        across = np.stack([np.exp(-0.5 * (ac / s) ** 2) * ((al > 0) & (np.abs(ac) < CUT_SIGMA * s))
-                           for al, ac in geo], axis=1)
+        across = np.stack([_cross(ac, s, _projection(e, a)) * (al > 0)
+                           for (al, ac), (e, a) in zip(geo, cols)], axis=1)
         support = (across >= 0.5).sum(axis=0)
         for fall, alg in zip(FALLOFFS, along):
             B = across * alg
@@ -342,40 +459,43 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     on = np.flatnonzero(amp > 0)
     ysf, xsf = ys.astype(float), xs.astype(float)
 
-    def column(e, a, off):
+    def column(e, a, off, c0):
         cy = e["centre"][0] + off * np.cos(a)
         cx = e["centre"][1] - off * np.sin(a)
         al, ac = _geometry(ysf, xsf, cy, cx, a)
-        return _profile(al, ac, width, fall) * w, (cy, cx)
+        return _profile(al, ac, width, fall, _shifted_projection(e, a, cy, cx), c0) * w, (cy, cx)
 
     cols = list(cols)
-    B = np.stack([column(cols[j][0], cols[j][1], 0.0)[0] for j in on], axis=1)
+    B = np.stack([column(cols[j][0], cols[j][1], 0.0, core[j])[0] for j in on], axis=1)
     a_on = amp[on].copy()
     for i, j in enumerate(on):
         r = y - B @ a_on + B[:, i] * a_on[i]
         e, a = cols[j]
         bestg, bestc = -1.0, None
-        for da in np.deg2rad(REFINE_DEG if e["kind"] == "free" else [0.0]):
+        for da in np.deg2rad([0.0] if e["kind"] == "shared" else REFINE_DEG):
             for off in REFINE_OFFSET_PX:
-                b, cen = column(e, a + da, off)
+                b, cen = column(e, a + da, off, core[j])
                 c = float(b @ r)
                 g = c * c / (float(b @ b) + 1e-30) if c > 0 else 0.0
                 if g > bestg:
                     bestg, bestc = g, (b, a + da, cen)
         B[:, i] = bestc[0]
-        cols[j] = ({"centre": [float(bestc[2][0]), float(bestc[2][1])], "kind": e["kind"]},
-                   bestc[1])
+        cols[j] = ({"centre": [float(bestc[2][0]), float(bestc[2][1])], "kind": e["kind"],
+                    "pixels": e.get("pixels")}, bestc[1])
         a_on[i] = max(float(bestc[0] @ r) / (float(bestc[0] @ bestc[0]) + 1e-30), 0.0)
-    from scipy.optimize import nnls
 
     # then the width and fall-off of the kept spikes on a finer grid
     geo_on = [_geometry(ysf, xsf, cols[j][0]["centre"][0], cols[j][0]["centre"][1], cols[j][1])
               for j in on]
+    proj_on = [_projection(*cols[j]) for j in on]
+    core_on = core[on]
     fine = None
     for wd in FINE_WIDTHS_PX:
         for fo in FINE_FALLOFFS:
-            Bf = np.stack([_profile(al, ac, wd, fo) for al, ac in geo_on], axis=1) * w[:, None]
-            a_f, _ = nnls(Bf, y, maxiter=50 * len(on) + 100)
+            Bf = np.stack([_profile(al, ac, wd, fo, pj, c0)
+                           for (al, ac), pj, c0 in zip(geo_on, proj_on, core_on)],
+                          axis=1) * w[:, None]
+            a_f = _nnls_tall(Bf, y)
             # judged on the fit pixels' log gap, the score of the diagnosis
             add = (Bf @ a_f / w)[:, None] * colour[None, :]
             for k in SCALES:  # and one common scale (the linearised fit's bias)
@@ -383,6 +503,34 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
                 if fine is None or g < fine[0]:
                     fine = (g, wd, fo, a_f * k)
     _, width, fall, a_on = fine
+    # backward elimination on the fit pixels' log gap, the diagnosis's score: a spike stays
+    # only while it lowers it on each of the two halves of the fit tiles (the linear fit of the
+    # thin part can take a line that is bright where few fit pixels see it, or that the log gap
+    # does not want); the spike of least such worth goes first
+    Bk = np.stack([_profile(al, ac, width, fall, pj, c0)
+                   for (al, ac), pj, c0 in zip(geo_on, proj_on, core_on)], axis=1) * a_on[None, :]
+    keep = a_on > 0
+
+    def log_gap(sel):
+        add = Bk[:, sel].sum(axis=1)[:, None] * colour[None, :]
+        q = ((lr - np.log(np.clip(s0 + add, 1e-12, sat))) ** 2).sum(axis=1)
+        return np.array([q[halves].sum(), q[~halves].sum()])
+
+    g_cur = log_gap(keep)
+    while keep.sum():
+        worth = []
+        for i in np.flatnonzero(keep):
+            k2 = keep.copy()
+            k2[i] = False
+            worth.append((float((log_gap(k2) - g_cur).min()), i))
+        v, i = min(worth)
+        if v > 0:
+            break
+        keep[i] = False
+        g_cur = log_gap(keep)
+    if not keep.any():
+        return None
+    a_on = np.where(keep, a_on, 0.0)
     amp = np.zeros(len(cols))
     amp[on] = a_on
     field = np.zeros((H, W))
@@ -394,11 +542,12 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
         for a0 in e["angles"]:
             if amp[i] > 0:
                 (cy, cx), a = cols[i][0]["centre"], cols[i][1]
-                field += amp[i] * spike_basis((H, W), cy, cx, a, width, fall)
+                field += amp[i] * spike_basis((H, W), cy, cx, a, width, fall,
+                                              _projection(*cols[i]), core[i])
                 ang.append(float(np.degrees(a)) % 360.0)
                 a_s.append(float(amp[i]))
                 cen.append([float(cy), float(cx)])
-                if e["kind"] == "free":
+                if e["kind"] != "shared":
                     n_free += 1
                 else:
                     n_shared += 1
