@@ -31,14 +31,35 @@ before the diagnosis, each by a stated rule:
    survives a
    morphological opening with a disk of ``SCENE_OPEN`` of the image width (thin streaks and
    edges do not), of at least ``SCENE_MIN_AREA`` of the frame, grown by the opening radius.
-   Its pixels are set aside (not fitted, not scored) and reported as ``scene_change`` (area share,
-   regions, mask).
+   A blob *brighter* in the flare shot (median ``d`` > 0) that touches a light source (grown by
+   the opening radius + 1 px) is that source's glare (a bar as wide as a big lamp, the veil
+   around it), not a change, and stays in: glare only adds light and starts at its source.
+   (Before this exception the rule set aside the very streaks of big lamps and the veils around
+   them: on ``flare/69.jpg`` and ``33.jpg`` the whole cross of bars.) Its pixels are set aside
+   (not fitted, not scored) and reported as ``scene_change`` (area share, regions, mask).
 5. **Processing floor.** What a perfect glare model would still leave: the phone's noise,
    denoising and JPEG differences between two exposures. It is *measured* the way the data is
    made, from the pair itself: the robust (MAD) spread of ``d`` per signal-level bin over the
    pixels kept, which the sparse streaks do not move (a median ignores a minority), floored by
    8-bit quantisation plus one code of JPEG noise (:meth:`PairGapProblem.noise_sigma`). The
    noise draws, the excess test and every explained share use this floor.
+6. **Edges.** Where the clear shot has strong edges, sub-pixel misregistration and the two
+   exposures' different sharpening leave a residual that is not glare. By default the 70 % of
+   the pixels with the strongest (dilated) gradient are set aside (``edge_quantile``). Opt-in
+   (``edge_sigma_ratio=EDGE_SIGMA_RATIO``; not the default, see below), **measured edges**
+   (:func:`_edge_rule`): instead of a fixed share, the pair's own residual ``d`` is measured per decile of the
+   clear shot's (dilated) log gradient, away from the sources and scene changes, by a spread
+   that sees heavy tails (the ``EDGE_SPREAD_Q`` quantile of ``|d - median|``; a misregistered
+   edge is a tail, the sparse streaks a minority above it): deciles are kept from the smoothest
+   up while their spread stays within ``EDGE_SIGMA_RATIO`` of the smoothest's, never fewer than
+   the smoothest ``EDGE_MIN_KEEP`` of the pixels; the rest is set aside like clipped pixels. The
+   floor (step 5) of a kept pixel is scaled by its decile's measured spread over the
+   smoothest's (non-decreasing in the gradient), so that the extra residual of the edges kept
+   is floor, not excess. Reported as ``preprocessing.edge_rule``. Measured 2026-12-21 on the
+   shared pairs, it *lowered* the held-out explained shares where the fixed rule worked
+   (``flare/22.jpg`` 1.05 -> 0.21, ``9.jpg`` 0.80 -> 0.63, ``7.jpg`` 0.31 -> 0.22) and raised
+   them little elsewhere (``4.jpg`` 0.05 -> 0.16): the texture kept is scored as excess that no
+   candidate explains, so it stays opt-in.
 
 The flare is then explained by the registry effects exactly as for a simulated capture
 (:meth:`simgen.gap.diagnose.GapProblem.diagnose`), except ``starburst``, which is fitted in its
@@ -339,7 +360,7 @@ class RobustPairGapProblem(PairGapProblem):
 
     def __init__(self, flare_linear: np.ndarray, clear_linear: np.ndarray, sources: np.ndarray,
                  snr_floor: float = 3.0, edge_quantile: float = 0.7,
-                 edge_sigma_ratio: float | None = EDGE_SIGMA_RATIO):
+                 edge_sigma_ratio: float | None = None):
         from scipy import ndimage
 
         self._gfac = None
@@ -527,6 +548,7 @@ def diagnose_pair_robust(flare_path, clear_path, width: int = 200,
     rep = prob.diagnose(list(candidates))
     sc = prob.scene_change_report()
     info["exposure_ratio"] = prob.exposure_ratio
+    info["edge_rule"] = getattr(prob, "edge_rule", None)
     rep.update(flare=str(flare_path), clear=str(clear_path), preprocessing=info,
                spikes=prob.spike_directions(), tone=prob.tone.to_dict(), scene_change=sc)
     rep["verdict"]["scene_change"] = sc

@@ -32,11 +32,25 @@ In a phone photo pair three of those are unknown, so they are free here:
   aperture serves every source, so directions are also taken from the sum of the profiles of
   the ``MAX_SHARED_SOURCES`` largest regions' centres (each scaled to its own peak): *shared*
   spikes through every one of those sources (``MAX_SHARED_DIRS``);
+* **extended emitters**: a big lamp (or a light bar) is not a point: the flare shot's streaks
+  are the clear shot's source convolved with the thin-spike pattern of the aperture (the image
+  of an extended incoherent source is its radiance convolved with the point-spread function;
+  Goodman sec. 6.1), so a spike from it is as wide as the source seen across the spike. The
+  ``MAX_REGIONS`` largest clipped regions of equivalent diameter >= ``REGION_MIN_DIAM_PX``
+  (:func:`extended_regions`) are also emitters of kind *region*: at their centroid, directions
+  from their own angular profile, and a cross-section that is the region's pixels projected
+  across the spike, each spread by the spike's Gaussian (:func:`_cross`). The thin part's median
+  window then grows to twice the widest such region plus one (:func:`ridge_window`, at most
+  ``RIDGE_MAX_PX``), so that a bar as wide as its lamp survives it;
 * **how bright**: every spike has its own non-negative amplitude (the flux of a clipped source
   is unknown, and so is each edge's length), with one colour (3 channel gains) for all.
 
-Each spike is a Gaussian cross-section of FWHM ``width_px`` (cut at ``CUT_SIGMA``) that falls as
-``max(along, R_CORE_PX)**-falloff`` along its length (:func:`spike_basis`).
+Each spike is a Gaussian cross-section of FWHM ``width_px`` (cut at ``CUT_SIGMA``; an extended
+emitter's projected shape) that falls as ``max(along, core)**-falloff`` along its length
+(:func:`spike_basis`). ``core`` is ``R_CORE_PX``, or, further, the distance of the nearest fit
+pixel that sees the spike: no spike is extrapolated towards its source brighter than where it
+was seen (with a steep fall-off a line seen only far out would else be bright on held-out
+pixels near the source that the fit never saw).
 
 Fit (all on the *fit* tiles, :meth:`simgen.gap.diagnose.GapProblem.part`; the candidate is
 scored on the held-out tiles like every other). The thin part of the excess against the
@@ -51,9 +65,12 @@ NNLS on the spikes chosen so far. Width and fall-off on the grid ``WIDTHS_PX`` x
 by BIC. Then each kept spike's offset across its line (``REFINE_OFFSET_PX``) and, for a free
 spike, its direction (``REFINE_DEG``) are refined, and the width, the fall-off
 (``FINE_WIDTHS_PX`` x ``FINE_FALLOFFS``) and one common scale (``SCALES``) are chosen on the
-fit tiles' log gap.
+fit tiles' log gap. Last, backward elimination on that log gap: a spike stays only while
+removing it would raise the log gap on *each* of the two halves of the fit tiles (the linear
+fit of the thin part can take a line the log gap does not want); the least useful goes first.
 
-Parameter count (``n_params``): 3 per free spike (direction, offset, amplitude), 2 per spike on
+Parameter count (``n_params``): 3 per free or region spike (direction, offset, amplitude; a
+region spike's offset moves nothing but is still counted), 2 per spike on
 a shared direction (offset, amplitude) plus 1 per shared direction used, 2 colour ratios, the
 width and the fall-off.
 """
