@@ -66,8 +66,9 @@ by BIC. Then each kept spike's offset across its line (``REFINE_OFFSET_PX``) and
 spike, its direction (``REFINE_DEG``) are refined, and the width, the fall-off
 (``FINE_WIDTHS_PX`` x ``FINE_FALLOFFS``) and one common scale (``SCALES``) are chosen on the
 fit tiles' log gap. Last, backward elimination on that log gap: a spike stays only while
-removing it would raise the log gap on *each* of the two halves of the fit tiles (the linear
-fit of the thin part can take a line the log gap does not want); the least useful goes first.
+removing it would raise the log gap of the fit tiles (the linear fit of the thin part can take
+a line the log gap does not want); the least useful goes first. (Requiring a rise on each of
+the two halves of the fit tiles dropped true rays of the test's streaks.)
 
 Parameter count (``n_params``): 3 per free or region spike (direction, offset, amplitude; a
 region spike's offset moves nothing but is still counted), 2 per spike on
@@ -521,9 +522,8 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
                     fine = (g, wd, fo, a_f * k)
     _, width, fall, a_on = fine
     # backward elimination on the fit pixels' log gap, the diagnosis's score: a spike stays
-    # only while it lowers it on each of the two halves of the fit tiles (the linear fit of the
-    # thin part can take a line that is bright where few fit pixels see it, or that the log gap
-    # does not want); the spike of least such worth goes first
+    # only while it lowers it (the linear fit of the thin part can take a line that the log
+    # gap does not want); the spike of least worth goes first
     Bk = np.stack([_profile(al, ac, width, fall, pj, c0)
                    for (al, ac), pj, c0 in zip(geo_on, proj_on, core_on)], axis=1) * a_on[None, :]
     keep = a_on > 0
@@ -539,7 +539,7 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
         for i in np.flatnonzero(keep):
             k2 = keep.copy()
             k2[i] = False
-            worth.append((float((log_gap(k2) - g_cur).min()), i))
+            worth.append((float((log_gap(k2) - g_cur).sum()), i))
         v, i = min(worth)
         if v > 0:
             break
