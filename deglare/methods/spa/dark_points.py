@@ -16,31 +16,34 @@ from simgen.errors import InputError
 
 def select_dark_points(img, levels, any_sat, *, blur_sigma_px, margin_px, patch_px, dark_points,
                        cell_px):
-    """``(dy, dx, blurred_n, norm, cell)``: rows / columns of the dark pixels ``D``, the blurred
-    unsaturated image normalised by ``norm`` (per channel: the clip level, or the channel's
-    maximum where it never clipped) and the cell size used."""
+    """``(dy, dx, cell)``: rows / columns of the dark pixels ``D`` and the cell size used."""
     H, W, C = img.shape
     unsat = ~any_sat
     # blurred unsaturated image (normalised convolution, float32 on values normalised by the
-    # clip level) and its dark channel; channels that never clipped (level inf) are normalised
-    # by their maximum instead
+    # clip level: ``norm`` per channel, or the channel's maximum where it never clipped) and
+    # its dark channel; the normalised capture is divided in float64 and rounded to float32
+    # once, and the channels are blurred and reduced in place (no float64 temporaries)
     norm = np.where(np.isfinite(levels), levels, np.maximum(img.reshape(-1, C).max(axis=0), 1e-30))
     den = _gauss(unsat.astype(np.float32), blur_sigma_px)
-    num = _gauss(np.where(unsat[:, :, None], img / norm[None, None, :], 0.0).astype(np.float32),
-                 blur_sigma_px)
-    blurred_n = num / np.maximum(den, 1e-12)[:, :, None]
-    dark = blurred_n.min(axis=2)
+    num = np.zeros((H, W, C), np.float32)
+    np.divide(img, norm[None, None, :], out=num, where=unsat[:, :, None], casting="same_kind")
+    num = _gauss(num, blur_sigma_px)
+    den = np.maximum(den, 1e-12)
+    dark = num[:, :, 0] / den
+    for c in range(1, C):
+        np.minimum(dark, num[:, :, c] / den, out=dark)
     near = _dilate(any_sat, max(int(margin_px), 1))
     cand = unsat & ~near & (den > 0.5)
     if cell_px is None:
         cell = max(patch_px, int(math.ceil(math.sqrt(H * W / max(int(dark_points), 1)))))
     else:
         cell = max(int(cell_px), 1)
-    dy, dx = _cell_argmin(np.where(cand, dark, np.inf), cell)
+    dark[~cand] = np.inf
+    dy, dx = _cell_argmin(dark, cell)
     if dy.size < 3:
         raise InputError(f"spa: only {dy.size} unsaturated pixel(s) at least {margin_px} px away "
                          "from saturated ones; cannot estimate stray light")
-    return dy, dx, blurred_n, norm, cell
+    return dy, dx, cell
 
 
 def _gauss(a: np.ndarray, sigma: float) -> np.ndarray:
@@ -62,7 +65,7 @@ def _cell_argmin(values: np.ndarray, cell: int):
     """Row/col of the minimum of ``values`` in each ``cell x cell`` tile (finite minima only)."""
     H, W = values.shape
     nby, nbx = -(-H // cell), -(-W // cell)
-    pad = np.full((nby * cell, nbx * cell), np.inf)
+    pad = np.full((nby * cell, nbx * cell), np.inf, values.dtype)
     pad[:H, :W] = values
     blocks = pad.reshape(nby, cell, nbx, cell).transpose(0, 2, 1, 3).reshape(nby, nbx, -1)
     arg = blocks.argmin(axis=2)

@@ -5,7 +5,9 @@ See :mod:`deglare.methods.spa` for the model and the steps.
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -76,6 +78,27 @@ class SpaResult:
     sources: list = field(default_factory=list)
     filled: np.ndarray | None = None  # Y^: the capture with S substituted (float64)
     info: dict = field(default_factory=dict)
+    # seconds per stage, {stage: {"wall": s, "cpu": s}} (process CPU, all threads); kept out of
+    # ``info`` so that reports built from ``info`` stay the same byte for byte on a rerun
+    timing: dict = field(default_factory=dict)
+
+
+class _Stages:
+    """Wall and process-CPU seconds per named stage of one spa call (``timing`` of
+    :class:`SpaResult`; ``benchmarks/deglare.py`` prints the split)."""
+
+    def __init__(self):
+        self.timing: dict = {}
+
+    @contextlib.contextmanager
+    def __call__(self, name):
+        w0, c0 = time.perf_counter(), time.process_time()
+        try:
+            yield
+        finally:
+            t = self.timing.setdefault(name, {"wall": 0.0, "cpu": 0.0})
+            t["wall"] += time.perf_counter() - w0
+            t["cpu"] += time.process_time() - c0
 
 
 def spa(image, gsf, *, saturation=None, **params) -> np.ndarray:
@@ -93,117 +116,143 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
                  near_clip_px: int | None = None, keep_noise: bool = True,
                  bound_px: int | None = None, floor_px: float = FLOOR_PX) -> SpaResult:
     """Algorithm 1 with its intermediate estimates (see :mod:`deglare.methods.spa`)."""
-    img = as_image(image, "spa")
-    H, W, C = img.shape
-    require_gsf(gsf, "spa", C)
-    nsr = check_nsr(nsr, "spa")
-    patch_px = int(patch_px)
-    if patch_px < 1:
-        raise InputError(f"spa: patch_px = {patch_px} must be >= 1")
-    if H < patch_px or W < patch_px:
-        raise InputError(f"spa: image {H}x{W} is smaller than the {patch_px}x{patch_px} "
-                         "dark-channel patch")
-    if max_components < 1:
-        raise InputError(f"spa: max_components = {max_components} must be >= 1")
-    if not (0 <= tol < 1):
-        raise InputError(f"spa: tol = {tol} must be in [0, 1)")
-    levels = saturation_levels(saturation, C, "spa")
-    mask = saturated_mask(img, levels)
-    check_not_all_saturated(mask, "spa")
+    stage = _Stages()
+    with stage("input"):
+        img = as_image(image, "spa")
+        H, W, C = img.shape
+        require_gsf(gsf, "spa", C)
+        nsr = check_nsr(nsr, "spa")
+        patch_px = int(patch_px)
+        if patch_px < 1:
+            raise InputError(f"spa: patch_px = {patch_px} must be >= 1")
+        if H < patch_px or W < patch_px:
+            raise InputError(f"spa: image {H}x{W} is smaller than the {patch_px}x{patch_px} "
+                             "dark-channel patch")
+        if max_components < 1:
+            raise InputError(f"spa: max_components = {max_components} must be >= 1")
+        if not (0 <= tol < 1):
+            raise InputError(f"spa: tol = {tol} must be in [0, 1)")
+        levels = saturation_levels(saturation, C, "spa")
+        mask = saturated_mask(img, levels)
+        check_not_all_saturated(mask, "spa")
+        any_sat = mask.any(axis=2)
+
     def deconvolve(y):  # step 5 (and the paths without a source estimate)
-        x = wiener_deconvolve(y, gsf, nsr, refine)
-        return noise_gain.keep_noise(y, x) if keep_noise else x
+        with stage("wiener"):
+            x = wiener_deconvolve(y, gsf, nsr, refine)
+        if keep_noise:
+            with stage("keep_noise"):
+                x = noise_gain.keep_noise(y, x)
+        return x
+
+    def result(out, *rest):
+        with stage("output_float32"):
+            out = out.astype(np.float32)
+        return SpaResult(out, *rest, timing=stage.timing)
 
     if not mask.any():
-        out = deconvolve(img)
-        return SpaResult(out.astype(np.float32), [], img,
-                         {"saturated_px": 0, "note": "no saturated pixel: Wiener"})
+        return result(deconvolve(img), [], img,
+                      {"saturated_px": 0, "note": "no saturated pixel: Wiener"})
 
-    any_sat = mask.any(axis=2)
     frac = float(any_sat.mean())
     if frac > max_saturated_fraction:
         # most of the scene itself clipped: the saturated set is no longer a few light sources
         # and the dark-channel stray-light estimate has nothing to stand on; keep S at the clip
         # level (the least that was there) and deconvolve, i.e. Wiener on the clipped capture
-        out = deconvolve(img)
-        return SpaResult(out.astype(np.float32), [], img,
-                         {"saturated_px": int(any_sat.sum()),
-                          "note": f"{100 * frac:.1f} % of the pixels clipped (> "
-                                  f"{100 * max_saturated_fraction:.0f} %): no source estimate, "
-                                  "Wiener on the clipped capture"})
+        return result(deconvolve(img), [], img,
+                      {"saturated_px": int(any_sat.sum()),
+                       "note": f"{100 * frac:.1f} % of the pixels clipped (> "
+                               f"{100 * max_saturated_fraction:.0f} %): no source estimate, "
+                               "Wiener on the clipped capture"})
     # 1. dark points D (dark_points.select_dark_points)
-    dy, dx, blurred_n, norm, cell = select_dark_points(
-        img, levels, any_sat, blur_sigma_px=blur_sigma_px, margin_px=margin_px, patch_px=patch_px,
-        dark_points=dark_points, cell_px=cell_px)
+    with stage("dark_points"):
+        dy, dx, cell = select_dark_points(
+            img, levels, any_sat, blur_sigma_px=blur_sigma_px, margin_px=margin_px,
+            patch_px=patch_px, dark_points=dark_points, cell_px=cell_px)
 
     info: dict = {"saturated_px": int(any_sat.sum()), "dark_points": int(dy.size),
                   "cell_px": cell, "channels": []}
-    # within the demosaicing reach of a clipped pixel no channel is a datum (package docstring)
-    mono = C == 1 or all(np.array_equal(img[:, :, 0], img[:, :, c]) for c in range(1, C))
-    if near_clip_px is None:  # a mono sensor's replicated channels were never demosaiced
-        near_clip_px = 0 if mono else NEAR_CLIP_PX
-    if bound_px is None:
-        bound_px = 0 if mono else BOUND_PX
-    floor = None if floor_px is None or float(floor_px) < 0 else float(floor_px)
-    info.update(near_clip_px=int(near_clip_px), bound_px=int(bound_px), floor_px=floor)
-    avoid = (AvoidBand(_dilate(mask.any(axis=2), int(near_clip_px))) if near_clip_px > 0
-             else None)
-    rel = (img / np.where(np.isfinite(levels) & (levels > 0), levels, np.inf)[None, None, :]
-           if floor is not None and C > 1 else None)
+    with stage("avoid_band"):
+        # within the demosaicing reach of a clipped pixel no channel is a datum (package
+        # docstring)
+        mono = C == 1 or all(np.array_equal(img[:, :, 0], img[:, :, c]) for c in range(1, C))
+        if near_clip_px is None:  # a mono sensor's replicated channels were never demosaiced
+            near_clip_px = 0 if mono else NEAR_CLIP_PX
+        if bound_px is None:
+            bound_px = 0 if mono else BOUND_PX
+        floor = None if floor_px is None or float(floor_px) < 0 else float(floor_px)
+        info.update(near_clip_px=int(near_clip_px), bound_px=int(bound_px), floor_px=floor)
+        avoid = (AvoidBand(_dilate(any_sat, int(near_clip_px))) if near_clip_px > 0
+                 else None)
+        clip = np.where(np.isfinite(levels) & (levels > 0), levels, np.inf)
 
-    def others(c):  # the largest other channel relative to its clip level (the floor rule)
-        if rel is None:
+    def others(c):  # the largest other channel relative to its clip level (the floor rule),
+        # at given pixels (qy, qx): only the rows near the avoided band ask
+        if floor is None or C == 1:
             return None
-        return functools.reduce(np.maximum, (rel[:, :, k] for k in range(C) if k != c))
+        ks = [k for k in range(C) if k != c]
 
-    probs = {c: _ChannelProblem(
-        img[:, :, c], blurred_n[:, :, c] * norm[c], mask[:, :, c], float(levels[c]), gsf, c, W,
-        (dy, dx), blur_sigma_px, max_components, ring_points, tol, lam, direct_budget,
-        max(int(max_layers), 1), central_value(gsf, H, W, c), avoid, int(bound_px), floor,
-        others(c) if floor is not None else None)
-        for c in range(C) if mask[:, :, c].any()}
-    results = {c: p.solve(final=not scene_glare) for c, p in probs.items()}
+        def at(qy, qx):
+            return functools.reduce(np.maximum, (img[qy, qx, k] / clip[k] for k in ks))
+        return at
+
+    with stage("problems"):
+        probs = {c: _ChannelProblem(
+            img[:, :, c], mask[:, :, c], float(levels[c]), gsf, c, W, (dy, dx), blur_sigma_px,
+            max_components, ring_points, tol, lam, direct_budget, max(int(max_layers), 1),
+            central_value(gsf, H, W, c), avoid, int(bound_px), floor, others(c))
+            for c in range(C) if mask[:, :, c].any()}
+    with stage("solve"):
+        results = {c: p.solve(final=not scene_glare) for c, p in probs.items()}
     if scene_glare:
         # 3b. the scene's own stray light: the scene is the unsaturated pixels where the first
         #     estimate's source glare (point sources at the cores, on a 4-px grid) is below
         #     scene_fraction of the capture, with radiance Y / g(0); its glare at the points
         #     (minus each pixel's own term) is removed from the data, sources re-estimated
         for c, p in probs.items():
-            pts = [(src.core_yx if src.core_yx is not None else
-                    tuple(int(round(v)) for v in src.centroid_yx), src.integrated)
-                   for src in results[c][0] if src.integrated > 0]
-            glare_s = _point_glare_map(pts, p.kern, H, W, step=4)
-            y = img[:, :, c]
-            g0 = central_value(gsf, H, W, c)
-            scene = np.where(~mask[:, :, c] & (glare_s < scene_fraction * y),
-                             np.maximum(y, 0.0) / g0, 0.0)
-            off = np.zeros(p.py.size)  # at D only: next to S the sources' glare dominates
-            off[:p.nd] = _image_glare_at(scene, p.py[:p.nd], p.px[:p.nd], p.kern)
-            results[c] = p.solve(offset=off)
-    sources: list[SourceEstimate] = []
-    xs_stack = np.zeros_like(img)
-    for c in range(C):
-        if c in results:
-            sources.extend(results[c][0])
-            info["channels"].append(results[c][1])
-            xs_stack[:, :, c] = results[c][2]
-        else:
-            info["channels"].append({"channel": c, "saturated_px": 0})
+            with stage("scene_glare"):
+                pts = [(src.core_yx if src.core_yx is not None else
+                        tuple(int(round(v)) for v in src.centroid_yx), src.integrated)
+                       for src in results[c][0] if src.integrated > 0]
+                glare_s = _point_glare_map(pts, p.kern, H, W, step=4)
+                y = img[:, :, c]
+                g0 = central_value(gsf, H, W, c)
+                scene = np.where(~mask[:, :, c] & (glare_s < scene_fraction * y),
+                                 np.maximum(y, 0.0) / g0, 0.0)
+                off = np.zeros(p.py.size)  # at D only: next to S the sources' glare dominates
+                off[:p.nd] = _image_glare_at(scene, p.py[:p.nd], p.px[:p.nd], p.kern)
+            with stage("solve"):
+                results[c] = p.solve(offset=off)
+    with stage("fill"):
+        sources: list[SourceEstimate] = []
+        for c in range(C):
+            if c in results:
+                sources.extend(results[c][0])
+                info["channels"].append(results[c][1])
+            else:
+                info["channels"].append({"channel": c, "saturated_px": 0})
 
-    # 4. substitute the capture G*X_s (at least the clip level) into S
-    filled = img.copy()
-    if any(r[3] is None for r in results.values()):
-        glare_s = convolve(xs_stack, gsf)
-    for c, r in results.items():
-        sc = mask[:, :, c]
-        g = r[3] if r[3] is not None else glare_s[:, :, c][sc]
-        filled[:, :, c][sc] = np.maximum(g, levels[c])
+        # 4. substitute the capture G*X_s (at least the clip level) into S
+        filled = img.copy()
+        if any(r[3] is None for r in results.values()):
+            # the X_s planes of the channels summed directly stay 0: the convolution is per
+            # channel and only the others' glare is read
+            xs_stack = np.zeros_like(img)
+            for c, r in results.items():
+                if r[2] is not None:
+                    xs_stack[:, :, c] = r[2]
+            glare_s = convolve(xs_stack, gsf)
+        for c, r in results.items():
+            sc = mask[:, :, c]
+            g = r[3] if r[3] is not None else glare_s[:, :, c][sc]
+            filled[:, :, c][sc] = np.maximum(g, levels[c])
     out = deconvolve(filled)
     # 6. the output on S: the clip level per channel, a coloured source's fringe colour
-    source_px = np.zeros((H, W), bool)
-    for c, p in probs.items():
-        ids = [i for src in results[c][0] if src.is_source for i in src.label_ids]
-        if ids:
-            source_px |= np.isin(p.labels, ids)
-    out, info["output_on_s"] = output_on_s(out, img, mask, levels, source_px)
-    return SpaResult(out.astype(np.float32), sources, filled, info)
+    with stage("output_on_s"):
+        source_px = np.zeros((H, W), bool)
+        for c, p in probs.items():
+            ids = [i for src in results[c][0] if src.is_source for i in src.label_ids]
+            if ids:
+                source_px |= np.isin(p.labels, ids)
+        out, info["output_on_s"] = output_on_s(out, img, mask, levels, source_px)
+    return result(out, sources, filled, info)

@@ -175,13 +175,16 @@ def _row_bounds(y, sat, py, px, bound_px):
     if bound_px <= 0 or py.size == 0:
         return np.zeros(py.size)
     H, W = y.shape
-    yy = np.where(sat, -np.inf, y)
+
+    def yy(qy, qx):  # the capture at the neighbours, -inf where clipped (absent)
+        return np.where(sat[qy, qx], -np.inf, y[qy, qx])
+
     b = np.full(py.size, -np.inf)
     for ey, ex in ((0, 1), (1, 0)):
         for r in range(1, int(bound_px) + 1):
             ay, ax = np.clip(py - r * ey, 0, H - 1), np.clip(px - r * ex, 0, W - 1)
             cy, cx = np.clip(py + r * ey, 0, H - 1), np.clip(px + r * ex, 0, W - 1)
-            b = np.maximum(b, np.minimum(yy[ay, ax], yy[cy, cx]))
+            b = np.maximum(b, np.minimum(yy(ay, ax), yy(cy, cx)))
     return np.maximum(b - y[py, px], 0.0)
 
 
@@ -189,11 +192,11 @@ FLOOR_REACH = HALO_NEAR[1] + HALO_GAP + 0.5  # px outside the avoided band: the 
 FLOOR_LIT = 10.0  # a 0 is censored where another channel reads this many noise sigmas
 
 
-def _off_floor(y, lit, floor_px, da, dark, ring, pairs):
+def _off_floor(y, lit_at, floor_px, da, dark, ring, pairs):
     """The rows that are data: none at a *censored* 0 or within ``floor_px`` of one (same
     channel), within ``FLOOR_REACH`` of the avoided band (``da``: the distance to it), where
     the halo pairs reach. A 0 is censored where the pixel is lit: another channel reads above
-    ``lit`` there (the boolean map given). Next to a clipped set such a 0 is not measured:
+    ``lit`` there (``lit_at(qy, qx)``: bool at those pixels). Next to a clipped set such a 0 is not measured:
     it says only ``G * X_s + X_u <= 0``, and there the colour matrix takes the channel below 0
     beside a bright one (the demo's Canon EOS 2000D: red 0 where green reads 0.13 of its clip
     level and ``G * truth`` in red 0.12; the demosaicing's undershoot that reached 0 pulled
@@ -202,38 +205,75 @@ def _off_floor(y, lit, floor_px, da, dark, ring, pairs):
     floor and stays a datum, and so does any 0 farther out: without those rows the lower
     envelope rose into the noise's upper half (spa_check's GoPro night captures at low glare,
     1-3 clipped pixels: 2-10 dB lost). ``dark``: (dy, dx); ``ring``: (ry, rx); ``pairs``:
-    (ny, nx, fy, fx), a pair dropped when either point is."""
-    bad = (y <= 0) & lit
-    if not bad.any():
-        return dark, ring, pairs
-    if floor_px > 0:
-        bad = _distance(bad) <= floor_px
-    bad &= da <= FLOOR_REACH
+    (ny, nx, fy, fx), a pair dropped when either point is. Evaluated at the rows only (a row is at
+    a censored 0 or within ``floor_px`` of one when a pixel of its ``floor_px`` disc is), not as
+    a full-frame map."""
     (dy, dx), (ry, rx), (ny, nx, fy, fx) = dark, ring, pairs
-    kd, kr, kp = ~bad[dy, dx], ~bad[ry, rx], ~bad[ny, nx] & ~bad[fy, fx]
+    H, W = y.shape
+    r = int(math.floor(max(floor_px, 0.0)))
+    # the disc of the exact Euclidean distance (float32, as OpenCV's precise transform)
+    disc = [(a, b) for a in range(-r, r + 1) for b in range(-r, r + 1)
+            if np.float32(math.sqrt(a * a + b * b)) <= floor_px]
+    if floor_px <= 0:
+        disc = [(0, 0)]
+
+    def bad(qy, qx):
+        out = np.zeros(qy.size, bool)
+        near = np.flatnonzero(da[qy, qx] <= FLOOR_REACH)
+        if near.size:
+            hy, hx = qy[near], qx[near]
+            hit = np.zeros(near.size, bool)
+            for a, b in disc:
+                ty, tx = hy + a, hx + b
+                ok = np.flatnonzero((ty >= 0) & (ty < H) & (tx >= 0) & (tx < W) & ~hit)
+                if ok.size == 0:
+                    continue
+                zy, zx = ty[ok], tx[ok]
+                at0 = y[zy, zx] <= 0
+                if at0.any():
+                    k = ok[at0]
+                    hit[k] = lit_at(zy[at0], zx[at0])
+            out[near] = hit
+        return out
+
+    kd, kr, kp = ~bad(dy, dx), ~bad(ry, rx), ~bad(ny, nx) & ~bad(fy, fx)
     if not kd.any():  # every dark point at the floor: keep them (the fit needs its data)
         kd[:] = True
     return (dy[kd], dx[kd]), (ry[kr], rx[kr]), (ny[kp], nx[kp], fy[kp], fx[kp])
 
 
+def _immerkaer_at(y, py, px):
+    """Immerkaer's 3 x 3 second-difference operator ``_IMMERKAER`` on ``y`` at the points (the
+    frame's border replicated): the same numbers as ``cv2.filter2D`` over the whole frame
+    (summed in the kernel's row-major order), at the points only."""
+    H, W = y.shape
+    e = np.zeros(py.size)
+    for a in range(3):
+        for b in range(3):
+            e = e + _IMMERKAER[a, b] * y[np.clip(py + a - 1, 0, H - 1),
+                                         np.clip(px + b - 1, 0, W - 1)]
+    return e
+
+
 class _ChannelProblem:
     """One channel's source-radiance problem: basis at D and the ring, data, tolerances."""
 
-    def __init__(self, y, yb, sat, s, gsf, c, W, dark_yx, blur_sigma, max_components,
+    def __init__(self, y, sat, s, gsf, c, W, dark_yx, blur_sigma, max_components,
                  ring_points, tol, lam, direct_budget, max_layers, g0=1.0, avoid=None,
                  bound_px=0, floor_px=None, others=None):
         # avoid: an AvoidBand shared by the channels (it covers every channel's S), or None;
-        # bound_px, floor_px: see _row_bounds and _off_floor; others: H x W, the largest
-        # other channel relative to its clip level (None: a single channel)
+        # bound_px, floor_px: see _row_bounds and _off_floor; others: others(qy, qx), the
+        # largest other channel relative to its clip level at those pixels (None: a single
+        # channel)
         self._others = others
         self._band = avoid if avoid is not None else AvoidBand(sat)
         self.g0 = float(g0)
         self._bound_px = int(bound_px)
         self._floor_px = floor_px
-        self._build(y, yb, sat, s, gsf, c, W, dark_yx, blur_sigma, max_components, ring_points,
+        self._build(y, sat, s, gsf, c, W, dark_yx, blur_sigma, max_components, ring_points,
                     tol, lam, direct_budget, max_layers)
 
-    def _build(self, y, yb, sat, s, gsf, c, W, dark_yx, blur_sigma, max_components, ring_points,
+    def _build(self, y, sat, s, gsf, c, W, dark_yx, blur_sigma, max_components, ring_points,
                tol, lam, direct_budget, max_layers):
         ch = gsf_channel(gsf, c)
         kern = _Kernel(gsf, ch, gsf.pixel_scale(W), y.shape[0], W)
@@ -242,13 +282,14 @@ class _ChannelProblem:
         dy, dx = dark_yx
         (ry, rx), (ny, nx), (fy2, fx2) = _near_points(labels, groups, sat, self._band,
                                                       ring_points)
-        if self._floor_px is not None:
+        if self._floor_px is not None and self._others is not None:
             # lit: another channel above FLOOR_LIT noise sigmas (this channel's, at D)
-            e0 = cv2.filter2D(y.astype(np.float64), -1, _IMMERKAER,
-                              borderType=cv2.BORDER_REPLICATE)
-            sig0 = 1.4826 * float(np.median(np.abs(e0[dy, dx]))) / 6.0 / s
-            lit = (self._others > FLOOR_LIT * sig0 if self._others is not None
-                   else np.zeros(y.shape, bool))
+            sig0 = 1.4826 * float(np.median(np.abs(_immerkaer_at(y, dy, dx)))) / 6.0 / s
+            others = self._others
+
+            def lit(qy, qx):
+                return others(qy, qx) > FLOOR_LIT * sig0
+
             (dy, dx), (ry, rx), (ny, nx, fy2, fx2) = _off_floor(
                 y, lit, self._floor_px, self._band.da, (dy, dx), (ry, rx), (ny, nx, fy2, fx2))
         py = np.concatenate([dy, ry, ny, fy2]).astype(np.int64)
@@ -262,8 +303,7 @@ class _ChannelProblem:
         # noise at D: robust std of the 3x3 second-difference operator (Immerkaer 1996,
         # "Fast noise variance estimation", CVIU 64(2)), blind to linear trends; shot-noise
         # scaling sqrt(value / median value at D) elsewhere
-        e = cv2.filter2D(y.astype(np.float64), -1, _IMMERKAER, borderType=cv2.BORDER_REPLICATE)
-        sigma = 1.4826 * float(np.median(np.abs(e[dy, dx]))) / 6.0 / s
+        sigma = 1.4826 * float(np.median(np.abs(_immerkaer_at(y, dy, dx)))) / 6.0 / s
         vmed = max(float(np.median(vals[:nd])), 1e-30)
         sig_p = sigma * np.sqrt(np.maximum(vals / vmed, 1.0))
         sigma_blur = sigma
@@ -311,6 +351,7 @@ class _ChannelProblem:
                 cols.append(kern(py - core[0], px - core[1]).astype(np.float64) / s)
         A = np.stack(cols, axis=1)
         self.__dict__.update(y=y, sat=sat, s=s, c=c, kern=kern, labels=labels, comps=comps,
+                             sat_yx=np.nonzero(sat), n_labels=int(labels.max()),
                              py=py, px=px, nd=nd, vals=vals, tau=tau, sigma=sigma, pairs=pairs,
                              sigma_blur=sigma_blur, tol=tol, lam=lam, A=A, ry=ry,
                              direct_budget=direct_budget, owner=np.asarray(owner),
@@ -359,11 +400,11 @@ class _ChannelProblem:
     def solve(self, offset=None, final=True):
         """Solve with ``offset`` (input units, at the points) removed from the data first.
 
-        Returns (sources, info, X_s plane, capture on S or None when an FFT is cheaper); a
-        non-final solve is the LP only and skips the capture on S.
+        Returns (sources, info, X_s plane, capture on S): the capture on S summed directly, or
+        None when an FFT is cheaper, and then the X_s plane for it (else None); a non-final
+        solve is the LP only and skips both.
         """
-        y, sat, s, c, kern, labels, comps = (self.y, self.sat, self.s, self.c, self.kern,
-                                             self.labels, self.comps)
+        y, s, c, kern, comps = self.y, self.s, self.c, self.kern, self.comps
         A, ry, sigma, direct_budget = self.A, self.ry, self.sigma, self.direct_budget
         vals, tau = self.vals, self.tau
         if offset is not None:
@@ -374,11 +415,12 @@ class _ChannelProblem:
             tau = tau + SCENE_UNCERTAINTY * off
         x, is_src, R, sinfo = self._classify_fit(vals, tau)
         sources, j = [], 0
-        plane = np.zeros(y.shape, dtype=np.float64)
-        sy, sx = np.nonzero(sat)
+        sy, sx = self.sat_yx
         direct = final and (sum(f.near_pairs(sy, sx) for comp in comps for f in comp[3])
                             <= direct_budget)
         on_s = np.zeros(sy.size) if direct else None
+        # the X_s plane only where an FFT convolution will read it
+        plane = np.zeros(y.shape, dtype=np.float64) if final and not direct else None
         for ids, merged, thr, feet, core in comps:
             xl = [float(v) for v in x[j:j + len(feet)]]
             j += len(feet)
@@ -389,11 +431,13 @@ class _ChannelProblem:
             areas = [sum(f.fy.size for f in feet[i:]) for i in range(len(feet))]
             level = np.cumsum(xl)  # radiance of shell i = sum of the layers covering it
             for f, v in zip(feet, level):
-                plane[f.fy, f.fx] += v
+                if plane is not None:
+                    plane[f.fy, f.fx] += v
                 if direct and v > 0:
                     on_s += v * f.glare_at(sy, sx, kern)
             if core is not None:
-                plane[core] += xc
+                if plane is not None:
+                    plane[core] += xc
                 if direct and xc > 0:
                     on_s += xc * kern(sy - core[0], sx - core[1])
             centroid = (float(np.mean(np.concatenate([f.fy for f in feet]))),
@@ -403,7 +447,7 @@ class _ChannelProblem:
                                           xl[0], xc, merged, tuple(ids),
                                           tuple(zip(thr, areas, xl)), bool(is_src[gi]),
                                           float(R[gi]), float(areas[0]) * s / self.g0))
-        info = {"channel": c, "saturated_px": int(sy.size), "components": int(labels.max()),
+        info = {"channel": c, "saturated_px": int(sy.size), "components": self.n_labels,
                 "unknowns": int(A.shape[1]), "ring_points": int(ry.size), "noise_rel": sigma,
                 "fill": "direct" if direct else "fft", **sinfo}
         return sources, info, plane, on_s
