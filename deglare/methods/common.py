@@ -141,6 +141,21 @@ def wiener_deconvolve(image: np.ndarray, gsf: GSF, nsr: float, refine: int = 0) 
     return x
 
 
+def map_channels(fn, items) -> list:
+    """``[fn(i) for i in items]``, the items in up to ``WORKERS`` threads (the FFT's thread
+    count, ``SIMGEN_FFT_WORKERS``): for per-channel work whose large NumPy / OpenCV operations
+    release the GIL. Each item's result is what the serial loop gives (the items must be
+    independent); the order is kept."""
+    items = list(items)
+    n = min(len(items), max(int(WORKERS), 1))
+    if n <= 1:
+        return [fn(i) for i in items]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=n) as ex:
+        return list(ex.map(fn, items))
+
+
 def check_nsr(nsr, method: str) -> float:
     nsr = float(nsr)
     if not np.isfinite(nsr) or nsr < 0:

@@ -43,6 +43,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from deglare.methods.common import map_channels
+
 SMOOTH_PX = 1.5  # Gaussian sigma (px) splitting the correction into its smooth part and detail
 WINDOW_PX = 2.0  # Gaussian sigma (px) of the local mean and variance
 BINS = 24  # signal-level bins of the blind noise estimate
@@ -82,17 +84,19 @@ def noise_variance(mu: np.ndarray, var: np.ndarray, bins: int = BINS) -> np.ndar
 
 def keep_noise(capture: np.ndarray, deconvolved: np.ndarray) -> np.ndarray:
     """``capture + w_lo (c_lo + w_hi (c - c_lo))`` with ``c = deconvolved - capture`` (module
-    docstring); both ``H x W x C`` float, float64 out (the weights in float32)."""
+    docstring); both ``H x W x C`` float, float64 out (the weights in float32). The channels
+    are independent and run in threads (:func:`deglare.methods.common.map_channels`)."""
     cap = np.asarray(capture)
     x = np.asarray(deconvolved, np.float64)
     out = np.empty_like(x)
     tiny = np.float32(1e-30)
-    for k in range(cap.shape[2]):
+
+    def channel(k):
         yc = cap[:, :, k].astype(np.float64)
         c = x[:, :, k] - yc
         if not c.any():
             out[:, :, k] = yc
-            continue
+            return
         y32 = np.ascontiguousarray(cap[:, :, k], dtype=np.float32)
         mu = _gauss(y32, WINDOW_PX)
         d = y32 - mu
@@ -104,5 +108,13 @@ def keep_noise(capture: np.ndarray, deconvolved: np.ndarray) -> np.ndarray:
         w_lo = np.clip(1.0 - FLOOR_POWER * nv / np.maximum(mu * mu, tiny), 0.0, 1.0)
         w_hi = np.clip(1.0 - nv / np.maximum(var, tiny), 0.0, 1.0)
         c_lo = _gauss(c.astype(np.float32), SMOOTH_PX)
-        out[:, :, k] = yc + w_lo * (c_lo + w_hi * (c - c_lo))
+        # yc + w_lo (c_lo + w_hi (c - c_lo)), in place in c (the same float64 operations)
+        c -= c_lo
+        c *= w_hi
+        c += c_lo
+        c *= w_lo
+        c += yc
+        out[:, :, k] = c
+
+    map_channels(channel, range(cap.shape[2]))
     return out

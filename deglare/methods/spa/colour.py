@@ -41,9 +41,10 @@ def output_on_s(out, img, mask, levels, source_px):
     """The output with step 6 applied (module docstring): ``out`` (H x W x C deconvolved),
     ``img`` the capture, ``mask`` its per-channel clipped pixels, ``levels`` the clip levels,
     ``source_px`` (H x W bool) the pixels of the components classed as sources in any channel.
-    Returns ``(output, info)`` with ``info`` the number of recoloured components and pixels."""
-    lv = levels[None, None, :]
-    res = np.where(mask, np.minimum(out, lv), out)
+    ``out`` is overwritten (it becomes the output). Returns ``(output, info)`` with ``info``
+    the number of recoloured components and pixels."""
+    # in place: ``out`` is the caller's fresh deconvolution
+    res = np.minimum(out, levels[None, None, :], out=out, where=mask)
     info = {"recoloured_components": 0, "recoloured_px": 0}
     if img.shape[2] != 3 or not source_px.any():
         return res, info

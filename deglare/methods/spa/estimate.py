@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -18,6 +19,7 @@ from deglare.methods.common import (
     central_value,
     check_not_all_saturated,
     check_nsr,
+    map_channels,
     require_gsf,
     saturated_mask,
     saturation_levels,
@@ -84,21 +86,28 @@ class SpaResult:
 
 
 class _Stages:
-    """Wall and process-CPU seconds per named stage of one spa call (``timing`` of
-    :class:`SpaResult`; ``benchmarks/deglare.py`` prints the split)."""
+    """Wall and CPU seconds per named stage of one spa call (``timing`` of :class:`SpaResult`;
+    ``benchmarks/deglare.py`` prints the split). CPU: the process's (all threads), or with
+    ``thread=True`` the calling thread's, for the stages that run per channel in threads
+    (``problems``, ``solve``, ``scene_glare``: summed over the channels, so their wall times
+    may add up to more than the elapsed ``sources`` that holds them)."""
 
     def __init__(self):
         self.timing: dict = {}
+        self._lock = threading.Lock()
 
     @contextlib.contextmanager
-    def __call__(self, name):
-        w0, c0 = time.perf_counter(), time.process_time()
+    def __call__(self, name, thread=False):
+        cpu = time.thread_time if thread else time.process_time
+        w0, c0 = time.perf_counter(), cpu()
         try:
             yield
         finally:
-            t = self.timing.setdefault(name, {"wall": 0.0, "cpu": 0.0})
-            t["wall"] += time.perf_counter() - w0
-            t["cpu"] += time.process_time() - c0
+            w, c = time.perf_counter() - w0, cpu() - c0
+            with self._lock:
+                t = self.timing.setdefault(name, {"wall": 0.0, "cpu": 0.0})
+                t["wall"] += w
+                t["cpu"] += c
 
 
 def spa(image, gsf, *, saturation=None, **params) -> np.ndarray:
@@ -196,33 +205,40 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
             return functools.reduce(np.maximum, (img[qy, qx, k] / clip[k] for k in ks))
         return at
 
-    with stage("problems"):
-        probs = {c: _ChannelProblem(
-            img[:, :, c], mask[:, :, c], float(levels[c]), gsf, c, W, (dy, dx), blur_sigma_px,
-            max_components, ring_points, tol, lam, direct_budget, max(int(max_layers), 1),
-            central_value(gsf, H, W, c), avoid, int(bound_px), floor, others(c))
-            for c in range(C) if mask[:, :, c].any()}
-    with stage("solve"):
-        results = {c: p.solve(final=not scene_glare) for c, p in probs.items()}
-    if scene_glare:
+    def channel(c):  # steps 2-3 of one channel (independent of the others: in threads)
+        with stage("problems", thread=True):
+            p = _ChannelProblem(
+                img[:, :, c], mask[:, :, c], float(levels[c]), gsf, c, W, (dy, dx),
+                blur_sigma_px, max_components, ring_points, tol, lam, direct_budget,
+                max(int(max_layers), 1), central_value(gsf, H, W, c), avoid, int(bound_px),
+                floor, others(c))
+        with stage("solve", thread=True):
+            r = p.solve(final=not scene_glare)
+        if not scene_glare:
+            return p, r
         # 3b. the scene's own stray light: the scene is the unsaturated pixels where the first
         #     estimate's source glare (point sources at the cores, on a 4-px grid) is below
         #     scene_fraction of the capture, with radiance Y / g(0); its glare at the points
         #     (minus each pixel's own term) is removed from the data, sources re-estimated
-        for c, p in probs.items():
-            with stage("scene_glare"):
-                pts = [(src.core_yx if src.core_yx is not None else
-                        tuple(int(round(v)) for v in src.centroid_yx), src.integrated)
-                       for src in results[c][0] if src.integrated > 0]
-                glare_s = _point_glare_map(pts, p.kern, H, W, step=4)
-                y = img[:, :, c]
-                g0 = central_value(gsf, H, W, c)
-                scene = np.where(~mask[:, :, c] & (glare_s < scene_fraction * y),
-                                 np.maximum(y, 0.0) / g0, 0.0)
-                off = np.zeros(p.py.size)  # at D only: next to S the sources' glare dominates
-                off[:p.nd] = _image_glare_at(scene, p.py[:p.nd], p.px[:p.nd], p.kern)
-            with stage("solve"):
-                results[c] = p.solve(offset=off)
+        with stage("scene_glare", thread=True):
+            pts = [(src.core_yx if src.core_yx is not None else
+                    tuple(int(round(v)) for v in src.centroid_yx), src.integrated)
+                   for src in r[0] if src.integrated > 0]
+            glare_s = _point_glare_map(pts, p.kern, H, W, step=4)
+            y = img[:, :, c]
+            g0 = central_value(gsf, H, W, c)
+            scene = np.where(~mask[:, :, c] & (glare_s < scene_fraction * y),
+                             np.maximum(y, 0.0) / g0, 0.0)
+            off = np.zeros(p.py.size)  # at D only: next to S the sources' glare dominates
+            off[:p.nd] = _image_glare_at(scene, p.py[:p.nd], p.px[:p.nd], p.kern)
+        with stage("solve", thread=True):
+            return p, p.solve(offset=off)
+
+    with stage("sources"):
+        chans = [c for c in range(C) if mask[:, :, c].any()]
+        done = map_channels(channel, chans)
+        probs = {c: d[0] for c, d in zip(chans, done)}
+        results = {c: d[1] for c, d in zip(chans, done)}
     with stage("fill"):
         sources: list[SourceEstimate] = []
         for c in range(C):
