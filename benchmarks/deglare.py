@@ -5,10 +5,11 @@ target <= 5).
 The frame is synthetic: a blocky night scene (0-5 cd/m^2, dark blocks) with 8 disk sources
 (3e3-1e5), convolved with a realistic exp GSF (p1 0.95, 4 % glare) by :mod:`simgen.camera.convolve`
 and clipped at 40: about 0.2 % of the pixels saturate. Linear-stage methods get the clipped linear
-frame, encoded-stage ones its gamma encoding. Kernel spectra are computed once before timing (they
-are cached across frames of a sweep). Peak memory: the process's peak resident set size while
-the method ran (the kernel's counter is reset before each method; it includes the frame and the
-cached spectra, about the baseline of every method).
+frame, encoded-stage ones its gamma encoding. Kernel spectra (and spa's sampled-GSF table, by one
+untimed spa run) are computed once before timing (they are cached across frames of a sweep).
+Peak memory: the process's peak resident set size while the method ran (the kernel's counter is
+reset before each method; it includes the frame and the cached spectra, about the baseline of
+every method).
 
 ``rl_over_wiener`` (when richardson_lucy is among the methods; target <= 10): Richardson-Lucy
 (default parameters) over Wiener, in rounds "wiener, richardson_lucy, wiener" (at least 3): each
@@ -19,7 +20,13 @@ spectra, ``G^T 1``) are built before timing, like the Wiener filter.
 
     python benchmarks/deglare.py [--json] [--size 1936x1096] [--methods spa,dehaze] [--repeat 1]
 
-spa and wiener always run, interleaved, at least twice each.
+spa and wiener always run, interleaved (wiener, spa, wiener, ..., spa, wiener; at least 2 spa
+runs, ``--repeat`` more): ``spa_over_wiener`` is the ratio of the best runs; beside it each spa
+run over the mean of the two Wiener runs around it (``spa_over_wiener_rounds``, median
+``spa_over_wiener_median``) and the same in process CPU time (``spa_over_wiener_cpu``), and the
+best spa run's per-stage split (``spa_stages_ms``: wall and CPU ms per stage of
+:func:`deglare.methods.spa.spa_estimate`; the per-channel stages run in threads, their CPU is
+the thread's and their wall times are summed over the channels).
 """
 
 from __future__ import annotations
@@ -125,6 +132,47 @@ def rl_rounds(Y, gsf, sat, rounds: int) -> dict:
             "target_rl_over_wiener": 10.0}
 
 
+def spa_rounds(Y, gsf, sat, rounds: int) -> dict:
+    """spa against Wiener in ``rounds`` interleaved runs (wiener, spa, wiener, ..., spa,
+    wiener): the best of each (``spa_over_wiener``, the headline: ratio of bests), each spa
+    run over the mean of the Wiener runs around it (wall and process CPU, all threads), and
+    spa's per-stage split (:class:`deglare.methods.spa.SpaResult` ``timing``) of its best run."""
+    from deglare.methods import METHODS
+    from deglare.methods.spa import spa_estimate
+
+    wn = METHODS["wiener"]
+    w, s, stages = [], [], []
+    peak = {"wiener": 0.0, "spa": 0.0}
+
+    def one(name, f):
+        _reset_peak_rss()
+        r = wall_cpu(f, Y, gsf, sat)
+        peak[name] = max(peak[name], _peak_rss_mib())
+        return r
+
+    def spa_timed(img, g, saturation):
+        stages.append(spa_estimate(img, g, saturation=saturation).timing)
+
+    w.append(one("wiener", wn))
+    for _ in range(rounds):
+        s.append(one("spa", spa_timed))
+        w.append(one("wiener", wn))
+    wall = [s[i][0] / (0.5 * (w[i][0] + w[i + 1][0])) for i in range(rounds)]
+    cpu = [s[i][1] / (0.5 * (w[i][1] + w[i + 1][1])) for i in range(rounds)]
+    best = int(np.argmin([v[0] for v in s]))
+    split = {k: {"wall_ms": round(1e3 * v["wall"], 1), "cpu_ms": round(1e3 * v["cpu"], 1)}
+             for k, v in stages[best].items()}
+    wb, sb = min(v[0] for v in w), min(v[0] for v in s)
+    return {"spa_over_wiener_rounds": [round(v, 2) for v in wall],
+            "spa_over_wiener_median": round(float(np.median(wall)), 2),
+            "spa_over_wiener_cpu": round(float(np.median(cpu)), 2),
+            "spa_over_wiener_cpu_rounds": [round(v, 2) for v in cpu],
+            "spa_stages_ms": split,
+            "_wiener_best_ms": round(1e3 * wb, 1), "_spa_best_ms": round(1e3 * sb, 1),
+            "_wiener_peak_rss_mib": round(peak["wiener"], 1),
+            "_spa_peak_rss_mib": round(peak["spa"], 1)}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", action="store_true")
@@ -144,6 +192,7 @@ def main(argv=None) -> int:
     enc = encode(Y / sat, "gamma").astype(np.float32)
     kernel_spectrum(gsf, H, W, 0)  # cached once per camera and size, as in a sweep
     wiener_filter(gsf, H, W, 0, 1e-4)
+    METHODS["spa"](Y, gsf, saturation=sat)  # spa's sampled-GSF table, cached the same way
     rows = {}
 
     def record(n, repeat):
@@ -156,11 +205,13 @@ def main(argv=None) -> int:
             rows[n] = {"stage": m.stage, "ms_per_frame": round(ms, 1),
                        "peak_rss_mib": round(max(peak, old["peak_rss_mib"] if old else 0.0), 1)}
 
-    # the ratio pair is measured interleaved (wiener, spa, wiener, spa, ...) so that a change
-    # of machine load hits both; the best of each is kept
-    for _ in range(max(2, args.repeat)):
-        record("wiener", 1)
-        record("spa", 1)
+    # the ratio pair is measured interleaved (wiener, spa, wiener, spa, ..., wiener) so that a
+    # change of machine load hits both; the best of each is kept, and each spa run is also
+    # compared with the mean of the two Wiener runs around it (wall and process CPU)
+    sp = spa_rounds(Y, gsf, sat, max(2, args.repeat))
+    for n in ("wiener", "spa"):
+        rows[n] = {"stage": "linear", "ms_per_frame": sp.pop(f"_{n}_best_ms"),
+                   "peak_rss_mib": sp.pop(f"_{n}_peak_rss_mib")}
     rl = {}
     for n in names:
         if n == "richardson_lucy":
@@ -176,13 +227,20 @@ def main(argv=None) -> int:
     ratio = rows["spa"]["ms_per_frame"] / rows["wiener"]["ms_per_frame"]
     result = {"frame": f"{W}x{H}", "saturated_fraction": float((Y >= sat).any(axis=2).mean()),
               "methods": rows, "spa_over_wiener": round(ratio, 2), "target_spa_over_wiener": 5.0,
-              "max_rss_mib": max(r["peak_rss_mib"] for r in rows.values())} | rl
+              "max_rss_mib": max(r["peak_rss_mib"] for r in rows.values())} | sp | rl
     if args.json:
         print(json.dumps(result))
     else:
-        print(f"spa_over_wiener = {ratio:.2f} (target <= 5); max RSS "
+        print(f"spa_over_wiener = {ratio:.2f} (target <= 5; ratio of bests); max RSS "
               f"{result['max_rss_mib']:.0f} MiB; {100 * result['saturated_fraction']:.2f} % "
               "of pixels saturated")
+        r, c = sp["spa_over_wiener_rounds"], sp["spa_over_wiener_cpu_rounds"]
+        print(f"spa over the Wiener runs around it: median {sp['spa_over_wiener_median']:.2f} "
+              f"of {len(r)} rounds (spread {min(r):.2f}-{max(r):.2f}); CPU time "
+              f"{sp['spa_over_wiener_cpu']:.2f} (spread {min(c):.2f}-{max(c):.2f}); load "
+              f"average (1 min) {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
+        print("spa stages, best run (wall / CPU ms): " + ", ".join(
+            f"{k} {v['wall_ms']:.0f}/{v['cpu_ms']:.0f}" for k, v in sp["spa_stages_ms"].items()))
         if rl:
             r = rl["rl_over_wiener_rounds"]
             c = rl["rl_over_wiener_cpu_rounds"]

@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from deglare.methods.spa.sources import COMPACT_PX, _distance, _Nearest
+from deglare.methods.spa.sources import COMPACT_PX, _distance_near, _in_boxes, _Nearest
 
 MIN_CHROMA = 0.25  # fringe HSV saturation from which a light counts as coloured
 FRINGE_PX = (2.0, 6.0)  # the fringe: unsaturated pixels this far (px) from the component
@@ -56,9 +56,11 @@ def output_on_s(out, img, mask, levels, source_px):
     hit = hit[hit > 0]
     if hit.size == 0:
         return res, info
-    dist = _distance(anyc)
-    fy, fx = np.nonzero(~anyc & (dist >= FRINGE_PX[0]) & (dist <= FRINGE_PX[1]))
-    qy, qx, _ = _Nearest(anyc)(fy, fx)
+    # the fringe: the distance to S on crops around it (exact up to FRINGE_PX[1])
+    dist, boxes = _distance_near(anyc, FRINGE_PX[1])
+    fy, fx = _in_boxes(boxes, anyc.shape[1],
+                       lambda b: (dist[b] >= FRINGE_PX[0]) & (dist[b] <= FRINGE_PX[1]))
+    qy, qx, _ = _Nearest(anyc, boxes)(fy, fx)
     fl = labels[qy, qx]
     fvals = img[fy, fx]
     counts = np.bincount(fl, minlength=n + 1)

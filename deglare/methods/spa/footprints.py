@@ -14,13 +14,20 @@ from deglare.methods.spa.glare import _basis_column
 
 def _components(sat: np.ndarray, max_components: int):
     """Label 8-connected components; groups: list of (label ids, merged?) largest first."""
+    labels, groups, _ = _components_areas(sat, max_components)
+    return labels, groups
+
+
+def _components_areas(sat: np.ndarray, max_components: int):
+    """:func:`_components` and the pixel count of each label (index 0: the other pixels)."""
     labels, n = ndimage.label(sat, structure=np.ones((3, 3), bool))
-    areas = np.bincount(labels.ravel(), minlength=n + 1)[1:]
+    counts = np.bincount(labels.ravel(), minlength=n + 1)
+    areas = counts[1:]
     order = np.argsort(-areas, kind="stable") + 1
     if n <= max_components:
-        return labels, [([int(k)], False) for k in order]
+        return labels, [([int(k)], False) for k in order], counts
     own = [([int(k)], False) for k in order[:max_components - 1]]
-    return labels, own + [([int(k) for k in order[max_components - 1:]], True)]
+    return labels, own + [([int(k) for k in order[max_components - 1:]], True)], counts
 
 
 def _aggregate(fy, fx, block):

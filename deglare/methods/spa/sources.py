@@ -13,7 +13,7 @@ import numpy as np
 from scipy import ndimage
 
 from deglare.methods.common import gsf_channel
-from deglare.methods.spa.footprints import _components, _Footprint, _layers
+from deglare.methods.spa.footprints import _components_areas, _Footprint, _layers
 from deglare.methods.spa.glare import _Kernel
 from deglare.methods.spa.solver import _solve
 
@@ -25,6 +25,9 @@ HALO_NEAR = (1.0, 2.0)  # px outside the avoided set: the near point of a halo p
 HALO_GAP = 5.0  # px from the near to the far point of a halo pair
 COMPACT_PX = 78  # footprints up to this area (diameter 2 HALO_GAP) get halo pairs
 PAIR_SHARE = 4  # a group's halo pairs: a quarter of its ring quota (a median of >= 16 pairs)
+# px from the avoided set up to which its distance map is exact (AvoidBand): beyond the floor
+# rule's reach (FLOOR_REACH, 7.5) and the far points' test (HALO_NEAR[1] + HALO_GAP - 2)
+REACH = HALO_NEAR[1] + HALO_GAP + 2.0
 _IMMERKAER = np.array([[1.0, -2.0, 1.0], [-2.0, 4.0, -2.0], [1.0, -2.0, 1.0]])
 
 
@@ -58,16 +61,60 @@ def _distance(mask):
     return cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
 
 
+def _distance_near(mask, reach):
+    """``(distance, boxes)``: :func:`_distance` of ``mask`` where it is at most ``reach``,
+    ``inf`` or some other value above ``reach`` elsewhere, computed on crops only: ``boxes``
+    (slice pairs) are the bounding boxes of the connected parts of ``mask`` grown by
+    ``ceil(reach) + 1`` px. A pixel within ``reach`` of its nearest ``True`` lies in the grown
+    part that holds that pixel, so its crop holds both and the crop's transform is the frame's
+    there (where boxes overlap the least value is kept): the same numbers up to one float32
+    unit in the last place at non-integer distances (OpenCV's float arithmetic depends on the
+    crop), exact at integer ones, so a threshold at an integer or at a value no ``sqrt(k)``
+    lies next to (1.5, 7.5) decides as on the whole frame. ``mask`` must hold a ``True``."""
+    H, W = mask.shape
+    r = int(math.ceil(reach)) + 1
+    grown = cv2.dilate(mask.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8),
+                       borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    _, _, stats, _ = cv2.connectedComponentsWithStats(grown, connectivity=8)
+    out = np.full((H, W), np.inf, np.float32)
+    boxes = []
+    for x, y, w, h, _ in stats[1:]:
+        box = (slice(int(y), int(y + h)), slice(int(x), int(x + w)))
+        np.minimum(out[box], _distance(mask[box]), out=out[box])
+        boxes.append(box)
+    return out, boxes
+
+
+def _in_boxes(boxes, W, select):
+    """Row-major ``(rows, cols)`` of the pixels of the boxes where ``select(box)`` (a bool
+    array of the box's shape) holds, each pixel once (boxes may overlap): what ``np.nonzero``
+    of the whole frame gives when no pixel outside the boxes qualifies."""
+    idx = []
+    for box in boxes:
+        yy, xx = np.nonzero(select(box))
+        idx.append((yy + box[0].start) * W + (xx + box[1].start))
+    u = np.unique(np.concatenate(idx)) if idx else np.zeros(0, np.intp)
+    return u // W, u % W
+
+
 class _Nearest:
     """The nearest pixel of ``mask`` to given points (a k-d tree of its boundary pixels: the
-    nearest pixel of a set lies on its boundary); ``(rows, cols, distances)``."""
+    nearest pixel of a set lies on its boundary); ``(rows, cols, distances)``. ``boxes``:
+    crops that hold every pixel of ``mask`` with its 3 x 3 neighbours (:func:`_distance_near`),
+    where the boundary is found; None: the whole frame."""
 
-    def __init__(self, mask):
+    def __init__(self, mask, boxes=None):
         from scipy.spatial import cKDTree
 
-        inner = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8),
-                          borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
-        self.by, self.bx = np.nonzero(mask & ~inner)
+        def boundary(m):
+            inner = cv2.erode(m.astype(np.uint8), np.ones((3, 3), np.uint8),
+                              borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
+            return m & ~inner
+
+        if boxes is None:
+            self.by, self.bx = np.nonzero(boundary(mask))
+        else:
+            self.by, self.bx = _in_boxes(boxes, mask.shape[1], lambda b: boundary(mask[b]))
         self.tree = cKDTree(np.stack([self.by, self.bx], axis=1))
 
     def __call__(self, py, px):
@@ -79,17 +126,22 @@ class _Nearest:
 
 class AvoidBand:
     """The set no row may lie in (``mask``) and its outside geometry, computed once and shared
-    by the channels when they avoid the same set: the distance to it, the ring (the first
-    layer outside it) and the near band of the halo pairs."""
+    by the channels when they avoid the same set: the distance to it (exact up to ``REACH``,
+    the farthest that a rule reads: the floor rule's ``FLOOR_REACH``, the far point of a halo
+    pair), the ring (the first layer outside it) and the near band of the halo pairs, all on
+    crops around it (:func:`_distance_near`)."""
 
     def __init__(self, mask):
         self.mask = mask
-        self.da = _distance(mask)
-        self.ring = np.nonzero((self.da > 0) & (self.da < 1.5))
-        self.near = np.nonzero((self.da >= HALO_NEAR[0]) & (self.da <= HALO_NEAR[1]))
+        W = mask.shape[1]
+        self.da, self.boxes = _distance_near(mask, REACH)
+        da = self.da
+        self.ring = _in_boxes(self.boxes, W, lambda b: (da[b] > 0) & (da[b] < 1.5))
+        self.near = _in_boxes(self.boxes, W,
+                              lambda b: (da[b] >= HALO_NEAR[0]) & (da[b] <= HALO_NEAR[1]))
 
 
-def _near_points(labels, groups, sat, band, quota_total):
+def _near_points(labels, groups, sat, band, quota_total, areas):
     """The ring and the halo pairs of one channel (module docstring of
     :mod:`deglare.methods.spa`): ``((ry, rx), (ny, nx), (fy, fx))``.
 
@@ -112,15 +164,16 @@ def _near_points(labels, groups, sat, band, quota_total):
     ``quota_total`` ring points and pairs (at least ``RING_MIN``), evenly spaced: a uniform
     sample of the whole ring leaves the small components of a frame with one large clipped
     region without rows (their radiance was then bounded only by the far dark points: up to
-    1e4 times the clip level on 9-px components of a tunnel capture)."""
+    1e4 times the clip level on 9-px components of a tunnel capture). ``areas``: the pixel
+    count of each label (index 0 the unsaturated pixels)."""
     H, W = sat.shape
     da = band.da
-    nearest = _Nearest(sat)
-    gid = np.zeros(int(labels.max()) + 1, np.int64)
+    nearest = _Nearest(sat, band.boxes)  # sat lies in the band's mask, 3 x 3 neighbours too
+    areas = np.asarray(areas)
+    gid = np.zeros(areas.size, np.int64)
     for gi, (ids, _) in enumerate(groups):
         gid[np.asarray(ids, np.int64)] = gi
     quota = max(RING_MIN, int(quota_total) // max(len(groups), 1))
-    areas = np.bincount(labels.ravel())
     compact = np.array([not merged and areas[ids].sum() <= COMPACT_PX for ids, merged in groups])
 
     def pick(py, px, only_compact=False, n=quota):
@@ -277,11 +330,11 @@ class _ChannelProblem:
                tol, lam, direct_budget, max_layers):
         ch = gsf_channel(gsf, c)
         kern = _Kernel(gsf, ch, gsf.pixel_scale(W), y.shape[0], W)
-        labels, groups = _components(sat, max_components)
+        labels, groups, areas = _components_areas(sat, max_components)
         objs = ndimage.find_objects(labels)
         dy, dx = dark_yx
         (ry, rx), (ny, nx), (fy2, fx2) = _near_points(labels, groups, sat, self._band,
-                                                      ring_points)
+                                                      ring_points, areas)
         if self._floor_px is not None and self._others is not None:
             # lit: another channel above FLOOR_LIT noise sigmas (this channel's, at D)
             sig0 = 1.4826 * float(np.median(np.abs(_immerkaer_at(y, dy, dx)))) / 6.0 / s
@@ -351,7 +404,7 @@ class _ChannelProblem:
                 cols.append(kern(py - core[0], px - core[1]).astype(np.float64) / s)
         A = np.stack(cols, axis=1)
         self.__dict__.update(y=y, sat=sat, s=s, c=c, kern=kern, labels=labels, comps=comps,
-                             sat_yx=np.nonzero(sat), n_labels=int(labels.max()),
+                             sat_yx=np.nonzero(sat), n_labels=int(areas.size - 1),
                              py=py, px=px, nd=nd, vals=vals, tau=tau, sigma=sigma, pairs=pairs,
                              sigma_blur=sigma_blur, tol=tol, lam=lam, A=A, ry=ry,
                              direct_budget=direct_budget, owner=np.asarray(owner),
