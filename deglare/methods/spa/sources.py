@@ -61,25 +61,38 @@ def _distance(mask):
     return cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
 
 
+BOX_TILE = 16  # px: the tiles whose grown clusters give the crops of _distance_near
+
+
 def _distance_near(mask, reach):
     """``(distance, boxes)``: :func:`_distance` of ``mask`` where it is at most ``reach``,
-    ``inf`` or some other value above ``reach`` elsewhere, computed on crops only: ``boxes``
-    (slice pairs) are the bounding boxes of the connected parts of ``mask`` grown by
-    ``ceil(reach) + 1`` px. A pixel within ``reach`` of its nearest ``True`` lies in the grown
-    part that holds that pixel, so its crop holds both and the crop's transform is the frame's
-    there (where boxes overlap the least value is kept): the same numbers up to one float32
-    unit in the last place at non-integer distances (OpenCV's float arithmetic depends on the
-    crop), exact at integer ones, so a threshold at an integer or at a value no ``sqrt(k)``
-    lies next to (1.5, 7.5) decides as on the whole frame. ``mask`` must hold a ``True``."""
+    ``inf`` or some other value above ``reach`` elsewhere, computed on crops only.
+
+    ``boxes`` (slice pairs): the frame in ``BOX_TILE`` tiles, a tile marked where it holds a
+    pixel of ``mask``, the marks grown by ``k = ceil(r / BOX_TILE)`` tiles (``r = ceil(reach)
+    + 1``), and each 8-connected cluster's bounding box in pixels. A pixel ``p`` within ``r``
+    (per axis) of a pixel ``q`` of ``mask`` lies ``k`` tiles or less from ``q``'s tile, so in
+    the same cluster: its crop holds both, and where ``q`` is ``p``'s nearest the crop's
+    transform is the frame's at ``p`` (where boxes overlap the least value is kept). The same
+    numbers up to one float32 unit in the last place at non-integer distances (OpenCV's float
+    arithmetic depends on the crop), exact at integer ones, so a threshold at an integer or
+    at a value no ``sqrt(k)`` lies next to (1.5, 7.5) decides as on the whole frame. Every
+    pixel of ``mask`` with its ``r`` neighbourhood lies in a box. ``mask`` must hold a
+    ``True``."""
     H, W = mask.shape
-    r = int(math.ceil(reach)) + 1
-    grown = cv2.dilate(mask.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8),
+    b = BOX_TILE
+    k = -(-(int(math.ceil(reach)) + 1) // b)
+    ty, tx = -(-H // b), -(-W // b)
+    pad = np.zeros((ty * b, tx * b), bool)
+    pad[:H, :W] = mask
+    tiles = pad.reshape(ty, b, tx, b).any(axis=(1, 3)).astype(np.uint8)
+    grown = cv2.dilate(tiles, np.ones((2 * k + 1, 2 * k + 1), np.uint8),
                        borderType=cv2.BORDER_CONSTANT, borderValue=0)
-    _, _, stats, _ = cv2.connectedComponentsWithStats(grown, connectivity=8)
+    lab, _ = ndimage.label(grown, structure=np.ones((3, 3), bool))
     out = np.full((H, W), np.inf, np.float32)
     boxes = []
-    for x, y, w, h, _ in stats[1:]:
-        box = (slice(int(y), int(y + h)), slice(int(x), int(x + w)))
+    for sy, sx in ndimage.find_objects(lab):
+        box = (slice(sy.start * b, min(sy.stop * b, H)), slice(sx.start * b, min(sx.stop * b, W)))
         np.minimum(out[box], _distance(mask[box]), out=out[box])
         boxes.append(box)
     return out, boxes
@@ -106,15 +119,19 @@ class _Nearest:
     def __init__(self, mask, boxes=None):
         from scipy.spatial import cKDTree
 
-        def boundary(m):
+        H, W = mask.shape
+
+        def boundary(box):  # on the box grown by 1 px, so that each pixel has its neighbours
+            (y0, y1), (x0, x1) = ((box[0].start, box[0].stop), (box[1].start, box[1].stop))
+            a, c = max(y0 - 1, 0), max(x0 - 1, 0)
+            m = mask[a:min(y1 + 1, H), c:min(x1 + 1, W)]
             inner = cv2.erode(m.astype(np.uint8), np.ones((3, 3), np.uint8),
                               borderType=cv2.BORDER_CONSTANT, borderValue=0).astype(bool)
-            return m & ~inner
+            return (m & ~inner)[y0 - a:y1 - a, x0 - c:x1 - c]
 
         if boxes is None:
-            self.by, self.bx = np.nonzero(boundary(mask))
-        else:
-            self.by, self.bx = _in_boxes(boxes, mask.shape[1], lambda b: boundary(mask[b]))
+            boxes = [(slice(0, H), slice(0, W))]
+        self.by, self.bx = _in_boxes(boxes, W, boundary)
         self.tree = cKDTree(np.stack([self.by, self.bx], axis=1))
 
     def __call__(self, py, px):
