@@ -51,6 +51,27 @@ def _point_glare_map(points, kern, H, W, step=4):
     return np.repeat(np.repeat(out, step, axis=0), step, axis=1)[:H, :W]
 
 
+_WINDOWS: dict = {}
+
+
+def _window_table(kern, block):
+    """``g`` on the 3 x 3 tiles around a point at ``(a, b)`` within its ``block`` tile:
+    ``table[a, b, i, j] = g(i - block - a, j - block - b)`` (the same numbers as the sampled
+    GSF at those offsets), cached per kernel table."""
+    key = (id(kern.lut), kern.lut.size, block)
+    hit = _WINDOWS.get(key)
+    if hit is not None and hit[0] is kern.lut:
+        return hit[1]
+    j = np.arange(3 * block)
+    a = np.arange(block)
+    dy = (j[None, :] - block - a[:, None])  # (a, i)
+    t = kern(dy[:, None, :, None], dy[None, :, None, :])  # (a, b, i, j)
+    if len(_WINDOWS) > 8:
+        _WINDOWS.clear()
+    _WINDOWS[key] = (kern.lut, t)
+    return t
+
+
 def _block_summary(image, block):
     """Tile sums and radiance-weighted (rounded) centroids of ``block x block`` tiles."""
     H, W = image.shape
@@ -87,6 +108,8 @@ def _image_glare_at(image, py, px, kern, block=16, super_block=64, chunk=256):
     p1w, p1y, p1x = (np.pad(a, ((r, 2 * r), (r, 2 * r))) for a in (w1, cy1, cx1))
     p2w, p2y, p2x = (np.pad(a, 1) for a in (w2, cy2, cx2))
     j0 = np.arange(3 * block)
+    table = _window_table(kern, block) if kern.lut is not None else None
+    windows = np.lib.stride_tricks.sliding_window_view(pad0, (3 * block, 3 * block))
     j1 = np.arange(3 * r)
     j2 = np.arange(3)
     for i0 in range(0, py.size, chunk):
@@ -105,10 +128,17 @@ def _image_glare_at(image, py, px, kern, block=16, super_block=64, chunk=256):
         keep = ~((np.abs(j1[None, :] - oy) <= 1)[:, :, None]
                  & (np.abs(j1[None, :] - ox) <= 1)[:, None, :])
         acc += (t * keep).sum(axis=(1, 2))
-        # level 0: the pixels of the 3 x 3 tiles exactly (image rows (by-1)b .. (by+2)b-1)
-        ry, rx = (by[:, None] * block + j0)[:, :, None], (bx[:, None] * block + j0)[:, None, :]
-        acc += (pad0[ry, rx] * kern(ry - block - y[:, None, None],
-                                    rx - block - x[:, None, None])).sum(axis=(1, 2))
+        # level 0: the pixels of the 3 x 3 tiles exactly (image rows (by-1)b .. (by+2)b-1);
+        # the kernel's offsets there depend only on the point's place in its tile
+        # (y mod b, x mod b): one of b^2 windows, tabled once per kernel
+        if table is not None:
+            acc += (windows[by * block, bx * block]
+                    * table[y - by * block, x - bx * block]).sum(axis=(1, 2))
+        else:
+            ry = (by[:, None] * block + j0)[:, :, None]
+            rx = (bx[:, None] * block + j0)[:, None, :]
+            acc += (pad0[ry, rx] * kern(ry - block - y[:, None, None],
+                                        rx - block - x[:, None, None])).sum(axis=(1, 2))
         out[i0:i0 + chunk] += acc
     return out
 
