@@ -151,7 +151,7 @@ def spa_rounds(Y, gsf, sat, rounds: int) -> dict:
         return r
 
     def spa_timed(img, g, saturation):
-        stages.append(spa_estimate(img, g, saturation=saturation).timing)
+        stages.append(getattr(spa_estimate(img, g, saturation=saturation), "timing", {}))
 
     w.append(one("wiener", wn))
     for _ in range(rounds):
@@ -239,8 +239,10 @@ def main(argv=None) -> int:
               f"of {len(r)} rounds (spread {min(r):.2f}-{max(r):.2f}); CPU time "
               f"{sp['spa_over_wiener_cpu']:.2f} (spread {min(c):.2f}-{max(c):.2f}); load "
               f"average (1 min) {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs")
-        print("spa stages, best run (wall / CPU ms): " + ", ".join(
-            f"{k} {v['wall_ms']:.0f}/{v['cpu_ms']:.0f}" for k, v in sp["spa_stages_ms"].items()))
+        if sp["spa_stages_ms"]:
+            print("spa stages, best run (wall / CPU ms): " + ", ".join(
+                f"{k} {v['wall_ms']:.0f}/{v['cpu_ms']:.0f}"
+                for k, v in sp["spa_stages_ms"].items()))
         if rl:
             r = rl["rl_over_wiener_rounds"]
             c = rl["rl_over_wiener_cpu_rounds"]
