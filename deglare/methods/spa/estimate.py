@@ -80,8 +80,8 @@ class SpaResult:
     sources: list = field(default_factory=list)
     filled: np.ndarray | None = None  # Y^: the capture with S substituted (float64)
     info: dict = field(default_factory=dict)
-    # seconds per stage, {stage: {"wall": s, "cpu": s}} (process CPU, all threads); kept out of
-    # ``info`` so that reports built from ``info`` stay the same byte for byte on a rerun
+    # seconds per stage, {stage: {"wall": s, "cpu": s}} (see _Stages); kept out of ``info`` so
+    # that reports built from ``info`` stay the same byte for byte on a rerun
     timing: dict = field(default_factory=dict)
 
 
