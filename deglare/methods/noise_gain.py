@@ -66,10 +66,12 @@ def _gauss(a: np.ndarray, sigma: float) -> np.ndarray:
                             borderType=cv2.BORDER_REPLICATE).reshape(a.shape)
 
 
-def noise_variance(mu: np.ndarray, var: np.ndarray, bins: int = BINS) -> np.ndarray:
+def noise_variance(mu: np.ndarray, var: np.ndarray, bins: int = BINS,
+                   dtype=np.float64) -> np.ndarray:
     """``sigma^2(mu)`` at every pixel (module docstring): per equal-count bin of ``mu`` the lower
     quartile of ``var`` over its chi-square expectation, non-decreasing in ``mu``, interpolated
-    at the bins' median levels."""
+    at the bins' median levels (in float64, stored as ``dtype``; in slices of ``1 << 16``
+    pixels, which keeps the interpolation's float64 temporaries in cache)."""
     step = max(1, int(np.ceil(np.sqrt(mu.size / SAMPLES))))
     m = mu[::step, ::step].ravel()
     v = var[::step, ::step].ravel()
@@ -79,7 +81,11 @@ def noise_variance(mu: np.ndarray, var: np.ndarray, bins: int = BINS) -> np.ndar
     cen = np.array([np.median(m[p]) for p in parts if p.size])
     med = np.array([np.quantile(v[p], QUANTILE) for p in parts if p.size]) / CHI2_1_Q25
     med = np.maximum.accumulate(med)
-    return np.interp(mu, cen, med)
+    out = np.empty(mu.shape, dtype)
+    flat, dst = mu.reshape(-1), out.reshape(-1)
+    for i in range(0, flat.size, 1 << 16):
+        dst[i:i + (1 << 16)] = np.interp(flat[i:i + (1 << 16)], cen, med)
+    return out
 
 
 def keep_noise(capture: np.ndarray, deconvolved: np.ndarray) -> np.ndarray:
@@ -104,7 +110,7 @@ def keep_noise(capture: np.ndarray, deconvolved: np.ndarray) -> np.ndarray:
         e = cv2.filter2D(y32, -1, _SECOND_DIFF, borderType=cv2.BORDER_REPLICATE)
         e *= e
         e *= np.float32(1.0 / 36.0)
-        nv = noise_variance(mu, e).astype(np.float32)
+        nv = noise_variance(mu, e, dtype=np.float32)
         w_lo = np.clip(1.0 - FLOOR_POWER * nv / np.maximum(mu * mu, tiny), 0.0, 1.0)
         w_hi = np.clip(1.0 - nv / np.maximum(var, tiny), 0.0, 1.0)
         c_lo = _gauss(c.astype(np.float32), SMOOTH_PX)
