@@ -27,7 +27,7 @@ from deglare.methods.common import (
 )
 from deglare.methods.spa.colour import output_on_s
 from deglare.methods.spa.dark_points import _dilate, select_dark_points
-from deglare.methods.spa.glare import _image_glare_at, _point_glare_map
+from deglare.methods.spa.glare import _image_glare_at, _point_glare_map, padded_image
 from deglare.methods.spa.sources import AvoidBand, SourceEstimate, _ChannelProblem
 from simgen.camera.convolve import convolve
 from simgen.errors import InputError
@@ -227,10 +227,11 @@ def spa_estimate(image, gsf, *, saturation=None, nsr: float = 1e-4, refine: int 
             glare_s = _point_glare_map(pts, p.kern, H, W, step=4)
             y = img[:, :, c]
             g0 = central_value(gsf, H, W, c)
-            scene = np.where(~mask[:, :, c] & (glare_s < scene_fraction * y),
-                             np.maximum(y, 0.0) / g0, 0.0)
+            pad, scene = padded_image(H, W)  # the scene written into the summation's frame
+            np.divide(np.maximum(y, 0.0), g0, out=scene,
+                      where=~mask[:, :, c] & (glare_s < scene_fraction * y))
             off = np.zeros(p.py.size)  # at D only: next to S the sources' glare dominates
-            off[:p.nd] = _image_glare_at(scene, p.py[:p.nd], p.px[:p.nd], p.kern)
+            off[:p.nd] = _image_glare_at(scene, p.py[:p.nd], p.px[:p.nd], p.kern, padded=pad)
         with stage("solve", thread=True):
             return p, p.solve(offset=off)
 

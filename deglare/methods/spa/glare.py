@@ -88,11 +88,19 @@ def _block_summary(image, block):
     return w, np.rint(cy).astype(np.int64), np.rint(cx).astype(np.int64)
 
 
-def _image_glare_at(image, py, px, kern, block=16, super_block=64, chunk=256):
+def padded_image(H, W, block=16):
+    """A zero frame for :func:`_image_glare_at` and the view of its ``H x W`` image part: write
+    the image into the view and pass the frame as ``padded`` (no copy of the image)."""
+    pad0 = np.zeros((H + 3 * block, W + 3 * block))
+    return pad0, pad0[block:block + H, block:block + W]
+
+
+def _image_glare_at(image, py, px, kern, block=16, super_block=64, chunk=256, padded=None):
     """``(g * image)(p) - g(0) image(p)`` at points ``p`` by direct summation on three levels:
     the pixels of the 3 x 3 ``block`` tiles around a point exactly, the other ``block`` tiles of
     the 3 x 3 ``super_block`` tiles around it at their radiance-weighted centroids, and the
     remaining ``super_block`` tiles at theirs (midpoint rule; relative error ~ (tile/distance)^2).
+    ``padded``: the frame of :func:`padded_image` that ``image`` is the view of, or None.
     """
     H, W = image.shape
     r = super_block // block
@@ -103,8 +111,10 @@ def _image_glare_at(image, py, px, kern, block=16, super_block=64, chunk=256):
     g0 = float(kern(np.zeros(1, np.int64), np.zeros(1, np.int64))[0])
     out -= g0 * image[py, px]
     # zero-padded copies so that every neighbourhood has a fixed size
-    pad0 = np.zeros((H + 3 * block, W + 3 * block))
-    pad0[block:block + H, block:block + W] = image
+    if padded is None:
+        padded, view = padded_image(H, W, block)
+        view[...] = image
+    pad0 = padded
     p1w, p1y, p1x = (np.pad(a, ((r, 2 * r), (r, 2 * r))) for a in (w1, cy1, cx1))
     p2w, p2y, p2x = (np.pad(a, 1) for a in (w2, cy2, cx2))
     j0 = np.arange(3 * block)
