@@ -20,8 +20,8 @@ spectra, ``G^T 1``) are built before timing, like the Wiener filter.
 
     python benchmarks/deglare.py [--json] [--size 1936x1096] [--methods spa,dehaze] [--repeat 1]
 
-spa and wiener always run, interleaved (wiener, spa, wiener, ..., spa, wiener; at least 2 spa
-runs, ``--repeat`` more): ``spa_over_wiener`` is the ratio of the best runs; beside it each spa
+spa and wiener always run, interleaved (wiener, spa, wiener, ..., spa, wiener; ``max(2,
+--repeat)`` spa runs): ``spa_over_wiener`` is the ratio of the best runs; beside it each spa
 run over the mean of the two Wiener runs around it (``spa_over_wiener_rounds``, median
 ``spa_over_wiener_median``) and the same in process CPU time (``spa_over_wiener_cpu``), and the
 best spa run's per-stage split (``spa_stages_ms``: wall and CPU ms per stage of
