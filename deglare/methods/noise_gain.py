@@ -43,6 +43,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from deglare.methods.common import map_channels
+
 SMOOTH_PX = 1.5  # Gaussian sigma (px) splitting the correction into its smooth part and detail
 WINDOW_PX = 2.0  # Gaussian sigma (px) of the local mean and variance
 BINS = 24  # signal-level bins of the blind noise estimate
@@ -64,10 +66,12 @@ def _gauss(a: np.ndarray, sigma: float) -> np.ndarray:
                             borderType=cv2.BORDER_REPLICATE).reshape(a.shape)
 
 
-def noise_variance(mu: np.ndarray, var: np.ndarray, bins: int = BINS) -> np.ndarray:
+def noise_variance(mu: np.ndarray, var: np.ndarray, bins: int = BINS,
+                   dtype=np.float64) -> np.ndarray:
     """``sigma^2(mu)`` at every pixel (module docstring): per equal-count bin of ``mu`` the lower
     quartile of ``var`` over its chi-square expectation, non-decreasing in ``mu``, interpolated
-    at the bins' median levels."""
+    at the bins' median levels (in float64, stored as ``dtype``; in slices of ``1 << 16``
+    pixels, which keeps the interpolation's float64 temporaries in cache)."""
     step = max(1, int(np.ceil(np.sqrt(mu.size / SAMPLES))))
     m = mu[::step, ::step].ravel()
     v = var[::step, ::step].ravel()
@@ -77,22 +81,28 @@ def noise_variance(mu: np.ndarray, var: np.ndarray, bins: int = BINS) -> np.ndar
     cen = np.array([np.median(m[p]) for p in parts if p.size])
     med = np.array([np.quantile(v[p], QUANTILE) for p in parts if p.size]) / CHI2_1_Q25
     med = np.maximum.accumulate(med)
-    return np.interp(mu, cen, med)
+    out = np.empty(mu.shape, dtype)
+    flat, dst = mu.reshape(-1), out.reshape(-1)
+    for i in range(0, flat.size, 1 << 16):
+        dst[i:i + (1 << 16)] = np.interp(flat[i:i + (1 << 16)], cen, med)
+    return out
 
 
 def keep_noise(capture: np.ndarray, deconvolved: np.ndarray) -> np.ndarray:
     """``capture + w_lo (c_lo + w_hi (c - c_lo))`` with ``c = deconvolved - capture`` (module
-    docstring); both ``H x W x C`` float, float64 out (the weights in float32)."""
+    docstring); both ``H x W x C`` float, float64 out (the weights in float32). The channels
+    are independent and run in threads (:func:`deglare.methods.common.map_channels`)."""
     cap = np.asarray(capture)
     x = np.asarray(deconvolved, np.float64)
     out = np.empty_like(x)
     tiny = np.float32(1e-30)
-    for k in range(cap.shape[2]):
+
+    def channel(k):
         yc = cap[:, :, k].astype(np.float64)
         c = x[:, :, k] - yc
         if not c.any():
             out[:, :, k] = yc
-            continue
+            return
         y32 = np.ascontiguousarray(cap[:, :, k], dtype=np.float32)
         mu = _gauss(y32, WINDOW_PX)
         d = y32 - mu
@@ -100,9 +110,17 @@ def keep_noise(capture: np.ndarray, deconvolved: np.ndarray) -> np.ndarray:
         e = cv2.filter2D(y32, -1, _SECOND_DIFF, borderType=cv2.BORDER_REPLICATE)
         e *= e
         e *= np.float32(1.0 / 36.0)
-        nv = noise_variance(mu, e).astype(np.float32)
+        nv = noise_variance(mu, e, dtype=np.float32)
         w_lo = np.clip(1.0 - FLOOR_POWER * nv / np.maximum(mu * mu, tiny), 0.0, 1.0)
         w_hi = np.clip(1.0 - nv / np.maximum(var, tiny), 0.0, 1.0)
         c_lo = _gauss(c.astype(np.float32), SMOOTH_PX)
-        out[:, :, k] = yc + w_lo * (c_lo + w_hi * (c - c_lo))
+        # yc + w_lo (c_lo + w_hi (c - c_lo)), in place in c (the same float64 operations)
+        c -= c_lo
+        c *= w_hi
+        c += c_lo
+        c *= w_lo
+        c += yc
+        out[:, :, k] = c
+
+    map_channels(channel, range(cap.shape[2]))
     return out
