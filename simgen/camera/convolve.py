@@ -158,9 +158,11 @@ class Convolver:
                 buf[y0:y1] = sfft.rfft(img[y0:y1, :, c].astype(np.float64), n=Q, axis=-1,
                                        workers=w)
             buf[H:] = 0.0
-            sfft.fft(buf, axis=0, workers=w, overwrite_x=True)  # in place
+            # in place where pocketfft can (it can for a C-ordered complex128 buffer); the
+            # returned array is used, so a copy would only cost memory, never the result
+            buf = sfft.fft(buf, axis=0, workers=w, overwrite_x=True)
             buf *= self.spectrum(gsf, H, W, c)
-            sfft.ifft(buf, axis=0, workers=w, overwrite_x=True)
+            buf = sfft.ifft(buf, axis=0, workers=w, overwrite_x=True)
             for y0, y1 in bands:
                 out[y0:y1, :, c] = sfft.irfft(buf[y0:y1], n=Q, axis=-1, workers=w)[:, :W]
         self._buffer = buf
