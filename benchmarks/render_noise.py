@@ -20,7 +20,7 @@ measures that code (without the ``light_sampling`` argument). The reference is c
 
 Usage: ``python benchmarks/render_noise.py [--scenes tunnel,night_road] [--size 400x225]
 [--spp 8] [--ref-spp 256] [--light-sampling spatial|global] [--denoiser auto|oidn|none]
-[--json]``.
+[--no-part-filter] [--json]``.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ from simgen.render.scenes import build_scene  # noqa: E402
 YW = np.array([0.2126, 0.7152, 0.0722])
 
 
-def _render(desc, w, h, spp, seed, variant, denoiser, light_sampling):
+def _render(desc, w, h, spp, seed, variant, denoiser, light_sampling, part_filter=True):
     """``render_description`` with ``light_sampling`` where this checkout has it (a checkout
     from before spatial light sampling renders with Mitsuba's path integrator)."""
     import inspect
@@ -51,6 +51,8 @@ def _render(desc, w, h, spp, seed, variant, denoiser, light_sampling):
     kw = {"denoiser": denoiser}
     if "light_sampling" in inspect.signature(render_description).parameters:
         kw["light_sampling"] = light_sampling
+    if "part_filter" in inspect.signature(render_description).parameters:
+        kw["part_filter"] = part_filter
     return render_description(desc, w, h, spp, seed, 0, variant, **kw)
 
 
@@ -68,14 +70,14 @@ def reference(scene: str, w: int, h: int, spp: int, variant: str, cache: Path) -
 
 
 def measure(scene: str, w: int, h: int, spp: int, ref_spp: int, light_sampling: str,
-            denoiser: str, cache: Path, min_pixels: int) -> dict:
+            denoiser: str, cache: Path, min_pixels: int, part_filter: bool = True) -> dict:
     v = select_variant()
     desc = build_scene(scene, 0, 0)
-    _render(desc, w, h, spp, 9, v, denoiser, light_sampling)  # warm-up: kernel compilation
+    _render(desc, w, h, spp, 9, v, denoiser, light_sampling, part_filter)  # warm-up: kernel compilation
     frames, secs, cpu = [], [], []
     for s in (1, 2):
         t0, c0 = time.perf_counter(), time.process_time()
-        fr = _render(desc, w, h, spp, s, v, denoiser, light_sampling)
+        fr = _render(desc, w, h, spp, s, v, denoiser, light_sampling, part_filter)
         secs.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
         frames.append(fr.glare_scene() @ YW)
@@ -99,7 +101,7 @@ def measure(scene: str, w: int, h: int, spp: int, ref_spp: int, light_sampling: 
             row[tag + "mean"] = float(mean / ref["Y"][q].mean() - 1)
         parts[p] = row
     return {"scene": scene, "size": f"{w}x{h}", "spp": spp, "ref_spp": ref_spp,
-            "light_sampling": light_sampling, "denoiser": denoiser,
+            "light_sampling": light_sampling, "denoiser": denoiser, "part_filter": part_filter,
             "render_s_per_frame": float(np.mean(secs)), "render_cpu_s_per_frame":
             float(np.mean(cpu)), "parts": parts}
 
@@ -114,17 +116,20 @@ def main(argv=None) -> int:
     ap.add_argument("--denoiser", default="auto")
     ap.add_argument("--min-pixels", type=int, default=300)
     ap.add_argument("--cache", type=Path, default=Path("/tmp/simgen_render_noise"))
+    ap.add_argument("--no-part-filter", action="store_true",
+                    help="without the label-aware illumination filter after the denoiser")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     w, h = (int(x) for x in a.size.lower().split("x"))
     res = [measure(s, w, h, a.spp, a.ref_spp, a.light_sampling, a.denoiser, a.cache,
-                   a.min_pixels) for s in a.scenes.split(",")]
+                   a.min_pixels, not a.no_part_filter) for s in a.scenes.split(",")]
     if a.json:
         print(json.dumps(res, indent=1))
         return 0
     for r in res:
         print(f"{r['scene']} {r['size']} {r['spp']} spp, light sampling {r['light_sampling']}, "
-              f"denoiser {r['denoiser']}: {r['render_s_per_frame']:.2f} s/frame "
+              f"denoiser {r['denoiser']}, part filter {'on' if r['part_filter'] else 'off'}: "
+              f"{r['render_s_per_frame']:.2f} s/frame "
               f"({r['render_cpu_s_per_frame']:.2f} CPU s) "
               f"(reference {r['ref_spp']} spp, path, no denoiser)")
         for p, d in r["parts"].items():

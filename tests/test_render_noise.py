@@ -40,21 +40,22 @@ def _renders(scene):
 @pytest.mark.skipif(not DN.available(), reason="pyoidn not importable")
 def test_tunnel_noise_and_mean_on_flat_regions_and_sources():
     """The tunnel at the demo's samples per frame with the renderer's defaults (OIDN, spatial
-    light sampling, 4 light samples per vertex in the glare group): the target, relative noise
-    <= 2 % on the flat regions of the road, walkway and walls (measured 0.7-1.0 %) and their
-    means within 1 % of the reference (measured -0.3 to +0.4 %). The ceiling meets the mean
-    (measured -0.2 %) but NOT the noise target: it is lit only by light reflected from the walls
-    and road (the lamps face down), measured 3.4 % here (3.9 % with one light sample); held at
-    <= 4 % as a regression bound. The sources keep their luminance."""
+    light sampling, 4 light samples per vertex in the glare group, the label-aware illumination
+    filter): the target, relative noise <= 2 % on the flat regions of the road, walkway, walls
+    and ceiling (measured 0.22 / 0.43 / 0.37-0.38 / 0.29-0.37 / 1.64 %; the ceiling, lit only
+    by light reflected from the walls and road, was 3.4 % without the filter) and their means
+    within 1 % of the reference (measured -0.89 to +0.13 %; the upper right wall -0.89 %,
+    -0.26 % without the filter). The sources keep their luminance."""
     a, b, ref, names = _renders("tunnel")
     assert a.meta["denoise"]["method"] == "oidn"
     assert a.meta["denoise"]["light_sampling"] == "spatial"
     assert a.meta["denoise"]["light_samples"] == {"glare": 4, "ambient": 1}
+    assert a.meta["denoise"]["part_filter"] == DN.PART_FILTER
     Ya, Yb, Yr = (f.glare_scene() @ YW for f in (a, b, ref))
     for part, min_px, max_noise in (("road", 300, 0.02), ("walkway_r", 300, 0.02),
                                     ("wall_r_lower", 300, 0.02), ("wall_l_lower", 300, 0.02),
                                     ("wall_r_upper", 150, 0.02), ("wall_l_upper", 150, 0.02),
-                                    ("ceiling", 300, 0.04)):
+                                    ("ceiling", 300, 0.02)):
         m = flat(names == part, Yr)
         assert m.sum() > min_px, part
         assert rel_noise(Ya, Yb, m) <= max_noise, (part, rel_noise(Ya, Yb, m))
@@ -77,10 +78,12 @@ def test_tunnel_noise_and_mean_on_flat_regions_and_sources():
 @pytest.mark.skipif(not DN.available(), reason="pyoidn not importable")
 def test_night_road_noise_and_mean_on_flat_regions():
     """The night road at the demo's samples per frame: the target, relative noise <= 2 % on the
-    flat road (measured 1.3 %; 2.2 % with one light sample per vertex, where 94 % of the squared
-    difference was in the bright pool in front of the oncoming car's headlamps) and on the flat
-    verge (0.5 %), their means within 1 % of the reference. The whole road interior, the pool's
-    boundary included, <= 3 % (measured 2.1 %; 3.2 % with one light sample)."""
+    flat road (measured 0.93 %; 1.3 % without the illumination filter, 2.2 % also with one
+    light sample per vertex, where 94 % of the squared difference was in the bright pool in
+    front of the oncoming car's headlamps) and on the flat verge (0.18 %; 0.5 %), their means
+    within 1 % of the reference (+0.26 / -0.22 %). The whole road interior, the pool's boundary
+    included, <= 3 % (measured 1.3 %; 2.1 % without the filter, 3.2 % with one light
+    sample)."""
     a, b, ref, names = _renders("night_road")
     Ya, Yb, Yr = (f.glare_scene() @ YW for f in (a, b, ref))
     for part in ("road", "verge_r"):
@@ -258,3 +261,43 @@ def test_selection_grid_probabilities():
     assert np.all(pmf_off[:, 1] == 0) and np.allclose(pmf_off.sum(1), 1.0)
     # above the downward-facing lamps (behind their emitting side): only the global share
     assert pmf[cell([0.0, 0.0, 5.9]), 0] < pmf[cell([0.0, 0.0, 1.0]), 0]
+
+
+def test_part_filter_smooths_illumination_within_parts_only():
+    """Independent data (no renderer): two parts side by side, a textured albedo (checker 0.2 /
+    0.6) under an illumination with a linear gradient, 3 % multiplicative noise, and in part 1 a
+    step of x3 (a light-pool boundary). The filter (a) lowers the noise of the illumination on
+    part 0 by at least half, (b) keeps the texture and the gradient (no bias: the noise-free
+    input comes out within 0.5 %), (c) keeps each part's core luminance sum to 1e-5, (d) leaves
+    edge pixels and unlabelled pixels as they were, (e) never mixes parts: changing part 1
+    leaves part 0's output unchanged, (f) keeps the step (the pixels 2 px beside it within 2 %
+    of the noise-free value)."""
+    rng = np.random.default_rng(7)
+    H, W = 48, 80
+    yy, xx = np.mgrid[0:H, 0:W]
+    part = np.where(xx < 40, 0, 1).astype(np.int32)
+    part[:, 78:] = -1
+    alb = np.where((xx // 3 + yy // 3) % 2 == 0, 0.2, 0.6)[..., None] * np.array([1.0, 0.9, 0.7])
+    ill = (10.0 + 0.1 * xx + 0.05 * yy) * np.where((part == 1) & (xx >= 60), 3.0, 1.0)
+    clean = (alb * ill[..., None]).astype(np.float32)
+    noisy = (clean * (1 + 0.03 * rng.standard_normal((H, W, 1)))).astype(np.float32)
+    nrm = np.zeros((H, W, 3), np.float32)
+    nrm[..., 2] = 1.0
+    out = DN.part_filter(noisy, alb, nrm, part)
+    core = DN.part_core(part)
+    m0 = core & (part == 0)
+    err_in = np.std(noisy[m0] / clean[m0] - 1)
+    err_out = np.std(out[m0] / clean[m0] - 1)
+    assert err_out < 0.5 * err_in, (err_in, err_out)
+    out_clean = DN.part_filter(clean, alb, nrm, part)
+    np.testing.assert_allclose(out_clean[core], clean[core], rtol=5e-3)
+    for p in (0, 1):
+        m = core & (part == p)
+        assert (out[m] @ YW).sum() == pytest.approx((noisy[m] @ YW).sum(), rel=1e-5)
+    np.testing.assert_array_equal(out[~core], noisy[~core])
+    other = noisy.copy()
+    other[part == 1] *= 1.7
+    np.testing.assert_array_equal(DN.part_filter(other, alb, nrm, part)[part == 0],
+                                  out[part == 0])
+    beside = core & ((xx == 58) | (xx == 62))
+    np.testing.assert_allclose(out_clean[beside], clean[beside], rtol=0.02)

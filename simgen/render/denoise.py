@@ -118,3 +118,104 @@ def match_part_means(noisy: np.ndarray, denoised: np.ndarray, part_index: np.nda
     scale = np.where(ok, sn / np.where(ok, sd, 1.0), 1.0)
     scale = np.clip(scale, 1.0 / MAX_PART_SCALE, MAX_PART_SCALE).astype(np.float32)
     return (denoised * scale[idx].reshape(part_index.shape)[..., None]).astype(np.float32)
+
+
+#: :func:`part_filter`'s parameters (README, "Render noise": chosen on the demo scenes at
+#: 400x225, 8 spp, against the 256-spp reference). The window's radius is a fraction of the
+#: image width (14 px at 400 px wide, 6 px at 160, at least 2 px), sampled every ``radius // 4`` px
+#: (at least 1) so that the cost per pixel stays the same at any size; ``sigma_s`` is half of it
+PART_FILTER = {"radius_frac": 0.035, "sigma_r_log": 0.2,
+               "min_normal_cos": 0.95, "min_albedo": 0.02, "ridge": 0.01}
+
+_YW32 = np.asarray([0.2126, 0.7152, 0.0722], np.float32)
+
+
+def _shift(a: np.ndarray, dy: int, dx: int, fill) -> np.ndarray:
+    """``out[y, x] = a[y + dy, x + dx]`` where that is inside the image, else ``fill``."""
+    H, W = a.shape[:2]
+    o = np.full_like(a, fill)
+    o[max(0, -dy):H - max(0, dy), max(0, -dx):W - max(0, dx)] = \
+        a[max(0, dy):H - max(0, -dy), max(0, dx):W - max(0, -dx)]
+    return o
+
+
+def part_core(part_index: np.ndarray) -> np.ndarray:
+    """Pixels whose 3x3 neighbourhood has their own part label (no part edge, no anti-aliased
+    mix of two surfaces in the albedo guide)."""
+    core = part_index >= 0
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            core &= _shift(part_index, dy, dx, -2) == part_index
+    return core
+
+
+def part_filter(color: np.ndarray, albedo: np.ndarray, normal: np.ndarray,
+                part_index: np.ndarray, params: dict | None = None) -> np.ndarray:
+    """Label-aware smoothing of the *illumination* of a denoised reflected-light image.
+
+    After OIDN the reflected light keeps a low-frequency residual where the denoiser has little
+    to work with: the ceiling (lit only by light reflected from the walls and road) and thin
+    strips like the left walkway (2.4-2.5 % between two renders at 400x225, 8 spp). On a
+    diffuse surface the reflected radiance is ``albedo * E / pi`` (Lambert; Pharr, Jakob &
+    Humphreys, *PBRT* 3rd ed., 5.5 / 8.3), so the illumination ``I = color / albedo`` is smooth
+    where the texture is not; it is smoothed and multiplied back by the albedo, which keeps the
+    texture. The filter is a weighted local-linear regression (a kernel regression of order 1:
+    no bias on a linear gradient, also at a part's edge where the window is one-sided;
+    Takeda, Farsiu & Milanfar, *Kernel regression for image processing and reconstruction*,
+    IEEE TIP 16(2), 2007) with the cross-bilateral weight (Tomasi & Manduchi, ICCV 1998;
+    Eisemann & Durand, SIGGRAPH 2004) of a pixel ``q`` for a pixel ``p``:
+
+    * ``q`` has the same part label as ``p`` and both are in :func:`part_core` (never across
+      labels, never from an edge pixel whose albedo and radiance mix two surfaces);
+    * the shading normals agree (cosine >= ``min_normal_cos``): creases are not blurred;
+    * a spatial Gaussian (``PART_FILTER``: window radius 3.5 % of the image width, sigma half
+      of it);
+    * a range Gaussian on the log luminance of the illumination (``sigma_r_log``): differences
+      of a few % (the residual noise) are averaged, real steps (light-pool boundaries, shadow
+      edges: tens of %) are not.
+
+    Edge pixels and pixels without a label keep ``color``. The result is rescaled per part so
+    that its luminance sum over the part's core pixels equals ``color``'s (the denoised light,
+    itself matched to the unbiased noisy sum by :func:`match_part_means`): the filter moves
+    light within a part, never between parts, and keeps each part's total."""
+    p = dict(PART_FILTER, **(params or {}))
+    pi = np.asarray(part_index)
+    r = max(2, int(round(p["radius_frac"] * pi.shape[1])))
+    st, sigma_s = max(1, r // 4), 0.5 * r
+    core = part_core(pi)
+    c = np.asarray(color, np.float32)
+    a = np.maximum(np.asarray(albedo, np.float32), np.float32(p["min_albedo"]))
+    n = np.nan_to_num(np.asarray(normal, np.float32))
+    n = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-6)
+    ill = c / a
+    logy = np.log(np.maximum(ill @ _YW32, 1e-12)).astype(np.float32)
+    H, W = pi.shape
+    M = np.zeros((H, W, 3, 3), np.float32)   # normal equations of the weighted linear fit
+    B = np.zeros((H, W, 3, 3), np.float32)   # right-hand sides, one column per channel
+    offsets = st * np.arange(-(r // st), r // st + 1)   # symmetric, with the centre
+    for dy in offsets.tolist():
+        for dx in offsets.tolist():
+            if dy * dy + dx * dx > r * r:
+                continue
+            w = ((_shift(pi, dy, dx, -2) == pi) & core & _shift(core, dy, dx, False)
+                 & ((_shift(n, dy, dx, 0.0) * n).sum(-1) >= p["min_normal_cos"]))
+            w = (w * np.float32(np.exp(-(dy * dy + dx * dx) / (2 * sigma_s ** 2)))
+                 * np.exp(-(_shift(logy, dy, dx, 0.0) - logy) ** 2
+                          / np.float32(2 * p["sigma_r_log"] ** 2))).astype(np.float32)
+            u = np.array([1.0, dx / r, dy / r], np.float32)
+            M += w[..., None, None] * np.outer(u, u)
+            B += (w[..., None] * _shift(ill, dy, dx, 0.0))[..., None, :] * u[:, None]
+    wsum = M[..., 0, 0].copy()
+    M[..., 1, 1] += p["ridge"] * wsum
+    M[..., 2, 2] += p["ridge"] * wsum
+    M[~core] = np.eye(3, dtype=np.float32)
+    fit = np.maximum(np.linalg.solve(M, B)[..., 0, :], 0.0)
+    out = np.where(core[..., None], a * fit, c).astype(np.float32)
+    # per part: the core's luminance sum back to color's (light moves within a part only)
+    idx = np.where(core, pi, -1).ravel() + 1
+    s_in = np.bincount(idx, weights=(c @ _YW32).ravel().astype(np.float64))
+    s_out = np.bincount(idx, weights=(out @ _YW32).ravel().astype(np.float64),
+                        minlength=len(s_in))
+    scale = np.where(s_out > 0, s_in / np.where(s_out > 0, s_out, 1.0), 1.0)
+    scale[0] = 1.0
+    return (out * scale[idx].reshape(H, W, 1).astype(np.float32)).astype(np.float32)

@@ -191,13 +191,16 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
                        frame_index: int, variant: str, groups_to_render=GROUPS,
                        denoiser: str | None = None,
                        light_sampling: str = "auto",
-                       light_samples: int | None = None) -> RenderedFrame:
+                       light_samples: int | None = None,
+                       part_filter: bool = True) -> RenderedFrame:
     """Render a built :class:`SceneDescription` (see module docstring). ``groups_to_render``
     may also contain ``"all"``: every emitter on in one render (used to check linearity).
     ``denoiser`` (default: ``desc.denoiser``) is ``"oidn"``, ``"none"`` or ``"auto"``
     (:mod:`simgen.render.denoise`); ``light_sampling`` is ``"spatial"``, ``"global"`` or
     ``"auto"`` (:mod:`simgen.render.lights`); ``light_samples`` (spatial only): next-event
-    estimates per path vertex in every group (default: ``lights.LIGHT_SAMPLES`` per group)."""
+    estimates per path vertex in every group (default: ``lights.LIGHT_SAMPLES`` per group);
+    ``part_filter`` (with a denoiser): the label-aware illumination filter after it
+    (:func:`simgen.render.denoise.part_filter`)."""
     denoiser = DN.resolve(desc.denoiser if denoiser is None else denoiser)
     light_sampling = LS.resolve(light_sampling, variant)
     mi = _activate(variant)
@@ -291,6 +294,7 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     off = 1e-20 if spectral else 0.0
     denoise_meta = {"method": denoiser, "guides": ["albedo", "sh_normal"] if split else [],
                     "emission_spp": aux_spp if split else None,
+                    "part_filter": dict(DN.PART_FILTER) if split and part_filter else None,
                     "light_sampling": light_sampling,
                     "light_samples": ({g: paths[g].nl for g in paths}
                                       if light_sampling == "spatial" else None)}
@@ -320,6 +324,8 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
                           dtype=np.float32)[..., :3]
             refl = DN.match_part_means(refl, DN.denoise(refl, albedo, normal, denoiser),
                                        part_index)
+            if part_filter:
+                refl = DN.part_filter(refl, albedo, normal, part_index)
             out[g] = (em + refl).astype(np.float32)
         else:
             out[g] = refl
