@@ -128,6 +128,7 @@ PART_FILTER = {"radius_frac": 0.035, "sigma_r_log": 0.2,
                "min_normal_cos": 0.95, "min_albedo": 0.02, "ridge": 0.01}
 
 _YW32 = np.asarray([0.2126, 0.7152, 0.0722], np.float32)
+_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
 
 def _shift(a: np.ndarray, dy: int, dx: int, fill) -> np.ndarray:
@@ -190,22 +191,36 @@ def part_filter(color: np.ndarray, albedo: np.ndarray, normal: np.ndarray,
     ill = c / a
     logy = np.log(np.maximum(ill @ _YW32, 1e-12)).astype(np.float32)
     H, W = pi.shape
-    M = np.zeros((H, W, 3, 3), np.float32)   # normal equations of the weighted linear fit
-    B = np.zeros((H, W, 3, 3), np.float32)   # right-hand sides, one column per channel
+    # weighted sums of the linear fit's normal equations, basis (1, dx / r, dy / r):
+    # S[k] = sum w * u_a * u_b over (a, b) in _PAIRS, T[a] = sum w * u_a * ill (per channel)
+    S = np.zeros((6, H, W), np.float32)
+    T = np.zeros((3, H, W, 3), np.float32)
+    lab = np.where(core, pi, -2)          # edge pixels neither give nor take
+    inv2r = np.float32(1.0 / (2 * p["sigma_r_log"] ** 2))
     offsets = st * np.arange(-(r // st), r // st + 1)   # symmetric, with the centre
     for dy in offsets.tolist():
         for dx in offsets.tolist():
             if dy * dy + dx * dx > r * r:
                 continue
-            w = ((_shift(pi, dy, dx, -2) == pi) & core & _shift(core, dy, dx, False)
-                 & ((_shift(n, dy, dx, 0.0) * n).sum(-1) >= p["min_normal_cos"]))
-            w = (w * np.float32(np.exp(-(dy * dy + dx * dx) / (2 * sigma_s ** 2)))
-                 * np.exp(-(_shift(logy, dy, dx, 0.0) - logy) ** 2
-                          / np.float32(2 * p["sigma_r_log"] ** 2))).astype(np.float32)
-            u = np.array([1.0, dx / r, dy / r], np.float32)
-            M += w[..., None, None] * np.outer(u, u)
-            B += (w[..., None] * _shift(ill, dy, dx, 0.0))[..., None, :] * u[:, None]
-    wsum = M[..., 0, 0].copy()
+            # the overlap of the image and its copy shifted by (dy, dx): views, no copies
+            ys, yq = slice(max(0, -dy), H - max(0, dy)), slice(max(0, dy), H - max(0, -dy))
+            xs, xq = slice(max(0, -dx), W - max(0, dx)), slice(max(0, dx), W - max(0, -dx))
+            w = ((lab[ys, xs] == lab[yq, xq]) & core[ys, xs]
+                 & (np.einsum("ijk,ijk->ij", n[ys, xs], n[yq, xq]) >= p["min_normal_cos"]))
+            d = logy[yq, xq] - logy[ys, xs]
+            w = w * np.exp(-(d * d) * inv2r - np.float32((dy * dy + dx * dx)
+                                                          / (2 * sigma_s ** 2)))
+            u = (1.0, dx / r, dy / r)
+            for k, (i, j) in enumerate(_PAIRS):
+                S[k, ys, xs] += np.float32(u[i] * u[j]) * w
+            wi = w[..., None] * ill[yq, xq]
+            for i in range(3):
+                T[i, ys, xs] += np.float32(u[i]) * wi
+    M = np.empty((H, W, 3, 3), np.float32)
+    for k, (i, j) in enumerate(_PAIRS):
+        M[..., i, j] = M[..., j, i] = S[k]
+    B = np.moveaxis(T, 0, 2)              # (H, W, 3 basis, 3 channels)
+    wsum = S[0]
     M[..., 1, 1] += p["ridge"] * wsum
     M[..., 2, 2] += p["ridge"] * wsum
     M[~core] = np.eye(3, dtype=np.float32)
