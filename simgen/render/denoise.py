@@ -17,7 +17,9 @@ internally, so it takes absolute cd/m^2 values. It is not an unbiased estimator:
 surfaces beside bright ones it moved the mean by up to -11 % / +7 % (demo scenes, 8 spp), so
 the denoised reflected light is rescaled per scene part to the noisy render's luminance sum
 over that part, an unbiased estimate (:func:`match_part_means`). ``tests/test_render_noise.py``
-checks the means of flat regions against a high-spp reference.
+checks the means of flat regions against a high-spp reference. After that,
+:func:`part_filter` smooths the residual low-frequency noise of the illumination (reflected
+light over albedo) within each scene part, keeping each part's sum.
 
 ``"none"`` renders each group in one path-traced pass (as before the split). ``"auto"`` is
 ``"oidn"`` when ``pyoidn`` imports and ``"none"`` otherwise (with a warning).
