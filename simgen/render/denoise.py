@@ -17,7 +17,9 @@ internally, so it takes absolute cd/m^2 values. It is not an unbiased estimator:
 surfaces beside bright ones it moved the mean by up to -11 % / +7 % (demo scenes, 8 spp), so
 the denoised reflected light is rescaled per scene part to the noisy render's luminance sum
 over that part, an unbiased estimate (:func:`match_part_means`). ``tests/test_render_noise.py``
-checks the means of flat regions against a high-spp reference.
+checks the means of flat regions against a high-spp reference. After that,
+:func:`part_filter` smooths the residual low-frequency noise of the illumination (reflected
+light over albedo) within each scene part, keeping each part's sum.
 
 ``"none"`` renders each group in one path-traced pass (as before the split). ``"auto"`` is
 ``"oidn"`` when ``pyoidn`` imports and ``"none"`` otherwise (with a warning).
@@ -118,3 +120,119 @@ def match_part_means(noisy: np.ndarray, denoised: np.ndarray, part_index: np.nda
     scale = np.where(ok, sn / np.where(ok, sd, 1.0), 1.0)
     scale = np.clip(scale, 1.0 / MAX_PART_SCALE, MAX_PART_SCALE).astype(np.float32)
     return (denoised * scale[idx].reshape(part_index.shape)[..., None]).astype(np.float32)
+
+
+#: :func:`part_filter`'s parameters (README, "Render noise": chosen on the demo scenes at
+#: 400x225, 8 spp, against the 256-spp reference). The window's radius is a fraction of the
+#: image width (14 px at 400 px wide, 6 px at 160, at least 2 px), sampled every ``radius // 4`` px
+#: (at least 1) so that the cost per pixel stays the same at any size; ``sigma_s`` is half of it
+PART_FILTER = {"radius_frac": 0.035, "sigma_r_log": 0.2,
+               "min_normal_cos": 0.95, "min_albedo": 0.02, "ridge": 0.01}
+
+_YW32 = np.asarray([0.2126, 0.7152, 0.0722], np.float32)
+_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
+def _shift(a: np.ndarray, dy: int, dx: int, fill) -> np.ndarray:
+    """``out[y, x] = a[y + dy, x + dx]`` where that is inside the image, else ``fill``."""
+    H, W = a.shape[:2]
+    o = np.full_like(a, fill)
+    o[max(0, -dy):H - max(0, dy), max(0, -dx):W - max(0, dx)] = \
+        a[max(0, dy):H - max(0, -dy), max(0, dx):W - max(0, -dx)]
+    return o
+
+
+def part_core(part_index: np.ndarray) -> np.ndarray:
+    """Pixels whose 3x3 neighbourhood has their own part label (no part edge, no anti-aliased
+    mix of two surfaces in the albedo guide)."""
+    core = part_index >= 0
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            core &= _shift(part_index, dy, dx, -2) == part_index
+    return core
+
+
+def part_filter(color: np.ndarray, albedo: np.ndarray, normal: np.ndarray,
+                part_index: np.ndarray, params: dict | None = None) -> np.ndarray:
+    """Label-aware smoothing of the *illumination* of a denoised reflected-light image.
+
+    After OIDN the reflected light keeps a low-frequency residual where the denoiser has little
+    to work with: the ceiling (lit only by light reflected from the walls and road) and thin
+    strips like the left walkway (2.4-2.5 % between two renders at 400x225, 8 spp). On a
+    diffuse surface the reflected radiance is ``albedo * E / pi`` (Lambert; Pharr, Jakob &
+    Humphreys, *PBRT* 3rd ed., 5.5 / 8.3), so the illumination ``I = color / albedo`` is smooth
+    where the texture is not; it is smoothed and multiplied back by the albedo, which keeps the
+    texture. The filter is a weighted local-linear regression (a kernel regression of order 1:
+    no bias on a linear gradient, also at a part's edge where the window is one-sided;
+    Takeda, Farsiu & Milanfar, *Kernel regression for image processing and reconstruction*,
+    IEEE TIP 16(2), 2007) with the cross-bilateral weight (Tomasi & Manduchi, ICCV 1998;
+    Eisemann & Durand, SIGGRAPH 2004) of a pixel ``q`` for a pixel ``p``:
+
+    * ``q`` has the same part label as ``p`` and both are in :func:`part_core` (never across
+      labels, never from an edge pixel whose albedo and radiance mix two surfaces);
+    * the shading normals agree (cosine >= ``min_normal_cos``): creases are not blurred;
+    * a spatial Gaussian (``PART_FILTER``: window radius 3.5 % of the image width, sigma half
+      of it);
+    * a range Gaussian on the log luminance of the illumination (``sigma_r_log``): differences
+      of a few % (the residual noise) are averaged, real steps (light-pool boundaries, shadow
+      edges: tens of %) are not.
+
+    Edge pixels and pixels without a label keep ``color``. The result is rescaled per part so
+    that its luminance sum over the part's core pixels equals ``color``'s (the denoised light,
+    itself matched to the unbiased noisy sum by :func:`match_part_means`): the filter moves
+    light within a part, never between parts, and keeps each part's total."""
+    p = dict(PART_FILTER, **(params or {}))
+    pi = np.asarray(part_index)
+    r = max(2, int(round(p["radius_frac"] * pi.shape[1])))
+    st, sigma_s = max(1, r // 4), 0.5 * r
+    core = part_core(pi)
+    c = np.asarray(color, np.float32)
+    a = np.maximum(np.asarray(albedo, np.float32), np.float32(p["min_albedo"]))
+    n = np.nan_to_num(np.asarray(normal, np.float32))
+    n = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-6)
+    ill = c / a
+    logy = np.log(np.maximum(ill @ _YW32, 1e-12)).astype(np.float32)
+    H, W = pi.shape
+    # weighted sums of the linear fit's normal equations, basis (1, dx / r, dy / r):
+    # S[k] = sum w * u_a * u_b over (a, b) in _PAIRS, T[a] = sum w * u_a * ill (per channel)
+    S = np.zeros((6, H, W), np.float32)
+    T = np.zeros((3, H, W, 3), np.float32)
+    lab = np.where(core, pi, -2)          # edge pixels neither give nor take
+    inv2r = np.float32(1.0 / (2 * p["sigma_r_log"] ** 2))
+    offsets = st * np.arange(-(r // st), r // st + 1)   # symmetric, with the centre
+    for dy in offsets.tolist():
+        for dx in offsets.tolist():
+            if dy * dy + dx * dx > r * r:
+                continue
+            # the overlap of the image and its copy shifted by (dy, dx): views, no copies
+            ys, yq = slice(max(0, -dy), H - max(0, dy)), slice(max(0, dy), H - max(0, -dy))
+            xs, xq = slice(max(0, -dx), W - max(0, dx)), slice(max(0, dx), W - max(0, -dx))
+            w = ((lab[ys, xs] == lab[yq, xq]) & core[ys, xs]
+                 & (np.einsum("ijk,ijk->ij", n[ys, xs], n[yq, xq]) >= p["min_normal_cos"]))
+            d = logy[yq, xq] - logy[ys, xs]
+            w = w * np.exp(-(d * d) * inv2r - np.float32((dy * dy + dx * dx)
+                                                          / (2 * sigma_s ** 2)))
+            u = (1.0, dx / r, dy / r)
+            for k, (i, j) in enumerate(_PAIRS):
+                S[k, ys, xs] += np.float32(u[i] * u[j]) * w
+            wi = w[..., None] * ill[yq, xq]
+            for i in range(3):
+                T[i, ys, xs] += np.float32(u[i]) * wi
+    M = np.empty((H, W, 3, 3), np.float32)
+    for k, (i, j) in enumerate(_PAIRS):
+        M[..., i, j] = M[..., j, i] = S[k]
+    B = np.moveaxis(T, 0, 2)              # (H, W, 3 basis, 3 channels)
+    wsum = S[0]
+    M[..., 1, 1] += p["ridge"] * wsum
+    M[..., 2, 2] += p["ridge"] * wsum
+    M[~core] = np.eye(3, dtype=np.float32)
+    fit = np.maximum(np.linalg.solve(M, B)[..., 0, :], 0.0)
+    out = np.where(core[..., None], a * fit, c).astype(np.float32)
+    # per part: the core's luminance sum back to color's (light moves within a part only)
+    idx = np.where(core, pi, -1).ravel() + 1
+    s_in = np.bincount(idx, weights=(c @ _YW32).ravel().astype(np.float64))
+    s_out = np.bincount(idx, weights=(out @ _YW32).ravel().astype(np.float64),
+                        minlength=len(s_in))
+    scale = np.where(s_out > 0, s_in / np.where(s_out > 0, s_out, 1.0), 1.0)
+    scale[0] = 1.0
+    return (out * scale[idx].reshape(H, W, 1).astype(np.float32)).astype(np.float32)
