@@ -42,10 +42,11 @@ def test_tunnel_noise_and_mean_on_flat_regions_and_sources():
     """The tunnel at the demo's samples per frame with the renderer's defaults (OIDN, spatial
     light sampling, 4 light samples per vertex in the glare group, the label-aware illumination
     filter): the target, relative noise <= 2 % on the flat regions of the road, walkway, walls
-    and ceiling (measured 0.22 / 0.43 / 0.37-0.38 / 0.29-0.37 / 1.64 %; the ceiling, lit only
+    and ceiling (measured 0.28 / 0.45 / 0.48-0.49 / 0.36-0.49 / 1.93 %; the ceiling, lit only
     by light reflected from the walls and road, was 3.4 % without the filter) and their means
-    within 1 % of the reference (measured -0.89 to +0.13 %; the upper right wall -0.89 %,
-    -0.26 % without the filter). The sources keep their luminance."""
+    within 1 % of the reference (measured -0.64 to +0.16 %; the upper right wall -0.64 %,
+    -0.26 % without the filter, -0.89 % with the filter's former wider range term). The
+    sources keep their luminance."""
     a, b, ref, names = _renders("tunnel")
     assert a.meta["denoise"]["method"] == "oidn"
     assert a.meta["denoise"]["light_sampling"] == "spatial"
@@ -78,12 +79,12 @@ def test_tunnel_noise_and_mean_on_flat_regions_and_sources():
 @pytest.mark.skipif(not DN.available(), reason="pyoidn not importable")
 def test_night_road_noise_and_mean_on_flat_regions():
     """The night road at the demo's samples per frame: the target, relative noise <= 2 % on the
-    flat road (measured 0.93 %; 1.3 % without the illumination filter, 2.2 % also with one
+    flat road (measured 0.98 %; 1.3 % without the illumination filter, 2.2 % also with one
     light sample per vertex, where 94 % of the squared difference was in the bright pool in
-    front of the oncoming car's headlamps) and on the flat verge (0.18 %; 0.5 %), their means
-    within 1 % of the reference (+0.26 / -0.22 %). The whole road interior, the pool's boundary
-    included, <= 3 % (measured 1.3 %; 2.1 % without the filter, 3.2 % with one light
-    sample)."""
+    front of the oncoming car's headlamps) and on the flat verge (0.21 %; 0.5 %), their means
+    within 1 % of the reference (+0.07 / -0.17 %). The whole road interior, the pool's boundary
+    included, <= 3 % (measured 1.6 %, 1.3 % with the range term 0.2; 2.1 % without the
+    filter, 3.2 % with one light sample)."""
     a, b, ref, names = _renders("night_road")
     Ya, Yb, Yr = (f.glare_scene() @ YW for f in (a, b, ref))
     for part in ("road", "verge_r"):
@@ -301,3 +302,26 @@ def test_part_filter_smooths_illumination_within_parts_only():
                                   out[part == 0])
     beside = core & ((xx == 58) | (xx == 62))
     np.testing.assert_allclose(out_clean[beside], clean[beside], rtol=0.02)
+
+
+def test_part_filter_keeps_the_mean_beside_a_moderate_step():
+    """Independent data (no renderer): one part, uniform albedo, an illumination plateau beside
+    a step down to 0.7 or 0.75 of it (a light-pool boundary of 25-30 %: the range term must
+    not average across it), 3 % multiplicative noise. The filter is mean-neutral there: the
+    6 px of the plateau beside the step keep the input's mean within 0.5 % (measured -0.2 to
+    0.0 %; -1.1 to -1.4 % with the former range term, ``sigma_r_log`` 0.2)."""
+    rng = np.random.default_rng(11)
+    H, W = 48, 80
+    xx = np.mgrid[0:H, 0:W][1]
+    part = np.zeros((H, W), np.int32)
+    alb = np.full((H, W, 3), 0.4)
+    nrm = np.zeros((H, W, 3), np.float32)
+    nrm[..., 2] = 1.0
+    beside = DN.part_core(part) & (xx >= 34) & (xx < 40)
+    for step in (0.7, 0.75):
+        clean = (alb * np.where(xx < 40, 10.0, 10.0 * step)[..., None]).astype(np.float32)
+        for _ in range(3):
+            noisy = (clean * (1 + 0.03 * rng.standard_normal((H, W, 1)))).astype(np.float32)
+            out = DN.part_filter(noisy, alb, nrm, part)
+            assert (out[beside] @ YW).mean() == pytest.approx((noisy[beside] @ YW).mean(),
+                                                              rel=5e-3), step

@@ -125,8 +125,13 @@ def match_part_means(noisy: np.ndarray, denoised: np.ndarray, part_index: np.nda
 #: :func:`part_filter`'s parameters (README, "Render noise": chosen on the demo scenes at
 #: 400x225, 8 spp, against the 256-spp reference). The window's radius is a fraction of the
 #: image width (14 px at 400 px wide, 6 px at 160, at least 2 px), sampled every ``radius // 4`` px
-#: (at least 1) so that the cost per pixel stays the same at any size; ``sigma_s`` is half of it
-PART_FILTER = {"radius_frac": 0.035, "sigma_r_log": 0.2,
+#: (at least 1) so that the cost per pixel stays the same at any size; ``sigma_s`` is half of it.
+#: ``sigma_r_log`` (rule): the widest range Gaussian, of 0.05 / 0.07 / 0.1 / 0.12 / 0.14 / 0.2,
+#: whose mean shift on flat regions (filtered against unfiltered, the same two renders: no
+#: reference noise in it) is within 1 % on every flat region of both demo scenes at 400x225 and
+#: at 160x90 (0.1: at most 0.7 %; 0.12: 1.0 %, 0.2: 2.9 %, a small verge patch beside a
+#: light-pool boundary, where the range term pulls in the darker side)
+PART_FILTER = {"radius_frac": 0.035, "sigma_r_log": 0.1,
                "min_normal_cos": 0.95, "min_albedo": 0.02, "ridge": 0.01}
 
 _YW32 = np.asarray([0.2126, 0.7152, 0.0722], np.float32)
@@ -173,9 +178,11 @@ def part_filter(color: np.ndarray, albedo: np.ndarray, normal: np.ndarray,
     * the shading normals agree (cosine >= ``min_normal_cos``): creases are not blurred;
     * a spatial Gaussian (``PART_FILTER``: window radius 3.5 % of the image width, sigma half
       of it);
-    * a range Gaussian on the log luminance of the illumination (``sigma_r_log``): differences
-      of a few % (the residual noise) are averaged, real steps (light-pool boundaries, shadow
-      edges: tens of %) are not.
+    * a range Gaussian on the log luminance of the illumination (``sigma_r_log``, 0.1):
+      differences of a few % (the residual noise) are averaged, real steps (light-pool
+      boundaries, shadow edges: 20 % and more) are not; a wider one (0.2) took a few weight-%
+      from the darker side of a 25-30 % step and lowered the brighter side's mean by 1-3 %
+      (and, through the part-sum rescale below, the part's flat pixels against the rest).
 
     Edge pixels and pixels without a label keep ``color``. The result is rescaled per part so
     that its luminance sum over the part's core pixels equals ``color``'s (the denoised light,
