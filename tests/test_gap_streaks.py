@@ -110,6 +110,50 @@ def test_unequal_thin_streaks_are_explained_by_starburst(streak_pair):
     n_free = sum(len(s["angles_deg"]) for s in sb["spikes"] if s["kind"] == "free")
     assert sb["n_params"] >= 3 * n_free + 2 * (n_spk - n_free) + 4
     assert n_spk >= 7
+    # one colour along the whole length: the chromatic form must not win
+    assert sb["chromatic"] is None, sb["chromatic"]
+
+
+@pytest.mark.slow
+def test_chromatic_streaks_take_the_chromatic_form(tmp_path, monkeypatch):
+    """Rays written here whose length and width grow with wavelength (channel c stretched by
+    lambda_c / lambda_G, 610 / 540 / 465 nm, a 1/e length of 30 px in green on a fall-off of
+    0.5: red tips, white roots): the chromatic form of the photo-pair starburst is chosen (the
+    length envelope, not the grating), its extent within 2x of the truth, its extra parameter
+    counted, and it explains at least 0.03 more held out than the same fit without it
+    (measured 2026-12-21: 0.62 against 0.56; the mono stage finds only some of these short
+    rays, so neither reaches 0.8)."""
+    import simgen.gap.streaks as streaks
+
+    clear, cents = _scene()
+    lam = np.array([610.0, 540.0, 465.0])
+    flare = clear.copy()
+    yy, xx = np.mgrid[:H, :W].astype(np.float64)
+    for (cy, cx), ((oy, ox), rays) in zip(cents, STREAKS):
+        for deg, amp in rays:
+            t = np.deg2rad(deg)
+            along = (xx - cx - ox) * np.cos(t) + (yy - cy - oy) * np.sin(t)
+            for c in range(3):
+                s = lam[c] / lam[1]
+                flare[:, :, c] += 2.0 * _ray((H, W), cy + oy, cx + ox, deg, amp, 1.2 * s) * \
+                    np.exp(-np.clip(along, 0, None) / (30.0 * s))
+    (fl, cl) = _write(tmp_path, flare, clear)
+
+    def starburst():
+        _, rep = diagnose_pair(fl, cl, W, ("starburst",))
+        return next(r for r in rep["candidates"] if r["effect"] == "starburst")
+
+    sb = starburst()
+    assert sb["chromatic"] is not None and sb["chromatic"]["form"] == "extent", sb["chromatic"]
+    assert 15.0 <= sb["chromatic"]["extent_px"] <= 60.0, sb["chromatic"]
+    n_spk = sum(len(s["angles_deg"]) for s in sb["spikes"])
+    n_free = sum(len(s["angles_deg"]) for s in sb["spikes"] if s["kind"] == "free")
+    assert sb["n_params"] >= 3 * n_free + 2 * (n_spk - n_free) + 5
+    monkeypatch.setattr(streaks, "fit_chromatic", lambda *a: None)
+    mono = starburst()
+    assert mono["chromatic"] is None
+    assert sb["explained_test"] >= mono["explained_test"] + 0.03, (sb["explained_test"],
+                                                                   mono["explained_test"])
 
 
 def _bars(shape, cy, cx, radius, rays):

@@ -459,7 +459,7 @@ class RobustPairGapProblem(PairGapProblem):
                 "gap_fit": self.gap(sim, "fit"), "gap_test": self.gap(sim, "test"),
                 "n_params": int(extra["n_params"]), "model": "photo-pair starburst "
                 "(simgen.gap.streaks)", "spikes": extra["spikes"],
-                **{k: extra[k] for k in ("width_px", "falloff", "colour") if k in extra},
+                **{k: extra[k] for k in ("width_px", "falloff", "colour", "chromatic") if k in extra},
                 "camera": cam, "sim": sim}
 
     def optical(self, camera: Camera) -> np.ndarray:

@@ -80,6 +80,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from simgen.gap.streaks_chroma import envelope, fit_chromatic
+
 MAX_SOURCES = 12  # candidate emitters (the sharpest over all sources) ...
 CENTRES_PER_SOURCE = 3  # ... at most this many per clipped region ...
 CENTRE_SEP_PX = 2.0  # ... at least this far apart
@@ -146,14 +148,18 @@ def _profile(along, across, width_px, falloff, proj=None, core=R_CORE_PX):
 
 
 def spike_basis(shape, cy: float, cx: float, theta: float, width_px: float, falloff: float,
-                proj=None, core: float = R_CORE_PX) -> np.ndarray:
+                proj=None, core: float = R_CORE_PX, chroma: tuple = (None, 1.0, 0.0, 0.0)
+                ) -> np.ndarray:
     """One spike from ``(cy, cx)`` in direction ``theta`` (radians, from +x towards +y): a
     Gaussian cross-section of FWHM ``width_px`` (or, for an extended emitter, its shape
     projected across the spike, ``proj``: :func:`_cross`) and ``max(along, core)**-falloff``
-    along it, zero behind the centre (see the module docstring)."""
+    along it, zero behind the centre (see the module docstring); times the chromatic
+    factor ``chroma`` = (form, channel scale, a, b) of :func:`simgen.gap.streaks_chroma.
+    envelope` (form None: 1)."""
     H, W = shape
     yy, xx = np.mgrid[:H, :W].astype(np.float64)
-    return _profile(*_geometry(yy, xx, cy, cx, theta), width_px, falloff, proj, core)
+    al, ac = _geometry(yy, xx, cy, cx, theta)
+    return _profile(al, ac, width_px, falloff, proj, core) * envelope(al, *chroma)
 
 
 def _sharpness(q: np.ndarray) -> np.ndarray:
@@ -548,9 +554,21 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     if not keep.any():
         return None
     a_on = np.where(keep, a_on, 0.0)
+    # the chromatic form (spikes stretched with wavelength, simgen.gap.streaks_chroma) when it
+    # wins on the fit tiles' log gap by more than its one extra parameter's BIC penalty
+    chroma = fit_chromatic(geo_on, proj_on, core_on, a_on, width, fall, w, thin, lr, s0, sat,
+                           halves, g_cur, max(H, W))
+    if chroma is not None:
+        colour = np.asarray(chroma["gains"]) / max(float(np.mean(chroma["gains"])), 1e-30)
+        a_on = np.asarray(chroma["amps"]) * float(np.mean(chroma["gains"]))
+        fall = chroma["falloff"]
     amp = np.zeros(len(cols))
     amp[on] = a_on
-    field = np.zeros((H, W))
+    sc = chroma["scales"] if chroma else [1.0, 1.0, 1.0]
+    form = chroma["form"] if chroma else None
+    ca = (chroma.get("extent_px") or chroma.get("period_px")) if chroma else 0.0
+    cb = chroma.get("depth", 0.0) if chroma else 0.0
+    field = np.zeros((H, W, 3))
     spikes, i = [], 0
     n_free = n_shared = 0
     dirs_used = set()
@@ -559,8 +577,10 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
         for a0 in e["angles"]:
             if amp[i] > 0:
                 (cy, cx), a = cols[i][0]["centre"], cols[i][1]
-                field += amp[i] * spike_basis((H, W), cy, cx, a, width, fall,
-                                              _projection(*cols[i]), core[i])
+                for c in range(3):
+                    field[:, :, c] += amp[i] * colour[c] * spike_basis(
+                        (H, W), cy, cx, a, width * sc[c], fall, _projection(*cols[i]),
+                        core[i], (form, sc[c], ca, cb))
                 ang.append(float(np.degrees(a)) % 360.0)
                 a_s.append(float(amp[i]))
                 cen.append([float(cy), float(cx)])
@@ -574,11 +594,15 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
             spikes.append({"centre": e["centre"], "kind": e["kind"], "angles_deg": ang,
                            "amplitudes": a_s, "origins": cen})
     n_spk = int((amp > 0).sum())
-    return {"field": field[:, :, None] * colour[None, None, :], "spikes": spikes,
+    return {"field": field, "spikes": spikes,
             "width_px": float(width), "falloff": float(fall),
             "colour": [float(c) for c in colour], "n_spikes": n_spk,
             "n_candidates": len(cols),
+            "chromatic": None if chroma is None or chroma["form"] is None else {
+                k: chroma[k] for k in ("form", "extent_px", "period_px", "depth", "scales",
+                                       "wavelength_nm") if k in chroma},
             # 3 per free spike, 2 per spike on a shared direction, 1 per shared direction
-            # used, 2 colour ratios, the width and the fall-off
-            "n_params": 3 * n_free + 2 * n_shared + len(dirs_used) + 4,
+            # used, 2 colour ratios, the width and the fall-off (+ the chromatic form's)
+            "n_params": 3 * n_free + 2 * n_shared + len(dirs_used) + 4
+            + (chroma["n_extra"] if chroma else 0),
             "emitters": ems}
