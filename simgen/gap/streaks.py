@@ -70,10 +70,15 @@ removing it would raise the log gap of the fit tiles (the linear fit of the thin
 a line the log gap does not want); the least useful goes first. (Requiring a rise on each of
 the two halves of the fit tiles dropped true rays of the test's streaks.)
 
+Chromatic form (:mod:`simgen.gap.streaks_chroma`): after the elimination, the colour is
+refitted on the kept spikes, and spikes stretched with wavelength (width and a length
+envelope) replace the mono ones when they win on the fit tiles' log gap by more than the BIC
+penalty of the extra parameter (reported as ``chromatic``, else ``None``).
+
 Parameter count (``n_params``): 3 per free or region spike (direction, offset, amplitude; a
 region spike's offset moves nothing but is still counted), 2 per spike on
 a shared direction (offset, amplitude) plus 1 per shared direction used, 2 colour ratios, the
-width and the fall-off.
+width and the fall-off, plus the chromatic form's extra parameters.
 """
 
 from __future__ import annotations
@@ -148,14 +153,14 @@ def _profile(along, across, width_px, falloff, proj=None, core=R_CORE_PX):
 
 
 def spike_basis(shape, cy: float, cx: float, theta: float, width_px: float, falloff: float,
-                proj=None, core: float = R_CORE_PX, chroma: tuple = (None, 1.0, 0.0, 0.0)
+                proj=None, core: float = R_CORE_PX, chroma: tuple = (None, 1.0)
                 ) -> np.ndarray:
     """One spike from ``(cy, cx)`` in direction ``theta`` (radians, from +x towards +y): a
     Gaussian cross-section of FWHM ``width_px`` (or, for an extended emitter, its shape
     projected across the spike, ``proj``: :func:`_cross`) and ``max(along, core)**-falloff``
     along it, zero behind the centre (see the module docstring); times the chromatic
-    factor ``chroma`` = (form, channel scale, a, b) of :func:`simgen.gap.streaks_chroma.
-    envelope` (form None: 1)."""
+    factor ``chroma`` = (extent, channel scale) of :func:`simgen.gap.streaks_chroma.envelope`
+    (extent None: 1)."""
     H, W = shape
     yy, xx = np.mgrid[:H, :W].astype(np.float64)
     al, ac = _geometry(yy, xx, cy, cx, theta)
@@ -565,9 +570,7 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     amp = np.zeros(len(cols))
     amp[on] = a_on
     sc = chroma["scales"] if chroma else [1.0, 1.0, 1.0]
-    form = chroma["form"] if chroma else None
-    ca = (chroma.get("extent_px") or chroma.get("period_px")) if chroma else 0.0
-    cb = chroma.get("depth", 0.0) if chroma else 0.0
+    ext = chroma["extent_px"] if chroma and chroma["form"] else None
     field = np.zeros((H, W, 3))
     spikes, i = [], 0
     n_free = n_shared = 0
@@ -580,7 +583,7 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
                 for c in range(3):
                     field[:, :, c] += amp[i] * colour[c] * spike_basis(
                         (H, W), cy, cx, a, width * sc[c], fall, _projection(*cols[i]),
-                        core[i], (form, sc[c], ca, cb))
+                        core[i], (ext, sc[c]))
                 ang.append(float(np.degrees(a)) % 360.0)
                 a_s.append(float(amp[i]))
                 cen.append([float(cy), float(cx)])
@@ -599,8 +602,7 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
             "colour": [float(c) for c in colour], "n_spikes": n_spk,
             "n_candidates": len(cols),
             "chromatic": None if chroma is None or chroma["form"] is None else {
-                k: chroma[k] for k in ("form", "extent_px", "period_px", "depth", "scales",
-                                       "wavelength_nm") if k in chroma},
+                k: chroma[k] for k in ("form", "extent_px", "scales", "wavelength_nm")},
             # 3 per free spike, 2 per spike on a shared direction, 1 per shared direction
             # used, 2 colour ratios, the width and the fall-off (+ the chromatic form's)
             "n_params": 3 * n_free + 2 * n_shared + len(dirs_used) + 4
