@@ -85,7 +85,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from simgen.gap.streaks_chroma import envelope, fit_chromatic
+from simgen.gap.spikes import (
+    R_CORE_PX,
+    SCALES,
+    _cross,
+    _geometry,
+    _nnls_gram,
+    _nnls_tall,
+    _profile,
+    _projection,
+    spike_basis,
+)
+from simgen.gap.streaks_chroma import fit_chromatic
 
 MAX_SOURCES = 12  # candidate emitters (the sharpest over all sources) ...
 CENTRES_PER_SOURCE = 3  # ... at most this many per clipped region ...
@@ -107,64 +118,13 @@ WIDTHS_PX = (0.8, 1.4)  # spike FWHM grid (analysis pixels)
 FALLOFFS = (0.0, 1.0, 2.0)  # decay exponent grid along a spike
 MAX_SPIKES_TOTAL = 40  # at most this many spikes in all
 MIN_SUPPORT_PX = 1  # a spike is seen on at least this many fit pixels within its FWHM
-R_CORE_PX = 4.0  # the fall-off is flat inside this radius
-CUT_SIGMA = 4.0  # a spike's cross-section is 0 beyond this many sigma (a tail of 3e-4)
 FINE_WIDTHS_PX = (0.6, 0.8, 1.0, 1.2, 1.5, 2.0)  # then width and fall-off on a finer grid
 FINE_FALLOFFS = (0.0, 0.5, 1.0, 1.5, 2.0)
-SCALES = np.geomspace(0.5, 2.0, 7)  # the common scale of all amplitudes, last
 REFINE_DEG = np.linspace(-1.0, 1.0, 9)  # a kept spike's direction refined over these offsets
 REFINE_OFFSET_PX = np.linspace(-2.0, 2.0, 17)  # ... and its line shifted across by these
 REGION_MIN_DIAM_PX = 3.0  # a clipped region this wide (equivalent diameter) or more is also ...
 MAX_REGIONS = 4  # ... an extended emitter (the largest this many): its spikes are its shape's
 RIDGE_MAX_PX = 21  # the thin part's median window grows to twice the widest such region, to this
-
-
-def _geometry(ys, xs, cy, cx, theta):
-    dx, dy = xs - cx, ys - cy
-    return dx * np.cos(theta) + dy * np.sin(theta), -dx * np.sin(theta) + dy * np.cos(theta)
-
-
-def _cross(across, s, proj=None):
-    """A spike's cross-section at ``across``: a Gaussian of sigma ``s`` cut at ``CUT_SIGMA``
-    (a point emitter), or, for an extended emitter, its pixels' across-coordinates ``proj``
-    (the region projected along the spike) each spread by a Gaussian of sigma
-    ``sqrt(s^2 + 1/12)`` (the pixel's width), peak 1."""
-    if proj is None:
-        return np.where(np.abs(across) < CUT_SIGMA * s, np.exp(-0.5 * (across / s) ** 2), 0.0)
-    se = np.sqrt(s * s + 1.0 / 12.0)
-    grid = np.arange(proj.min() - CUT_SIGMA * se, proj.max() + CUT_SIGMA * se + 0.25, 0.25)
-    prof = np.exp(-0.5 * ((grid[:, None] - proj[None, :]) / se) ** 2).sum(axis=1)
-    return np.interp(across, grid, prof / prof.max(), left=0.0, right=0.0)
-
-
-def _projection(e: dict, theta: float):
-    """The across-coordinates of an extended emitter's pixels for a spike in direction
-    ``theta`` (``None`` for a point emitter)."""
-    if e.get("pixels") is None:
-        return None
-    py, px = e["pixels"]
-    return _geometry(py, px, e["centre"][0], e["centre"][1], theta)[1]
-
-
-def _profile(along, across, width_px, falloff, proj=None, core=R_CORE_PX):
-    s = width_px / 2.3548
-    return np.where(along > 0, _cross(across, s, proj)
-                    * np.maximum(along, core) ** (-falloff), 0.0)
-
-
-def spike_basis(shape, cy: float, cx: float, theta: float, width_px: float, falloff: float,
-                proj=None, core: float = R_CORE_PX, chroma: tuple = (None, 1.0)
-                ) -> np.ndarray:
-    """One spike from ``(cy, cx)`` in direction ``theta`` (radians, from +x towards +y): a
-    Gaussian cross-section of FWHM ``width_px`` (or, for an extended emitter, its shape
-    projected across the spike, ``proj``: :func:`_cross`) and ``max(along, core)**-falloff``
-    along it, zero behind the centre (see the module docstring); times the chromatic
-    factor ``chroma`` = (extent, channel scale) of :func:`simgen.gap.streaks_chroma.envelope`
-    (extent None: 1)."""
-    H, W = shape
-    yy, xx = np.mgrid[:H, :W].astype(np.float64)
-    al, ac = _geometry(yy, xx, cy, cx, theta)
-    return _profile(al, ac, width_px, falloff, proj, core) * envelope(al, *chroma)
 
 
 def _sharpness(q: np.ndarray) -> np.ndarray:
@@ -346,26 +306,6 @@ def find_emitters(rdg: np.ndarray, sources: np.ndarray) -> list[dict]:
         out.append({"centre": [cy0, cx0], "angles": _candidate_angles(q[0]), "kind": "region",
                     "pixels": (py, px)})
     return out
-
-
-def _nnls_gram(G: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Non-negative least squares ``min ||B x - y||``, ``x >= 0``, from the Gram matrix ``G =
-    B^T B`` and ``b = B^T y`` alone: with ``G = L L^T`` (Cholesky) it is ``min ||L^T x - z||``,
-    ``L z = b`` (the same objective less a constant), a k x k problem."""
-    from scipy.linalg import solve_triangular
-    from scipy.optimize import nnls
-
-    G = np.asarray(G, np.float64)
-    L = np.linalg.cholesky(G + (1e-10 * np.trace(G) / len(G) + 1e-300) * np.eye(len(G)))
-    z = solve_triangular(L, np.asarray(b, np.float64), lower=True)
-    sol, _ = nnls(L.T, z, maxiter=50 * len(G) + 100)
-    return sol
-
-
-def _nnls_tall(B: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Non-negative least squares of a tall ``B`` (n x k, n >> k), :func:`_nnls_gram`."""
-    B = np.asarray(B, np.float64)
-    return _nnls_gram(B.T @ B, B.T @ y)
 
 
 def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support) -> np.ndarray:

@@ -7,49 +7,39 @@ sec. 4.2): the spikes of channel ``c`` are those of green stretched by ``s_c = l
 lambda_G`` (FWHM ``width_px * s_c``), as in the registry's ``chromatic_starburst``
 (:func:`simgen.camera.effects.optics._chromatic_starburst`). A pure power-law fall-off is
 scale-free (stretching it only changes its brightness, which the colour gain already takes),
-so a spike's colour changes along its length only through a finite scale along it, in one of
-the registry's length envelope ``exp(-along / (extent_px * s_c))`` (:func:`envelope`: red
-tips, white roots); one extra parameter. (A grating's orders along the spike, a raised cosine
-of period ``proportional to lambda``, for the rainbow bars of some pairs, was tried on
-2026-12-21: it won on the fit tiles of pairs it then lowered held out, and did not win on the
-rainbow pairs; not kept.)
-
-The wavelengths are the sensor's effective ones (``WAVELENGTH_NM``, the default profile's).
+so a spike's colour changes along its length only through a finite scale along it: the
+registry's length envelope ``exp(-along / (extent_px * s_c))`` (:func:`simgen.gap.spikes.
+envelope`: red tips, white roots); one extra parameter. (A grating's orders along the spike,
+a raised cosine of period proportional to lambda, for the rainbow bars of some pairs, was
+tried on 2026-12-21: it won on the fit tiles of a pair it then lowered held out, and did not
+win on the rainbow pairs; not kept.) The wavelengths are the sensor's effective ones
+(``WAVELENGTH_NM``, the default profile's).
 
 Fit. On the spikes kept by the mono fit (their directions, offsets and width unchanged): first
 the mono fit's colour (3 gains) and common scale refitted on them (no new parameter; taken when
 it lowers the fit tiles' log gap on both halves). Then every extent on the grid ``EXTENTS``
-(shares of the image's larger side), with the fall-off chosen again
-from ``fall``, ``fall / 2`` and 0 (an envelope takes over part of the decay) and the
-amplitudes by NNLS on the weighted thin part of the three channels, then the per-channel gains
-and one common scale (``SCALES`` of :mod:`simgen.gap.streaks`) on the fit tiles' log gap, the
-diagnosis's score. The chromatic form replaces the mono one only when its BIC (Schwarz 1978) on the fit
-tiles' log gap, ``n * log(gap / n) + log(n)`` for its extra parameter, is below the
-mono fit's *and* it lowers the log gap on both halves of the fit tiles. The held-out tiles are
-never read here.
+(shares of the image's larger side), with the fall-off chosen again from ``fall``, ``fall /
+2`` and 0 (an envelope takes over part of the decay) and the amplitudes by NNLS on the
+weighted thin part of the three channels, then the per-channel gains and one common scale
+(``SCALES`` of :mod:`simgen.gap.spikes`) on the fit tiles' log gap, the diagnosis's score. The
+chromatic form replaces the mono one only when its BIC (Schwarz 1978) on the fit tiles' log
+gap, ``n * log(gap / n) + log(n)`` for its extra parameter, is below the mono fit's *and* it
+lowers the log gap on both halves of the fit tiles. The held-out tiles are never read here.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from simgen.gap.spikes import SCALES, _nnls_tall, _profile, envelope
+
 WAVELENGTH_NM = (610.0, 540.0, 465.0)  # effective R, G, B (the default sensor profile's)
 EXTENTS = (0.05, 0.1, 0.2, 0.4, 0.8)  # the green spike's 1/e length, shares of max(H, W)
-
-
-def envelope(along, extent, s: float = 1.0):
-    """The chromatic factor along a spike of channel scale ``s``: 1 (``extent`` None) or the
-    length envelope ``exp(-along / (extent * s))``."""
-    if extent is None:
-        return 1.0
-    return np.exp(-np.maximum(along, 0.0) / (extent * s))
 
 
 def channel_fields(geo, proj, core, amps, width, fall, extent=None, scales=(1.0, 1.0, 1.0)):
     """Per channel (n x 3): the sum of the spikes ``amps`` with geometry ``geo`` (along,
     across), width stretched by ``scales`` and times :func:`envelope` (``extent``)."""
-    from simgen.gap.streaks import _profile
-
     out = np.zeros((geo[0][0].shape[0], 3)) if geo else np.zeros((0, 3))
     for c, s in enumerate(scales):
         for (al, ac), pj, c0, amp in zip(geo, proj, core, amps):
@@ -62,8 +52,6 @@ def channel_fields(geo, proj, core, amps, width, fall, extent=None, scales=(1.0,
 def _best_scale(F, thin, w, lr, s0, sat, halves):
     """Per-channel gains of ``F`` on the weighted thin part, then the common scale with the
     lowest log gap: (log gap per half, gains (absolute))."""
-    from simgen.gap.streaks import SCALES
-
     Fw = F * w[:, None]
     gains = np.clip((thin * w[:, None] * Fw).sum(0) / ((Fw * Fw).sum(0) + 1e-30), 0.0, None)
     best = None
@@ -83,8 +71,6 @@ def fit_chromatic(geo, proj, core, amps, width, fall, w, thin, lr, s0, sat, halv
     (green), ``n_extra``, ``falloff``, ``amps``, ``gains`` (per channel, absolute:
     the field of channel ``c`` is ``gains[c] *`` the spikes ``amps`` stretched by ``s_c``),
     ``scales`` and ``log_gap`` (per half)."""
-    from simgen.gap.streaks import _nnls_tall, _profile
-
     if not np.any(amps > 0):
         return None
     n = lr.size
