@@ -70,15 +70,33 @@ removing it would raise the log gap of the fit tiles (the linear fit of the thin
 a line the log gap does not want); the least useful goes first. (Requiring a rise on each of
 the two halves of the fit tiles dropped true rays of the test's streaks.)
 
+Chromatic form (:mod:`simgen.gap.streaks_chroma`): after the elimination, the colour is
+refitted on the kept spikes, and spikes stretched with wavelength (width and a length
+envelope) replace the mono ones when they win on the fit tiles' log gap by more than the BIC
+penalty of the extra parameter (reported as ``chromatic``, else ``None``).
+
 Parameter count (``n_params``): 3 per free or region spike (direction, offset, amplitude; a
 region spike's offset moves nothing but is still counted), 2 per spike on
 a shared direction (offset, amplitude) plus 1 per shared direction used, 2 colour ratios, the
-width and the fall-off.
+width and the fall-off, plus the chromatic form's extra parameters.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from simgen.gap.spikes import (
+    R_CORE_PX,
+    SCALES,
+    _cross,
+    _geometry,
+    _nnls_gram,
+    _nnls_tall,
+    _profile,
+    _projection,
+    spike_basis,
+)
+from simgen.gap.streaks_chroma import fit_chromatic
 
 MAX_SOURCES = 12  # candidate emitters (the sharpest over all sources) ...
 CENTRES_PER_SOURCE = 3  # ... at most this many per clipped region ...
@@ -100,60 +118,13 @@ WIDTHS_PX = (0.8, 1.4)  # spike FWHM grid (analysis pixels)
 FALLOFFS = (0.0, 1.0, 2.0)  # decay exponent grid along a spike
 MAX_SPIKES_TOTAL = 40  # at most this many spikes in all
 MIN_SUPPORT_PX = 1  # a spike is seen on at least this many fit pixels within its FWHM
-R_CORE_PX = 4.0  # the fall-off is flat inside this radius
-CUT_SIGMA = 4.0  # a spike's cross-section is 0 beyond this many sigma (a tail of 3e-4)
 FINE_WIDTHS_PX = (0.6, 0.8, 1.0, 1.2, 1.5, 2.0)  # then width and fall-off on a finer grid
 FINE_FALLOFFS = (0.0, 0.5, 1.0, 1.5, 2.0)
-SCALES = np.geomspace(0.5, 2.0, 7)  # the common scale of all amplitudes, last
 REFINE_DEG = np.linspace(-1.0, 1.0, 9)  # a kept spike's direction refined over these offsets
 REFINE_OFFSET_PX = np.linspace(-2.0, 2.0, 17)  # ... and its line shifted across by these
 REGION_MIN_DIAM_PX = 3.0  # a clipped region this wide (equivalent diameter) or more is also ...
 MAX_REGIONS = 4  # ... an extended emitter (the largest this many): its spikes are its shape's
 RIDGE_MAX_PX = 21  # the thin part's median window grows to twice the widest such region, to this
-
-
-def _geometry(ys, xs, cy, cx, theta):
-    dx, dy = xs - cx, ys - cy
-    return dx * np.cos(theta) + dy * np.sin(theta), -dx * np.sin(theta) + dy * np.cos(theta)
-
-
-def _cross(across, s, proj=None):
-    """A spike's cross-section at ``across``: a Gaussian of sigma ``s`` cut at ``CUT_SIGMA``
-    (a point emitter), or, for an extended emitter, its pixels' across-coordinates ``proj``
-    (the region projected along the spike) each spread by a Gaussian of sigma
-    ``sqrt(s^2 + 1/12)`` (the pixel's width), peak 1."""
-    if proj is None:
-        return np.where(np.abs(across) < CUT_SIGMA * s, np.exp(-0.5 * (across / s) ** 2), 0.0)
-    se = np.sqrt(s * s + 1.0 / 12.0)
-    grid = np.arange(proj.min() - CUT_SIGMA * se, proj.max() + CUT_SIGMA * se + 0.25, 0.25)
-    prof = np.exp(-0.5 * ((grid[:, None] - proj[None, :]) / se) ** 2).sum(axis=1)
-    return np.interp(across, grid, prof / prof.max(), left=0.0, right=0.0)
-
-
-def _projection(e: dict, theta: float):
-    """The across-coordinates of an extended emitter's pixels for a spike in direction
-    ``theta`` (``None`` for a point emitter)."""
-    if e.get("pixels") is None:
-        return None
-    py, px = e["pixels"]
-    return _geometry(py, px, e["centre"][0], e["centre"][1], theta)[1]
-
-
-def _profile(along, across, width_px, falloff, proj=None, core=R_CORE_PX):
-    s = width_px / 2.3548
-    return np.where(along > 0, _cross(across, s, proj)
-                    * np.maximum(along, core) ** (-falloff), 0.0)
-
-
-def spike_basis(shape, cy: float, cx: float, theta: float, width_px: float, falloff: float,
-                proj=None, core: float = R_CORE_PX) -> np.ndarray:
-    """One spike from ``(cy, cx)`` in direction ``theta`` (radians, from +x towards +y): a
-    Gaussian cross-section of FWHM ``width_px`` (or, for an extended emitter, its shape
-    projected across the spike, ``proj``: :func:`_cross`) and ``max(along, core)**-falloff``
-    along it, zero behind the centre (see the module docstring)."""
-    H, W = shape
-    yy, xx = np.mgrid[:H, :W].astype(np.float64)
-    return _profile(*_geometry(yy, xx, cy, cx, theta), width_px, falloff, proj, core)
 
 
 def _sharpness(q: np.ndarray) -> np.ndarray:
@@ -335,26 +306,6 @@ def find_emitters(rdg: np.ndarray, sources: np.ndarray) -> list[dict]:
         out.append({"centre": [cy0, cx0], "angles": _candidate_angles(q[0]), "kind": "region",
                     "pixels": (py, px)})
     return out
-
-
-def _nnls_gram(G: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Non-negative least squares ``min ||B x - y||``, ``x >= 0``, from the Gram matrix ``G =
-    B^T B`` and ``b = B^T y`` alone: with ``G = L L^T`` (Cholesky) it is ``min ||L^T x - z||``,
-    ``L z = b`` (the same objective less a constant), a k x k problem."""
-    from scipy.linalg import solve_triangular
-    from scipy.optimize import nnls
-
-    G = np.asarray(G, np.float64)
-    L = np.linalg.cholesky(G + (1e-10 * np.trace(G) / len(G) + 1e-300) * np.eye(len(G)))
-    z = solve_triangular(L, np.asarray(b, np.float64), lower=True)
-    sol, _ = nnls(L.T, z, maxiter=50 * len(G) + 100)
-    return sol
-
-
-def _nnls_tall(B: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Non-negative least squares of a tall ``B`` (n x k, n >> k), :func:`_nnls_gram`."""
-    B = np.asarray(B, np.float64)
-    return _nnls_gram(B.T @ B, B.T @ y)
 
 
 def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support) -> np.ndarray:
@@ -548,9 +499,19 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     if not keep.any():
         return None
     a_on = np.where(keep, a_on, 0.0)
+    # the chromatic form (spikes stretched with wavelength, simgen.gap.streaks_chroma) when it
+    # wins on the fit tiles' log gap by more than its one extra parameter's BIC penalty
+    chroma = fit_chromatic(geo_on, proj_on, core_on, a_on, width, fall, w, thin, lr, s0, sat,
+                           halves, g_cur, max(H, W))
+    if chroma is not None:
+        colour = np.asarray(chroma["gains"]) / max(float(np.mean(chroma["gains"])), 1e-30)
+        a_on = np.asarray(chroma["amps"]) * float(np.mean(chroma["gains"]))
+        fall = chroma["falloff"]
     amp = np.zeros(len(cols))
     amp[on] = a_on
-    field = np.zeros((H, W))
+    sc = chroma["scales"] if chroma else [1.0, 1.0, 1.0]
+    ext = chroma["extent_px"] if chroma and chroma["form"] else None
+    field = np.zeros((H, W, 3))
     spikes, i = [], 0
     n_free = n_shared = 0
     dirs_used = set()
@@ -559,8 +520,10 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
         for a0 in e["angles"]:
             if amp[i] > 0:
                 (cy, cx), a = cols[i][0]["centre"], cols[i][1]
-                field += amp[i] * spike_basis((H, W), cy, cx, a, width, fall,
-                                              _projection(*cols[i]), core[i])
+                for c in range(3):
+                    field[:, :, c] += amp[i] * colour[c] * spike_basis(
+                        (H, W), cy, cx, a, width * sc[c], fall, _projection(*cols[i]),
+                        core[i], (ext, sc[c]))
                 ang.append(float(np.degrees(a)) % 360.0)
                 a_s.append(float(amp[i]))
                 cen.append([float(cy), float(cx)])
@@ -574,11 +537,14 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
             spikes.append({"centre": e["centre"], "kind": e["kind"], "angles_deg": ang,
                            "amplitudes": a_s, "origins": cen})
     n_spk = int((amp > 0).sum())
-    return {"field": field[:, :, None] * colour[None, None, :], "spikes": spikes,
+    return {"field": field, "spikes": spikes,
             "width_px": float(width), "falloff": float(fall),
             "colour": [float(c) for c in colour], "n_spikes": n_spk,
             "n_candidates": len(cols),
+            "chromatic": None if chroma is None or chroma["form"] is None else {
+                k: chroma[k] for k in ("form", "extent_px", "scales", "wavelength_nm")},
             # 3 per free spike, 2 per spike on a shared direction, 1 per shared direction
-            # used, 2 colour ratios, the width and the fall-off
-            "n_params": 3 * n_free + 2 * n_shared + len(dirs_used) + 4,
+            # used, 2 colour ratios, the width and the fall-off (+ the chromatic form's)
+            "n_params": 3 * n_free + 2 * n_shared + len(dirs_used) + 4
+            + (chroma["n_extra"] if chroma else 0),
             "emitters": ems}
