@@ -93,6 +93,12 @@ def test_registration_tone_and_scene_change(pair):
     assert prob.scene_change_report()["regions"] >= 1
     # and its pixels are out of the fit and the score
     assert not prob.mask[person].any()
+    # opt-in misregistration nuisance: the pair is registered by one shift, so the refined
+    # field stays small, and fewer edge pixels are set aside, the person still out
+    ref = RobustPairGapProblem(F, C, S, misreg_tiles=8)
+    assert ref.misreg["max_px"] < 0.5
+    assert ref.mask.sum() > prob.mask.sum()
+    assert not ref.mask[person].any()
 
 
 @pytest.mark.slow

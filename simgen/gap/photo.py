@@ -59,7 +59,11 @@ before the diagnosis, each by a stated rule:
    shared pairs, it *lowered* the held-out explained shares where the fixed rule worked
    (``flare/22.jpg`` 1.05 -> 0.21, ``9.jpg`` 0.80 -> 0.63, ``7.jpg`` 0.31 -> 0.22) and raised
    them little elsewhere (``4.jpg`` 0.05 -> 0.16): the texture kept is scored as excess that no
-   candidate explains, so it stays opt-in.
+   candidate explains, so it stays opt-in. Opt-in (``misreg_tiles=8``; ``MISREG_TILES``, off by
+   default), a **local misregistration nuisance** (:mod:`simgen.gap.misreg`): a smooth
+   displacement field (one vector per tile, first-order model, Tukey IRLS on the tone-fit
+   pixels, bounded to +-1.5 px) resamples the toned clear shot, so the baseline holds it, and then
+   only the ``MISREG_EDGE_QUANTILE`` strongest-gradient share is set aside (README: measured).
 
 The flare is then explained by the registry effects exactly as for a simulated capture
 (:meth:`simgen.gap.diagnose.GapProblem.diagnose`), except ``starburst``, which is fitted in its
@@ -97,6 +101,8 @@ EDGE_BINS = 10  # edges: gradient bins (deciles) of the measured residual spread
 EDGE_SIGMA_RATIO = 2.0  # ... kept up to the last one within this factor of the smoothest's
 EDGE_SPREAD_Q = 0.9  # ... the spread: this quantile of the absolute residual (tails count)
 EDGE_MIN_KEEP = 0.3  # ... and never fewer than this share of the pixels (the old rule's)
+MISREG_TILES = None  # local misregistration nuisance (simgen.gap.misreg): tiles per side, or off
+MISREG_EDGE_QUANTILE = 0.35  # ... with it on, this share of strongest-gradient pixels set aside
 
 
 def _read_linear(path) -> np.ndarray:
@@ -359,8 +365,8 @@ class RobustPairGapProblem(PairGapProblem):
     the measured processing floor (see the module docstring)."""
 
     def __init__(self, flare_linear: np.ndarray, clear_linear: np.ndarray, sources: np.ndarray,
-                 snr_floor: float = 3.0, edge_quantile: float = 0.7,
-                 edge_sigma_ratio: float | None = None):
+                 snr_floor: float = 3.0, edge_quantile: float | None = None,
+                 edge_sigma_ratio: float | None = None, misreg_tiles: int | None = None):
         from scipy import ndimage
 
         self._gfac = None
@@ -379,6 +385,16 @@ class RobustPairGapProblem(PairGapProblem):
             # the exposure part of the tone map: its median gain where it was fitted
             self.exposure_ratio = float(np.exp(np.median(
                 np.log(toned[use]) - np.log(np.clip(clear_linear[use], 1e-6, None)))))
+        self.misreg = None
+        if misreg_tiles:
+            from simgen.gap.misreg import refine
+
+            # fitted where the tone curve is (away from the glare round the sources); the emitters
+            # are held out of the resampling (their flux would smear)
+            toned, self.misreg = refine(flare_linear, self.tone(np.minimum(clear_linear, 1.0)),
+                                        use, misreg_tiles)
+        if edge_quantile is None:
+            edge_quantile = MISREG_EDGE_QUANTILE if misreg_tiles else 0.7
         toned = np.where(sources[:, :, None], clear_linear, toned)
         with np.errstate(divide="ignore", invalid="ignore"):
             d = np.log(np.clip(flare_linear, 1e-6, None)) - np.log(np.clip(toned, 1e-6, None))
@@ -544,11 +560,12 @@ def diagnose_pair_robust(flare_path, clear_path, width: int = 200,
     gains ``tone`` (the fitted curve), ``scene_change`` (also inside ``verdict``) and
     ``preprocessing`` (registration and sources)."""
     F, C, sources, info = load_pair_robust(flare_path, clear_path, width)
-    prob = RobustPairGapProblem(F, C, sources)
+    prob = RobustPairGapProblem(F, C, sources, misreg_tiles=MISREG_TILES)
     rep = prob.diagnose(list(candidates))
     sc = prob.scene_change_report()
     info["exposure_ratio"] = prob.exposure_ratio
     info["edge_rule"] = getattr(prob, "edge_rule", None)
+    info["misregistration"] = prob.misreg
     rep.update(flare=str(flare_path), clear=str(clear_path), preprocessing=info,
                spikes=prob.spike_directions(), tone=prob.tone.to_dict(), scene_change=sc)
     rep["verdict"]["scene_change"] = sc
