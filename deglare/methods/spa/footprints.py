@@ -13,13 +13,9 @@ from deglare.methods.spa.glare import _basis_column
 
 
 def _components(sat: np.ndarray, max_components: int):
-    """Label 8-connected components; groups: list of (label ids, merged?) largest first."""
-    labels, groups, _ = _components_areas(sat, max_components)
-    return labels, groups
-
-
-def _components_areas(sat: np.ndarray, max_components: int):
-    """:func:`_components` and the pixel count of each label (index 0: the other pixels)."""
+    """Label 8-connected components: ``(labels, groups, counts)``, the groups a list of (label
+    ids, merged?) largest first, ``counts`` the pixel count of each label (index 0: the other
+    pixels)."""
     labels, n = ndimage.label(sat, structure=np.ones((3, 3), bool))
     counts = np.bincount(labels.ravel(), minlength=n + 1)
     areas = counts[1:]

@@ -13,7 +13,7 @@ import numpy as np
 from scipy import ndimage
 
 from deglare.methods.common import gsf_channel
-from deglare.methods.spa.footprints import _components_areas, _Footprint, _layers
+from deglare.methods.spa.footprints import _components, _Footprint, _layers
 from deglare.methods.spa.glare import _Kernel
 from deglare.methods.spa.solver import _solve
 
@@ -347,7 +347,7 @@ class _ChannelProblem:
                tol, lam, direct_budget, max_layers):
         ch = gsf_channel(gsf, c)
         kern = _Kernel(gsf, ch, gsf.pixel_scale(W), y.shape[0], W)
-        labels, groups, areas = _components_areas(sat, max_components)
+        labels, groups, areas = _components(sat, max_components)
         objs = ndimage.find_objects(labels)
         dy, dx = dark_yx
         (ry, rx), (ny, nx), (fy2, fx2) = _near_points(labels, groups, sat, self._band,

@@ -142,7 +142,7 @@ def collect(result: SpaResult, image, gsf, saturation=None, params: dict | None 
             g0 = central_value(gsf, H, W, c)
             if ideal is not None and y.size and float(y.sum()) > 0:
                 row["dark_scene_share_true"] = float(g0 * ideal[dy, dx, c].sum() / y.sum())
-            labels, _ = _components(mask[:, :, c], int(params["max_components"]))
+            labels, _, _ = _components(mask[:, :, c], int(params["max_components"]))
             for s in by_ch.get(c, []):
                 comps.append(_component(s, labels, truth, float(levels[c]), g0, classes))
         chans.append(row)
