@@ -230,21 +230,22 @@ def extended_regions(sources: np.ndarray) -> list[tuple]:
     return out
 
 
-def ridge_window(sources: np.ndarray) -> int:
+def ridge_window(regs: list[tuple]) -> int:
     """The thin part's median window: ``RIDGE_PX``, or twice the widest extended emitter
-    (:func:`extended_regions`) plus one, odd, at most ``RIDGE_MAX_PX`` (a bar as wide as its
-    lamp must survive the median)."""
-    regs = extended_regions(sources)
+    (``regs``, of :func:`extended_regions`) plus one, odd, at most ``RIDGE_MAX_PX`` (a bar as
+    wide as its lamp must survive the median)."""
     if not regs:
         return RIDGE_PX
     return int(min(max(RIDGE_PX, 2 * int(np.ceil(regs[0][0])) + 1), RIDGE_MAX_PX))
 
 
-def find_emitters(rdg: np.ndarray, sources: np.ndarray) -> list[dict]:
+def find_emitters(rdg: np.ndarray, sources: np.ndarray, regions: list | None = None
+                  ) -> list[dict]:
     """Emitters and their candidate spike directions from the ridge image ``rdg``
     (:func:`ridge` of the excess on the fit pixels): for every connected region of ``sources``
     the point within ``EMITTER_REACH_PX`` of it whose angular profile is sharpest (whole
-    pixels), the ``MAX_SOURCES`` sharpest of those refined to a quarter pixel."""
+    pixels), the ``MAX_SOURCES`` sharpest of those refined to a quarter pixel; and the extended
+    ``regions`` (:func:`extended_regions` of ``sources``, computed when None)."""
     from scipy import ndimage
 
     H, W = rdg.shape
@@ -301,7 +302,7 @@ def find_emitters(rdg: np.ndarray, sources: np.ndarray) -> list[dict]:
         out += [{"centre": [float(a), float(b)], "angles": shared, "kind": "shared"}
                 for a, b in zip(cy, cx)]
     # extended emitters: the largest clipped regions as themselves, spikes as wide as they are
-    for _, cy0, cx0, py, px in extended_regions(sources):
+    for _, cy0, cx0, py, px in (extended_regions(sources) if regions is None else regions):
         q = angular_profiles(ys, xs, vals, np.array([cy0]), np.array([cx0]), r1)
         out.append({"centre": [cy0, cx0], "angles": _candidate_angles(q[0]), "kind": "region",
                     "pixels": (py, px)})
@@ -369,9 +370,10 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     if detect is None:
         detect = use
     excess = real - sim0
-    rpx = ridge_window(sources)
+    regs = extended_regions(sources)
+    rpx = ridge_window(regs)
     ems = emitters if emitters is not None else find_emitters(
-        ridge(excess.mean(axis=2), detect, rpx), sources)
+        ridge(excess.mean(axis=2), detect, rpx), sources, regs)
     cols = [(e, a) for e in ems for a in e["angles"]]
     if not cols or use.sum() < 50:
         return None
