@@ -304,6 +304,26 @@ def test_part_filter_smooths_illumination_within_parts_only():
     np.testing.assert_allclose(out_clean[beside], clean[beside], rtol=0.02)
 
 
+def test_part_filter_takes_pixels_with_degenerate_normals():
+    """Independent data: core pixels whose normal AOV is zero or NaN (an anti-aliased pixel
+    whose samples' normals cancel; a generated detector set hit one, and the normal equations
+    were singular) are filtered from themselves alone: no error, finite output, and such a
+    pixel keeps its value (up to the part-sum rescale)."""
+    H, W = 30, 40
+    part = np.zeros((H, W), np.int32)
+    alb = np.full((H, W, 3), 0.5, np.float32)
+    nrm = np.zeros((H, W, 3), np.float32)
+    nrm[..., 2] = 1.0
+    nrm[15, 20] = 0.0
+    nrm[10, 10] = np.nan
+    col = np.full((H, W, 3), 4.0, np.float32)
+    col[15, 20] = 6.0
+    out = DN.part_filter(col, alb, nrm, part)
+    assert np.all(np.isfinite(out))
+    assert out[15, 20] @ YW == pytest.approx(6.0, rel=2e-3)
+    assert out[10, 10] @ YW == pytest.approx(4.0, rel=2e-3)
+
+
 def test_part_filter_keeps_the_mean_beside_a_moderate_step():
     """Independent data (no renderer): one part, uniform albedo, an illumination plateau beside
     a step down to 0.7 or 0.75 of it (a light-pool boundary of 25-30 %: the range term must

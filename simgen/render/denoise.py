@@ -214,8 +214,11 @@ def part_filter(color: np.ndarray, albedo: np.ndarray, normal: np.ndarray,
             # the overlap of the image and its copy shifted by (dy, dx): views, no copies
             ys, yq = slice(max(0, -dy), H - max(0, dy)), slice(max(0, dy), H - max(0, -dy))
             xs, xq = slice(max(0, -dx), W - max(0, dx)), slice(max(0, dx), W - max(0, -dx))
-            w = ((lab[ys, xs] == lab[yq, xq]) & core[ys, xs]
-                 & (np.einsum("ijk,ijk->ij", n[ys, xs], n[yq, xq]) >= p["min_normal_cos"]))
+            w = (lab[ys, xs] == lab[yq, xq]) & core[ys, xs]
+            if dy or dx:  # a pixel always agrees with itself, also where its normal is
+                # degenerate (an anti-aliased AOV whose samples' normals cancel): so every
+                # core pixel has weight >= 1 and its normal equations are regular
+                w &= np.einsum("ijk,ijk->ij", n[ys, xs], n[yq, xq]) >= p["min_normal_cos"]
             d = logy[yq, xq] - logy[ys, xs]
             w = w * np.exp(-(d * d) * inv2r - np.float32((dy * dy + dx * dx)
                                                           / (2 * sigma_s ** 2)))
