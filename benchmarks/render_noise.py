@@ -1,26 +1,42 @@
 """Render-noise measurement (not a test; ``tests/test_render_noise.py`` checks the targets).
 
 For each scene: two renders of frame 0 (layout seed 0) with sampler seeds 1 and 2 at the
-given size and spp (the renderer's defaults: denoiser, light sampling), and one reference
-render at ``--ref-spp`` with Mitsuba's own ``path`` integrator and no denoiser (seed 3). For
-every scene part with at least ``--min-pixels`` 3x3-interior pixels it prints
+given size and spp (the renderer's defaults: denoiser, light sampling), and the reference:
+
+* ``--reference spatial`` (default): ``--ref-seeds`` K independent renders (seeds 101...) at
+  ``--ref-spp`` with the spatial light sampling and no denoiser
+  (:func:`simgen.render.regions.spatial_reference`: unbiased, about 10x less noisy per sample
+  than Mitsuba's ``path``); each region's reference standard error is the spread of the K
+  region means (:func:`~simgen.render.regions.reference_stats`);
+* ``--reference path``: one render at ``--path-spp`` with Mitsuba's own ``path`` integrator
+  and no denoiser (seed 3), as before. With the spatial reference that render is also the
+  independent check of the reference's mean (``path_mean``: path over spatial reference, minus
+  1; ``path_se``: its standard error, from its per-pixel deviation from the spatial
+  reference's mean image over sqrt(N): the box filter and the independent sampler make its
+  pixels independent).
+
+For every scene part with at least ``--min-pixels`` *flat* pixels (:func:`flat`: the 3x3
+interior without the light-pool boundaries and shadow edges, where the reference's smoothed
+luminance changes by more than 5 % per pixel) it prints
 
 * ``noise``: the relative render noise, ``sqrt(mean((Ya - Yb)^2) / 2) / mean((Ya + Yb) / 2)``
-  on the part's interior pixels (``Y``: luminance of glare + ambient, cd/m^2): the per-pixel
-  std of one render over the mean, estimated from the difference of two independent renders;
+  (``Y``: luminance of glare + ambient, cd/m^2): the per-pixel std of one render over the mean,
+  estimated from the difference of two independent renders; on the interior and (``flat_``) on
+  the flat pixels;
 * ``mean``: the mean of the two renders over the reference's mean, minus 1;
-* the same on the part's *flat* pixels (:func:`flat`: the interior without the light-pool
-  boundaries and shadow edges, where the reference's smoothed luminance changes by more than
-  5 % per pixel).
+* ``flat_ref_se``: the reference's relative standard error on the flat pixels, and the
+  verdicts of the rule (:mod:`simgen.render.regions`: noise <= 2 %; mean within 1 % where the
+  reference's SE <= 0.25 %, else n/a).
 
 It also prints the render seconds per frame, wall and process CPU (all threads), the mean
 of the two renders after a warm-up render. Run from an older checkout (``PYTHONPATH``), it
-measures that code (without the ``light_sampling`` argument). The reference is cached in
-``--cache`` (keyed by scene, size and spp).
+measures that code (without the ``light_sampling`` argument). References are cached in
+``--cache`` (keyed by scene, size, spp and seeds).
 
 Usage: ``python benchmarks/render_noise.py [--scenes tunnel,night_road] [--size 400x225]
-[--spp 8] [--ref-spp 256] [--light-sampling spatial|global] [--denoiser auto|oidn|none]
-[--no-part-filter] [--json]``.
+[--spp 8] [--reference spatial|path] [--ref-spp 128] [--ref-seeds 8] [--path-spp 256]
+[--light-sampling spatial|global] [--denoiser auto|oidn|none] [--no-part-filter]
+[--min-pixels 100] [--json]``.
 """
 
 from __future__ import annotations
@@ -36,11 +52,13 @@ import numpy as np
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
+from simgen.render import regions as RG  # noqa: E402
 from simgen.render.regions import flat, interior  # noqa: E402
 from simgen.render.renderer import render_description, select_variant  # noqa: E402
 from simgen.render.scenes import build_scene  # noqa: E402
 
 YW = np.array([0.2126, 0.7152, 0.0722])
+REF_SEED0 = 101
 
 
 def _render(desc, w, h, spp, seed, variant, denoiser, light_sampling, part_filter=True):
@@ -57,6 +75,7 @@ def _render(desc, w, h, spp, seed, variant, denoiser, light_sampling, part_filte
 
 
 def reference(scene: str, w: int, h: int, spp: int, variant: str, cache: Path) -> dict:
+    """Mitsuba's ``path`` integrator, one render at ``spp``, no denoiser (seed 3)."""
     f = cache / f"ref_{scene}_{w}x{h}_{spp}.npz"
     if f.exists():
         z = np.load(f, allow_pickle=False)
@@ -69,8 +88,30 @@ def reference(scene: str, w: int, h: int, spp: int, variant: str, cache: Path) -
     return out
 
 
+def spatial_reference(scene: str, w: int, h: int, spp: int, k: int, variant: str,
+                      cache: Path) -> dict:
+    """:func:`simgen.render.regions.spatial_reference`, seeds ``REF_SEED0 ... + k - 1``."""
+    f = cache / f"spref_{scene}_{w}x{h}_{spp}x{k}.npz"
+    if f.exists():
+        z = np.load(f, allow_pickle=False)
+        return {"Y": z["Y"], "part_index": z["part_index"], "names": list(z["names"])}
+    out = RG.spatial_reference(build_scene(scene, 0, 0), w, h, spp,
+                               range(REF_SEED0, REF_SEED0 + k), variant)
+    cache.mkdir(parents=True, exist_ok=True)
+    np.savez(f, Y=out["Y"], part_index=out["part_index"], names=np.array(out["names"]))
+    return out
+
+
+def _path_check(yp: np.ndarray, ybar: np.ndarray, q: np.ndarray) -> tuple:
+    """(path mean / spatial-reference mean - 1, its relative SE) on the pixels ``q``."""
+    mp, ms = yp[q].mean(), ybar[q].mean()
+    se = np.std(yp[q] - ybar[q], ddof=1) / np.sqrt(q.sum()) / ms
+    return float(mp / ms - 1), float(se)
+
+
 def measure(scene: str, w: int, h: int, spp: int, ref_spp: int, light_sampling: str,
-            denoiser: str, cache: Path, min_pixels: int, part_filter: bool = True) -> dict:
+            denoiser: str, cache: Path, min_pixels: int, part_filter: bool = True,
+            ref_kind: str = "spatial", ref_seeds: int = 8, path_spp: int = 256) -> dict:
     v = select_variant()
     desc = build_scene(scene, 0, 0)
     _render(desc, w, h, spp, 9, v, denoiser, light_sampling, part_filter)  # warm-up: kernel compilation
@@ -81,29 +122,44 @@ def measure(scene: str, w: int, h: int, spp: int, ref_spp: int, light_sampling: 
         secs.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
         frames.append(fr.glare_scene() @ YW)
-    ref = reference(scene, w, h, ref_spp, v, cache)
+    path = reference(scene, w, h, path_spp, v, cache)
+    if ref_kind == "spatial":
+        ref = spatial_reference(scene, w, h, ref_spp, ref_seeds, v, cache)
+        ys = ref["Y"]
+    else:
+        ref, ys = path, path["Y"][None]
+    ybar = ys.mean(axis=0)
     names = np.array(ref["names"] + ["<none>"])[ref["part_index"]]
     Ya, Yb = frames
     parts = {}
     for p in sorted(set(ref["names"])):
         m = interior(names == p)
-        if m.sum() < min_pixels or ref["Y"][m].mean() <= 0:
+        f = flat(names == p, ybar)
+        if f.sum() < min_pixels or ybar[m].mean() <= 0:
             continue
-        f = flat(names == p, ref["Y"])
         row = {"pixels": int(m.sum()), "flat_pixels": int(f.sum()),
-               "luminance_cd_m2": float(ref["Y"][m].mean())}
+               "luminance_cd_m2": float(ybar[m].mean())}
         for tag, q in (("", m), ("flat_", f)):
-            if q.sum() < 50:
-                row[tag + "noise"] = row[tag + "mean"] = None
-                continue
             mean = 0.5 * (Ya[q] + Yb[q]).mean()
             row[tag + "noise"] = float(np.sqrt(np.mean((Ya[q] - Yb[q]) ** 2) / 2) / mean)
-            row[tag + "mean"] = float(mean / ref["Y"][q].mean() - 1)
+            row[tag + "mean"] = float(mean / ybar[q].mean() - 1)
+        rm, se = RG.reference_stats(ys, f)
+        row["flat_ref_se"] = None if not np.isfinite(se) else se
+        row["flat_noise_ok"] = bool(row["flat_noise"] <= RG.MAX_NOISE)
+        row["flat_mean_ok"] = RG.judge_mean(0.5 * (Ya[f] + Yb[f]).mean(), rm, se)
+        if ref_kind == "spatial":
+            row["flat_path_mean"], row["flat_path_se"] = _path_check(path["Y"], ybar, f)
         parts[p] = row
-    return {"scene": scene, "size": f"{w}x{h}", "spp": spp, "ref_spp": ref_spp,
+    return {"scene": scene, "size": f"{w}x{h}", "spp": spp, "reference": ref_kind,
+            "ref_spp": ref_spp if ref_kind == "spatial" else path_spp,
+            "ref_seeds": ref_seeds if ref_kind == "spatial" else 1, "path_spp": path_spp,
             "light_sampling": light_sampling, "denoiser": denoiser, "part_filter": part_filter,
             "render_s_per_frame": float(np.mean(secs)), "render_cpu_s_per_frame":
             float(np.mean(cpu)), "parts": parts}
+
+
+def _pct(x, fmt="{:+6.2f}"):
+    return "   n/a" if x is None else fmt.format(100 * x)
 
 
 def main(argv=None) -> int:
@@ -111,10 +167,16 @@ def main(argv=None) -> int:
     ap.add_argument("--scenes", default="tunnel,night_road")
     ap.add_argument("--size", default="400x225")
     ap.add_argument("--spp", type=int, default=8)
-    ap.add_argument("--ref-spp", type=int, default=256)
+    ap.add_argument("--reference", choices=("spatial", "path"), default="spatial")
+    ap.add_argument("--ref-spp", type=int, default=128,
+                    help="spp of each spatial reference render")
+    ap.add_argument("--ref-seeds", type=int, default=8,
+                    help="independent spatial reference renders (K)")
+    ap.add_argument("--path-spp", type=int, default=256,
+                    help="spp of the path-integrator render (the reference's check)")
     ap.add_argument("--light-sampling", default="auto")
     ap.add_argument("--denoiser", default="auto")
-    ap.add_argument("--min-pixels", type=int, default=300)
+    ap.add_argument("--min-pixels", type=int, default=100, help="flat pixels of a part")
     ap.add_argument("--cache", type=Path, default=Path("/tmp/simgen_render_noise"))
     ap.add_argument("--no-part-filter", action="store_true",
                     help="without the label-aware illumination filter after the denoiser")
@@ -122,22 +184,29 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     w, h = (int(x) for x in a.size.lower().split("x"))
     res = [measure(s, w, h, a.spp, a.ref_spp, a.light_sampling, a.denoiser, a.cache,
-                   a.min_pixels, not a.no_part_filter) for s in a.scenes.split(",")]
+                   a.min_pixels, not a.no_part_filter, a.reference, a.ref_seeds, a.path_spp)
+           for s in a.scenes.split(",")]
     if a.json:
         print(json.dumps(res, indent=1))
         return 0
     for r in res:
+        ref = (f"{r['ref_seeds']} x {r['ref_spp']} spp, spatial, no denoiser; check: path "
+               f"{r['path_spp']} spp" if r["reference"] == "spatial"
+               else f"{r['ref_spp']} spp, path, no denoiser")
         print(f"{r['scene']} {r['size']} {r['spp']} spp, light sampling {r['light_sampling']}, "
               f"denoiser {r['denoiser']}, part filter {'on' if r['part_filter'] else 'off'}: "
               f"{r['render_s_per_frame']:.2f} s/frame "
-              f"({r['render_cpu_s_per_frame']:.2f} CPU s) "
-              f"(reference {r['ref_spp']} spp, path, no denoiser)")
+              f"({r['render_cpu_s_per_frame']:.2f} CPU s) (reference {ref})")
         for p, d in r["parts"].items():
-            fl = ("  flat: n/a" if d["flat_noise"] is None else
-                  f"  flat {d['flat_pixels']:6d} px  noise {100 * d['flat_noise']:6.2f} %  "
-                  f"mean {100 * d['flat_mean']:+6.2f} %")
-            print(f"  {p:24s} {d['pixels']:6d} px  noise {100 * d['noise']:6.2f} %  "
-                  f"mean {100 * d['mean']:+6.2f} %{fl}  (ref {d['luminance_cd_m2']:.3g} cd/m^2)")
+            ok = {True: "ok", False: "FAIL", None: "n/a"}
+            path = (f"  path {_pct(d['flat_path_mean'])} +- {_pct(d['flat_path_se'], '{:.2f}')} %"
+                    if "flat_path_mean" in d else "")
+            print(f"  {p:24s} flat {d['flat_pixels']:6d} px  noise "
+                  f"{_pct(d['flat_noise'], '{:6.2f}')} % ({ok[d['flat_noise_ok']]:4s}) "
+                  f"mean {_pct(d['flat_mean'])} % ({ok[d['flat_mean_ok']]:4s}) ref SE "
+                  f"{_pct(d['flat_ref_se'], '{:5.2f}')} %{path}  "
+                  f"[interior {d['pixels']} px: {_pct(d['noise'], '{:.2f}')} / "
+                  f"{_pct(d['mean'])} %]  (ref {d['luminance_cd_m2']:.3g} cd/m^2)")
     return 0
 
 

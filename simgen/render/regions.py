@@ -28,3 +28,49 @@ def flat(mask: np.ndarray, yref: np.ndarray, sigma: float = 2.0,
     sm = num / np.maximum(den, 1e-9)
     gy, gx = np.gradient(sm)
     return interior(mask) & (np.hypot(gx, gy) <= max_grad * np.maximum(sm, 1e-12))
+
+
+#: the mean rule (README, "Render noise"): a region's mean must be within ``MEAN_TOL`` of the
+#: reference's where the reference's own relative standard error is at most ``MAX_REF_SE``
+#: (a quarter of the tolerance: its error then moves the verdict by at most a quarter of the
+#: bound); where it is larger the mean is not judged (n/a), and the SE is always reported
+MEAN_TOL = 0.01
+MAX_REF_SE = 0.0025
+#: the noise rule: relative std between two independent renders on a flat region
+MAX_NOISE = 0.02
+
+
+def spatial_reference(desc, width: int, height: int, spp: int, seeds, variant: str) -> dict:
+    """The reference the mean rule is judged against: ``len(seeds)`` independent renders at
+    ``spp`` with the spatial light sampling and no denoiser (unbiased, checked against
+    Mitsuba's own ``path`` integrator in ``tests/test_render_noise.py``, and about 10x less
+    noisy per sample than it). ``Y``: the K luminance images (cd/m^2, glare + ambient), so that
+    :func:`reference_stats` gives each region's mean and its standard error from the spread
+    of the K independent region means."""
+    from simgen.render.renderer import Y_WEIGHTS, render_description
+
+    ys, fr = [], None
+    for s in seeds:
+        fr = render_description(desc, width, height, spp, int(s), 0, variant, denoiser="none",
+                                light_sampling="spatial", groups_to_render=("glare", "ambient"))
+        ys.append((fr.glare_scene() @ Y_WEIGHTS).astype(np.float64))
+    return {"Y": np.stack(ys), "part_index": fr.part_index, "names": list(fr.part_names)}
+
+
+def reference_stats(ys: np.ndarray, mask: np.ndarray) -> tuple:
+    """(mean, relative standard error) over the pixels ``mask`` of the K independent
+    reference renders ``ys`` (K x H x W): the mean of the K region means, and the std of those
+    means (ddof 1) over sqrt(K), relative to the mean. (nan, nan) for an empty region or K < 2."""
+    if ys.shape[0] < 2 or not mask.any():
+        return float("nan"), float("nan")
+    means = ys[:, mask].mean(axis=1)
+    m = float(means.mean())
+    return m, float(means.std(ddof=1) / np.sqrt(len(means)) / m) if m > 0 else float("nan")
+
+
+def judge_mean(mean: float, ref_mean: float, ref_se: float) -> bool | None:
+    """The mean rule: True / False where the reference can judge it (``ref_se`` <=
+    ``MAX_REF_SE``), None (n/a) where it cannot."""
+    if not np.isfinite(ref_se) or ref_se > MAX_REF_SE or not ref_mean > 0:
+        return None
+    return bool(abs(mean / ref_mean - 1.0) <= MEAN_TOL)
