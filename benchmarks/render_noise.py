@@ -34,7 +34,7 @@ measures that code (without the ``light_sampling`` argument). References are cac
 ``--cache`` (keyed by scene, size, spp and seeds).
 
 Usage: ``python benchmarks/render_noise.py [--scenes tunnel,night_road] [--size 400x225]
-[--spp 8] [--reference spatial|path] [--ref-spp 128] [--ref-seeds 8] [--path-spp 256]
+[--spp 8] [--reference spatial|path] [--ref-spp 36] [--ref-seeds 8] [--path-spp 256]
 [--light-sampling spatial|global] [--denoiser auto|oidn|none] [--no-part-filter]
 [--min-pixels 100] [--json]``.
 """
@@ -168,7 +168,7 @@ def main(argv=None) -> int:
     ap.add_argument("--size", default="400x225")
     ap.add_argument("--spp", type=int, default=8)
     ap.add_argument("--reference", choices=("spatial", "path"), default="spatial")
-    ap.add_argument("--ref-spp", type=int, default=128,
+    ap.add_argument("--ref-spp", type=int, default=36,
                     help="spp of each spatial reference render")
     ap.add_argument("--ref-seeds", type=int, default=8,
                     help="independent spatial reference renders (K)")

@@ -1,14 +1,18 @@
 """Render noise with the renderer's defaults (OIDN denoiser, spatial light sampling,
 multi-jittered samples): relative std between two independent renders (same layout, sampler
-seeds 1 and 2) on flat regions, and the mean against a high-spp reference rendered by
-Mitsuba's own path integrator without denoiser; the sources (directly seen emitters) keep
-their luminance. Also the parts of the spatial light sampling (simgen/render/lights.py)."""
+seeds 1 and 2) on every flat region of both demo scenes, and the mean against a reference
+that can judge 1 %: K independent renders with the spatial light sampling and no denoiser
+(unbiased: checked against Mitsuba's own path integrator below), whose standard error comes
+from the spread of the K region means (``simgen.render.regions``: the rule). The sources
+(directly seen emitters) keep their luminance. Also the parts of the spatial light sampling
+(simgen/render/lights.py)."""
 
 import numpy as np
 import pytest
 
 from simgen.render import denoise as DN
 from simgen.render import lights as LS
+from simgen.render import regions as RG
 from simgen.render.regions import flat, interior
 from simgen.render.renderer import render_description, select_variant
 from simgen.render.scenes import build_scene
@@ -17,7 +21,24 @@ YW = np.array([0.2126, 0.7152, 0.0722])
 W, H = 160, 90
 SPP = 48  # the demo's samples per frame (400 x 225 x 8 spp = 160 x 90 x 50) at this size,
 # rounded down to a count the multi-jittered sampler takes as it is (6 x 8)
-REF_SPP = 512
+REF_SPP, REF_SEEDS = 64, tuple(range(101, 109))   # K = 8 independent reference renders
+MIN_FLAT = 30   # every part with at least this many flat pixels at 160 x 90 is measured
+
+# (scene, part): the verdicts measured at this size (README, "Render noise"); a known miss is
+# an xfail(strict): it fails the suite the day the target is met, so that the list stays true
+# (measured 2026-12-22; README "Render noise" has the numbers)
+KNOWN_MISS = {
+    ("tunnel", "walkway_l", "noise"): "2.08 % (53 flat px, a thin strip)",
+    ("night_road", "treeline_l", "noise"): "2.05 % (58 flat px; albedo 0.03)",
+    ("night_road", "treeline_r", "mean"): "-1.50 % against a reference SE of 0.20 %",
+}
+MEAN_NA = {("night_road", "hazard_car_windows"),   # reference SE 0.38 % (glossy)
+           ("night_road", "treeline_l")}           # reference SE 0.72 %
+PARTS = {"tunnel": ("bus01_body", "ceiling", "road", "walkway_l", "walkway_r", "wall_l_lower",
+                    "wall_l_upper", "wall_r_lower", "wall_r_upper"),
+         "night_road": ("hazard_car_windows", "road", "treeline_l", "treeline_r", "verge_r")}
+
+_MEASURED = {}   # within one test run only: the renders of a scene are shared by its checks
 
 
 def rel_noise(ya, yb, m):
@@ -25,47 +46,90 @@ def rel_noise(ya, yb, m):
     return np.sqrt(np.mean((ya[m] - yb[m]) ** 2) / 2) / (0.5 * (ya[m] + yb[m]).mean())
 
 
-def _renders(scene):
+def _measure(scene):
+    if scene in _MEASURED:
+        return _MEASURED[scene]
     v = select_variant()
     desc = build_scene(scene, 0, 0)
     a, b = (render_description(desc, W, H, SPP, s, 0, v, denoiser="oidn") for s in (1, 2))
-    # the reference: Mitsuba's own path integrator (global emitter choice), no denoiser
-    ref = render_description(desc, W, H, REF_SPP, 3, 0, v, denoiser="none",
-                             light_sampling="global")
-    names = np.array(ref.part_names + ["<none>"])[ref.part_index]
-    return a, b, ref, names
+    ref = RG.spatial_reference(desc, W, H, REF_SPP, REF_SEEDS, v)
+    names = np.array(ref["names"] + ["<none>"])[ref["part_index"]]
+    Ya, Yb = (f.glare_scene() @ YW for f in (a, b))
+    ybar = ref["Y"].mean(axis=0)
+    rows = {}
+    for p in sorted(set(ref["names"])):
+        f = flat(names == p, ybar)
+        if f.sum() < MIN_FLAT:
+            continue
+        rm, se = RG.reference_stats(ref["Y"], f)
+        mean = 0.5 * (Ya[f] + Yb[f]).mean()
+        rows[p] = {"noise": rel_noise(Ya, Yb, f), "mean": mean / rm - 1, "ref_se": se,
+                   "mean_ok": RG.judge_mean(mean, rm, se)}
+    _MEASURED[scene] = {"a": a, "b": b, "ref": ref, "names": names, "rows": rows}
+    return _MEASURED[scene]
+
+
+def _cases():
+    for scene, parts in PARTS.items():
+        for part in parts:
+            for check in ("noise", "mean"):
+                miss = KNOWN_MISS.get((scene, part, check))
+                yield pytest.param(scene, part, check, id=f"{scene}-{part}-{check}",
+                                   marks=[pytest.mark.xfail(strict=True, reason=miss)]
+                                   if miss else [])
+
+
+needs_oidn = pytest.mark.skipif(not DN.available(), reason="pyoidn not importable")
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not DN.available(), reason="pyoidn not importable")
-def test_tunnel_noise_and_mean_on_flat_regions_and_sources():
-    """The tunnel at the demo's samples per frame with the renderer's defaults (OIDN, spatial
-    light sampling, 4 light samples per vertex in the glare group, the label-aware illumination
-    filter): the target, relative noise <= 2 % on the flat regions of the road, walkway, walls
-    and ceiling (measured 0.28 / 0.45 / 0.48-0.49 / 0.36-0.49 / 1.93 %; the ceiling, lit only
-    by light reflected from the walls and road, was 3.4 % without the filter) and their means
-    within 1 % of the reference (measured -0.64 to +0.16 %; the upper right wall -0.64 %,
-    -0.26 % without the filter, -0.89 % with the filter's former wider range term). The
-    sources keep their luminance."""
-    a, b, ref, names = _renders("tunnel")
+@needs_oidn
+@pytest.mark.parametrize("scene", list(PARTS))
+def test_every_flat_region_is_measured(scene):
+    """The parts with at least MIN_FLAT flat pixels are exactly the listed ones (none is left
+    out of the rule silently), and the reference can judge the mean (SE <= 0.25 %) on every
+    one of them but the listed few."""
+    rows = _measure(scene)["rows"]
+    assert sorted(rows) == sorted(PARTS[scene])
+    na = {p for p, r in rows.items() if r["mean_ok"] is None}
+    assert na == {p for s, p in MEAN_NA if s == scene}, {p: rows[p]["ref_se"] for p in na}
+
+
+@pytest.mark.slow
+@needs_oidn
+@pytest.mark.parametrize(("scene", "part", "check"), list(_cases()))
+def test_flat_region_noise_and_mean(scene, part, check):
+    """The target on one flat region at the demo's samples per frame (160 x 90, 48 spp): the
+    relative noise between two renders <= 2 % (RG.MAX_NOISE), and the mean of the two within
+    1 % of the reference where the reference's SE is at most 0.25 % (RG.judge_mean; n/a
+    elsewhere: then the check is only that the SE is reported)."""
+    r = _measure(scene)["rows"][part]
+    if check == "noise":
+        assert r["noise"] <= RG.MAX_NOISE, r
+    elif r["mean_ok"] is None:
+        assert (scene, part) in MEAN_NA and r["ref_se"] > RG.MAX_REF_SE, r
+    else:
+        assert r["mean_ok"], r
+
+
+@pytest.mark.slow
+@needs_oidn
+def test_tunnel_defaults_and_sources_keep_their_luminance():
+    """The tunnel renders with the defaults (OIDN, spatial light sampling, 4 light samples
+    per vertex in the glare group, the label-aware illumination filter). The sources: the
+    luminaires (small: all their pixels and a 1-px ring, so that the split of an edge pixel's
+    light between the lamp and its neighbour, anti-aliasing noise, cancels) and the exit sky
+    keep their luminance within 1 % of the reference (the mean of the two renders)."""
+    from scipy.ndimage import binary_dilation
+
+    d = _measure("tunnel")
+    a, b, names = d["a"], d["b"], d["names"]
     assert a.meta["denoise"]["method"] == "oidn"
     assert a.meta["denoise"]["light_sampling"] == "spatial"
     assert a.meta["denoise"]["light_samples"] == {"glare": 4, "ambient": 1}
     assert a.meta["denoise"]["part_filter"] == DN.PART_FILTER
-    Ya, Yb, Yr = (f.glare_scene() @ YW for f in (a, b, ref))
-    for part, min_px, max_noise in (("road", 300, 0.02), ("walkway_r", 300, 0.02),
-                                    ("wall_r_lower", 300, 0.02), ("wall_l_lower", 300, 0.02),
-                                    ("wall_r_upper", 150, 0.02), ("wall_l_upper", 150, 0.02),
-                                    ("ceiling", 300, 0.02)):
-        m = flat(names == part, Yr)
-        assert m.sum() > min_px, part
-        assert rel_noise(Ya, Yb, m) <= max_noise, (part, rel_noise(Ya, Yb, m))
-        assert 0.5 * (Ya[m] + Yb[m]).mean() == pytest.approx(Yr[m].mean(), rel=0.01), part
-    # sources: the luminaires (small: all their pixels and a 1-px ring, so that the split of
-    # an edge pixel's light between the lamp and its neighbour, anti-aliasing noise, cancels)
-    # and the exit sky; the mean of the two renders
-    from scipy.ndimage import binary_dilation
-
+    Ya, Yb = (f.glare_scene() @ YW for f in (a, b))
+    Yr = d["ref"]["Y"].mean(axis=0)
     lamps = binary_dilation(np.char.startswith(names.astype(str), "tunnel_lamp_")
                             & ~np.char.startswith(names.astype(str), "tunnel_lamp_housing"),
                             np.ones((3, 3), bool))
@@ -76,25 +140,17 @@ def test_tunnel_noise_and_mean_on_flat_regions_and_sources():
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not DN.available(), reason="pyoidn not importable")
-def test_night_road_noise_and_mean_on_flat_regions():
-    """The night road at the demo's samples per frame: the target, relative noise <= 2 % on the
-    flat road (measured 0.98 %; 1.3 % without the illumination filter, 2.2 % also with one
-    light sample per vertex, where 94 % of the squared difference was in the bright pool in
-    front of the oncoming car's headlamps) and on the flat verge (0.21 %; 0.5 %), their means
-    within 1 % of the reference (+0.07 / -0.17 %). The whole road interior, the pool's boundary
-    included, <= 3 % (measured 1.6 %, 1.3 % with the range term 0.2; 2.1 % without the
-    filter, 3.2 % with one light sample)."""
-    a, b, ref, names = _renders("night_road")
-    Ya, Yb, Yr = (f.glare_scene() @ YW for f in (a, b, ref))
-    for part in ("road", "verge_r"):
-        m = flat(names == part, Yr)
-        assert m.sum() > 300, part
-        assert rel_noise(Ya, Yb, m) <= 0.02, (part, rel_noise(Ya, Yb, m))
-        assert 0.5 * (Ya[m] + Yb[m]).mean() == pytest.approx(Yr[m].mean(), rel=0.01), part
-    m = interior(names == "road")
+@needs_oidn
+def test_night_road_whole_road_interior():
+    """The night road's whole road interior, the light pools' boundaries included: noise
+    <= 3 %, mean within 1 % of the reference."""
+    d = _measure("night_road")
+    Ya, Yb = (f.glare_scene() @ YW for f in (d["a"], d["b"]))
+    m = interior(d["names"] == "road")
+    rm, se = RG.reference_stats(d["ref"]["Y"], m)
+    assert se <= RG.MAX_REF_SE
     assert rel_noise(Ya, Yb, m) <= 0.03
-    assert 0.5 * (Ya[m] + Yb[m]).mean() == pytest.approx(Yr[m].mean(), rel=0.01)
+    assert 0.5 * (Ya[m] + Yb[m]).mean() == pytest.approx(rm, rel=RG.MEAN_TOL)
 
 
 @pytest.mark.slow
@@ -325,3 +381,24 @@ def test_part_filter_keeps_the_mean_beside_a_moderate_step():
             out = DN.part_filter(noisy, alb, nrm, part)
             assert (out[beside] @ YW).mean() == pytest.approx((noisy[beside] @ YW).mean(),
                                                               rel=5e-3), step
+
+
+def test_reference_stats_and_the_mean_rule():
+    """Independent data: K renders of a region with a known mean 2.0 and per-pixel noise;
+    the SE from the spread of the K region means matches the known sigma / sqrt(N K) within
+    its own sampling error; the rule judges only where that SE is <= 0.25 % (n/a, None,
+    elsewhere; never a pass from nothing: one render or an empty region gives nan and n/a)."""
+    rng = np.random.default_rng(5)
+    K, n, sigma = 64, 400, 0.2
+    ys = 2.0 + sigma * rng.standard_normal((K, 20, 20))
+    m = np.ones((20, 20), bool)
+    mean, se = RG.reference_stats(ys, m)
+    assert mean == pytest.approx(2.0, abs=4 * sigma / np.sqrt(n * K))
+    assert se == pytest.approx(sigma / np.sqrt(n * K) / 2.0, rel=0.3)
+    assert RG.judge_mean(2.0 * 1.009, 2.0, 0.002) is True
+    assert RG.judge_mean(2.0 * 1.011, 2.0, 0.002) is False
+    assert RG.judge_mean(2.0 * 0.989, 2.0, 0.002) is False
+    assert RG.judge_mean(2.0, 2.0, 0.003) is None
+    assert all(np.isnan(RG.reference_stats(ys[:1], m)))
+    assert all(np.isnan(RG.reference_stats(ys, np.zeros_like(m))))
+    assert RG.judge_mean(2.0, *RG.reference_stats(ys[:1], m)) is None
