@@ -186,6 +186,33 @@ def test_spatial_light_sampling_is_unbiased_and_less_noisy_without_denoiser():
             assert 0.5 * (Y[0][m] + Y[1][m]).mean() == pytest.approx(Yh[0][m].mean(), rel=0.015)
 
 
+@pytest.mark.slow
+def test_spatial_reference_mean_matches_mitsubas_path_on_the_night_road():
+    """The reference's independent check where the light is headlamp beams and street lamps:
+    regions.spatial_reference (2 x 16 spp, no denoiser) against Mitsuba's own path integrator
+    (global emitter choice, independent sampler, 256 spp) at 96x54 on the road and right verge
+    interiors. Both are unbiased, so they agree within 3 combined standard errors (the
+    reference's from its 2 region means, path's from its independent pixels' deviation from
+    the reference's mean image) and within 1.5 %; the combined SE is <= 0.6 %, so the check
+    can fail (measured +0.20 / +0.15 %, combined SE 0.40 / 0.46 %)."""
+    v = select_variant()
+    desc = build_scene("night_road", 0, 0)
+    ref = RG.spatial_reference(desc, 96, 54, 16, (1, 2), v)
+    hi = render_description(desc, 96, 54, 256, 5, 0, v, denoiser="none", light_sampling="global",
+                            groups_to_render=("glare", "ambient"))
+    yh = hi.glare_scene() @ YW
+    ybar = ref["Y"].mean(axis=0)
+    names = np.array(ref["names"] + ["<none>"])[ref["part_index"]]
+    for part in ("road", "verge_r"):
+        m = interior(names == part)
+        assert m.sum() > 300, part
+        rm, se = RG.reference_stats(ref["Y"], m)
+        se_path = np.std(yh[m] - ybar[m], ddof=1) / np.sqrt(m.sum()) / rm
+        comb = np.hypot(se, se_path)
+        assert comb <= 0.006, (part, se, se_path)
+        assert abs(rm / yh[m].mean() - 1) <= min(3 * comb, 0.015), (part, rm / yh[m].mean())
+
+
 def test_light_samples_must_be_positive():
     """The integrator refuses fewer than one next-event estimate per vertex."""
     from simgen.errors import InputError
