@@ -24,9 +24,11 @@ def test_new_effects_are_registered_with_sources_and_bounds():
     import simgen.camera.effects.core as core
 
     assert core.EFFECTS is EFFECTS  # one table, importable from the old path
+    stages = {"row_temporal": "readout", "noise_mismatch": "readout", "led_flicker": "electrons",
+              "row_fpn": "readout", "column_fpn": "readout", "blooming": "electrons"}
+    assert {n: EFFECTS[n].stage for n in stages} == stages
     for name in ("row_temporal", "noise_mismatch", "led_flicker"):
         eff = EFFECTS[name]
-        assert eff.stage == "electrons"
         assert "(" in eff.apply.__doc__  # a cited source
         for p in eff.params.values():
             assert p.lo <= p.default <= p.hi
@@ -131,3 +133,82 @@ def test_gain_and_read_noise_mismatch_recovered_by_photon_transfer(prof):
     real2 = eff.expose(rad, T_MS, seed=4, white_balance="none").linear
     r2 = compare_noise(GapProblem(rad, real2, sim_cam, T_MS))
     assert abs(r2["gain_ratio"] - 1.6) < 0.2 and 6.0 < r2["read_noise_e"] < 20.0
+
+
+def _saturating_profile(prof, full_well_e):
+    """The profile without CFA, read noise, DSNU and dark current (so a full pixel reads exactly
+    ``K (FW + offset) + black``), with the given full well."""
+    s = dataclasses.replace(prof.sensor, cfa=None, read_noise_e=0.0, dsnu_e=0.0,
+                            dark_current_e_per_s=0.0, full_well_e=full_well_e)
+    return dataclasses.replace(prof, sensor=s)
+
+
+@pytest.mark.parametrize("fw_margin_e", [3000.0, 60.0])
+def test_row_offsets_act_after_the_full_well_clip(prof, fw_margin_e):
+    """Rule (EMVA 1288 Release 4.0, sec. 2.1-2.2): the full well limits the charge; row offsets
+    are added by the readout after it. So a pixel at full well reads ``K (FW + offset_row) +
+    black``, rounded and clipped to the ADC range, and its linear value is that above black
+    clipped at the white level. ``fw_margin_e``: the full well this far below the ADC's top (in
+    electrons): 3000 keeps every row inside the ADC range, 60 sends the rows with offsets above
+    ~60 e into the ADC clip."""
+    K = prof.sensor.conversion_gain_dn_per_e
+    top_e = (prof.sensor.max_dn - prof.sensor.black_level_dn) / K
+    p = _saturating_profile(prof, top_e - fw_margin_e)
+    s = p.sensor
+    sigma, H, W = 100.0, 96, 8
+    cam = Camera(p, effects=[("row_fpn", {"sigma_e": sigma, "seed": 7})])
+    opt = np.full((H, W, 3), 1e5, np.float64)  # > 100 x the full well in every channel
+    t_ms = 10.0
+    assert (cam.raw_mean(opt, t_ms) / K).min() > 50 * s.full_well_e
+    cap = cam.capture(opt, t_ms, seed=3, white_balance="none")
+    # the row offsets as the effect draws them (on zeros: the offsets alone)
+    ctx = cam.context(H, W)
+    off = EFFECTS["row_fpn"].apply(np.zeros((H, W, 3), np.float32), ctx, sigma, 7)[:, 0, 0]
+    assert off.std() > 50.0
+    raw_expect = np.clip(np.rint(K * (s.full_well_e + off.astype(np.float64))
+                                 + s.black_level_dn), 0, s.max_dn)
+    raw = cap.raw.astype(np.float64)
+    assert raw.shape == (H, W, 3)
+    # float32 arithmetic of the capture: within one DN of the float64 expectation
+    np.testing.assert_allclose(raw, np.broadcast_to(raw_expect[:, None, None], raw.shape),
+                               atol=1.0)
+    # the rows differ only through their offsets: every pixel of a row reads the same
+    assert (raw.max(axis=(1, 2)) - raw.min(axis=(1, 2)) == 0).all()
+    sat = s.saturation_dn
+    lin_expect = np.clip(raw - s.black_level_dn, 0.0, sat)
+    np.testing.assert_array_equal(cap.linear, lin_expect.astype(np.float32))
+    below = raw_expect - s.black_level_dn < sat - 1.0  # rows with a negative enough offset
+    above = raw_expect - s.black_level_dn > sat + 1.0
+    assert below.any() and above.any()
+    assert not cap.saturated[below].any() and cap.saturated[above].all()
+    if fw_margin_e < 100:  # the ADC clip reached by the rows with a large positive offset
+        assert (raw_expect == s.max_dn).any()
+        assert (raw[raw_expect == s.max_dn] == s.max_dn).all()
+    # the noise-free mean follows the same order: min(K (FW + offset), white level)
+    mean = cam.mean_linear(opt, t_ms)
+    np.testing.assert_allclose(
+        mean[:, 0, 0], np.minimum(K * (s.full_well_e + off.astype(np.float64)), sat), rtol=1e-6)
+    # before (offsets on the charge, then the full-well clip) the positive-offset rows would all
+    # have read K FW: their spread here is the offsets' own
+    pos = off > 0
+    assert np.std(raw[pos, 0, 0]) > 0.5 * K * np.std(off[pos]) * (fw_margin_e > 100)
+
+
+def test_noise_mismatch_gain_acts_on_the_readout_signal(prof):
+    """The gain mismatch is the conversion gain's (readout, not the charge well's): a saturated
+    pixel reads ``g K FW`` (clipped by the ADC and white level), and below saturation the
+    noise-free mean is ``g`` times the plain one."""
+    K = prof.sensor.conversion_gain_dn_per_e
+    top_e = (prof.sensor.max_dn - prof.sensor.black_level_dn) / K
+    p = _saturating_profile(prof, 0.5 * top_e)
+    s = p.sensor
+    g = 1.5
+    cam = Camera(p, effects=[("noise_mismatch", {"gain_ratio": g})])
+    opt = np.full((8, 8, 3), 1e5, np.float64)
+    raw = cam.capture(opt, 10.0, seed=1, white_balance="none").raw.astype(np.float64)
+    expect = min(np.rint(g * K * s.full_well_e + s.black_level_dn), s.max_dn)
+    np.testing.assert_allclose(raw, expect, atol=1.0)
+    dim = np.full((8, 8, 3), 0.05, np.float64)
+    plain = Camera(p, effects=[]).mean_linear(dim, 10.0)
+    assert plain.max() < 0.3 * s.saturation_dn
+    np.testing.assert_allclose(cam.mean_linear(dim, 10.0), g * plain, rtol=1e-6)

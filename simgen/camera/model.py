@@ -5,8 +5,9 @@ radiance -> [radiance effects] -> optics (full-size GSF convolution, :mod:`simge
 -> [irradiance effects, e.g. vignetting, ghosts] -> exposure (photons, :mod:`simgen.camera.sensor`)
 -> electrons (spectral QE x CFA over the upsampled spectrum, PRNU; optional Bayer mosaic) ->
 shot noise, dark current -> [electron effects, e.g. blooming] -> full-well clip (charge) -> DSNU,
-read noise -> K, black level, ADC -> black-level subtraction -> white-level clip -> (demosaic,
-white balance, colour-correction matrix) -> transfer function -> quantisation.
+read noise -> [readout effects, e.g. row/column offsets, extra read noise, gain mismatch] -> K,
+black level, ADC -> black-level subtraction -> white-level clip -> (demosaic, white balance,
+colour-correction matrix) -> transfer function -> quantisation.
 
 Glare happens before saturation. One exposure sweep = one convolution (:meth:`Camera.sweep`).
 
@@ -205,7 +206,8 @@ class Camera:
                 self._fpn = {key: fixed_patterns(s, key)}
             rng = np.random.default_rng(_seed_for(seed, exposure_ms))
             effects = self._active("electrons", ideal, glare_free)
-            if not effects:  # the noise draws a few rows at a time (the same values)
+            readout = self._active("readout", ideal, glare_free)
+            if not effects and not readout:  # the noise drawn a few rows at a time (same values)
                 dn = read_dn(mean_rows, key, s, t_s, rng, self._fpn[key])
             else:
                 e = simulate_charge(mean_rows(0, H), s, t_s, rng, self._fpn[key])
@@ -215,7 +217,9 @@ class Camera:
                 for eff, params in effects:
                     e = eff.apply(e, ctx, **params)
                 e = read_out(e, s, rng, self._fpn[key])  # full-well clip, then DSNU + read noise
-                dn = electrons_to_dn(e, s)
+                for eff, params in readout:  # offsets and noise of the readout chain
+                    e = eff.apply(e, ctx, **params)
+                dn = electrons_to_dn(np.asarray(e, np.float32), s)
                 del e
             raw = dn.astype(np.uint16)
             above = dn
@@ -298,7 +302,8 @@ class Camera:
     def mean_linear(self, optical: np.ndarray, exposure_ms: float, glare_free: bool = False,
                     frame: int = 0) -> np.ndarray:
         """Noise-free expected DN above black (float64, H x W x 3): the camera model with its
-        effects (electron stage included) and the full-well/ADC clip, but without noise, fixed
+        effects (electron stage, full-well clip, then the readout stage's fixed offsets and gain;
+        its temporal noise has mean 0) and the white-level clip, but without noise, fixed
         patterns, CFA, white balance or quantisation. A mono sensor's sum is replicated."""
         s = self.profile.sensor
         e = self.raw_mean(optical, exposure_ms) / s.conversion_gain_dn_per_e
@@ -309,8 +314,10 @@ class Camera:
         ctx.extra.update(exposure_ms=float(exposure_ms), noisy=False, frame=int(frame))
         for eff, params in self._active("electrons", False, glare_free):
             e = eff.apply(e, ctx, **params)
-        dn = np.minimum(np.clip(e, None, s.full_well_e) * s.conversion_gain_dn_per_e,
-                        s.saturation_dn)
+        e = np.clip(e, None, s.full_well_e)
+        for eff, params in self._active("readout", False, glare_free):
+            e = eff.apply(e, ctx, **params)
+        dn = np.minimum(e * s.conversion_gain_dn_per_e, s.saturation_dn)
         return np.repeat(dn[:, :, None], 3, axis=2) if s.mono else dn
 
     def expected_linear(self, optical: np.ndarray, exposure_ms: float, glare_free: bool = False,

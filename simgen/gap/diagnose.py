@@ -296,7 +296,7 @@ class GapProblem(NoiseFloor):
         fit tiles (pixel lengths halved, :func:`scale_px`), then at full resolution from there
         (``start``): one sweep of ``REFINE_GRID`` points over ``REFINE_WIDTH`` of each
         parameter's unit range and integers within 1 of the coarse value. Effects on the
-        electrons (blooming, line patterns: per-pixel, not scale-invariant) and seeded patterns
+        electrons or readout (blooming, line patterns: per-pixel, not scale-invariant) and seeded patterns
         are fitted at full resolution only.
         """
         base_effects = list(self.camera.effects) if base is None else list(base)
@@ -510,10 +510,10 @@ def scale_px(eff, params: dict, factor: float) -> dict:
 
 def _pyramid_ok(name: str, base_effects) -> bool:
     """Can ``name`` on top of ``base_effects`` be fitted on a binned image? Not per-pixel
-    electron-stage effects (blooming spills charge to the next *row*; line patterns) nor seeded
-    random patterns (drawn anew at another size)."""
+    electron- and readout-stage effects (blooming spills charge to the next *row*; line
+    patterns) nor seeded random patterns (drawn anew at another size)."""
     effs = [EFFECTS[name]] + [e for e, _ in base_effects]
-    return all(e.stage != "electrons" and "seed" not in e.params for e in effs)
+    return all(e.stage not in ("electrons", "readout") and "seed" not in e.params for e in effs)
 
 
 def _is_int(p) -> bool:

@@ -8,7 +8,15 @@ Each :class:`Effect` has a ``stage`` telling the camera model where it acts:
 * ``gsf``        -- transforms the GSF before the convolution (``apply(gsf, ctx, **p) -> GSF``);
 * ``radiance``   -- on scene radiance before the GSF (``apply(img, ctx, **p) -> img``);
 * ``irradiance`` -- on the optical image after the GSF (sensor-plane, radiance units);
-* ``electrons``  -- on photo-electrons before the full-well clip (``ctx.full_well_e`` known).
+* ``electrons``  -- on photo-electrons before the full-well clip (``ctx.full_well_e`` known):
+  charge effects (blooming, the flicker of the light collected);
+* ``readout``    -- on the electrons-equivalent signal after the full-well clip, the DSNU and
+  the read noise, before the conversion gain, black level and ADC: the offsets and noise of
+  the readout chain (row/column offsets, temporal row noise, read-noise and conversion-gain
+  mismatch). EMVA 1288 Release 4.0 (2021), sec. 2.1-2.2: the full well is a limit of the
+  charge in the pixel; the dark offsets and the read noise are added by the readout chain
+  after it, and the overall system gain ``K`` converts that signal to DN. So a saturated pixel
+  reads ``K (FW + offset)``, clipped by the ADC and the white level.
 
 Parameters have a default and bounds (:class:`Param`); :func:`resolve` validates user values and
 names the effect and field at fault.
@@ -22,7 +30,7 @@ from dataclasses import dataclass, field
 
 from simgen.errors import InputError
 
-STAGES = ("gsf", "radiance", "irradiance", "electrons")
+STAGES = ("gsf", "radiance", "irradiance", "electrons", "readout")
 
 
 @dataclass(frozen=True)

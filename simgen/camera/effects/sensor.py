@@ -1,6 +1,8 @@
-"""Sensor effects of the registry (:mod:`simgen.camera.effects`), acting on photo-electrons:
-blooming, row and column fixed-pattern noise, temporal row noise, and gain and read-noise
-mismatch."""
+"""Sensor effects of the registry (:mod:`simgen.camera.effects`): blooming (``electrons`` stage:
+charge above the full well, before the clip) and the readout effects (``readout`` stage: after
+the full-well clip, DSNU and read noise, before the conversion gain and ADC; see
+:mod:`simgen.camera.effects.core`): row and column fixed-pattern noise, temporal row noise, and
+gain and read-noise mismatch."""
 
 from __future__ import annotations
 
@@ -76,7 +78,7 @@ def _column_fpn(e, ctx, sigma_e, seed):
 
 
 for _name, _fn, _what in (("row_fpn", _row_fpn, "row"), ("column_fpn", _column_fpn, "column")):
-    register(Effect(_name, "electrons",
+    register(Effect(_name, "readout",
                     {"sigma_e": Param(1.0, 0.0, 100.0, f"std of the {_what} offsets (electrons)",
                                       amplitude=True),
                      "seed": Param(0, 0, 1e6, "seed of the pattern (not fitted)")},
@@ -114,7 +116,7 @@ def _row_temporal(e, ctx: EffectContext, sigma_e, seed):
                                          else np.float64)
 
 
-register(Effect("row_temporal", "electrons",
+register(Effect("row_temporal", "readout",
                 {"sigma_e": Param(1.0, 0.0, 100.0, "std of the per-frame row offsets (electrons)",
                                   amplitude=True),
                  "seed": Param(0, 0, 1e6, "seed mixed with the capture's (not fitted)")},
@@ -131,17 +133,23 @@ def _noise_mismatch(e, ctx: EffectContext, gain_ratio, read_noise_e, seed):
     (EMVA 1288 Release 4.0, eq. (9); Janesick, *Photon Transfer*, SPIE 2007, ch. 4) gives
     ``sigma_y^2 = K^2 sigma_d^2 + K mu_y``: a gain ratio ``g`` scales the signal and its noise
     (``mu_y`` and the slope of variance against mean both by ``g``), extra read noise raises the
-    intercept ``K^2 sigma_d^2``. The extra read noise has mean 0 and is drawn only in noisy
-    captures (``ctx.extra["noisy"]``), anew for every frame. Estimated from the noise-versus-signal
-    statistics of flat regions by :func:`simgen.gap.ptc.compare_noise`."""
-    out = e * gain_ratio if gain_ratio != 1.0 else e
+    intercept ``K^2 sigma_d^2``. A readout effect (after the full-well clip): the conversion gain
+    ``K`` is the readout chain's (sense node, amplifier, ADC; EMVA 1288 sec. 2.1-2.2), not a
+    property of the charge well nor a per-pixel photo-response (PRNU, which scales ``eta``
+    before shot noise, :func:`simgen.camera.sensor.fixed_patterns`). So the signal after the
+    read noise becomes ``g (e + n_x)``: exactly a camera with ``K' = g K`` and read noise
+    ``hypot(sigma_d, sigma_x)``, whose full well holds the same charge (a saturated pixel reads
+    ``g K FW``, clipped by the ADC and the white level). The extra read noise has mean 0 and is
+    drawn only in noisy captures (``ctx.extra["noisy"]``), anew for every frame. Estimated from
+    the noise-versus-signal statistics of flat regions by :func:`simgen.gap.ptc.compare_noise`."""
+    out = e
     if read_noise_e > 0 and ctx.extra.get("noisy", False):
         n = read_noise_e * _frame_rng(ctx, seed, 1290).standard_normal(e.shape)
         out = out + n.astype(e.dtype if np.issubdtype(e.dtype, np.floating) else np.float64)
-    return out
+    return out * gain_ratio if gain_ratio != 1.0 else out
 
 
-register(Effect("noise_mismatch", "electrons",
+register(Effect("noise_mismatch", "readout",
                 {"gain_ratio": Param(1.0, 0.25, 4.0, "real conversion gain / the profile's"),
                  "read_noise_e": Param(0.0, 0.0, 100.0, "extra read noise (electrons rms, in "
                                        "quadrature)"),
