@@ -76,12 +76,38 @@ def _seed_for(seed: int, exposure_ms: float) -> np.random.SeedSequence:
     return np.random.SeedSequence([int(seed), int(round(exposure_ms * 1e6))])
 
 
+RADIANCE_INPUTS = ("rec709", "camera")
+
+
 class Camera:
     """A camera instance: a profile, a GSF (default the profile's) and effects (default the
-    profile's ``[[effects]]``; pass ``effects=[]`` for none)."""
+    profile's ``[[effects]]``; pass ``effects=[]`` for none).
+
+    ``radiance_input``: what the radiance images given to it are. ``"rec709"`` (default):
+    linear Rec.709 in the cd/m^2 scale, upsampled to a spectrum (:mod:`simgen.camera.spectral`).
+    ``"camera"``: **camera-native radiance**, one plane per sensor channel, ``n_k = e_k / w_k``
+    with ``e_k`` the electrons of channel ``k`` and ``w_k`` those of a neutral (D65, ``Y = 1``)
+    radiance: made from a multispectral render by :meth:`native_from_bands` (the true spectra
+    integrated against the curves, no upsampling) or from Rec.709 by :meth:`native_from_rgb`
+    (the upsampling, as the default mode). Then ``raw_response`` is diagonal (``K w_k``) and
+    everything after it (noise, CFA, white balance, CCM) is the same. :meth:`for_bands` gives
+    that camera.
+
+    Where the GSF acts then: on the camera channels, after the band projection. Both are
+    linear, so for an achromatic GSF the order is exact (``Q (L conv g) = (Q L) conv g``, per
+    pixel ``Q``); a chromatic GSF (one per R, G, B channel) is the PSF of each camera channel,
+    so applying it to camera channel ``k`` is its definition (the Rec.709 mode applies it to
+    the Rec.709 channels, an approximation)."""
 
     def __init__(self, profile: CameraProfile, gsf: GSF | None = None, effects=None,
-                 convolver: Convolver | None = None):
+                 convolver: Convolver | None = None, radiance_input: str = "rec709"):
+        if radiance_input not in RADIANCE_INPUTS:
+            raise InputError(f"radiance_input = {radiance_input!r} (one of "
+                             f"{', '.join(RADIANCE_INPUTS)})")
+        if radiance_input == "camera" and profile.sensor.spectral is None:
+            raise InputError(f"camera {profile.id}: camera-native radiance (from multispectral "
+                             "bands) needs the profile's [sensor.spectral] curves")
+        self.radiance_input = radiance_input
         self.profile = profile
         self.gsf = profile.gsf if gsf is None else gsf
         specs = profile.effects if effects is None else effects
@@ -106,8 +132,53 @@ class Camera:
         :func:`simgen.camera.spectral.electrons_per_unit_radiance` (diagonal for the
         narrow-band model)."""
         s = self.profile.sensor
-        return s.conversion_gain_dn_per_e * electrons_per_unit_radiance(
-            s, self.profile.f_number, exposure_ms * 1e-3)
+        p = electrons_per_unit_radiance(s, self.profile.f_number, exposure_ms * 1e-3)
+        if self.radiance_input == "camera":  # camera-native input: n_k = e_k / w_k
+            w = p.sum(axis=1)
+            p = np.full((1, 3), w[0] / 3.0) if s.mono else np.diag(w)
+        return s.conversion_gain_dn_per_e * p
+
+    # -- camera-native radiance (multispectral input) --------------------------------------
+    def for_bands(self) -> Camera:
+        """This camera (same profile, GSF, effects and convolver) taking camera-native radiance
+        (:meth:`native_from_bands`, :meth:`native_from_rgb`)."""
+        return Camera(self.profile, gsf=self.gsf,
+                      effects=[(e.name, dict(p)) for e, p in self.effects],
+                      convolver=self.convolver, radiance_input="camera")
+
+    def _native_weights(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(P_1, w)``: electrons per unit Rec.709 radiance at 1 s and their row sums."""
+        p1 = electrons_per_unit_radiance(self.profile.sensor, self.profile.f_number, 1.0)
+        return p1, p1.sum(axis=1)
+
+    def native_from_bands(self, bands: np.ndarray, centres_nm) -> np.ndarray:
+        """Camera-native radiance (float32 H x W x 3) of a multispectral radiance ``bands``
+        (H x W x N, the band values of :mod:`simgen.render.bands` at ``centres_nm``): ``n_k =
+        sum_j Q_kj b_j / w_k`` (:func:`simgen.camera.spectral.electrons_per_unit_band`). A mono
+        sensor's one plane is replicated (its three inputs add up to it in :meth:`capture`)."""
+        from simgen.camera.spectral import electrons_per_unit_band
+
+        b = np.asarray(bands)
+        if b.ndim != 3 or b.shape[2] != len(centres_nm):
+            raise InputError(f"bands: expected H x W x {len(centres_nm)}, got {b.shape}")
+        _, w = self._native_weights()
+        q = electrons_per_unit_band(self.profile.sensor, self.profile.f_number, 1.0,
+                                    centres_nm) / w[:, None]
+        out = b.reshape(-1, b.shape[2]).astype(np.float64) @ q.T
+        return self._native_planes(out.reshape(b.shape[0], b.shape[1], -1))
+
+    def native_from_rgb(self, rgb: np.ndarray) -> np.ndarray:
+        """Camera-native radiance (float32 H x W x 3) of a Rec.709 radiance, through the
+        spectral upsampling (the same electrons as the ``rec709`` mode gives it)."""
+        p1, w = self._native_weights()
+        a = np.asarray(rgb, np.float64)
+        out = a.reshape(-1, 3) @ (p1 / w[:, None]).T
+        return self._native_planes(out.reshape(a.shape[0], a.shape[1], -1))
+
+    def _native_planes(self, n: np.ndarray) -> np.ndarray:
+        if self.profile.sensor.mono:
+            n = np.repeat(n[:, :, :1], 3, axis=2)
+        return n.astype(np.float32)
 
     def dn_per_unit_radiance(self, exposure_ms: float) -> np.ndarray:
         """Noise-free mean DN per unit radiance, on axis, per channel (R, G, B): for spectral
@@ -260,6 +331,7 @@ class Camera:
             "ccm": None if ccm is None else np.asarray(ccm).tolist(),
             "linear_white_dn": [float(white)] * 3,
             "raw_response_dn": [[float(v) for v in r] for r in m_dn],
+            "radiance_input": self.radiance_input,
             "saturated_fraction": float(saturated.mean()),
             "shape": [H, W, 3],
             "versions": package_versions(),

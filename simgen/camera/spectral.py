@@ -144,6 +144,55 @@ def electrons_per_unit_radiance(sensor, f_number: float, exposure_s: float) -> n
     return geo * STEP_NM * (spec.curves().T @ photons)
 
 
+def electrons_per_unit_band(sensor, f_number: float, exposure_s: float, centres_nm) -> np.ndarray:
+    """``Q`` (channels x bands): mean electrons of each sensor channel per unit band value
+    ``b_j`` of the multispectral radiance (:mod:`simgen.render.bands`), on axis: ``Q_kj = geo /
+    (683 Ybar) int w_j eta_k l / (h c) dl / int w_j`` with ``w_j`` the band's hat, ``geo = pi /
+    (4 N^2) A t`` (the camera equation, as in :func:`electrons_per_unit_radiance`) and ``Ybar =
+    int ybar dl`` (Mitsuba's Y normalisation of spectral units, CIE 1931 over 360-830 nm): the
+    true spectrum's electrons, up to the piecewise-linear reconstruction between the band
+    centres. Needs the sensor's spectral sensitivities (``[sensor.spectral]``)."""
+    from simgen.render import bands as BD
+
+    spec = getattr(sensor, "spectral", None)
+    if spec is None:
+        raise ProfileError("multispectral radiance needs the profile's [sensor.spectral] curves "
+                           "(a narrow-band profile takes Rec.709 radiance only)")
+    area_m2 = (sensor.pixel_pitch_um * 1e-6) ** 2
+    geo = math.pi / (4.0 * f_number**2) * area_m2 * exposure_s
+    c = np.asarray(centres_nm, np.float64)
+    wl, w = BD.fine_grid(c)
+    hats = BD.hat_basis(wl, c)
+    eta = _fine_curves(spec, wl)
+    photons = (wl * 1e-9 / (H_PLANCK * C_LIGHT)) * w
+    num = (hats * photons[:, None]).T @ eta  # bands x channels
+    norm = (hats * w[:, None]).sum(0)
+    return geo / (K_M * _ybar_integral()) * (num / norm[:, None]).T
+
+
+def _fine_curves(spec: SpectralResponse, wl: np.ndarray) -> np.ndarray:
+    """``eta_k`` at wavelengths ``wl`` (the Gaussians evaluated there; a table interpolated)."""
+    qe = np.asarray(spec.peak_qe, np.float64)
+    if spec.model == "gaussian":
+        mu = np.asarray(spec.peak_nm, np.float64)
+        sig = np.asarray(spec.sigma_nm, np.float64)
+        return np.exp(-0.5 * ((wl[:, None] - mu[None, :]) / sig[None, :]) ** 2) * qe[None, :]
+    tw = np.asarray(spec.wavelengths_nm, np.float64)
+    tab = np.asarray(spec.table, np.float64)
+    return np.stack([np.interp(wl, tw, tab[:, k], left=0.0, right=0.0)
+                     for k in range(tab.shape[1])], 1) * qe[None, :]
+
+
+@cache
+def _ybar_integral() -> float:
+    """``int ybar dl`` (nm) of the CIE 1931 table of the renderer (360-830 nm, 5 nm steps;
+    106.86 nm, Mitsuba's ``MI_CIE_Y_NORMALIZATION`` is 1 / 106.856895)."""
+    from simgen.render.scenes.spectral_tables import TABLES as t
+
+    wl = np.asarray(t["wavelengths_nm"], np.float64)
+    return float(np.trapezoid(np.asarray(t["cmfs_xyz"])[:, 1], wl))
+
+
 # -- characterisation (true spectra; imports the CIE tables of the renderer) -----------------
 
 def _cie() -> dict:

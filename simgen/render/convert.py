@@ -120,7 +120,10 @@ def _mesh(mi, key: str, part, spectral: bool, camera_position=(0.0, 0.0, 0.0)):
     return mesh
 
 
-def make_sensor(mi, cam, width, height, spp, centre_sampling: bool, sampler: str = "independent"):
+def make_sensor(mi, cam, width, height, spp, centre_sampling: bool, sampler: str = "independent",
+                film: dict | None = None):
+    """The perspective sensor of ``cam``; ``film`` replaces the RGB ``hdrfilm`` (e.g. the band
+    film of :func:`simgen.render.bands.band_film`)."""
     pos = [float(x) for x in cam.position]
     tgt = [float(x) for x in np.asarray(cam.position) + np.asarray(cam.forward)]
     sampler = ({"type": "stratified", "sample_count": 1, "jitter": False} if centre_sampling
@@ -130,9 +133,9 @@ def make_sensor(mi, cam, width, height, spp, centre_sampling: bool, sampler: str
         "near_clip": LB.NEAR_M, "far_clip": 1.0e5,
         "to_world": mi.ScalarTransform4f().look_at(origin=pos, target=tgt,
                                                    up=[float(x) for x in cam.up]),
-        "film": {"type": "hdrfilm", "width": int(width), "height": int(height),
-                 "rfilter": {"type": "box"}, "pixel_format": "rgb",
-                 "component_format": "float32"},
+        "film": film or {"type": "hdrfilm", "width": int(width), "height": int(height),
+                         "rfilter": {"type": "box"}, "pixel_format": "rgb",
+                         "component_format": "float32"},
         "sampler": sampler,
     })
 

@@ -22,6 +22,13 @@
   diffuse reflectance ``rho`` in a uniform field reflects exactly ``rho * L_fill`` (the furnace
   identity of the rendering equation, e.g. Pharr, Jakob & Humphreys, *PBRT* 3rd ed., 13.8/14.5),
   so it is computed noise-free from Mitsuba's ``albedo`` AOV: ``uniform = albedo * L_fill``;
+* in the spectral variant also the **multispectral radiance** of each rendered light group
+  (``fr.bands[group]``, H x W x 41: the band values of :mod:`simgen.render.bands`, hats every
+  10 nm over 380-780 nm, through Mitsuba's ``specfilm``; the same integrator, spp and
+  emitter split as the RGB group, not denoised), from which a camera takes its channels by
+  integrating its own curves over the true spectra (:meth:`simgen.camera.model.Camera.
+  native_from_bands`); ``fr.mix_bands`` mixes them like ``fr.mix``. The ``uniform`` group has
+  none (it is made from the RGB albedo);
 * labels from a 1-ray-per-pixel-centre ``aov`` pass (stratified sampler without jitter, box
   filter): world position -> z-depth in metres (not ray distance) and shape index -> part ->
   16-bit instance id.
@@ -40,6 +47,7 @@ import numpy as np
 
 from simgen.errors import InputError
 from simgen.photometry import REC709_Y
+from simgen.render import bands as BD
 from simgen.render import denoise as DN
 from simgen.render import lights as LS
 from simgen.render.convert import build_mitsuba, emitter_params, make_opaque, make_sensor, part_of_key
@@ -132,10 +140,20 @@ class RenderedFrame:
     stereo: RenderedFrame | None = None
     part_index: np.ndarray | None = None  # HxW int32 index into part_names (-1: nothing hit)
     part_names: list = field(default_factory=list)
+    bands: dict | None = None  # spectral variant: group -> H x W x N band values (float32)
+    band_centres_nm: np.ndarray | None = None
 
     def mix(self, weights: dict) -> np.ndarray:
         """Linear mix ``sum_g w_g * groups[g]`` (float32 HxWx3 radiance, cd/m^2)."""
         return mix_groups(self.groups.__getitem__, list(self.groups), weights)
+
+    def mix_bands(self, weights: dict) -> np.ndarray | None:
+        """The multispectral counterpart of :meth:`mix` (None without bands); a group without
+        bands (``uniform``) with a non-zero weight gives None too."""
+        if not self.bands or any(w and g not in self.bands for g, w in weights.items()):
+            return None
+        return mix_groups(self.bands.__getitem__, list(self.bands),
+                          {g: w for g, w in weights.items() if g in self.bands})
 
     def glare_scene(self, glare_weight: float = 1.0) -> np.ndarray:
         """The scene with every light on (glare sources scaled by ``glare_weight``)."""
@@ -273,6 +291,16 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     if jit:
         make_opaque(sensor)
         make_opaque(em_sensor)
+    bands = {} if spectral else None
+    if spectral:  # the same sensors with the band film
+        film = BD.band_film(W, H)
+        band_sensor = make_sensor(mi, cam, W, H, spp, centre_sampling=False, film=film,
+                                  sampler=LS.PATH_SAMPLER if light_sampling == "spatial"
+                                  else "independent")
+        band_em_sensor = make_sensor(mi, cam, W, H, aux_spp, centre_sampling=False, film=film)
+        if jit:
+            make_opaque(band_sensor)
+            make_opaque(band_em_sensor)
     split = denoiser != "none"
     if light_sampling == "spatial":
         paths = {g: LS.integrator(mi, int(desc.max_depth), bool(split),
@@ -305,6 +333,8 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
         on = [k for k, gg in emitter_groups.items() if gg == g or g == "all"]
         if not on:
             out[g] = np.zeros((H, W, 3), np.float32)
+            if spectral:
+                bands[g] = np.zeros((H, W, len(BD.BAND_CENTRES_NM)), np.float32)
             timings[f"{g}_s"] = 0.0
             continue
         for k, gg in emitter_groups.items():
@@ -329,6 +359,16 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
             out[g] = (em + refl).astype(np.float32)
         else:
             out[g] = refl
+        if spectral:
+            b = np.array(mi.render(scene, sensor=band_sensor, integrator=paths[g], spp=int(spp),
+                                   seed=_render_seed(seed, frame_index, gi + 21, variant)),
+                         dtype=np.float32)
+            if split:  # the directly seen emission, as in the RGB group
+                b += np.array(mi.render(scene, sensor=band_em_sensor, integrator=seen,
+                                        spp=aux_spp,
+                                        seed=_render_seed(seed, frame_index, gi + 31, variant)),
+                              dtype=np.float32)
+            bands[g] = b
         timings[f"{g}_s"] = time.perf_counter() - t0
     for k in emitter_groups:
         for pk, orig in eparams[k]:
@@ -389,6 +429,11 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
         "ego_velocity_mps": list(desc.ego_velocity_mps),
         "colour_checker": checker,
         "denoise": denoise_meta,
+        "bands": None if not spectral else {
+            "centres_nm": [float(c) for c in BD.BAND_CENTRES_NM], "film": "specfilm",
+            "response": "triangles between neighbouring centres (simgen.render.bands)",
+            "units": "int S w_j dl of Mitsuba spectral radiance S (int S ybar / int ybar = "
+                     "cd/m^2)", "denoised": False, "groups": sorted(bands)},
         "render_seconds": timings,
         "scene_meta": desc.meta,
     }
@@ -396,7 +441,8 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
         groups=out, depth=depth, instance=instance, classes=dict(CLASSES),
         instance_class={int(i): CLASS_IDS[inst.cls] for i, inst in desc.instances.items()},
         objects=objects, lanes=lanes, intrinsics=K, extrinsics=T, meta=meta,
-        part_index=part_index, part_names=[p.name for p in desc.parts])
+        part_index=part_index, part_names=[p.name for p in desc.parts], bands=bands,
+        band_centres_nm=None if bands is None else np.array(BD.BAND_CENTRES_NM))
 
 
 def render_frame(recipe, frame_index: int = 0, seed: int = 0, width: int = 480,
