@@ -86,9 +86,14 @@ def _true_radiance(frame, capture, recipe: dict, optical: dict | None = None):
         if not weights or capture.record.get("dn_per_unit_radiance") is None:
             raise KeyError(("true_radiance", frame.id))
         if capture.camera not in optical:
-            cam = camera_for(capture.camera, recipe.get("effects"))
-            optical[capture.camera] = (cam, cam.optical_image(frame.mix(weights),
-                                                              glare_free=True))
+            if capture.record.get("radiance_input") == "camera":  # spectral: from the bands
+                cam = camera_for(capture.camera, recipe.get("effects"), bands=True)
+                bands, centres = frame.mix_bands(weights)
+                radiance = cam.native_from_bands(bands, centres)
+            else:
+                cam = camera_for(capture.camera, recipe.get("effects"))
+                radiance = frame.mix(weights)
+            optical[capture.camera] = (cam, cam.optical_image(radiance, glare_free=True))
         cam, opt = optical[capture.camera]
         return cam.unclipped_linear(opt, capture.exposure_ms).astype(np.float32)
 

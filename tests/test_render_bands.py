@@ -173,3 +173,30 @@ def test_sodium_patch_camera_rgb_from_bands_matches_the_direct_integral():
     # and the absolute level (the camera equation's units): green within 5 %
     e_true = _direct_electrons(prof, wl, spd)
     np.testing.assert_allclose(e_band[1], e_true[1], rtol=0.05)
+
+
+def test_group_file_keeps_rgb_and_adds_the_bands_layer(tmp_path):
+    """``render/<group>.exr`` of a spectral frame: R, G, B read as before, the ``bands`` layer
+    read back exactly with its centres; a group without bands has none."""
+    from simgen.dataset import layout, writer
+    from simgen.dataset.reader import View
+    from simgen.io.exr import exr_channel_names, read_exr
+
+    rng = np.random.default_rng(2)
+    rgb = {"glare": rng.random((5, 7, 3), np.float32), "uniform": rng.random((5, 7, 3),
+                                                                            np.float32)}
+    bands = {"glare": rng.random((5, 7, 41), np.float32) * 1e4}
+    (tmp_path / "render").mkdir()
+    writer.write_groups(tmp_path, rgb, bands, BD.BAND_CENTRES_NM)
+    path = tmp_path / layout.group_file("glare")
+    names = exr_channel_names(path)
+    assert {"R", "G", "B"} <= set(names) and "bands.0590" in names and len(names) == 44
+    np.testing.assert_array_equal(read_exr(path), rgb["glare"])  # RGB readers unchanged
+    view = View(tmp_path, tmp_path, ["glare", "uniform"])
+    b, c = view.bands("glare")
+    np.testing.assert_array_equal(b, bands["glare"])
+    np.testing.assert_array_equal(c, BD.BAND_CENTRES_NM)
+    assert view.bands("uniform") is None
+    mixed, c2 = view.mix_bands({"glare": 2.0})
+    np.testing.assert_allclose(mixed, 2.0 * bands["glare"], rtol=1e-6)
+    assert view.mix_bands({"glare": 1.0, "uniform": 1.0}) is None

@@ -157,3 +157,28 @@ def test_spectral_mode_keeps_the_cd_m2_scale():
     assert np.mean(Yg[lamp_px]) == pytest.approx(r["tunnel"]["lamp_luminance_cd_m2"], rel=0.10)
     rgb = fr.groups["glare"][lamp_px].mean(0)
     assert rgb[0] > rgb[1] > rgb[2]  # sodium orange
+    # the multispectral bands of each group: a camera's channels from them match those of the
+    # true SPDs at the stated luminance, within 2 % + 4 standard errors of the pixel mean (the
+    # bands are not denoised: ~8-20 % per-pixel noise per channel on the 6 interior lamp pixels,
+    # measured), while the Rec.709 film through the upsampling puts ~50 % too much blue into
+    # the sodium lamps (measured 1.10 / 1.12 / 1.53 x)
+    from simgen.camera.model import Camera
+    from simgen.camera.profile import load_profile
+    from simgen.render import bands as BD
+    from simgen.render.scenes import spectra as SP
+
+    assert sorted(fr.bands) == ["ambient", "glare"] and fr.meta["bands"]["groups"] == ["ambient",
+                                                                                      "glare"]
+    assert fr.bands["glare"].shape == (144, 256, 41)
+    cb = Camera(load_profile("ids_ui3860cp"), effects=[]).for_bands()
+    nat = cb.native_from_bands(fr.mix_bands({"glare": 1.0}), fr.band_centres_nm)
+    for mask, spd, lum in ((sky, "D65", r["tunnel"]["exit_luminance_cd_m2"]),
+                           (lamp_px, "HPS", r["tunnel"]["lamp_luminance_cd_m2"])):
+        true_b = BD.bands_of_spectrum(SP.wavelengths_nm(), SP.spd_luminance_scaled(spd, lum))
+        want = cb.native_from_bands(true_b[None, None, :], BD.BAND_CENTRES_NM)[0, 0]
+        px = nat[mask].astype(np.float64)
+        se = px.std(0, ddof=1) / np.sqrt(len(px))
+        assert len(px) >= 4 and np.all(np.abs(px.mean(0) - want) <= 0.02 * want + 4 * se)
+    up = cb.native_from_rgb(fr.groups["glare"])[lamp_px].mean(0)
+    assert up[2] / want[2] > 1.3  # the upsampling's blue in a sodium lamp
+    assert fr.mix_bands({"uniform": 1.0}) is None  # the uniform truth has no bands

@@ -88,7 +88,8 @@ def stable_meta(meta: dict) -> dict:
 def _write_render_and_labels(fr, fdir: Path, task: dict, sub: str = "") -> None:
     """Write groups, depth, instance, class table, COCO, lanes, camera of one view."""
     base = fdir / sub if sub else fdir
-    writer.write_groups(base, fr.groups)
+    writer.write_groups(base, fr.groups, getattr(fr, "bands", None),
+                        getattr(fr, "band_centres_nm", None))
     inst = np.asarray(fr.instance)
     if inst.dtype != np.uint16:
         if inst.min() < 0 or inst.max() > 65535:
@@ -110,17 +111,20 @@ def _write_render_and_labels(fr, fdir: Path, task: dict, sub: str = "") -> None:
 _CAMERAS: dict = {}
 
 
-def camera_for(name: str, effects):
+def camera_for(name: str, effects, bands: bool = False):
     """A cached :class:`simgen.camera.model.Camera` per (profile, effects) in this process, so the
-    GSF kernel spectra and fixed patterns are computed once per worker, not once per frame."""
+    GSF kernel spectra and fixed patterns are computed once per worker, not once per frame.
+    ``bands``: the camera taking camera-native radiance (:meth:`Camera.for_bands`)."""
     from simgen.camera.model import Camera
     from simgen.camera.profile import load_profile
 
-    key = (name, json.dumps(effects, sort_keys=True))
+    key = (name, json.dumps(effects, sort_keys=True), bool(bands))
     cam = _CAMERAS.get(key)
     if cam is None:
         eff = None if effects is None else [(n, dict(p)) for n, p in effects]
-        cam = _CAMERAS[key] = Camera(load_profile(name), effects=eff)
+        cam = Camera(load_profile(name), effects=eff,
+                     radiance_input="camera" if bands else "rec709")
+        _CAMERAS[key] = cam
     return cam
 
 
@@ -136,15 +140,28 @@ def _captures(fr, fdir: Path, task: dict) -> list[dict]:
     if fr.stereo is not None:
         views[layout.RIGHT] = (fr.stereo.mix(task["mix"]["glare"]),
                                fr.stereo.mix(task["mix"]["uniform"]))
+    # the spectral variant: the glare scene from its bands (each camera's curves over the true
+    # spectra, camera-native radiance); the uniform truth (RGB albedo) through the upsampling
+    band_views = {}
+    if getattr(fr, "bands", None):
+        band_views[""] = fr.mix_bands(task["mix"]["glare"])
+        if fr.stereo is not None:
+            band_views[layout.RIGHT] = fr.stereo.mix_bands(task["mix"]["glare"])
     glare, glare_free, uniform_gt = layout.CAPTURE_KINDS
     bits = task["bits"]
     records = []
     for cam_name in task["cameras"]:
         cam = camera_for(cam_name, task["effects"])
+        cam_views = views
+        if band_views and all(b is not None for b in band_views.values()) and \
+                cam.profile.sensor.spectral is not None:
+            cam = camera_for(cam_name, task["effects"], bands=True)
+            cam_views = {sfx: (cam.native_from_bands(band_views[sfx], fr.band_centres_nm),
+                               cam.native_from_rgb(uni)) for sfx, (_, uni) in views.items()}
         seed = task["noise_seeds"][cam_name]
         sat = float(cam.profile.sensor.saturation_dn)
         optical = {}
-        for suffix, (scene, uniform) in views.items():
+        for suffix, (scene, uniform) in cam_views.items():
             optical[glare + suffix] = (cam.optical_image(scene), False)
             optical[glare_free + suffix] = (cam.optical_image(scene, glare_free=True), True)
             optical[uniform_gt + suffix] = (cam.optical_image(uniform), False)
@@ -187,6 +204,7 @@ def _captures(fr, fdir: Path, task: dict) -> list[dict]:
                     "white_balance_gains": g.meta["white_balance_gains"],
                     "linear_white_dn": g.meta["linear_white_dn"],
                     "ccm": g.meta["ccm"],
+                    "radiance_input": g.meta["radiance_input"],
                     "files": tfiles})
     return records
 

@@ -68,6 +68,31 @@ class View:
         """Linear mix of light groups (the renders are linear in emission; float32)."""
         return mix_groups(self.group, self.group_names, weights, str(self.base))
 
+    def bands(self, name: str) -> tuple[np.ndarray, np.ndarray] | None:
+        """The multispectral radiance of one light group (spectral variant): ``(H x W x N band
+        values, band centres in nm)`` (:mod:`simgen.render.bands`), or None when its file has
+        no ``bands`` layer (RGB renders, the ``uniform`` group)."""
+        from simgen.io.exr import exr_channel_names, read_exr
+        from simgen.render.bands import BAND_CHANNEL_PREFIX, centres_from_names
+
+        if name not in self.group_names:
+            raise InputError(f"{self.base}: no light group {name!r} (has {self.group_names})")
+        path = self.base / layout.group_file(name)
+        names = [c for c in exr_channel_names(path) if c.startswith(BAND_CHANNEL_PREFIX)]
+        if not names:
+            return None
+        return read_exr(path, channels=names), centres_from_names(names)
+
+    def mix_bands(self, weights: dict) -> tuple[np.ndarray, np.ndarray] | None:
+        """:meth:`mix` of the groups' bands (``(bands, centres_nm)``), or None when a weighted
+        group has none."""
+        parts = {g: self.bands(g) for g, w in weights.items() if w}
+        if not parts or any(v is None for v in parts.values()):
+            return None
+        centres = next(iter(parts.values()))[1]
+        return mix_groups(lambda g: parts[g][0], list(parts),
+                          {g: w for g, w in weights.items() if w}, str(self.base)), centres
+
     def has_label(self, name: str) -> bool:
         """Whether the view stores label ``name`` (a key of
         :data:`simgen.dataset.layout.LABEL_FILES`: depth, instance, classes, coco, lanes,

@@ -46,12 +46,27 @@ def start_frame(root, fdir_rel: str) -> Path:
     return fdir
 
 
-def write_groups(base: Path, groups: dict) -> None:
-    """Linear radiance per light group (``render/<group>.exr``) of one view."""
+def write_groups(base: Path, groups: dict, bands: dict | None = None, band_centres_nm=None
+                 ) -> None:
+    """Linear radiance per light group (``render/<group>.exr``) of one view. With ``bands``
+    (the spectral variant: group -> H x W x N band values at ``band_centres_nm``) a group's
+    file also holds the layer ``bands`` (channels ``bands.0380`` ... ``bands.0780``,
+    :mod:`simgen.render.bands`) next to R, G, B, which readers of RGB keep reading."""
     from simgen.io.exr import write_exr
 
     for g in sorted(groups):
-        write_exr(base / layout.group_file(g), np.asarray(groups[g], np.float32),
+        rgb = np.asarray(groups[g], np.float32)
+        if bands and g in bands:
+            from simgen.render.bands import band_names
+
+            img = np.concatenate([rgb, np.asarray(bands[g], np.float32)], axis=2)
+            write_exr(base / layout.group_file(g), img,
+                      channels=["R", "G", "B", *band_names(band_centres_nm)],
+                      attributes={"units": "cd/m^2 (Y), linear Rec.709 RGB",
+                                  "bands_units": "int S w_j dl, S Mitsuba spectral radiance "
+                                                 "(int S ybar / int ybar = cd/m^2)"})
+            continue
+        write_exr(base / layout.group_file(g), rgb,
                   attributes={"units": "cd/m^2 (Y), linear Rec.709 RGB"})
 
 

@@ -89,6 +89,22 @@ def read_exr(path, channels=None) -> np.ndarray:
     return np.stack([chans[c].astype(np.float32) for c in channels], axis=-1)
 
 
+def exr_channel_names(path) -> list[str]:
+    """The channel names of an EXR file (sorted), from its header."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no such file")
+    import OpenEXR
+
+    try:
+        with _captured_c_output(), OpenEXR.File(str(path), header_only=True) as f:
+            return sorted(str(c.name) for c in f.header()["channels"])
+    except InputError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - unreadable header
+        raise InputError(f"{path}: unreadable EXR header ({exc})") from None
+
+
 @contextlib.contextmanager
 def _captured_c_output():
     """Send file descriptors 1 and 2 to a temporary file for the duration: the OpenEXR library
