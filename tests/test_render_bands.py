@@ -200,3 +200,41 @@ def test_group_file_keeps_rgb_and_adds_the_bands_layer(tmp_path):
     mixed, c2 = view.mix_bands({"glare": 2.0})
     np.testing.assert_allclose(mixed, 2.0 * bands["glare"], rtol=1e-6)
     assert view.mix_bands({"glare": 1.0, "uniform": 1.0}) is None
+
+
+def test_expose_cli_uses_the_bands_layer_when_present(tmp_path, capsys):
+    """``simgen expose`` of a spectral group file (R, G, B + bands): the ideal capture is the
+    camera's curves over the bands (``radiance_input: camera``): here a sodium-like line whose
+    RGB layer is deliberately a neutral grey, so the two paths differ."""
+    import json
+
+    from simgen import cli
+    from simgen.io.exr import read_exr, write_exr
+
+    wl = np.arange(380.0, 780.01, 0.5)
+    spd = 30.0 * np.clip(1.0 - np.abs(wl - LPS_NM) / LPS_HALF_NM, 0.0, None)
+    b = BD.bands_of_spectrum(wl, spd)
+    img = np.concatenate([np.full((6, 8, 3), 1.0, np.float32),
+                          np.broadcast_to(b, (6, 8, b.size)).astype(np.float32)], axis=2)
+    src = tmp_path / "glare.exr"
+    write_exr(src, img, channels=["R", "G", "B", *BD.band_names()])
+    out = tmp_path / "cap.exr"
+    argv = ["expose", src, "--camera", PROFILE, "--exposure-ms", 5, "--ideal", "--tf",
+            "linear", "--out", out]
+    assert cli.main([str(a) for a in argv]) == 0
+    meta = json.loads((tmp_path / "cap.exr.json").read_text())
+    assert meta["radiance_input"] == "camera"
+    prof = load_profile(PROFILE)
+    got = read_exr(out)[3, 4].astype(np.float64)
+    truth = _direct_electrons(prof, wl, spd, 5e-3) * prof.sensor.conversion_gain_dn_per_e
+    ratio = got / truth
+    # every channel scaled alike by the GSF's share reaching the centre pixel: the colour
+    # is the line's (R/G within 3 %), not the RGB layer's grey
+    assert abs(ratio[0] / ratio[1] - 1) < 0.03, ratio
+    # the plain RGB file goes the Rec.709 way
+    write_exr(tmp_path / "rgb.exr", img[:, :, :3])
+    assert cli.main([str(a) for a in ["expose", tmp_path / "rgb.exr", "--camera", PROFILE,
+                                       "--exposure-ms", 5, "--ideal", "--tf", "linear",
+                                       "--out", tmp_path / "rgb_cap.exr"]]) == 0
+    assert json.loads((tmp_path / "rgb_cap.exr.json").read_text())["radiance_input"] == "rec709"
+    capsys.readouterr()

@@ -20,7 +20,8 @@ def register(sub) -> None:
     p = sub.add_parser("expose", help="expose a radiance EXR through a camera profile",
                        description="Expose a linear radiance EXR (Rec.709, Y in cd/m^2) through a "
                        "camera profile: GSF, exposure, noise, CFA, white balance, TF, quantisation.")
-    p.add_argument("radiance", help="linear RGB radiance EXR")
+    p.add_argument("radiance", help="linear RGB radiance EXR (with a 'bands' layer, a spectral "
+                   "render's: the camera integrates its curves over the bands)")
     p.add_argument("--camera", required=True, help="camera profile (path or id in cameras/)")
     p.add_argument("--exposure-ms", type=float, required=True, help="exposure time (ms)")
     p.add_argument("--gsf", help="GSF TOML replacing the profile's GSF")
@@ -41,6 +42,18 @@ def register(sub) -> None:
     e.set_defaults(func=run_effects)
 
 
+def _bands_layer(path):
+    """``(bands, centres_nm)`` of an EXR's ``bands`` layer (:mod:`simgen.render.bands`), or
+    None."""
+    from simgen.io.exr import exr_channel_names
+    from simgen.render.bands import BAND_CHANNEL_PREFIX, centres_from_names
+
+    names = [c for c in exr_channel_names(path) if c.startswith(BAND_CHANNEL_PREFIX)]
+    if not names:
+        return None
+    return read_exr(path, channels=names), centres_from_names(names)
+
+
 def run(args) -> int:
     out = Path(args.out)
     suffix = out.suffix.lower()
@@ -54,6 +67,10 @@ def run(args) -> int:
     extra = [parse_spec(s) for s in args.effect]
     effects = list(prof.effects) + extra
     cam = Camera(prof, gsf=gsf, effects=effects)
+    bands = _bands_layer(args.radiance) if prof.sensor.spectral is not None else None
+    if bands is not None:  # a spectral render's group file: the camera curves over its bands
+        cam = cam.for_bands()
+        radiance = cam.native_from_bands(*bands)
     cap = cam.expose(radiance, args.exposure_ms, glare_free=args.glare_free, ideal=args.ideal,
                      tf=args.tf, bits=args.bits, seed=args.seed)
     meta = dict(cap.meta, radiance=str(args.radiance), output=str(out))
