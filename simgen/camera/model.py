@@ -409,8 +409,9 @@ class Camera:
         """The radiance part of :meth:`expected_linear` without any clip (float64 H x W x 3, DN
         in the capture's linear colour space): the noise-free raw response (:meth:`raw_mean`;
         a mono sensor's sum replicated), white balance and CCM, but no dark-current mean, no
-        electron effects and no full-well, white or output clip. What a clipped pixel would
-        have read on an unbounded sensor: the true radiance of saturated sources in DN."""
+        electron or readout effects and no full-well, white or output clip. What a clipped
+        pixel would have read on an unbounded sensor: the true radiance of saturated sources in
+        DN."""
         raw = self.raw_mean(optical, exposure_ms).astype(np.float64)
         if self.profile.sensor.mono:
             return np.repeat(raw[:, :, :1], 3, axis=2)
