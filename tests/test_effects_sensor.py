@@ -174,13 +174,18 @@ def test_row_offsets_act_after_the_full_well_clip(prof, fw_margin_e):
                                atol=1.0)
     # the rows differ only through their offsets: every pixel of a row reads the same
     assert (raw.max(axis=(1, 2)) - raw.min(axis=(1, 2)) == 0).all()
-    sat = s.saturation_dn
+    # the camera's white level keeps the 6-sigma margin with the offsets' spread in it
+    # (hypot(read noise, DSNU, sigma) = sigma here), so every pixel at full well, whatever its
+    # row's offset, is at or above it: flagged saturated (the sensor's own white level, with
+    # read noise and DSNU only, would leave the rows with a negative offset unflagged)
+    sat = cam.white_level_dn
+    assert sat == pytest.approx(K * (s.full_well_e - 6.0 * sigma))
+    assert s.saturation_dn - sat == pytest.approx(6.0 * sigma * K)
+    assert (raw_expect - s.black_level_dn >= sat).all()
+    assert ((raw_expect - s.black_level_dn) < s.saturation_dn - 1.0).any()
     lin_expect = np.clip(raw - s.black_level_dn, 0.0, sat)
     np.testing.assert_array_equal(cap.linear, lin_expect.astype(np.float32))
-    below = raw_expect - s.black_level_dn < sat - 1.0  # rows with a negative enough offset
-    above = raw_expect - s.black_level_dn > sat + 1.0
-    assert below.any() and above.any()
-    assert not cap.saturated[below].any() and cap.saturated[above].all()
+    assert cap.saturated.all() and cap.meta["saturation_dn"] == pytest.approx(sat)
     if fw_margin_e < 100:  # the ADC clip reached by the rows with a large positive offset
         assert (raw_expect == s.max_dn).any()
         assert (raw[raw_expect == s.max_dn] == s.max_dn).all()
@@ -194,20 +199,32 @@ def test_row_offsets_act_after_the_full_well_clip(prof, fw_margin_e):
     assert np.std(raw[pos, 0, 0]) > 0.5 * K * np.std(off[pos]) * (fw_margin_e > 100)
 
 
-def test_noise_mismatch_gain_acts_on_the_readout_signal(prof):
+@pytest.mark.parametrize("g", [1.5, 0.5])
+def test_noise_mismatch_gain_acts_on_the_readout_signal(prof, g):
     """The gain mismatch is the conversion gain's (readout, not the charge well's): a saturated
     pixel reads ``g K FW`` (clipped by the ADC and white level), and below saturation the
-    noise-free mean is ``g`` times the plain one."""
+    noise-free mean is ``g`` times the plain one. The camera's white level scales with ``g``
+    too, so a full pixel is flagged saturated also when ``g < 1`` (it reads below the
+    sensor's own white level then)."""
     K = prof.sensor.conversion_gain_dn_per_e
     top_e = (prof.sensor.max_dn - prof.sensor.black_level_dn) / K
     p = _saturating_profile(prof, 0.5 * top_e)
     s = p.sensor
-    g = 1.5
     cam = Camera(p, effects=[("noise_mismatch", {"gain_ratio": g})])
     opt = np.full((8, 8, 3), 1e5, np.float64)
-    raw = cam.capture(opt, 10.0, seed=1, white_balance="none").raw.astype(np.float64)
+    cap = cam.capture(opt, 10.0, seed=1, white_balance="none")
+    raw = cap.raw.astype(np.float64)
     expect = min(np.rint(g * K * s.full_well_e + s.black_level_dn), s.max_dn)
     np.testing.assert_allclose(raw, expect, atol=1.0)
+    assert cam.white_level_dn == pytest.approx(min(g * K * s.full_well_e,
+                                                   s.max_dn - s.black_level_dn))
+    # with read noise (the margin then exceeds the ADC's rounding) every full pixel is flagged
+    pn = dataclasses.replace(p, sensor=dataclasses.replace(s, read_noise_e=3.0))
+    noisy = Camera(pn, effects=[("noise_mismatch", {"gain_ratio": g})])
+    assert noisy.white_level_dn == pytest.approx(min(g * K * (s.full_well_e - 18.0),
+                                                     s.max_dn - s.black_level_dn))
+    assert noisy.capture(opt, 10.0, seed=1, white_balance="none").saturated.all()
+    assert cap.meta["saturation_dn"] == pytest.approx(cam.white_level_dn)
     dim = np.full((8, 8, 3), 0.05, np.float64)
     plain = Camera(p, effects=[]).mean_linear(dim, 10.0)
     assert plain.max() < 0.3 * s.saturation_dn

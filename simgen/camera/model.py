@@ -19,6 +19,7 @@ quantisation or effect; a mono sensor has one row (its channels' contributions a
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 
@@ -120,6 +121,23 @@ class Camera:
         self._fpn: dict = {}
 
     # -- helpers ---------------------------------------------------------------------------
+    @property
+    def white_level_dn(self) -> float:
+        """The white level of this camera's captures (DN above black): the sensor's
+        :attr:`~simgen.camera.sensor.SensorParams.saturation_dn` with the spread and gain of its
+        readout effects (row / column offsets, extra read noise and gain mismatch act after
+        the full-well clip, so a pixel at full well reads ``g K (FW + n)`` with their spread in
+        ``n``): without readout effects exactly the sensor's."""
+        sig2, gain = 0.0, 1.0
+        for eff, params in self.effects:
+            if eff.stage == "readout" and eff.margin is not None:
+                sd, g = eff.margin(**params)
+                sig2 += float(sd) ** 2
+                gain *= float(g)
+        s = self.profile.sensor
+        return s.saturation_dn if sig2 == 0.0 and gain == 1.0 else \
+            s.white_level_dn(math.sqrt(sig2), gain)
+
     def context(self, height: int, width: int) -> EffectContext:
         p = self.profile
         return EffectContext(width=width, height=height, focal_length_px=p.focal_length_px(width),
@@ -248,7 +266,7 @@ class Camera:
         H, W, _ = optical.shape
         m_dn = self.raw_response(exposure_ms)
         k = self.dn_per_unit_radiance(exposure_ms)
-        sat = s.saturation_dn
+        sat = self.white_level_dn
         t_s = exposure_ms * 1e-3
 
         ccm = None
@@ -351,7 +369,7 @@ class Camera:
         band's temporaries stay in cache (and in memory the allocator reuses: no page faults
         for a frame's worth of temporaries per step)."""
         p, s = self.profile, self.profile.sensor
-        sat = s.saturation_dn
+        sat = self.white_level_dn
         H, W = above.shape[:2]
         lin = np.empty((H, W, 3), np.float32)
         code = np.empty((H, W, 3), np.uint8 if bits == 8 else np.uint16)
@@ -389,7 +407,7 @@ class Camera:
         e = np.clip(e, None, s.full_well_e)
         for eff, params in self._active("readout", False, glare_free):
             e = eff.apply(e, ctx, **params)
-        dn = np.minimum(e * s.conversion_gain_dn_per_e, s.saturation_dn)
+        dn = np.minimum(e * s.conversion_gain_dn_per_e, self.white_level_dn)
         return np.repeat(dn[:, :, None], 3, axis=2) if s.mono else dn
 
     def expected_linear(self, optical: np.ndarray, exposure_ms: float, glare_free: bool = False,
@@ -402,7 +420,7 @@ class Camera:
         gains, ccm = self._colour(white_balance)
         mean = self.mean_linear(optical, exposure_ms, glare_free=glare_free)
         lin, _ = colour_process(mean.astype(np.float32), gains, ccm,
-                                self.profile.sensor.saturation_dn)
+                                self.white_level_dn)
         return lin.astype(np.float32, copy=False)
 
     def unclipped_linear(self, optical: np.ndarray, exposure_ms: float) -> np.ndarray:

@@ -78,9 +78,16 @@ class SensorParams:
         at a white level below the sensor's maximum (the DNG ``WhiteLevel`` tag, Adobe DNG
         Specification 1.6, 2021; dcraw's ``maximum``, lowered to where saturated pixels
         really reach)."""
-        sigma = math.hypot(self.read_noise_e, self.dsnu_e)
-        fw = self.conversion_gain_dn_per_e * max(self.full_well_e - WHITE_LEVEL_SIGMAS * sigma,
-                                                 0.0)
+        return self.white_level_dn()
+
+    def white_level_dn(self, extra_sigma_e: float = 0.0, gain: float = 1.0) -> float:
+        """:attr:`saturation_dn` for a readout with ``extra_sigma_e`` electrons rms more spread
+        (row / column offsets, extra read noise: added in quadrature) and its conversion gain
+        times ``gain``: ``min(gain K (FW - z hypot(sigma_d, DSNU, extra)), max_dn - black)``,
+        the same ``Phi(z)`` guarantee for the saturated reading."""
+        sigma = math.hypot(self.read_noise_e, self.dsnu_e, extra_sigma_e)
+        fw = gain * self.conversion_gain_dn_per_e * max(
+            self.full_well_e - WHITE_LEVEL_SIGMAS * sigma, 0.0)
         return float(min(fw, self.max_dn - self.black_level_dn))
 
 

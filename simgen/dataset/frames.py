@@ -159,7 +159,7 @@ def _captures(fr, fdir: Path, task: dict) -> list[dict]:
             cam_views = {sfx: (cam.native_from_bands(band_views[sfx], fr.band_centres_nm),
                                cam.native_from_rgb(uni)) for sfx, (_, uni) in views.items()}
         seed = task["noise_seeds"][cam_name]
-        sat = float(cam.profile.sensor.saturation_dn)
+        sat = float(cam.white_level_dn)
         optical = {}
         for suffix, (scene, uniform) in cam_views.items():
             optical[glare + suffix] = (cam.optical_image(scene), False)

@@ -42,7 +42,7 @@ def recommended_glare(fr, camera: str, exposure: dict | None = None,
     exposure = dict(DEFAULT_EXPOSURE, **(exposure or {}))
     mix = mix or {"glare": {"glare": 1.0, "ambient": 1.0}, "uniform": {"uniform": 1.0}}
     cam = camera_for(camera, None)
-    sat = float(cam.profile.sensor.saturation_dn)
+    sat = float(cam.white_level_dn)
     scene, uniform = fr.mix(mix["glare"]), fr.mix(mix["uniform"])
     og = cam.optical_image(scene)
     of = cam.optical_image(scene, glare_free=True)

@@ -51,6 +51,10 @@ class Effect:
     apply: Callable
     doc: str = ""
     is_glare: bool = False  # stray light: removed in the glare-free (g = delta) capture
+    # readout effects: ``margin(**params) -> (sigma_e, gain)``, the extra readout spread
+    # (electrons rms) and conversion-gain factor a pixel at full well reads with, so that the
+    # camera's white level stays below every saturated reading (Camera.white_level_dn)
+    margin: Callable | None = None
 
 
 @dataclass

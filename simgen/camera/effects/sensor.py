@@ -82,7 +82,8 @@ for _name, _fn, _what in (("row_fpn", _row_fpn, "row"), ("column_fpn", _column_f
                     {"sigma_e": Param(1.0, 0.0, 100.0, f"std of the {_what} offsets (electrons)",
                                       amplitude=True),
                      "seed": Param(0, 0, 1e6, "seed of the pattern (not fitted)")},
-                    _fn, f"{_what} fixed-pattern offset noise"))
+                    _fn, f"{_what} fixed-pattern offset noise",
+                    margin=lambda sigma_e, seed: (sigma_e, 1.0)))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -120,7 +121,8 @@ register(Effect("row_temporal", "readout",
                 {"sigma_e": Param(1.0, 0.0, 100.0, "std of the per-frame row offsets (electrons)",
                                   amplitude=True),
                  "seed": Param(0, 0, 1e6, "seed mixed with the capture's (not fitted)")},
-                _row_temporal, "temporal row noise (new row offsets every frame)"))
+                _row_temporal, "temporal row noise (new row offsets every frame)",
+                margin=lambda sigma_e, seed: (sigma_e, 1.0)))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -154,4 +156,5 @@ register(Effect("noise_mismatch", "readout",
                  "read_noise_e": Param(0.0, 0.0, 100.0, "extra read noise (electrons rms, in "
                                        "quadrature)"),
                  "seed": Param(0, 0, 1e6, "seed mixed with the capture's (not fitted)")},
-                _noise_mismatch, "gain and read-noise mismatch (photon transfer)"))
+                _noise_mismatch, "gain and read-noise mismatch (photon transfer)",
+                margin=lambda gain_ratio, read_noise_e, seed: (read_noise_e, gain_ratio)))
