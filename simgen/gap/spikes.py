@@ -31,7 +31,12 @@ def _cross(across, s, proj=None):
     (the region projected along the spike) each spread by a Gaussian of sigma
     ``sqrt(s^2 + 1/12)`` (the pixel's width), peak 1."""
     if proj is None:
-        return np.where(np.abs(across) < CUT_SIGMA * s, np.exp(-0.5 * (across / s) ** 2), 0.0)
+        # the Gaussian is evaluated only inside the cut (a spike covers a few % of the pixels)
+        across = np.asarray(across, np.float64)
+        out = np.zeros(across.shape)
+        sel = np.abs(across) < CUT_SIGMA * s
+        out[sel] = np.exp(-0.5 * (across[sel] / s) ** 2)
+        return out
     se = np.sqrt(s * s + 1.0 / 12.0)
     grid = np.arange(proj.min() - CUT_SIGMA * se, proj.max() + CUT_SIGMA * se + 0.25, 0.25)
     prof = np.exp(-0.5 * ((grid[:, None] - proj[None, :]) / se) ** 2).sum(axis=1)
@@ -49,8 +54,13 @@ def _projection(e: dict, theta: float):
 
 def _profile(along, across, width_px, falloff, proj=None, core=R_CORE_PX):
     s = width_px / 2.3548
-    return np.where(along > 0, _cross(across, s, proj)
-                    * np.maximum(along, core) ** (-falloff), 0.0)
+    cr = _cross(across, s, proj)
+    # the fall-off only where the cross-section is not 0 (the same values, fewer powers)
+    along = np.broadcast_to(np.asarray(along, np.float64), cr.shape)
+    sel = (along > 0) & (cr != 0)
+    out = np.zeros(cr.shape)
+    out[sel] = cr[sel] * np.maximum(along[sel], core) ** (-falloff)
+    return out
 
 
 def spike_basis(shape, cy: float, cx: float, theta: float, width_px: float, falloff: float,

@@ -86,6 +86,7 @@ from __future__ import annotations
 import numpy as np
 
 from simgen.gap.spikes import (
+    CUT_SIGMA,
     R_CORE_PX,
     SCALES,
     _cross,
@@ -444,12 +445,29 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
         e, a = cols[j]
         bestg, bestc = -1.0, None
         for da in np.deg2rad([0.0] if e["kind"] == "shared" else REFINE_DEG):
+            # a line shifted across by ``off`` has the same along-coordinate and its
+            # across-coordinate less ``off`` (that of :func:`column`): the geometry once per
+            # direction, on the pixels ahead of the emitter (and, for a point emitter, within
+            # the cut of the widest shift; the spike is 0 elsewhere)
+            al0, ac0 = _geometry(ysf, xsf, e["centre"][0], e["centre"][1], a + da)
+            sub = al0 > 0
+            if e.get("pixels") is None:
+                sub &= np.abs(ac0) < CUT_SIGMA * width / 2.3548 + np.abs(REFINE_OFFSET_PX).max()
+            sub = np.flatnonzero(sub)
+            pw = np.maximum(al0[sub], core[j]) ** (-fall)
+            ws, rs, acs = w[sub], r[sub], ac0[sub]
+            pj0 = _projection(e, a + da)
             for off in REFINE_OFFSET_PX:
-                b, cen = column(e, a + da, off, core[j])
-                c = float(b @ r)
+                b = _cross(acs - off, width / 2.3548, None if pj0 is None else pj0 - off) * pw * ws
+                c = float(b @ rs)
                 g = c * c / (float(b @ b) + 1e-30) if c > 0 else 0.0
                 if g > bestg:
-                    bestg, bestc = g, (b, a + da, cen)
+                    cen = (e["centre"][0] + off * np.cos(a + da),
+                           e["centre"][1] - off * np.sin(a + da))
+                    bestg, bestc = g, ((sub, b), a + da, cen)
+        full = np.zeros(y.size)
+        full[bestc[0][0]] = bestc[0][1]
+        bestc = (full,) + bestc[1:]
         B[:, i] = bestc[0]
         cols[j] = ({"centre": [float(bestc[2][0]), float(bestc[2][1])], "kind": e["kind"],
                     "pixels": e.get("pixels")}, bestc[1])
