@@ -324,6 +324,17 @@ class GapProblem(NoiseFloor):
             q = lr - np.log(np.clip(v, 1e-12, None))
             return float(np.sqrt(np.mean(q * q)))
 
+        def gap_amp(A, Sv):
+            """``gap_v(clip(s0v + A * Sv, 0, sat))`` in one buffer (the same values: clipping
+            to [0, sat] and then from 1e-12 is clipping to [1e-12, sat])."""
+            t = np.multiply(Sv, A)
+            t += s0v
+            np.maximum(t, 1e-12, out=t)
+            np.minimum(t, self.sat, out=t)
+            np.log(t, out=t)
+            np.subtract(lr, t, out=t)
+            return float(np.sqrt(np.mean(t * t)))
+
         def camera_with(params):
             specs = [(e.name, p) for e, p in base_effects] + [(name, params)]
             return Camera(self.camera.profile, gsf=self.camera.gsf, effects=specs,
@@ -352,8 +363,7 @@ class GapProblem(NoiseFloor):
                     return gap_v(self.simulate(camera_with(params)).ravel()[idx]), params
                 params[amp] = a_ref
                 Sv = (self.simulate(camera_with(params)).ravel()[idx] - s0v) / a_ref
-                best_a, best_v = _amplitude(
-                    lambda A: gap_v(np.clip(s0v + A * Sv, 0.0, self.sat)), amps)
+                best_a, best_v = _amplitude(lambda A: gap_amp(A, Sv), amps)
                 params[amp] = best_a
                 return best_v, params
             except InputError:
