@@ -378,6 +378,8 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     cols = [(e, a) for e in ems for a in e["angles"]]
     if not cols or use.sum() < 50:
         return None
+    from scipy import sparse
+
     ys, xs = np.nonzero(use)
     w = 1.0 / np.clip(real[ys, xs].mean(axis=1), 1e-4, None)
     thin = thin_part(excess, detect, rpx)[ys, xs]  # rows x 3
@@ -396,20 +398,41 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     best = None
     # no extrapolation towards the source: a spike is flat from its emitter out to the nearest
     # fit pixel that sees it (within its FWHM at the wider grid width), never brighter inside
-    core = []
+    # the basis is sparse (a spike covers a few % of the fit pixels): per column, the pixels
+    # ahead of its emitter (and, for a point emitter, within the cut of the widest grid
+    # width) are the only ones it can light
+    s_max = WIDTHS_PX[-1] / 2.3548
+    core, near = [], []
     for (al, ac), (e, a) in zip(geo, cols):
-        seen = (al > 0) & (_cross(ac, WIDTHS_PX[-1] / 2.3548, _projection(e, a)) >= 0.5)
-        core.append(max(R_CORE_PX, float(al[seen].min())) if seen.any() else R_CORE_PX)
+        pj = _projection(e, a)
+        ok = al > 0
+        if pj is None:
+            ok &= np.abs(ac) < CUT_SIGMA * s_max
+        idx = np.flatnonzero(ok)
+        seen = _cross(ac[idx], s_max, pj) >= 0.5
+        core.append(max(R_CORE_PX, float(al[idx][seen].min())) if seen.any() else R_CORE_PX)
+        near.append((idx, pj))
     core = np.array(core)
-    logal = np.log(np.maximum(np.stack([al for al, _ in geo], axis=1), core[None, :]))
-    along = [np.exp(-fall * logal) * w[:, None] for fall in FALLOFFS]
+    k_all = len(cols)
     for width in WIDTHS_PX:
         s = width / 2.3548
-        across = np.stack([_cross(ac, s, _projection(e, a)) * (al > 0)
-                           for (al, ac), (e, a) in zip(geo, cols)], axis=1)
-        support = (across >= 0.5).sum(axis=0)
-        for fall, alg in zip(FALLOFFS, along):
-            B = across * alg
+        rows, vals, cnt, logal = [], [], [], []
+        for j, ((al, ac), (idx, pj)) in enumerate(zip(geo, near)):
+            v = _cross(ac[idx], s, pj)
+            nz = v != 0
+            rows.append(idx[nz])
+            vals.append(v[nz])
+            cnt.append(int(nz.sum()))
+            logal.append(np.log(np.maximum(al[idx[nz]], core[j])))
+        rows, vals, logal = (np.concatenate(x) if x else np.zeros(0)
+                             for x in (rows, vals, logal))
+        rows = rows.astype(np.int64)
+        indptr = np.concatenate([[0], np.cumsum(cnt)]).astype(np.int64)
+        support = np.bincount(np.repeat(np.arange(k_all), cnt), weights=vals >= 0.5,
+                              minlength=k_all)
+        for fall in FALLOFFS:
+            B = sparse.csc_matrix((vals * (np.exp(-fall * logal) * w[rows]), rows, indptr),
+                                  shape=(n, k_all))
             amp = _select(B, y, halves, penalty, support)
             k_on = int((amp > 0).sum())
             sse = float(((y - B @ amp) ** 2).sum())
