@@ -11,7 +11,9 @@ real photo pair, each with a same-run baseline.
   and registering the pair alone (``load_register_s``) and the plain path without the robust
   steps (``plain_s``, ``robust=False``).
 
-Targets: capture <= 60 s, pair <= 10 s on 2 cores.
+Targets: capture <= 60 s, pair <= 10 s on 2 cores (``seconds``: wall; ``cpu_s``: the CPU time
+of this process over the same span, which other jobs on the machine inflate less;
+``load_average``: the 1-minute load average at the end).
 
     python benchmarks/gap.py [--json] [--size 960x540] [--pair-width 200] [--no-pair]
 """
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -42,11 +45,12 @@ def bench_capture(width: int, height: int) -> dict:
     t0 = time.perf_counter()
     cam.mean_linear(cam.optical_image(rad), 30.0)
     one = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     prob = GapProblem(rad, real, Camera(prof, effects=[]), 30.0)
     rep = prob.diagnose(list(DEFAULT_CANDIDATES))
-    dt = time.perf_counter() - t0
+    dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     return {"size": [width, height], "candidates": len(DEFAULT_CANDIDATES), "seconds": dt,
+            "cpu_s": cpu, "load_average": os.getloadavg()[0],
             "one_simulation_s": one, "ratio_to_one_simulation": dt / one,
             "verdict": rep["verdict"]["text"], "target_s": 60.0, "met": dt <= 60.0}
 
@@ -66,10 +70,11 @@ def bench_pair(width: int) -> dict | None:
     t0 = time.perf_counter()
     diagnose_pair(flare, clear, width, cands, robust=False)
     plain = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     _, rep = diagnose_pair(flare, clear, width, cands)
-    dt = time.perf_counter() - t0
-    return {"pair": str(flare.name), "width": width, "seconds": dt, "load_register_s": base,
+    dt, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return {"pair": str(flare.name), "width": width, "seconds": dt, "cpu_s": cpu,
+            "load_average": os.getloadavg()[0], "load_register_s": base,
             "ratio_to_loading": dt / base, "plain_s": plain, "ratio_to_plain": dt / plain,
             "verdict": rep["verdict"]["text"], "target_s": 10.0, "met": dt <= 10.0}
 
@@ -90,7 +95,8 @@ def main(argv=None) -> int:
     else:
         for k, v in out.items():
             if v:
-                print(f"{k}: {v['seconds']:.1f} s (target {v['target_s']:.0f} s, "
+                print(f"{k}: {v['seconds']:.1f} s wall, {v['cpu_s']:.1f} s CPU, load "
+                      f"{v['load_average']:.1f} (target {v['target_s']:.0f} s, "
                       f"{'met' if v['met'] else 'MISSED'}); {v['verdict']}")
     return 0
 
