@@ -204,3 +204,28 @@ def test_real_pair_robust_steps(shared_data):
     # the measured processing floor lies between the 8-bit/JPEG model and the gap
     assert rep["noise_floor"] <= rep["gap_before"]
     assert "tone" in rep and len(rep["tone"]["slopes"]) == 3
+
+
+def test_a_white_balance_change_alone_is_not_starburst(tmp_path):
+    """A white-balance change between the shots (per-channel gains written here, with the
+    phone-like tone change of :func:`_tone`, no glare): the per-channel tone curve takes it
+    into the baseline (its offsets recover the gains' ratios), and the verdict names no
+    ``starburst``."""
+    from simgen.gap.pairs import diagnose_pair
+
+    rad = night_scene(240, 160, seed=5, headlamp_cd_m2=2e5, lamp_cd_m2=2e5, sign_cd_m2=2.0) * 0.2
+    clear = np.clip(rad, 0, None)
+    gains = np.array([1.12, 1.0, 0.85])  # the flare shot cooler, as in a phone's auto WB
+    flare = _tone(clear * gains[None, None, :])
+    rng = np.random.default_rng(3)
+    paths = []
+    for name, img in (("flare.png", flare), ("clear.png", clear)):
+        code = encode(np.clip(img, 0, 1), "srgb") + rng.normal(0.0, 0.5 / 255, img.shape)
+        write_png(tmp_path / name, quantise(np.clip(code, 0, 1), 8))
+        paths.append(tmp_path / name)
+    prob, rep = diagnose_pair(paths[0], paths[1], 240, ("starburst", "extra_glare"))
+    x = np.full((1, 1, 3), 0.05)
+    ratio = prob.tone(x)[0, 0] / prob.tone(x)[0, 0, 1]
+    np.testing.assert_allclose(ratio, gains / gains[1], rtol=0.03)
+    v = rep["verdict"]
+    assert v["kind"] == "no gap" or "starburst" not in (v.get("effects") or []), v["text"]
