@@ -199,6 +199,10 @@ def _median(e: np.ndarray, size: int) -> np.ndarray:
     from scipy.ndimage import median_filter
 
     if size <= RIDGE_PX:
+        if size in (3, 5) and e.dtype == np.float32:
+            # OpenCV's median (replicated border, the same values as scipy's "nearest"), ~50x
+            # faster; it takes float32 only for these sizes
+            return cv2.medianBlur(np.ascontiguousarray(e), size)
         return median_filter(e, size=size, mode="nearest")
     H, W = e.shape
     h2, w2 = (H + 1) // 2, (W + 1) // 2
