@@ -86,6 +86,7 @@ from __future__ import annotations
 import numpy as np
 
 from simgen.gap.spikes import (
+    CUT_SIGMA,
     R_CORE_PX,
     SCALES,
     _cross,
@@ -198,6 +199,10 @@ def _median(e: np.ndarray, size: int) -> np.ndarray:
     from scipy.ndimage import median_filter
 
     if size <= RIDGE_PX:
+        if size in (3, 5) and e.dtype == np.float32:
+            # OpenCV's median (replicated border, the same values as scipy's "nearest"), ~50x
+            # faster; it takes float32 only for these sizes
+            return cv2.medianBlur(np.ascontiguousarray(e), size)
         return median_filter(e, size=size, mode="nearest")
     H, W = e.shape
     h2, w2 = (H + 1) // 2, (W + 1) // 2
@@ -377,6 +382,8 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     cols = [(e, a) for e in ems for a in e["angles"]]
     if not cols or use.sum() < 50:
         return None
+    from scipy import sparse
+
     ys, xs = np.nonzero(use)
     w = 1.0 / np.clip(real[ys, xs].mean(axis=1), 1e-4, None)
     thin = thin_part(excess, detect, rpx)[ys, xs]  # rows x 3
@@ -395,20 +402,41 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     best = None
     # no extrapolation towards the source: a spike is flat from its emitter out to the nearest
     # fit pixel that sees it (within its FWHM at the wider grid width), never brighter inside
-    core = []
+    # the basis is sparse (a spike covers a few % of the fit pixels): per column, the pixels
+    # ahead of its emitter (and, for a point emitter, within the cut of the widest grid
+    # width) are the only ones it can light
+    s_max = WIDTHS_PX[-1] / 2.3548
+    core, near = [], []
     for (al, ac), (e, a) in zip(geo, cols):
-        seen = (al > 0) & (_cross(ac, WIDTHS_PX[-1] / 2.3548, _projection(e, a)) >= 0.5)
-        core.append(max(R_CORE_PX, float(al[seen].min())) if seen.any() else R_CORE_PX)
+        pj = _projection(e, a)
+        ok = al > 0
+        if pj is None:
+            ok &= np.abs(ac) < CUT_SIGMA * s_max
+        idx = np.flatnonzero(ok)
+        seen = _cross(ac[idx], s_max, pj) >= 0.5
+        core.append(max(R_CORE_PX, float(al[idx][seen].min())) if seen.any() else R_CORE_PX)
+        near.append((idx, pj))
     core = np.array(core)
-    logal = np.log(np.maximum(np.stack([al for al, _ in geo], axis=1), core[None, :]))
-    along = [np.exp(-fall * logal) * w[:, None] for fall in FALLOFFS]
+    k_all = len(cols)
     for width in WIDTHS_PX:
         s = width / 2.3548
-        across = np.stack([_cross(ac, s, _projection(e, a)) * (al > 0)
-                           for (al, ac), (e, a) in zip(geo, cols)], axis=1)
-        support = (across >= 0.5).sum(axis=0)
-        for fall, alg in zip(FALLOFFS, along):
-            B = across * alg
+        rows, vals, cnt, logal = [], [], [], []
+        for j, ((al, ac), (idx, pj)) in enumerate(zip(geo, near)):
+            v = _cross(ac[idx], s, pj)
+            nz = v != 0
+            rows.append(idx[nz])
+            vals.append(v[nz])
+            cnt.append(int(nz.sum()))
+            logal.append(np.log(np.maximum(al[idx[nz]], core[j])))
+        rows, vals, logal = (np.concatenate(x) if x else np.zeros(0)
+                             for x in (rows, vals, logal))
+        rows = rows.astype(np.int64)
+        indptr = np.concatenate([[0], np.cumsum(cnt)]).astype(np.int64)
+        support = np.bincount(np.repeat(np.arange(k_all), cnt), weights=vals >= 0.5,
+                              minlength=k_all)
+        for fall in FALLOFFS:
+            B = sparse.csc_matrix((vals * (np.exp(-fall * logal) * w[rows]), rows, indptr),
+                                  shape=(n, k_all))
             amp = _select(B, y, halves, penalty, support)
             k_on = int((amp > 0).sum())
             sse = float(((y - B @ amp) ** 2).sum())
@@ -444,12 +472,29 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
         e, a = cols[j]
         bestg, bestc = -1.0, None
         for da in np.deg2rad([0.0] if e["kind"] == "shared" else REFINE_DEG):
+            # a line shifted across by ``off`` has the same along-coordinate and its
+            # across-coordinate less ``off`` (that of :func:`column`): the geometry once per
+            # direction, on the pixels ahead of the emitter (and, for a point emitter, within
+            # the cut of the widest shift; the spike is 0 elsewhere)
+            al0, ac0 = _geometry(ysf, xsf, e["centre"][0], e["centre"][1], a + da)
+            sub = al0 > 0
+            if e.get("pixels") is None:
+                sub &= np.abs(ac0) < CUT_SIGMA * width / 2.3548 + np.abs(REFINE_OFFSET_PX).max()
+            sub = np.flatnonzero(sub)
+            pw = np.maximum(al0[sub], core[j]) ** (-fall)
+            ws, rs, acs = w[sub], r[sub], ac0[sub]
+            pj0 = _projection(e, a + da)
             for off in REFINE_OFFSET_PX:
-                b, cen = column(e, a + da, off, core[j])
-                c = float(b @ r)
+                b = _cross(acs - off, width / 2.3548, None if pj0 is None else pj0 - off) * pw * ws
+                c = float(b @ rs)
                 g = c * c / (float(b @ b) + 1e-30) if c > 0 else 0.0
                 if g > bestg:
-                    bestg, bestc = g, (b, a + da, cen)
+                    cen = (e["centre"][0] + off * np.cos(a + da),
+                           e["centre"][1] - off * np.sin(a + da))
+                    bestg, bestc = g, ((sub, b), a + da, cen)
+        full = np.zeros(y.size)
+        full[bestc[0][0]] = bestc[0][1]
+        bestc = (full,) + bestc[1:]
         B[:, i] = bestc[0]
         cols[j] = ({"centre": [float(bestc[2][0]), float(bestc[2][1])], "kind": e["kind"],
                     "pixels": e.get("pixels")}, bestc[1])
