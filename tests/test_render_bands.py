@@ -238,3 +238,42 @@ def test_expose_cli_uses_the_bands_layer_when_present(tmp_path, capsys):
                                        "--out", tmp_path / "rgb_cap.exr"]]) == 0
     assert json.loads((tmp_path / "rgb_cap.exr.json").read_text())["radiance_input"] == "rec709"
     capsys.readouterr()
+
+
+def test_guided_bands_keep_each_cells_sums_and_take_the_guides_detail():
+    """Independent data (no renderer): two parts with different spectra (a sodium-like peak and
+    a flat one), a smooth luminance field with a light-pool step as the guide (the denoised
+    RGB's luminance, 1 % noise), the bands = the true spectrum x the luminance with 30 %
+    per-pixel noise (the band film's). Guided (rule of ``guide_bands``): every cell's (part x
+    16 px tile) band sums are the noisy input's to 1e-5; the per-pixel error against the truth
+    falls at least 5x; the spectral shape of each part stays its own (each band within 5 %);
+    unlabelled pixels keep their bands."""
+    from simgen.render import denoise as DN
+
+    rng = np.random.default_rng(5)
+    H, W, N = 48, 64, 41
+    yy, xx = np.mgrid[0:H, 0:W]
+    part = np.where(xx < 30, 0, 1).astype(np.int32)
+    part[:3, :] = -1
+    c = BD.BAND_CENTRES_NM
+    spec = np.stack([np.exp(-0.5 * ((c - 589.0) / 15.0) ** 2) + 0.02, np.ones(N)], 0)
+    spec /= spec.sum(1, keepdims=True)
+    lum = (5.0 + 0.05 * xx + 0.03 * yy) * np.where((xx > 40) & (yy > 20), 3.0, 1.0)
+    truth = lum[..., None] * spec[np.clip(part, 0, 1)]
+    noisy = (truth * (1 + 0.3 * rng.standard_normal((H, W, N)))).astype(np.float32)
+    guide = lum * (1 + 0.01 * rng.standard_normal((H, W)))
+    out = DN.guide_bands(noisy, guide, part)
+    lab = part >= 0
+    for p in (0, 1):
+        for ty in range(0, H, 16):
+            for tx in range(0, W, 16):
+                m = (part == p) & (yy // 16 == ty // 16) & (xx // 16 == tx // 16)
+                if m.any():
+                    np.testing.assert_allclose(out[m].sum(0), noisy[m].sum(0), rtol=1e-5)
+    err_in = np.sqrt(np.mean((noisy[lab] / truth[lab] - 1) ** 2))
+    err_out = np.sqrt(np.mean((out[lab] / truth[lab] - 1) ** 2))
+    assert err_out < err_in / 5, (err_in, err_out)
+    for p in (0, 1):
+        got = out[part == p].sum(0)
+        np.testing.assert_allclose(got / got.sum(), spec[p], rtol=0.05)  # noise ~0.8 % a band
+    np.testing.assert_array_equal(out[~lab], noisy[~lab])

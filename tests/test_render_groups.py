@@ -159,9 +159,9 @@ def test_spectral_mode_keeps_the_cd_m2_scale():
     assert rgb[0] > rgb[1] > rgb[2]  # sodium orange
     # the multispectral bands of each group: a camera's channels from them match those of the
     # true SPDs at the stated luminance, within 2 % + 4 standard errors of the pixel mean (the
-    # bands are not denoised: ~8-20 % per-pixel noise per channel on the 6 interior lamp pixels,
-    # measured), while the Rec.709 film through the upsampling puts ~50 % too much blue into
-    # the sodium lamps (measured 1.10 / 1.12 / 1.53 x)
+    # emitters' bands are their own emission pass: ~8-20 % per-pixel noise per channel on the
+    # 6 interior lamp pixels, measured), while the Rec.709 film through the upsampling puts
+    # ~50 % too much blue into the sodium lamps (measured 1.10 / 1.12 / 1.53 x)
     from simgen.camera.model import Camera
     from simgen.camera.profile import load_profile
     from simgen.render import bands as BD

@@ -122,6 +122,50 @@ def match_part_means(noisy: np.ndarray, denoised: np.ndarray, part_index: np.nda
     return (denoised * scale[idx].reshape(part_index.shape)[..., None]).astype(np.float32)
 
 
+BAND_TILE_PX = 16  # :func:`guide_bands`: the cells are parts intersected with 16 x 16 px tiles
+
+
+def guide_bands(bands: np.ndarray, guide_y: np.ndarray, part_index: np.ndarray | None,
+                tile: int = BAND_TILE_PX) -> np.ndarray:
+    """The reflected light's multispectral bands (spectral variant, H x W x N, not denoised:
+    Mitsuba's ``specfilm`` has no denoiser and the N bands share each path's one sampled
+    wavelength set, so each band is far noisier than the RGB render) guided by the denoised RGB
+    of the same light group (``guide_y``: its luminance, H x W).
+
+    Rule: in each *cell* (one part label intersected with one ``tile`` x ``tile`` px tile) the
+    spectrum's shape is taken as constant and the luminance distribution as the guide's:
+    ``b_j(x) = guide_y(x) sum_cell b_j / sum_cell guide_y``. So the cell's band sums are the
+    noisy render's (unbiased, as :func:`match_part_means` keeps part sums: the guide moves
+    light within a cell, never between cells), the per-pixel noise is the guide's (the
+    denoised RGB) plus the cell mean's, and the spectral shape is resolved per part and tile
+    (a part lit by two lamp spectra mixes them per 16 px). A cross-spectral guide in the sense
+    of joint (cross) filtering (Eisemann & Durand, SIGGRAPH 2004; Petschnigg et al., SIGGRAPH
+    2004): the guide supplies the spatial detail, the target the cell-mean values. Pixels
+    without a label, and cells whose guide or band sum is not positive, keep their bands."""
+    b = np.asarray(bands, np.float32)
+    if part_index is None:
+        return b
+    pi = np.asarray(part_index)
+    H, W = pi.shape
+    ty, tx = np.divmod(np.arange(H * W), W)
+    nt = (W + tile - 1) // tile
+    cell = np.where(pi.ravel() >= 0,
+                    (pi.ravel().astype(np.int64) * ((H + tile - 1) // tile) + ty // tile) * nt
+                    + tx // tile + 1, 0)
+    _, inv = np.unique(cell, return_inverse=True)
+    g = np.asarray(guide_y, np.float64).ravel()
+    sg = np.bincount(inv, weights=g)
+    flat = b.reshape(H * W, -1)
+    sb = np.stack([np.bincount(inv, weights=flat[:, j].astype(np.float64), minlength=len(sg))
+                   for j in range(flat.shape[1])], 1)
+    ok = (sg > 0) & (sb.sum(1) > 0)
+    if cell.min() == 0:
+        ok[0] = False  # unlabelled pixels
+    shape = np.where(ok[:, None], sb / np.where(ok, sg, 1.0)[:, None], 0.0)
+    out = np.where(ok[inv][:, None], g[:, None] * shape[inv], flat)
+    return out.reshape(b.shape).astype(np.float32)
+
+
 #: :func:`part_filter`'s parameters (README, "Render noise": chosen on the demo scenes at
 #: 400x225, 8 spp, against the 256-spp reference). The window's radius is a fraction of the
 #: image width (14 px at 400 px wide, 6 px at 160, at least 2 px), sampled every ``radius // 4`` px

@@ -25,8 +25,9 @@
 * in the spectral variant also the **multispectral radiance** of each rendered light group
   (``fr.bands[group]``, H x W x 41: the band values of :mod:`simgen.render.bands`, hats every
   10 nm over 380-780 nm, through Mitsuba's ``specfilm``; the same integrator, spp and
-  emitter split as the RGB group, not denoised), from which a camera takes its channels by
-  integrating its own curves over the true spectra (:meth:`simgen.camera.model.Camera.
+  emitter split as the RGB group; with a denoiser, the reflected light's bands guided by the
+  denoised RGB, :func:`simgen.render.denoise.guide_bands`), from which a camera takes its
+  channels by integrating its own curves over the true spectra (:meth:`simgen.camera.model.Camera.
   native_from_bands`); ``fr.mix_bands`` mixes them like ``fr.mix``. The ``uniform`` group has
   none (it is made from the RGB albedo);
 * labels from a 1-ray-per-pixel-centre ``aov`` pass (stratified sampler without jitter, box
@@ -363,7 +364,8 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
             b = np.array(mi.render(scene, sensor=band_sensor, integrator=paths[g], spp=int(spp),
                                    seed=_render_seed(seed, frame_index, gi + 21, variant)),
                          dtype=np.float32)
-            if split:  # the directly seen emission, as in the RGB group
+            if split:  # guided by the denoised RGB's luminance; then the seen emission
+                b = DN.guide_bands(b, refl @ np.asarray(REC709_Y, np.float32), part_index)
                 b += np.array(mi.render(scene, sensor=band_em_sensor, integrator=seen,
                                         spp=aux_spp,
                                         seed=_render_seed(seed, frame_index, gi + 31, variant)),
@@ -433,7 +435,11 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
             "centres_nm": [float(c) for c in BD.BAND_CENTRES_NM], "film": "specfilm",
             "response": "triangles between neighbouring centres (simgen.render.bands)",
             "units": "int S w_j dl of Mitsuba spectral radiance S (int S ybar / int ybar = "
-                     "cd/m^2)", "denoised": False, "groups": sorted(bands)},
+                     "cd/m^2)", "denoised": (f"guided by the denoised RGB per part and "
+                                                f"{DN.BAND_TILE_PX} px tile "
+                                                "(simgen.render.denoise.guide_bands)"
+                                                if split else False),
+            "groups": sorted(bands)},
         "render_seconds": timings,
         "scene_meta": desc.meta,
     }
