@@ -277,3 +277,24 @@ def test_guided_bands_keep_each_cells_sums_and_take_the_guides_detail():
         got = out[part == p].sum(0)
         np.testing.assert_allclose(got / got.sum(), spec[p], rtol=0.05)  # noise ~0.8 % a band
     np.testing.assert_array_equal(out[~lab], noisy[~lab])
+
+
+def test_camera_views_take_the_bands_when_the_frame_and_the_profile_have_them():
+    """The one chooser of a frame's camera inputs (captures and glare-energy targets): with
+    bands and spectral curves, camera-native radiance (the scene from its bands, the uniform
+    truth through the upsampling); without bands, or with a view's bands missing, the Rec.709
+    views as they are and the Rec.709 camera."""
+    from simgen.dataset.frames import camera_views
+
+    rng = np.random.default_rng(2)
+    scene = rng.uniform(0.1, 2.0, (4, 5, 3)).astype(np.float32)
+    uni = rng.uniform(0.1, 2.0, (4, 5, 3)).astype(np.float32)
+    b = rng.uniform(0.0, 0.1, (4, 5, len(BD.BAND_CENTRES_NM))).astype(np.float32)
+    views = {"": (scene, uni)}
+    cam, v = camera_views(PROFILE, None, views, {"": b}, BD.BAND_CENTRES_NM)
+    assert cam.radiance_input == "camera"
+    np.testing.assert_array_equal(v[""][0], cam.native_from_bands(b, BD.BAND_CENTRES_NM))
+    np.testing.assert_array_equal(v[""][1], cam.native_from_rgb(uni))
+    for band_views in ({}, {"": None}):
+        cam, v = camera_views(PROFILE, None, views, band_views, BD.BAND_CENTRES_NM)
+        assert cam.radiance_input == "rec709" and v is views

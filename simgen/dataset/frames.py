@@ -128,6 +128,22 @@ def camera_for(name: str, effects, bands: bool = False):
     return cam
 
 
+def camera_views(cam_name: str, effects, views: dict, band_views: dict, centres_nm):
+    """The camera of a frame's captures and its inputs per view: ``views`` maps a view suffix
+    to ``(scene, uniform)`` Rec.709 radiance; with multispectral ``band_views`` (the spectral
+    variant: the glare scene's bands per view) and a profile with spectral curves, the camera
+    takes camera-native radiance (:meth:`~simgen.camera.model.Camera.native_from_bands` for the
+    scene, the upsampling for the uniform truth, which has no bands), else the views as they
+    are."""
+    cam = camera_for(cam_name, effects)
+    if not band_views or any(b is None for b in band_views.values()) or \
+            cam.profile.sensor.spectral is None:
+        return cam, views
+    cam = camera_for(cam_name, effects, bands=True)
+    return cam, {sfx: (cam.native_from_bands(band_views[sfx], centres_nm),
+                       cam.native_from_rgb(uni)) for sfx, (_, uni) in views.items()}
+
+
 def _captures(fr, fdir: Path, task: dict) -> list[dict]:
     """The exposure sweeps of one frame through every camera and transfer function.
 
@@ -151,13 +167,8 @@ def _captures(fr, fdir: Path, task: dict) -> list[dict]:
     bits = task["bits"]
     records = []
     for cam_name in task["cameras"]:
-        cam = camera_for(cam_name, task["effects"])
-        cam_views = views
-        if band_views and all(b is not None for b in band_views.values()) and \
-                cam.profile.sensor.spectral is not None:
-            cam = camera_for(cam_name, task["effects"], bands=True)
-            cam_views = {sfx: (cam.native_from_bands(band_views[sfx], fr.band_centres_nm),
-                               cam.native_from_rgb(uni)) for sfx, (_, uni) in views.items()}
+        cam, cam_views = camera_views(cam_name, task["effects"], views, band_views,
+                                      getattr(fr, "band_centres_nm", None))
         seed = task["noise_seeds"][cam_name]
         sat = float(cam.white_level_dn)
         optical = {}

@@ -35,15 +35,17 @@ def recommended_glare(fr, camera: str, exposure: dict | None = None,
                       mix: dict | None = None) -> dict:
     """``{"glare_energy", "saturated_fraction", "glare_level", "exposure_ms", ...}`` of rendered frame
     ``fr`` through camera profile ``camera`` at the recommended exposure (generator's rule)."""
-    from simgen.dataset.frames import camera_for
+    from simgen.dataset.frames import camera_views
     from simgen.dataset.plan import frame_exposure_levels, glare_level, glare_statistics, plan_exposures
     from simgen.dataset.recipe import DEFAULT_EXPOSURE
 
     exposure = dict(DEFAULT_EXPOSURE, **(exposure or {}))
     mix = mix or {"glare": {"glare": 1.0, "ambient": 1.0}, "uniform": {"uniform": 1.0}}
-    cam = camera_for(camera, None)
+    bands = {"": fr.mix_bands(mix["glare"])} if getattr(fr, "bands", None) else {}
+    cam, views = camera_views(camera, None, {"": (fr.mix(mix["glare"]), fr.mix(mix["uniform"]))},
+                              bands, getattr(fr, "band_centres_nm", None))
+    scene, uniform = views[""]
     sat = float(cam.white_level_dn)
-    scene, uniform = fr.mix(mix["glare"]), fr.mix(mix["uniform"])
     og = cam.optical_image(scene)
     of = cam.optical_image(scene, glare_free=True)
     ou = cam.optical_image(uniform)
