@@ -40,6 +40,7 @@ import numpy as np
 
 from simgen.errors import InputError
 from simgen.photometry import REC709_Y
+from simgen.render import adaptive as AD
 from simgen.render import denoise as DN
 from simgen.render import lights as LS
 from simgen.render.convert import build_mitsuba, emitter_params, make_opaque, make_sensor, part_of_key
@@ -192,7 +193,8 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
                        denoiser: str | None = None,
                        light_sampling: str = "auto",
                        light_samples: int | None = None,
-                       part_filter: bool = True) -> RenderedFrame:
+                       part_filter: bool = True,
+                       adaptive_spp: float = 0.0) -> RenderedFrame:
     """Render a built :class:`SceneDescription` (see module docstring). ``groups_to_render``
     may also contain ``"all"``: every emitter on in one render (used to check linearity).
     ``denoiser`` (default: ``desc.denoiser``) is ``"oidn"``, ``"none"`` or ``"auto"``
@@ -200,9 +202,14 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     ``"auto"`` (:mod:`simgen.render.lights`); ``light_samples`` (spatial only): next-event
     estimates per path vertex in every group (default: ``lights.LIGHT_SAMPLES`` per group);
     ``part_filter`` (with a denoiser): the label-aware illumination filter after it
-    (:func:`simgen.render.denoise.part_filter`)."""
+    (:func:`simgen.render.denoise.part_filter`); ``adaptive_spp`` (llvm/cuda variants): the
+    fraction of each group's ``spp`` spent on the tiles with the highest measured noise
+    (:mod:`simgen.render.adaptive`; 0 = off, every pixel gets ``spp``)."""
     denoiser = DN.resolve(desc.denoiser if denoiser is None else denoiser)
     light_sampling = LS.resolve(light_sampling, variant)
+    adaptive_spp = AD.check_fraction(adaptive_spp)
+    if adaptive_spp > 0 and variant.startswith("scalar"):
+        raise InputError("adaptive_spp: needs an llvm or cuda variant (set it to 0)")
     mi = _activate(variant)
     spectral = "spectral" in variant
     t_start = time.perf_counter()
@@ -270,9 +277,15 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     sensor = make_sensor(mi, cam, W, H, spp, centre_sampling=False,
                          sampler=LS.PATH_SAMPLER if light_sampling == "spatial" else "independent")
     em_sensor = make_sensor(mi, cam, W, H, aux_spp, centre_sampling=False)
+    sampler_type = LS.PATH_SAMPLER if light_sampling == "spatial" else "independent"
+    half_spp = AD.first_pass_spp(spp, adaptive_spp) if adaptive_spp > 0 else None
+    half_sensor = (make_sensor(mi, cam, W, H, half_spp, centre_sampling=False,
+                               sampler=sampler_type) if half_spp else None)
     if jit:
         make_opaque(sensor)
         make_opaque(em_sensor)
+        if half_sensor is not None:
+            make_opaque(half_sensor)
     split = denoiser != "none"
     if light_sampling == "spatial":
         paths = {g: LS.integrator(mi, int(desc.max_depth), bool(split),
@@ -297,7 +310,12 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
                     "part_filter": dict(DN.PART_FILTER) if split and part_filter else None,
                     "light_sampling": light_sampling,
                     "light_samples": ({g: paths[g].nl for g in paths}
-                                      if light_sampling == "spatial" else None)}
+                                      if light_sampling == "spatial" else None),
+                    "adaptive_spp": ({"fraction": adaptive_spp, "tile_px": AD.TILE,
+                                      "first_pass_spp": 2 * half_spp,
+                                      "budget_samples": int(spp) * W * H, "extra_samples": {},
+                                      "traced_samples": {}}
+                                     if half_spp else None)}
     for gi, g in enumerate(("glare", "ambient", "all")):
         if g not in groups_to_render:
             continue
@@ -315,9 +333,21 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
         if light_sampling == "spatial":
             LS.set_lights(paths[g], mi, scene, ltable,
                           [g == "all" or emitter_groups[k] == g for k in ltable["keys"]])
-        img = mi.render(scene, sensor=sensor, integrator=paths[g], spp=int(spp),
-                        seed=_render_seed(seed, frame_index, gi + 1, variant))
-        refl = np.array(img, dtype=np.float32)[..., :3]
+        if half_spp:
+            ab = [np.array(mi.render(scene, sensor=half_sensor, integrator=paths[g],
+                                     spp=half_spp,
+                                     seed=_render_seed(seed, frame_index, gi + k, variant)),
+                           dtype=np.float32)[..., :3] for k in (1, 21)]
+            refl, _xp, used, traced = AD.refine(
+                mi, scene, sensor, paths[g], ab[0], ab[1], int(spp), adaptive_spp,
+                lambda j, gi=gi: _render_seed(seed, frame_index, 1000 + 100 * gi + j,
+                                              variant))
+            denoise_meta["adaptive_spp"]["extra_samples"][g] = used
+            denoise_meta["adaptive_spp"]["traced_samples"][g] = traced
+        else:
+            img = mi.render(scene, sensor=sensor, integrator=paths[g], spp=int(spp),
+                            seed=_render_seed(seed, frame_index, gi + 1, variant))
+            refl = np.array(img, dtype=np.float32)[..., :3]
         if split:
             em = np.array(mi.render(scene, sensor=em_sensor, integrator=seen, spp=aux_spp,
                                     seed=_render_seed(seed, frame_index, gi + 11, variant)),
