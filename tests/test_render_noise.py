@@ -28,7 +28,7 @@ MIN_FLAT = 30   # every part with at least this many flat pixels at 160 x 90 is 
 # an xfail(strict): it fails the suite the day the target is met, so that the list stays true
 # (measured 2026-12-22; README "Render noise" has the numbers)
 KNOWN_MISS = {
-    ("tunnel", "walkway_l", "noise"): "2.08 % (53 flat px, a thin strip)",
+    ("tunnel", "walkway_l", "noise"): "2.02 % (53 flat px, a thin strip)",
     ("night_road", "treeline_l", "noise"): "2.05 % (58 flat px; albedo 0.03)",
     ("night_road", "treeline_r", "mean"): "-1.50 % against a reference SE of 0.20 %",
 }

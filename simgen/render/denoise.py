@@ -85,8 +85,15 @@ def denoise(color: np.ndarray, albedo: np.ndarray | None, normal: np.ndarray | N
     return np.maximum(np.asarray(out, np.float32), 0.0)
 
 
-#: parts with fewer pixel centres than this keep the denoiser's output as it is
-MIN_PART_PIXELS = 256
+#: parts with fewer pixel centres than this keep the denoiser's output as it is. Rule: the
+#: threshold of 256 / 128 / 64 that lowers the flat-region mean error of the mean of two renders
+#: and the largest single-frame error on the parts it changes (README, "Render noise"; both
+#: demo scenes at 400x225, 8 spp and 160x90, 48 spp, seeds 1 and 2): 128 against 256 took the
+#: tunnel's car02 body from -3.03 % (frames -5.08 / -0.98 %) to -0.88 % (-2.31 / +0.55 %) and
+#: the pedestrian's torso (244 px) from -1.08 % (-1.44 / -0.72) to -0.89 % (-1.37 / -0.41);
+#: the largest single-frame change the other way: the left walkway at 160x90, -0.56 -> -0.79 %;
+#: 64 changed nothing more on these scenes
+MIN_PART_PIXELS = 128
 #: the per-part factor is clipped to this range (module docstring of :func:`match_part_means`)
 MAX_PART_SCALE = 1.1
 
