@@ -107,11 +107,14 @@ def test_sample_list_pass_matches_mitsubas_film_render():
 @pytest.mark.slow
 def test_adaptive_render_means_match_the_spatial_reference():
     """Without the denoiser, adaptive_spp = 0.5 on the tunnel at 96 x 54, 16 spp: the merged
-    render's region means (road, lower walls, right walkway, ceiling) against the spatial
+    render's region means (road, lower walls, right walkway) against the spatial
     reference (2 x 32 spp) within 3 combined standard errors (the reference's from its 2
     region means, the render's from its pixels' deviation from the reference's mean image)
     and within 1.5 % (the choice of tiles from the first pass could bias the merge, adaptive.py);
-    the extra samples fill most of the budget and never exceed it, and the meta records it."""
+    the extra samples fill most of the budget and never exceed it, and the meta records it.
+    Not the ceiling: without the denoiser its glare-group light at this size is heavy-tailed
+    (the two 4-spp half-passes' ceiling means differed 3x, 21.1 against 6.6 cd/m^2), so one
+    render's pixel spread does not give its SE."""
     v = select_variant()
     if v.startswith("scalar"):
         pytest.skip("adaptive sampling needs an llvm or cuda variant")
@@ -127,7 +130,7 @@ def test_adaptive_render_means_match_the_spatial_reference():
     y = fr.glare_scene() @ YW
     ybar = ref["Y"].mean(axis=0)
     names = np.array(ref["names"] + ["<none>"])[ref["part_index"]]
-    for part in ("road", "wall_l_lower", "wall_r_lower", "walkway_r", "ceiling"):
+    for part in ("road", "wall_l_lower", "wall_r_lower", "walkway_r"):
         m = interior(names == part)
         assert m.sum() > 100, part
         rm, se = RG.reference_stats(ref["Y"], m)
