@@ -12,9 +12,9 @@ Within the group's sample budget (``spp`` samples per pixel, ``spp * W * H`` in 
    ``v_t = mean((Y_a - Y_b)^2 / 4) / (mean((Y_a + Y_b) / 2) + floor)^2``, the relative variance
    of the first pass; ``floor`` = ``REL_FLOOR`` x the image's mean luminance keeps an
    almost black tile (sky) from taking the budget for a noise nobody sees;
-3. **allocation** (the greedy error-minimising rule of the survey by Zwicker et al., *Recent
-   advances in adaptive sampling and reconstruction for Monte Carlo rendering*, Eurographics
-   STAR 2015, 3.1, applied to the worst case): extra spp ``x_t`` so that the tiles' relative
+3. **allocation** (a minimax form of the error-driven sample distribution surveyed by
+   Zwicker et al., *Recent advances in adaptive sampling and reconstruction for Monte Carlo
+   rendering*, Eurographics STAR 2015): extra spp ``x_t`` so that the tiles' relative
    variances after the extra pass, ``v_t * n1 / (n1 + x_t)`` (``n1 = 2 h``), are equal to a
    common level ``lambda`` on every tile that gets samples (water filling:
    ``x_t = max(0, n1 * (v_t / lambda - 1))``, ``lambda`` by bisection so that
@@ -32,9 +32,10 @@ Each pass alone is an unbiased estimate. The merge is not exactly unbiased: the 
 tiles depends on the first pass (Kirk & Arvo, *Unbiased sampling techniques for image
 synthesis*, SIGGRAPH 1991): a tile whose first pass holds a bright outlier (high measured
 variance, high mean) gets more samples and so a lower weight on that outlier.
-``tests/test_render_noise.py`` measures the region means of the merged render (no denoiser)
-against the spatial reference with the mean rule. The albedo / normal AOVs are a separate
-primary-ray pass (:mod:`simgen.render.renderer`), not part of the group's samples.
+``tests/test_render_adaptive.py`` checks the region means of the merged render (no denoiser)
+against the spatial reference (within 3 combined standard errors and 1.5 %). The albedo /
+normal AOVs are a separate primary-ray pass (:mod:`simgen.render.renderer`), not part of the
+group's samples.
 """
 
 from __future__ import annotations
