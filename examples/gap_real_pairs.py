@@ -4,6 +4,7 @@ scene change, measured processing floor) and print the per-pair table: verdict, 
 explained share (once the tone nuisance and scene changes are set aside) and scene-change area.
 
     python examples/gap_real_pairs.py [--pairs DIR] [--width 200] [--limit N] [--json OUT.json]
+        [--lines] [--only 20.jpg,44.jpg]
 """
 
 from __future__ import annotations
@@ -23,7 +24,11 @@ PAIRS = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "rea
 
 
 def _one(job) -> dict:
-    flare, clear, width, cands = job
+    flare, clear, width, cands, lines = job
+    if lines:
+        from simgen.gap import streaks
+
+        streaks.LINE_DETECT = True
     _, rep = diagnose_pair(flare, clear, width, cands)
     v = rep["verdict"]
     return {"pair": f"{flare.name} / {clear.name}", "verdict": v["kind"],
@@ -44,12 +49,19 @@ def main(argv=None) -> int:
     ap.add_argument("--candidates", default="starburst,extra_glare,ghosts")
     ap.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     ap.add_argument("--json", help="write the table as JSON here")
+    ap.add_argument("--lines", action="store_true",
+                    help="add the thin-line directions (simgen.gap.lines) to the starburst's "
+                         "candidates (streaks.LINE_DETECT)")
+    ap.add_argument("--only", default="", help="comma-separated flare names only (e.g. 20.jpg)")
     a = ap.parse_args(argv)
     pairs = read_pairs(a.pairs)[: a.limit or None]
+    if a.only:
+        names = set(a.only.split(","))
+        pairs = [(f, c) for f, c in pairs if f.name in names]
     cands = [c for c in a.candidates.split(",") if c]
     rows = []
     print("| pair | verdict | explained (held-out) | scene change |\n|---|---|---|---|")
-    jobs = [(f, c, a.width, cands) for f, c in pairs]
+    jobs = [(f, c, a.width, cands, a.lines) for f, c in pairs]
     if a.workers > 1:
         from multiprocessing import Pool
 

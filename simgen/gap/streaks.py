@@ -126,6 +126,8 @@ REFINE_OFFSET_PX = np.linspace(-2.0, 2.0, 17)  # ... and its line shifted across
 REGION_MIN_DIAM_PX = 3.0  # a clipped region this wide (equivalent diameter) or more is also ...
 MAX_REGIONS = 4  # ... an extended emitter (the largest this many): its spikes are its shape's
 RIDGE_MAX_PX = 21  # the thin part's median window grows to twice the widest such region, to this
+LINE_DETECT = False  # opt-in: add the thin-line directions of simgen.gap.lines as candidates
+LINE_SEP_DEG = 1.0  # ... those further than this from a candidate the emitter has
 
 
 def _sharpness(q: np.ndarray) -> np.ndarray:
@@ -314,6 +316,38 @@ def find_emitters(rdg: np.ndarray, sources: np.ndarray, regions: list | None = N
     return out
 
 
+def add_line_directions(ems: list[dict], thin_max: np.ndarray, detect: np.ndarray
+                        ) -> list[dict]:
+    """``ems`` with the significant thin-line directions (:func:`simgen.gap.lines.
+    line_directions` of ``thin_max``, the thin part's maximum over channels, on ``detect``)
+    of every free and region emitter as candidates: a free emitter's are added to its own
+    (those more than ``LINE_SEP_DEG`` from one it has: its refinement reaches
+    ``REFINE_DEG``); a region's thin lines are thin, not as wide as the region, so they go to a
+    new point (free) emitter at its centroid. Each scanned emitter records them as
+    ``lines``."""
+    from simgen.gap.lines import line_directions
+
+    idx = [i for i, e in enumerate(ems) if e["kind"] in ("free", "region")]
+    found = line_directions(thin_max, detect, [ems[i]["centre"] for i in idx])
+    out = [dict(e) for e in ems]
+    sep = np.deg2rad(LINE_SEP_DEG)
+    extra = []
+    for i, lines in zip(idx, found):
+        out[i]["lines"] = lines
+        if out[i]["kind"] == "region":
+            if lines:
+                extra.append({"centre": list(out[i]["centre"]), "kind": "free",
+                              "angles": [ln["angle"] for ln in lines]})
+            continue
+        angles = list(out[i]["angles"])
+        for ln in lines:
+            d = [abs((ln["angle"] - a + np.pi) % (2 * np.pi) - np.pi) for a in angles]
+            if not d or min(d) > sep:
+                angles.append(ln["angle"])
+        out[i]["angles"] = angles
+    return out + extra
+
+
 def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support) -> np.ndarray:
     """Greedy non-negative forward selection of the columns of ``B`` (weighted basis) for
     ``y``: the column with the largest drop of the squared residual joins while that drop
@@ -377,8 +411,13 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     excess = real - sim0
     regs = extended_regions(sources)
     rpx = ridge_window(regs)
-    ems = emitters if emitters is not None else find_emitters(
-        ridge(excess.mean(axis=2), detect, rpx), sources, regs)
+    thin_all = thin_part(excess, detect, rpx)
+    if emitters is not None:
+        ems = emitters
+    else:
+        ems = find_emitters(ridge(excess.mean(axis=2), detect, rpx), sources, regs)
+        if LINE_DETECT:
+            ems = add_line_directions(ems, thin_all.max(axis=2), detect)
     cols = [(e, a) for e in ems for a in e["angles"]]
     if not cols or use.sum() < 50:
         return None
@@ -386,7 +425,7 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
 
     ys, xs = np.nonzero(use)
     w = 1.0 / np.clip(real[ys, xs].mean(axis=1), 1e-4, None)
-    thin = thin_part(excess, detect, rpx)[ys, xs]  # rows x 3
+    thin = thin_all[ys, xs]  # rows x 3
     y = thin.mean(axis=1) * w
     # the fit tiles (a checkerboard) in two halves that alternate along every tile row and
     # column, so that a horizontal or vertical spike crosses both

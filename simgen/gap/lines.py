@@ -1,0 +1,182 @@
+"""Thin-line streak detection for the photo-pair starburst (:mod:`simgen.gap.streaks`):
+the directions of thin lines of excess light through (or within a few pixels of) an emitter,
+by a ridge contrast per ray (:func:`ray_contrast`, :func:`line_directions`).
+
+Physics: a diffraction spike of a straight aperture edge is a thin line through its source
+(Goodman, *Introduction to Fourier Optics*, 3rd ed., sec. 4.2-4.4; Born & Wolf, *Principles of
+Optics*, sec. 8.5; the module docstring of :mod:`simgen.gap.streaks`), so a spike direction is a
+ray from the emitter along which the excess is brighter than beside it. In a phone pair these
+rays are often 1-3 px wide at 310 px and faint against the scene's texture, which the angular
+profile of :func:`simgen.gap.streaks.find_emitters` (the sum over the brightest pixels per
+1-degree bin) does not separate from texture that happens to lie in one direction.
+
+Rule. For an emitter at ``(cy, cx)`` and every ray direction ``theta`` on a ``RAY_STEP_DEG``
+grid (0-360 degrees: a spike is one-sided) the pixels ahead of it (along-coordinate over
+``RAY_R0_PX``) within ``SIDE_OUT_PX`` across are binned by their across-coordinate in
+``BIN_PX`` bins (a discrete Radon transform restricted to rays from the emitter; Radon 1917,
+Deans, *The Radon Transform and Some of Its Applications*, 1983, ch. 1), in ``SEG_PX``
+segments along it. A segment's contrast at across-offset ``o`` is the mean excess of its pixels
+within ``ON_HALF_PX`` of ``o`` less the *median* of its bin means between ``SIDE_IN_PX`` and
+``SIDE_OUT_PX`` of ``o`` on both sides (its parallel neighbours: a median, so that a textured
+side does not count); the ray's contrast at ``o`` is the mean over its segments without the
+``TRIM_SEGMENTS`` largest (a bright blob the ray crosses lights one or two segments, a line
+many; at least ``MIN_SEGMENTS`` more seen), and the ray's contrast the largest over
+``|o| <= MAX_OFFSET_PX`` (a line passing near, not through, the emitter's centre).
+The null spread is that of the same statistic over all directions (most directions hold no
+spike): ``z = (c - median) / (1.4826 MAD)``. A direction is kept when it is a local
+maximum, ``z >= Z_MIN``, at least ``SEP_DEG`` from a kept stronger one (at most ``MAX_LINES``
+per emitter); its width is the FWHM of the across-profile at the best offset (reported). A
+centre within ``SHARE_PX`` of one already scanned takes its lines (the fit refines a spike's
+offset and direction).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+RAY_STEP_DEG = 0.5  # direction grid
+RAY_R0_PX = 4.0  # a ray's pixels start this far out (the clipped core and its edge excluded)
+BIN_PX = 0.5  # across-coordinate bins
+ON_HALF_PX = 0.75  # on the line: within this of the offset
+SIDE_IN_PX = 2.5  # the parallel neighbours: from this far across ...
+SIDE_OUT_PX = 7.0  # ... to this far
+MAX_OFFSET_PX = 2.0  # a line passes within this of the emitter's centre
+Z_MIN = 4.0  # kept: contrast at least this many robust sigmas over the directions' null
+SEP_DEG = 4.0  # at least this far from a stronger kept direction
+MAX_LINES = 8  # at most this many per emitter
+SEG_PX = 8.0  # a ray in segments of this length along it ...
+TRIM_SEGMENTS = 2  # ... its contrast the mean of theirs without this many largest ...
+MIN_SEGMENTS = 4  # ... over at least this many segments seen (besides the trimmed)
+SHARE_PX = 3.0  # a centre this close to one already scanned takes its lines
+CHUNK = 24  # directions per vectorised block (memory)
+
+
+def ray_contrast(ys: np.ndarray, xs: np.ndarray, vals: np.ndarray, cy: float, cx: float,
+                 r1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per direction of the ``RAY_STEP_DEG`` grid (radians, from +x towards +y): the ridge
+    contrast of the samples ``vals`` at ``(ys, xs)`` along the ray from ``(cy, cx)`` out to
+    ``r1`` (module docstring: per ``SEG_PX`` segment, the on-line mean less the median of its
+    parallel neighbours; over the segments, their mean without the ``TRIM_SEGMENTS`` largest),
+    its best across-offset, and the across-profile's FWHM there (``nan`` where it does not fall
+    to half). Returns (angles, contrast, offset, fwhm)."""
+    thetas = np.deg2rad(np.arange(0.0, 360.0, RAY_STEP_DEG))
+    nb = int(round(2 * SIDE_OUT_PX / BIN_PX)) + 2 * int(np.ceil(MAX_OFFSET_PX / BIN_PX))
+    half = nb * BIN_PX / 2
+    centres = (np.arange(nb) + 0.5) * BIN_PX - half
+    dy, dx = ys - cy, xs - cx
+    r = np.hypot(dy, dx)
+    sel = (r >= RAY_R0_PX) & (r <= r1)
+    dy, dx, v, r = dy[sel], dx[sel], vals[sel], r[sel]
+    phi = np.arctan2(dy, dx)
+    # a block of directions reads only the pixels within ``half`` across of one of its rays
+    reach = np.arcsin(np.minimum(1.0, half / np.maximum(r, 1e-9)))
+    ns = max(1, int(np.ceil((r1 - RAY_R0_PX) / SEG_PX)))
+    offs = np.arange(-MAX_OFFSET_PX, MAX_OFFSET_PX + 1e-9, BIN_PX)
+    con = np.full(len(thetas), -np.inf)
+    best_o = np.zeros(len(thetas))
+    fwhm = np.full(len(thetas), np.nan)
+    for s in range(0, len(thetas), CHUNK):
+        th = thetas[s:s + CHUNK]
+        k_th = len(th)
+        mid, hw = 0.5 * (th[0] + th[-1]), 0.5 * (th[-1] - th[0])
+        near = np.flatnonzero(np.abs((phi - mid + np.pi) % (2 * np.pi) - np.pi) <= hw + reach)
+        ddx, ddy = dx[near], dy[near]
+        c, sn = np.cos(th)[:, None], np.sin(th)[:, None]
+        al = ddx[None, :] * c + ddy[None, :] * sn
+        ac = -ddx[None, :] * sn + ddy[None, :] * c
+        ok = (al > RAY_R0_PX) & (np.abs(ac) < half)
+        k = np.broadcast_to(np.arange(k_th)[:, None], ok.shape)[ok]
+        seg = np.minimum(((al[ok] - RAY_R0_PX) / SEG_PX).astype(int), ns - 1)
+        b = np.minimum(((ac[ok] + half) / BIN_PX).astype(int), nb - 1)
+        flat = (k * ns + seg) * nb + b
+        vv = np.broadcast_to(v[near][None, :], ok.shape)[ok]
+        shape = (k_th, ns, nb)
+        tot = np.bincount(flat, weights=vv, minlength=k_th * ns * nb).reshape(shape)
+        cnt = np.bincount(flat, minlength=k_th * ns * nb).reshape(shape).astype(float)
+        with np.errstate(all="ignore"):
+            mean = np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan)
+        for o in offs:
+            d = np.abs(centres - o)
+            on = d < ON_HALF_PX
+            side = (d >= SIDE_IN_PX) & (d <= SIDE_OUT_PX)
+            n_on = cnt[:, :, on].sum(axis=2)
+            with np.errstate(all="ignore"):
+                v_on = np.where(n_on > 0, tot[:, :, on].sum(axis=2) / np.maximum(n_on, 1),
+                                np.nan)
+                # the median of the seen side bins (NaN sorts last)
+                ms = np.sort(mean[:, :, side], axis=2)
+                n_side = np.isfinite(ms).sum(axis=2)
+                lo = np.take_along_axis(ms, np.maximum((n_side - 1) // 2, 0)[..., None], 2)
+                hi = np.take_along_axis(ms, np.minimum(n_side // 2, ms.shape[2] - 1)[..., None],
+                                        2)
+                bg = 0.5 * (lo + hi)[..., 0]
+            cs = np.where((n_side >= 3) & np.isfinite(v_on), v_on - bg, np.nan)
+            # over the segments: the mean without the TRIM_SEGMENTS largest (a bright blob
+            # that the ray crosses lights one or two segments, a line many)
+            n_seg = np.isfinite(cs).sum(axis=1)
+            srt = np.sort(np.where(np.isfinite(cs), cs, -np.inf), axis=1)[:, ::-1]
+            srt = np.where(np.isfinite(srt), srt, 0.0)
+            keep = np.arange(ns)[None, :] >= TRIM_SEGMENTS
+            tot_c = (srt * keep).sum(axis=1)
+            cc = np.where(n_seg >= MIN_SEGMENTS, tot_c / np.maximum(n_seg - TRIM_SEGMENTS, 1),
+                          -np.inf)
+            better = cc > con[s:s + k_th]
+            con[s:s + k_th] = np.where(better, cc, con[s:s + k_th])
+            best_o[s:s + k_th] = np.where(better, o, best_o[s:s + k_th])
+        # the across-profile's FWHM at the best offset (all segments' pixels together)
+        tot1, cnt1 = tot.sum(axis=1), cnt.sum(axis=1)
+        for i in range(k_th):
+            if not np.isfinite(con[s + i]) or con[s + i] <= 0:
+                continue
+            m = np.where(cnt1[i] > 0, tot1[i] / np.maximum(cnt1[i], 1), np.nan)
+            d = centres - best_o[s + i]
+            side = (np.abs(d) >= SIDE_IN_PX) & (np.abs(d) <= SIDE_OUT_PX) & np.isfinite(m)
+            near = (np.abs(d) < SIDE_IN_PX) & np.isfinite(m)
+            if not side.any() or near.sum() < 3:
+                continue
+            prof = m - np.median(m[side])
+            pk = float(np.max(prof[near]))
+            if pk > 0:
+                fwhm[s + i] = BIN_PX * float((near & (prof >= 0.5 * pk)).sum())
+    return thetas, con, best_o, fwhm
+
+
+def line_directions(excess: np.ndarray, use: np.ndarray, centres, r1: float | None = None
+                    ) -> list[list[dict]]:
+    """The significant thin-line directions through each of ``centres`` ((cy, cx) pairs) of
+    ``excess`` (H x W, e.g. the thin part's maximum over channels) seen on the pixels ``use``
+    (module docstring). Per centre a list of ``{"angle": radians, "z": ..., "contrast": ...,
+    "offset_px": ..., "fwhm_px": ...}``, strongest first."""
+    H, W = excess.shape
+    ys, xs = np.nonzero(use & np.isfinite(excess))
+    vals = excess[ys, xs].astype(np.float64)
+    ys, xs = ys.astype(np.float64), xs.astype(np.float64)
+    r1 = float(np.hypot(H, W)) if r1 is None else float(r1)
+    out = []
+    sep = int(round(SEP_DEG / RAY_STEP_DEG))
+    done: list[tuple] = []
+    for cy, cx in centres:
+        twin = [k for (a, b), k in done if np.hypot(cy - a, cx - b) <= SHARE_PX]
+        if twin:  # a centre this close sees the same lines (the fit refines them)
+            out.append(out[twin[0]])
+            continue
+        done.append(((cy, cx), len(out)))
+        th, con, off, fw = ray_contrast(ys, xs, vals, float(cy), float(cx), r1)
+        fin = np.isfinite(con)
+        kept: list[dict] = []
+        if fin.sum() >= 20:
+            med = float(np.median(con[fin]))
+            mad = 1.4826 * float(np.median(np.abs(con[fin] - med)))
+            z = np.where(fin, (con - med) / max(mad, 1e-30), -np.inf)
+            peak = (z >= np.roll(z, 1)) & (z > np.roll(z, -1)) & (z >= Z_MIN)
+            idx: list[int] = []
+            for i in np.flatnonzero(peak)[np.argsort(z[peak])[::-1]]:
+                if all(min(abs(i - j), len(th) - abs(i - j)) >= sep for j in idx):
+                    idx.append(int(i))
+                    kept.append({"angle": float(th[i]), "z": float(z[i]),
+                                 "contrast": float(con[i]), "offset_px": float(off[i]),
+                                 "fwhm_px": float(fw[i])})
+                if len(idx) >= MAX_LINES:
+                    break
+        out.append(kept)
+    return out
