@@ -320,32 +320,26 @@ def add_line_directions(ems: list[dict], thin_max: np.ndarray, detect: np.ndarra
                         ) -> list[dict]:
     """``ems`` with the significant thin-line directions (:func:`simgen.gap.lines.
     line_directions` of ``thin_max``, the thin part's maximum over channels, on ``detect``)
-    of every free and region emitter as candidates: a free emitter's are added to its own
-    (those more than ``LINE_SEP_DEG`` from one it has: its refinement reaches
-    ``REFINE_DEG``); a region's thin lines are thin, not as wide as the region, so they go to a
-    new point (free) emitter at its centroid. Each scanned emitter records them as
-    ``lines``."""
+    of every free and region emitter added to its candidates (those more than
+    ``LINE_SEP_DEG`` from one it has: its refinement reaches ``REFINE_DEG``); each scanned
+    emitter records them as ``lines``. (A region's lines on a new point emitter at its
+    centroid instead, thin rather than as wide as the region, lowered ``flare/3.jpg`` held
+    out from 0.21 to 0.01, starburst alone, 2026-12-22.)"""
     from simgen.gap.lines import line_directions
 
     idx = [i for i, e in enumerate(ems) if e["kind"] in ("free", "region")]
     found = line_directions(thin_max, detect, [ems[i]["centre"] for i in idx])
     out = [dict(e) for e in ems]
     sep = np.deg2rad(LINE_SEP_DEG)
-    extra = []
     for i, lines in zip(idx, found):
-        out[i]["lines"] = lines
-        if out[i]["kind"] == "region":
-            if lines:
-                extra.append({"centre": list(out[i]["centre"]), "kind": "free",
-                              "angles": [ln["angle"] for ln in lines]})
-            continue
         angles = list(out[i]["angles"])
         for ln in lines:
             d = [abs((ln["angle"] - a + np.pi) % (2 * np.pi) - np.pi) for a in angles]
             if not d or min(d) > sep:
                 angles.append(ln["angle"])
         out[i]["angles"] = angles
-    return out + extra
+        out[i]["lines"] = lines
+    return out
 
 
 def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support) -> np.ndarray:
