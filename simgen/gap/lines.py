@@ -21,11 +21,12 @@ within ``ON_HALF_PX`` of ``o`` less the *median* of its bin means between ``SIDE
 side does not count); the ray's contrast at ``o`` is the mean over its segments without the
 ``TRIM_SEGMENTS`` largest (a bright blob the ray crosses lights one or two segments, a line
 many; at least ``MIN_SEGMENTS`` more seen), and the ray's contrast the largest over
-``|o| <= MAX_OFFSET_PX`` (a line passing near, not through, the emitter's centre).
+``|o| <= MAX_OFFSET_PX`` in ``OFFSET_STEP_PX`` steps (a line passing near, not through, the emitter's centre).
 The null spread is that of the same statistic over all directions (most directions hold no
 spike): ``z = (c - median) / (1.4826 MAD)``. A direction is kept when it is a local
 maximum, ``z >= Z_MIN``, at least ``SEP_DEG`` from a kept stronger one (at most ``MAX_LINES``
-per emitter); its width is the FWHM of the across-profile at the best offset (reported). A
+per emitter); its width is the FWHM of the across-profile at the best offset (reported); its direction is
+refined between grid steps by the parabola through the peak's ``z`` and its neighbours'. A
 centre within ``SHARE_PX`` of one already scanned takes its lines (the fit refines a spike's
 offset and direction).
 """
@@ -34,13 +35,14 @@ from __future__ import annotations
 
 import numpy as np
 
-RAY_STEP_DEG = 0.5  # direction grid
+RAY_STEP_DEG = 1.0  # direction grid (a kept peak is refined to sub-step by a parabola)
 RAY_R0_PX = 4.0  # a ray's pixels start this far out (the clipped core and its edge excluded)
 BIN_PX = 0.5  # across-coordinate bins
 ON_HALF_PX = 0.75  # on the line: within this of the offset
 SIDE_IN_PX = 2.5  # the parallel neighbours: from this far across ...
 SIDE_OUT_PX = 7.0  # ... to this far
-MAX_OFFSET_PX = 2.0  # a line passes within this of the emitter's centre
+MAX_OFFSET_PX = 2.0  # a line passes within this of the emitter's centre ...
+OFFSET_STEP_PX = 1.0  # ... searched in these steps
 Z_MIN = 4.0  # kept: contrast at least this many robust sigmas over the directions' null
 SEP_DEG = 4.0  # at least this far from a stronger kept direction
 MAX_LINES = 8  # at most this many per emitter
@@ -71,7 +73,7 @@ def ray_contrast(ys: np.ndarray, xs: np.ndarray, vals: np.ndarray, cy: float, cx
     # a block of directions reads only the pixels within ``half`` across of one of its rays
     reach = np.arcsin(np.minimum(1.0, half / np.maximum(r, 1e-9)))
     ns = max(1, int(np.ceil((r1 - RAY_R0_PX) / SEG_PX)))
-    offs = np.arange(-MAX_OFFSET_PX, MAX_OFFSET_PX + 1e-9, BIN_PX)
+    offs = np.arange(-MAX_OFFSET_PX, MAX_OFFSET_PX + 1e-9, OFFSET_STEP_PX)
     con = np.full(len(thetas), -np.inf)
     best_o = np.zeros(len(thetas))
     fwhm = np.full(len(thetas), np.nan)
@@ -173,7 +175,12 @@ def line_directions(excess: np.ndarray, use: np.ndarray, centres, r1: float | No
             for i in np.flatnonzero(peak)[np.argsort(z[peak])[::-1]]:
                 if all(min(abs(i - j), len(th) - abs(i - j)) >= sep for j in idx):
                     idx.append(int(i))
-                    kept.append({"angle": float(th[i]), "z": float(z[i]),
+                    a, b, c = z[(i - 1) % len(th)], z[i], z[(i + 1) % len(th)]
+                    den = a - 2 * b + c
+                    sub = float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) \
+                        if np.isfinite(den) and den < 0 else 0.0
+                    ang = float(th[i]) + sub * np.deg2rad(RAY_STEP_DEG)
+                    kept.append({"angle": ang % (2 * np.pi), "z": float(z[i]),
                                  "contrast": float(con[i]), "offset_px": float(off[i]),
                                  "fwhm_px": float(fw[i])})
                 if len(idx) >= MAX_LINES:
