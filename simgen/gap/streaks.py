@@ -126,7 +126,7 @@ REFINE_OFFSET_PX = np.linspace(-2.0, 2.0, 17)  # ... and its line shifted across
 REGION_MIN_DIAM_PX = 3.0  # a clipped region this wide (equivalent diameter) or more is also ...
 MAX_REGIONS = 4  # ... an extended emitter (the largest this many): its spikes are its shape's
 RIDGE_MAX_PX = 21  # the thin part's median window grows to twice the widest such region, to this
-LINE_DETECT = False  # opt-in: add the thin-line directions of simgen.gap.lines as candidates
+LINE_DETECT = True  # add the thin-line directions of simgen.gap.lines to the candidates
 LINE_SEP_DEG = 1.0  # ... those further than this from a candidate the emitter has
 
 
