@@ -4,7 +4,7 @@ scene change, measured processing floor) and print the per-pair table: verdict, 
 explained share (once the tone nuisance and scene changes are set aside) and scene-change area.
 
     python examples/gap_real_pairs.py [--pairs DIR] [--width 200] [--limit N] [--json OUT.json]
-        [--lines] [--only 20.jpg,44.jpg]
+        [--lines | --no-lines] [--only 20.jpg,44.jpg]
 """
 
 from __future__ import annotations
@@ -25,10 +25,10 @@ PAIRS = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "rea
 
 def _one(job) -> dict:
     flare, clear, width, cands, lines = job
-    if lines:
+    if lines is not None:
         from simgen.gap import streaks
 
-        streaks.LINE_DETECT = True
+        streaks.LINE_DETECT = lines
     _, rep = diagnose_pair(flare, clear, width, cands)
     v = rep["verdict"]
     return {"pair": f"{flare.name} / {clear.name}", "verdict": v["kind"],
@@ -49,9 +49,11 @@ def main(argv=None) -> int:
     ap.add_argument("--candidates", default="starburst,extra_glare,ghosts")
     ap.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     ap.add_argument("--json", help="write the table as JSON here")
-    ap.add_argument("--lines", action="store_true",
+    ap.add_argument("--lines", action="store_true", default=None,
                     help="add the thin-line directions (simgen.gap.lines) to the starburst's "
-                         "candidates (streaks.LINE_DETECT)")
+                         "candidates (streaks.LINE_DETECT, the default)")
+    ap.add_argument("--no-lines", dest="lines", action="store_false",
+                    help="without them (the run before simgen.gap.lines)")
     ap.add_argument("--only", default="", help="comma-separated flare names only (e.g. 20.jpg)")
     a = ap.parse_args(argv)
     pairs = read_pairs(a.pairs)[: a.limit or None]

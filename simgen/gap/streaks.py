@@ -31,7 +31,10 @@ In a phone photo pair three of those are unknown, so they are free here:
   centre's profile (``MAX_CANDIDATES``, at least ``SPIKE_SEP_DEG`` apart): *free* spikes. One
   aperture serves every source, so directions are also taken from the sum of the profiles of
   the ``MAX_SHARED_SOURCES`` largest regions' centres (each scaled to its own peak): *shared*
-  spikes through every one of those sources (``MAX_SHARED_DIRS``);
+  spikes through every one of those sources (``MAX_SHARED_DIRS``). With ``LINE_DETECT`` (the
+  default) the thin-line directions of :mod:`simgen.gap.lines` (a per-ray ridge contrast of the
+  thin part's maximum over channels, significant at z >= 4 over the directions' null) are added
+  to each free and region emitter's candidates (:func:`add_line_directions`);
 * **extended emitters**: a big lamp (or a light bar) is not a point: the flare shot's streaks
   are the clear shot's source convolved with the thin-spike pattern of the aperture (the image
   of an extended incoherent source is its radiance convolved with the point-spread function;
