@@ -50,6 +50,7 @@ SEG_PX = 8.0  # a ray in segments of this length along it ...
 TRIM_SEGMENTS = 2  # ... its contrast the mean of theirs without this many largest ...
 MIN_SEGMENTS = 4  # ... over at least this many segments seen (besides the trimmed)
 SHARE_PX = 3.0  # a centre this close to one already scanned takes its lines
+LINE_SEP_DEG = 1.0  # a line is a new candidate further than this from one the emitter has
 CHUNK = 24  # directions per vectorised block (memory)
 
 
@@ -186,4 +187,29 @@ def line_directions(excess: np.ndarray, use: np.ndarray, centres, r1: float | No
                 if len(idx) >= MAX_LINES:
                     break
         out.append(kept)
+    return out
+
+
+def add_line_directions(ems: list[dict], thin_max: np.ndarray, detect: np.ndarray
+                        ) -> list[dict]:
+    """``ems`` with the significant thin-line directions (:func:`simgen.gap.lines.
+    line_directions` of ``thin_max``, the thin part's maximum over channels, on ``detect``)
+    of every free and region emitter added to its candidates (those more than
+    ``LINE_SEP_DEG`` from one it has: the fit refines a direction by
+    +-1 degree, :data:`simgen.gap.streaks.REFINE_DEG`); each scanned
+    emitter records them as ``lines``. (A region's lines on a new point emitter at its
+    centroid instead, thin rather than as wide as the region, lowered ``flare/3.jpg`` held
+    out from 0.21 to 0.01, starburst alone, 2026-12-22.)"""
+    idx = [i for i, e in enumerate(ems) if e["kind"] in ("free", "region")]
+    found = line_directions(thin_max, detect, [ems[i]["centre"] for i in idx])
+    out = [dict(e) for e in ems]
+    sep = np.deg2rad(LINE_SEP_DEG)
+    for i, lines in zip(idx, found):
+        angles = list(out[i]["angles"])
+        for ln in lines:
+            d = [abs((ln["angle"] - a + np.pi) % (2 * np.pi) - np.pi) for a in angles]
+            if not d or min(d) > sep:
+                angles.append(ln["angle"])
+        out[i]["angles"] = angles
+        out[i]["lines"] = lines
     return out

@@ -31,10 +31,8 @@ In a phone photo pair three of those are unknown, so they are free here:
   centre's profile (``MAX_CANDIDATES``, at least ``SPIKE_SEP_DEG`` apart): *free* spikes. One
   aperture serves every source, so directions are also taken from the sum of the profiles of
   the ``MAX_SHARED_SOURCES`` largest regions' centres (each scaled to its own peak): *shared*
-  spikes through every one of those sources (``MAX_SHARED_DIRS``). With ``LINE_DETECT`` (the
-  default) the thin-line directions of :mod:`simgen.gap.lines` (a per-ray ridge contrast of the
-  thin part's maximum over channels, significant at z >= 4 over the directions' null) are added
-  to each free and region emitter's candidates (:func:`add_line_directions`);
+  spikes through every one of those sources (``MAX_SHARED_DIRS``); with ``LINE_DETECT`` also
+  the thin-line directions of :mod:`simgen.gap.lines` (a per-ray ridge contrast, z >= 4);
 * **extended emitters**: a big lamp (or a light bar) is not a point: the flare shot's streaks
   are the clear shot's source convolved with the thin-spike pattern of the aperture (the image
   of an extended incoherent source is its radiance convolved with the point-spread function;
@@ -88,6 +86,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from simgen.gap.lines import add_line_directions
 from simgen.gap.spikes import (
     CUT_SIGMA,
     R_CORE_PX,
@@ -130,7 +129,6 @@ REGION_MIN_DIAM_PX = 3.0  # a clipped region this wide (equivalent diameter) or 
 MAX_REGIONS = 4  # ... an extended emitter (the largest this many): its spikes are its shape's
 RIDGE_MAX_PX = 21  # the thin part's median window grows to twice the widest such region, to this
 LINE_DETECT = True  # add the thin-line directions of simgen.gap.lines to the candidates
-LINE_SEP_DEG = 1.0  # ... those further than this from a candidate the emitter has
 
 
 def _sharpness(q: np.ndarray) -> np.ndarray:
@@ -319,32 +317,6 @@ def find_emitters(rdg: np.ndarray, sources: np.ndarray, regions: list | None = N
     return out
 
 
-def add_line_directions(ems: list[dict], thin_max: np.ndarray, detect: np.ndarray
-                        ) -> list[dict]:
-    """``ems`` with the significant thin-line directions (:func:`simgen.gap.lines.
-    line_directions` of ``thin_max``, the thin part's maximum over channels, on ``detect``)
-    of every free and region emitter added to its candidates (those more than
-    ``LINE_SEP_DEG`` from one it has: its refinement reaches ``REFINE_DEG``); each scanned
-    emitter records them as ``lines``. (A region's lines on a new point emitter at its
-    centroid instead, thin rather than as wide as the region, lowered ``flare/3.jpg`` held
-    out from 0.21 to 0.01, starburst alone, 2026-12-22.)"""
-    from simgen.gap.lines import line_directions
-
-    idx = [i for i, e in enumerate(ems) if e["kind"] in ("free", "region")]
-    found = line_directions(thin_max, detect, [ems[i]["centre"] for i in idx])
-    out = [dict(e) for e in ems]
-    sep = np.deg2rad(LINE_SEP_DEG)
-    for i, lines in zip(idx, found):
-        angles = list(out[i]["angles"])
-        for ln in lines:
-            d = [abs((ln["angle"] - a + np.pi) % (2 * np.pi) - np.pi) for a in angles]
-            if not d or min(d) > sep:
-                angles.append(ln["angle"])
-        out[i]["angles"] = angles
-        out[i]["lines"] = lines
-    return out
-
-
 def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support) -> np.ndarray:
     """Greedy non-negative forward selection of the columns of ``B`` (weighted basis) for
     ``y``: the column with the largest drop of the squared residual joins while that drop
@@ -409,12 +381,10 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     regs = extended_regions(sources)
     rpx = ridge_window(regs)
     thin_all = thin_part(excess, detect, rpx)
-    if emitters is not None:
-        ems = emitters
-    else:
-        ems = find_emitters(ridge(excess.mean(axis=2), detect, rpx), sources, regs)
-        if LINE_DETECT:
-            ems = add_line_directions(ems, thin_all.max(axis=2), detect)
+    ems = emitters if emitters is not None else find_emitters(
+        ridge(excess.mean(axis=2), detect, rpx), sources, regs)
+    if emitters is None and LINE_DETECT:
+        ems = add_line_directions(ems, thin_all.max(axis=2), detect)
     cols = [(e, a) for e in ems for a in e["angles"]]
     if not cols or use.sum() < 50:
         return None
@@ -424,13 +394,11 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     w = 1.0 / np.clip(real[ys, xs].mean(axis=1), 1e-4, None)
     thin = thin_all[ys, xs]  # rows x 3
     y = thin.mean(axis=1) * w
-    # the fit tiles (a checkerboard) in two halves that alternate along every tile row and
-    # column, so that a horizontal or vertical spike crosses both
+    # the fit tiles in two halves alternating along every tile row and column (a spike crosses both)
     halves = ((ys // tile_px) // 2 + (xs // tile_px) // 2) % 2 == 0
     sig = 1.4826 * float(np.median(np.abs(y - np.median(y))))
     n = y.size
-    # BIC (Schwarz 1978) per parameter: a free spike has 3 (direction, offset, amplitude), a
-    # spike along a shared direction 2 (offset, amplitude)
+    # BIC (Schwarz 1978) per parameter: free spike 3 (direction, offset, amplitude), shared 2
     p1 = BIC_FACTOR * np.log(n) * max(sig, 1e-9) ** 2
     penalty = np.array([(2.0 if e["kind"] == "shared" else 3.0) * p1 for e, _ in cols])
     geo = [_geometry(ys.astype(float), xs.astype(float), e["centre"][0], e["centre"][1], a)
@@ -438,9 +406,8 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     best = None
     # no extrapolation towards the source: a spike is flat from its emitter out to the nearest
     # fit pixel that sees it (within its FWHM at the wider grid width), never brighter inside
-    # the basis is sparse (a spike covers a few % of the fit pixels): per column, the pixels
-    # ahead of its emitter (and, for a point emitter, within the cut of the widest grid
-    # width) are the only ones it can light
+    # the basis is sparse: per column, the pixels ahead of its emitter (for a point emitter,
+    # within the cut of the widest grid width) are the only ones it can light
     s_max = WIDTHS_PX[-1] / 2.3548
     core, near = [], []
     for (al, ac), (e, a) in zip(geo, cols):
