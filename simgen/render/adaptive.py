@@ -43,6 +43,7 @@ from __future__ import annotations
 import numpy as np
 
 from simgen.errors import InputError
+from simgen.render.convert import jit_array
 
 #: tile side in pixels of the noise estimate
 TILE = 16
@@ -141,7 +142,7 @@ def render_samples(mi, scene, sensor, integrator, pixel_of_sample: np.ndarray, s
         m = len(chunk)
         chunk = np.concatenate([chunk, np.zeros(C - m, np.int64)])
         sampler.seed(seed_of(j), C)
-        p = mi.UInt32(chunk.astype(np.uint32))
+        p = jit_array(mi.UInt32, chunk, np.uint32)
         w_ = dr.opaque(mi.UInt32, int(width))
         py = p // w_
         px = p - py * w_

@@ -37,6 +37,29 @@ def _reflectance(mi, m, spectral: bool) -> dict:
     return {"type": "rgb", "value": [float(v) for v in m.rgb]}
 
 
+#: byte alignment of the host buffers handed to Dr.Jit (:func:`jit_array`)
+JIT_ALIGN = 64
+
+
+def jit_array(cls, values, dtype):
+    """``cls`` (a flat Dr.Jit array type, e.g. ``mi.Float``) holding ``values`` as ``dtype``,
+    from a host buffer aligned to ``JIT_ALIGN`` bytes. Dr.Jit's LLVM backend maps a NumPy
+    buffer without copying it and compiles the loads from it by the buffer's address: packet
+    (vector) gathers and aligned loads when it is aligned to the vector width (32 bytes with
+    AVX2, 64 with AVX-512), scalar gathers and ``align 1`` loads otherwise. NumPy aligns its
+    buffers to 16 bytes only, so the same scene gave either kernel at random and frames of a
+    sequence recompiled them (seen with ``dr.kernel_history()``: the recompiled kernels
+    differed only there); aligned buffers give one kernel."""
+    a = np.ascontiguousarray(values, dtype).ravel()
+    if a.size == 0:
+        return cls(a)
+    buf = np.empty(a.nbytes + JIT_ALIGN, np.uint8)
+    off = (-buf.ctypes.data) % JIT_ALIGN
+    out = buf[off:off + a.nbytes].view(a.dtype)
+    out[:] = a
+    return cls(out)
+
+
 _BSDF_CACHE: dict = {}
 
 
@@ -110,12 +133,11 @@ def _mesh(mi, key: str, part, spectral: bool, camera_position=(0.0, 0.0, 0.0)):
                    has_vertex_texcoords=has_uv, props=props)
     p = mi.traverse(mesh)
     # flat (interleaved) buffers; the buffer types differ between JIT and scalar variants
-    p["vertex_positions"] = type(p["vertex_positions"])(
-        np.ascontiguousarray(part.vertices, np.float32).ravel())
-    p["faces"] = type(p["faces"])(np.ascontiguousarray(part.faces, np.uint32).ravel())
+    # (aligned host copies, :func:`jit_array`: the kernels then do not depend on addresses)
+    p["vertex_positions"] = jit_array(type(p["vertex_positions"]), part.vertices, np.float32)
+    p["faces"] = jit_array(type(p["faces"]), part.faces, np.uint32)
     if has_uv:
-        p["vertex_texcoords"] = type(p["vertex_texcoords"])(
-            np.ascontiguousarray(part.uv, np.float32).ravel())
+        p["vertex_texcoords"] = jit_array(type(p["vertex_texcoords"]), part.uv, np.float32)
     p.update()
     return mesh
 

@@ -72,7 +72,7 @@ from __future__ import annotations
 import numpy as np
 
 from simgen.errors import InputError
-from simgen.render.convert import emitter_components, part_of_key
+from simgen.render.convert import emitter_components, jit_array, part_of_key
 from simgen.render.scenes.model import SceneDescription
 
 LIGHT_SAMPLING = ("spatial", "global", "auto")
@@ -86,6 +86,8 @@ SPOT_RADIUS_M = 0.5
 MAX_CELLS = 8192
 MIN_CELL_M = 0.5
 KIND_AREA, KIND_SPOT, KIND_ENV = 0, 1, 2
+#: fewest columns of the per-cell selection tables (:func:`padded_count`)
+MIN_TABLE_COLUMNS = 8
 #: next-event estimates per path vertex, per light group (module docstring, "Light samples")
 LIGHT_SAMPLES = {"glare": 4, "ambient": 1, "all": 4}
 
@@ -292,15 +294,33 @@ def grid_pmf(table: dict, on) -> tuple:
     return np.diff(cdf, axis=1, prepend=0.0), cdf
 
 
+def padded_count(n: int) -> int:
+    """Columns of the selection tables of ``n`` emitters: the next power of two, at least
+    ``MIN_TABLE_COLUMNS``. The integrator's kernel depends on this count only (the binary
+    search's steps), so frames whose emitter count stays in the same power of two reuse it."""
+    return max(MIN_TABLE_COLUMNS, 1 << max(int(n) - 1, 0).bit_length())
+
+
 def set_lights(integ, mi, scene, table: dict, on) -> None:
     """Load the selection grid of ``table`` into ``integ`` with only the emitters ``on``
     selectable (:func:`grid_pmf`; the others have emission 0 in this pass). A shading point
-    uses the cell it falls in (clamped to the grid)."""
+    uses the cell it falls in (clamped to the grid).
+
+    Every per-frame value reaches the kernel as an opaque JIT variable, never as a literal
+    baked into it, from aligned buffers (:func:`simgen.render.convert.jit_array`): the
+    tables (``pmf``, ``cdf``, padded to :func:`padded_count` columns with
+    ``pmf = 0``, ``cdf = 1``: never selected, so the choice is the unpadded one), the
+    emitter-id lookup, and the grid's origin, inverse cell size, dimensions and row stride as
+    opaque scalars (``dr.opaque``; a literal, or a one-element array read at a constant index,
+    is compiled into the kernel, and frames then recompile it)."""
     import drjit as dr
 
     on = np.asarray(on, bool)
     n = len(table["keys"])
+    npad = padded_count(n)
     pmf, cdf = grid_pmf(table, on)
+    pmf = np.pad(pmf, ((0, 0), (0, npad - n)), constant_values=0.0)
+    cdf = np.pad(cdf, ((0, 0), (0, npad - n)), constant_values=1.0)
     grid = table["grid"]
     size, dims, lo = grid["size"], grid["dims"], grid["lo"]
     rid = np.asarray(dr.reinterpret_array(mi.UInt32, scene.emitters_dr()), np.int64)
@@ -308,19 +328,25 @@ def set_lights(integ, mi, scene, table: dict, on) -> None:
     lut[rid] = np.arange(rid.size, dtype=np.uint32)
 
     def f(a):
-        x = mi.Float(np.ascontiguousarray(a, np.float32).ravel())
+        x = jit_array(mi.Float, a, np.float32)
         dr.make_opaque(x)
         return x
 
     def u(a):
-        x = mi.UInt32(np.ascontiguousarray(a, np.uint32).ravel())
+        x = jit_array(mi.UInt32, a, np.uint32)
         dr.make_opaque(x)
         return x
 
+    emitters = scene.emitters_dr()
+    dr.make_opaque(emitters)
     integ.lights = {
-        "n": n, "pmf": f(pmf), "cdf": f(cdf), "lut": u(lut),
-        "lo": f(lo), "inv": f([1.0 / size]), "dims": u(dims), "any": bool(on.any() and n),
-        "cell_m": size, "cells": int(np.prod(dims)),
+        "n": n, "npad": npad, "pmf": f(pmf), "cdf": f(cdf), "lut": u(lut),
+        "emitters": emitters,
+        "lo": [dr.opaque(mi.Float, float(np.float32(v))) for v in lo],
+        "inv": dr.opaque(mi.Float, float(np.float32(1.0 / size))),
+        "dims": [dr.opaque(mi.UInt32, int(k)) for k in dims],
+        "stride": dr.opaque(mi.UInt32, npad),
+        "any": bool(on.any() and n), "cell_m": size, "cells": int(np.prod(dims)),
     }
 
 
@@ -356,24 +382,17 @@ def _integrator_class(mi):
             import mitsuba as mi
 
             lt = self.lights
-            lo = mi.Point3f(*(dr.gather(mi.Float, lt["lo"], mi.UInt32(k)) for k in range(3)))
-            inv = dr.gather(mi.Float, lt["inv"], mi.UInt32(0))
-            q = (p - lo) * inv
-            idx = []
-            for k in range(3):
-                nk = dr.gather(mi.UInt32, lt["dims"], mi.UInt32(k))
-                idx.append(mi.UInt32(dr.clip(mi.Int32(dr.floor(q[k])), 0,
-                                             mi.Int32(nk) - 1)))
-            ny = dr.gather(mi.UInt32, lt["dims"], mi.UInt32(1))
-            nz = dr.gather(mi.UInt32, lt["dims"], mi.UInt32(2))
-            return ((idx[0] * ny + idx[1]) * nz + idx[2]) * lt["n"]
+            q = (p - mi.Point3f(*lt["lo"])) * lt["inv"]
+            idx = [mi.UInt32(dr.clip(mi.Int32(dr.floor(q[k])), 0, mi.Int32(lt["dims"][k]) - 1))
+                   for k in range(3)]
+            return ((idx[0] * lt["dims"][1] + idx[1]) * lt["dims"][2] + idx[2]) * lt["stride"]
 
         def _select(self, row, u, active):
             import drjit as dr
             import mitsuba as mi
 
             lt = self.lights
-            j = dr.binary_search(0, lt["n"] - 1, lambda k: dr.gather(
+            j = dr.binary_search(0, lt["npad"] - 1, lambda k: dr.gather(
                 mi.Float, lt["cdf"], row + k, active) <= u)
             return j, dr.gather(mi.Float, lt["pmf"], row + j, active)
 
@@ -395,7 +414,7 @@ def _integrator_class(mi):
             prev_delta = mi.Bool(True)
             prev_row = mi.UInt32(0)
             valid = mi.Bool(False)
-            emitters = scene.emitters_dr()
+            emitters = lt["emitters"]
             while active:
                 si = scene.ray_intersect(ray, mi.RayFlags.All, depth == 0, active)
                 if self.hide:
