@@ -310,9 +310,10 @@ def set_lights(integ, mi, scene, table: dict, on) -> None:
     baked into it, from aligned buffers (:func:`simgen.render.convert.jit_array`): the
     tables (``pmf``, ``cdf``, padded to :func:`padded_count` columns with
     ``pmf = 0``, ``cdf = 1``: never selected, so the choice is the unpadded one), the
-    emitter-id lookup, and the grid's origin, inverse cell size, dimensions and row stride as
-    opaque scalars (``dr.opaque``; a literal, or a one-element array read at a constant index,
-    is compiled into the kernel, and frames then recompile it)."""
+    emitter-id lookup, the environment emitter's pointer, and the grid's origin, inverse cell
+    size, dimensions and row stride as opaque scalars (``dr.opaque``; a literal, or a
+    one-element array read at a constant index, is compiled into the kernel, and frames then
+    recompile it)."""
     import drjit as dr
 
     on = np.asarray(on, bool)
@@ -339,9 +340,14 @@ def set_lights(integ, mi, scene, table: dict, on) -> None:
 
     emitters = scene.emitters_dr()
     dr.make_opaque(emitters)
+    # the environment emitter (what an escaping ray hits); Mitsuba's DirectionSample3f(scene,
+    # ...) puts its pointer into the kernel as a literal, whose registry id differs per frame
+    env = scene.environment()
+    env = mi.EmitterPtr(env) if env is not None else dr.zeros(mi.EmitterPtr, 1)
+    dr.make_opaque(env)
     integ.lights = {
         "n": n, "npad": npad, "pmf": f(pmf), "cdf": f(cdf), "lut": u(lut),
-        "emitters": emitters,
+        "emitters": emitters, "env": env,
         "lo": [dr.opaque(mi.Float, float(np.float32(v))) for v in lo],
         "inv": dr.opaque(mi.Float, float(np.float32(1.0 / size))),
         "dims": [dr.opaque(mi.UInt32, int(k)) for k in dims],
@@ -425,6 +431,7 @@ def _integrator_class(mi):
                 valid |= active & si.is_valid()
                 # emission reached by the BSDF-sampled ray, MIS against the spatial choice
                 ds = mi.DirectionSample3f(scene, si, prev_si)
+                ds.emitter = dr.select(si.is_valid(), si.shape.emitter(), lt["env"])
                 hit = active & (ds.emitter != None)  # noqa: E711
                 if self.hide:
                     hit &= depth > 0
