@@ -73,19 +73,25 @@ class SpectralResponse:
 
 @cache
 def _curves(r: SpectralResponse) -> np.ndarray:
+    out = _eval_curves(r, WL_NM)
+    out.setflags(write=False)
+    return out
+
+
+def _eval_curves(r: SpectralResponse, wl: np.ndarray) -> np.ndarray:
+    """``eta_k`` at wavelengths ``wl`` (len(wl) x channels): the Gaussians evaluated there, a
+    table interpolated (0 outside it)."""
     qe = np.asarray(r.peak_qe, np.float64)
     if r.model == "gaussian":
         mu = np.asarray(r.peak_nm, np.float64)
         sig = np.asarray(r.sigma_nm, np.float64)
-        out = np.exp(-0.5 * ((WL_NM[:, None] - mu[None, :]) / sig[None, :]) ** 2)
+        out = np.exp(-0.5 * ((wl[:, None] - mu[None, :]) / sig[None, :]) ** 2)
     else:
-        wl = np.asarray(r.wavelengths_nm, np.float64)
+        tw = np.asarray(r.wavelengths_nm, np.float64)
         tab = np.asarray(r.table, np.float64)
-        out = np.stack([np.interp(WL_NM, wl, tab[:, k], left=0.0, right=0.0)
+        out = np.stack([np.interp(wl, tw, tab[:, k], left=0.0, right=0.0)
                         for k in range(tab.shape[1])], 1)
-    out = out * qe[None, :]
-    out.setflags(write=False)
-    return out
+    return out * qe[None, :]
 
 
 def response_from_table(t: dict, src: str, n_channels: int, default_qe) -> SpectralResponse:
@@ -163,24 +169,11 @@ def electrons_per_unit_band(sensor, f_number: float, exposure_s: float, centres_
     c = np.asarray(centres_nm, np.float64)
     wl, w = BD.fine_grid(c)
     hats = BD.hat_basis(wl, c)
-    eta = _fine_curves(spec, wl)
+    eta = _eval_curves(spec, wl)
     photons = (wl * 1e-9 / (H_PLANCK * C_LIGHT)) * w
     num = (hats * photons[:, None]).T @ eta  # bands x channels
     norm = (hats * w[:, None]).sum(0)
     return geo / (K_M * _ybar_integral()) * (num / norm[:, None]).T
-
-
-def _fine_curves(spec: SpectralResponse, wl: np.ndarray) -> np.ndarray:
-    """``eta_k`` at wavelengths ``wl`` (the Gaussians evaluated there; a table interpolated)."""
-    qe = np.asarray(spec.peak_qe, np.float64)
-    if spec.model == "gaussian":
-        mu = np.asarray(spec.peak_nm, np.float64)
-        sig = np.asarray(spec.sigma_nm, np.float64)
-        return np.exp(-0.5 * ((wl[:, None] - mu[None, :]) / sig[None, :]) ** 2) * qe[None, :]
-    tw = np.asarray(spec.wavelengths_nm, np.float64)
-    tab = np.asarray(spec.table, np.float64)
-    return np.stack([np.interp(wl, tw, tab[:, k], left=0.0, right=0.0)
-                     for k in range(tab.shape[1])], 1) * qe[None, :]
 
 
 @cache

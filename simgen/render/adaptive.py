@@ -43,6 +43,7 @@ from __future__ import annotations
 import numpy as np
 
 from simgen.errors import InputError
+from simgen.photometry import REC709_Y
 from simgen.render.convert import jit_array
 
 #: tile side in pixels of the noise estimate
@@ -51,7 +52,7 @@ TILE = 16
 REL_FLOOR = 0.01
 #: the largest extra sample count of a tile, in units of the group's spp
 MAX_EXTRA = 8
-_YW = np.asarray([0.2126, 0.7152, 0.0722], np.float64)
+_YW = np.asarray(REC709_Y, np.float64)
 
 
 def check_fraction(f) -> float:

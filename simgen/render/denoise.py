@@ -32,6 +32,7 @@ import warnings
 import numpy as np
 
 from simgen.errors import InputError
+from simgen.photometry import REC709_Y
 
 DENOISERS = ("oidn", "none", "auto")
 
@@ -115,7 +116,7 @@ def match_part_means(noisy: np.ndarray, denoised: np.ndarray, part_index: np.nda
     400x225, 8 spp), which the clip keeps from brightening the whole part."""
     if part_index is None:
         return denoised
-    w = np.asarray([0.2126, 0.7152, 0.0722], np.float64)
+    w = np.asarray(REC709_Y, np.float64)
     yn = noisy.astype(np.float64) @ w
     yd = denoised.astype(np.float64) @ w
     idx = np.asarray(part_index).ravel() + 1  # -1 (nothing hit) -> 0
@@ -185,7 +186,7 @@ def guide_bands(bands: np.ndarray, guide_y: np.ndarray, part_index: np.ndarray |
 PART_FILTER = {"radius_frac": 0.035, "sigma_r_log": 0.1,
                "min_normal_cos": 0.95, "min_albedo": 0.02, "ridge": 0.01}
 
-_YW32 = np.asarray([0.2126, 0.7152, 0.0722], np.float32)
+_YW32 = np.asarray(REC709_Y, np.float32)
 _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
 

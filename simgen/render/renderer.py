@@ -395,7 +395,7 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
                                    seed=_render_seed(seed, frame_index, gi + 41, variant)),
                          dtype=np.float32)
             if split:  # guided by the denoised RGB's luminance; then the seen emission
-                b = DN.guide_bands(b, refl @ np.asarray(REC709_Y, np.float32), part_index)
+                b = DN.guide_bands(b, refl @ Y_WEIGHTS, part_index)
                 b += np.array(mi.render(scene, sensor=band_em_sensor, integrator=seen,
                                         spp=aux_spp,
                                         seed=_render_seed(seed, frame_index, gi + 31, variant)),
