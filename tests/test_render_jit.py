@@ -56,9 +56,16 @@ def test_jit_array_kernel_does_not_depend_on_the_host_address():
 def test_second_frame_compiles_no_new_kernel():
     """Frames 0 and 1 of the tunnel (moving vehicles, new layout values) at 32x18, 2 spp, the
     renderer's defaults (spatial light sampling, denoiser): every kernel that frame 1 launches
-    was launched by frame 0 already, i.e. it is reused from the in-memory cache."""
+    was launched by frame 0 already, i.e. it is reused from the in-memory cache.
+
+    The BSDF cache is emptied first: BSDFs that an earlier render in this process left there
+    (tunnel frame 2, say) are not built again in frame 0, so their construction kernels would
+    show up as "new" in frame 1 although the process compiled them long before."""
     import drjit as dr
 
+    from simgen.render import convert
+
+    convert._BSDF_CACHE.clear()
     hist = []
     with dr.scoped_set_flag(dr.JitFlag.KernelHistory):
         dr.kernel_history_clear()
