@@ -12,8 +12,8 @@ import pytest
 from scipy import ndimage
 
 from simgen.camera.transfer import encode, quantise
+from simgen.gap.emitters import find_emitters, ridge
 from simgen.gap.pairs import diagnose_pair
-from simgen.gap.streaks import find_emitters, ridge
 from simgen.io.png import write_png
 from simgen.render.analytic import night_scene
 

@@ -7,7 +7,7 @@ Physics: a diffraction spike of a straight aperture edge is a thin line through 
 Optics*, sec. 8.5; the module docstring of :mod:`simgen.gap.streaks`), so a spike direction is a
 ray from the emitter along which the excess is brighter than beside it. In a phone pair these
 rays are often 1-3 px wide at 310 px and faint against the scene's texture, which the angular
-profile of :func:`simgen.gap.streaks.find_emitters` (the sum over the brightest pixels per
+profile of :func:`simgen.gap.emitters.find_emitters` (the sum over the brightest pixels per
 1-degree bin) does not separate from texture that happens to lie in one direction.
 
 Rule. For an emitter at ``(cy, cx)`` and every ray direction ``theta`` on a ``RAY_STEP_DEG``
