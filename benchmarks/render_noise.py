@@ -24,6 +24,9 @@ luminance changes by more than 5 % per pixel) it prints
   estimated from the difference of two independent renders; on the interior and (``flat_``) on
   the flat pixels;
 * ``mean``: the mean of the two renders over the reference's mean, minus 1;
+* ``flat_noise_ci95``: the 95 % interval of ``flat_noise`` (printed in brackets), a block
+  bootstrap over 8 px tiles (:func:`simgen.render.regions.noise_interval`: the residual noise
+  is correlated over a few pixels); None where the region spans fewer than 2 tiles;
 * ``flat_ref_se``: the reference's relative standard error on the flat pixels, and the
   verdicts of the rule (:mod:`simgen.render.regions`: noise <= 2 %; mean within 1 % where the
   reference's SE <= 0.25 %, else n/a).
@@ -149,6 +152,8 @@ def measure(scene: str, w: int, h: int, spp: int, ref_spp: int, light_sampling: 
             mean = 0.5 * (Ya[q] + Yb[q]).mean()
             row[tag + "noise"] = float(np.sqrt(np.mean((Ya[q] - Yb[q]) ** 2) / 2) / mean)
             row[tag + "mean"] = float(mean / ybar[q].mean() - 1)
+        _, lo, hi = RG.noise_interval(Ya, Yb, f)
+        row["flat_noise_ci95"] = [None if not np.isfinite(x) else x for x in (lo, hi)]
         rm, se = RG.reference_stats(ys, f)
         row["flat_ref_se"] = None if not np.isfinite(se) else se
         row["flat_noise_ok"] = bool(row["flat_noise"] <= RG.MAX_NOISE)
@@ -210,10 +215,12 @@ def main(argv=None) -> int:
               f"({r['render_cpu_s_per_frame']:.2f} CPU s) (reference {ref})")
         for p, d in r["parts"].items():
             ok = {True: "ok", False: "FAIL", None: "n/a"}
+            ci = d["flat_noise_ci95"]
             path = (f"  path {_pct(d['flat_path_mean'])} +- {_pct(d['flat_path_se'], '{:.2f}')} %"
                     if "flat_path_mean" in d else "")
             print(f"  {p:24s} flat {d['flat_pixels']:6d} px  noise "
-                  f"{_pct(d['flat_noise'], '{:6.2f}')} % ({ok[d['flat_noise_ok']]:4s}) "
+                  f"{_pct(d['flat_noise'], '{:6.2f}')} % [{_pct(ci[0], '{:.2f}')}-"
+                  f"{_pct(ci[1], '{:.2f}')}] ({ok[d['flat_noise_ok']]:4s}) "
                   f"mean {_pct(d['flat_mean'])} % ({ok[d['flat_mean_ok']]:4s}) ref SE "
                   f"{_pct(d['flat_ref_se'], '{:5.2f}')} %{path}  "
                   f"[interior {d['pixels']} px: {_pct(d['noise'], '{:.2f}')} / "

@@ -449,3 +449,38 @@ def test_reference_stats_and_the_mean_rule():
     assert all(np.isnan(RG.reference_stats(ys[:1], m)))
     assert all(np.isnan(RG.reference_stats(ys, np.zeros_like(m))))
     assert RG.judge_mean(2.0, *RG.reference_stats(ys[:1], m)) is None
+
+
+def test_noise_interval_covers_the_true_noise_also_when_pixels_are_correlated():
+    """Independent data (no renderer): pairs of 64 x 64 'renders' with a known relative noise
+    of 5 % per render, white or correlated over a few pixels (white noise blurred with a
+    Gaussian of 2 px, rescaled to unit variance: the denoiser's residual is like that). The
+    estimate is the rule's statistic (rel_noise); the 95 % block-bootstrap interval
+    (RG.noise_interval, 8 px tiles) covers the true 5 % in at least 80 % of 40 seeded trials
+    in both cases (measured 0.975 / 0.9), where a per-pixel bootstrap (1 px tiles) covers it
+    in at most 60 % of the correlated ones (measured 0.35: too narrow). No interval from
+    nothing: an empty mask gives nan, one tile the estimate with (nan, nan)."""
+    from scipy.ndimage import gaussian_filter
+
+    rng = np.random.default_rng(13)
+    n, sigma, full = 64, 0.05, np.ones((64, 64), bool)
+    for corr in (0.0, 2.0):
+        hits = {1: 0, 8: 0}
+        for t in range(40):
+            e = rng.standard_normal((2, n, n))
+            if corr:   # a unit-variance white field blurred: variance 1 / (4 pi corr^2)
+                e = np.stack([gaussian_filter(x, corr, mode="wrap") for x in e]) \
+                    * np.sqrt(4 * np.pi * corr ** 2)
+            ya, yb = 3.0 * (1 + sigma * e[0]), 3.0 * (1 + sigma * e[1])
+            for block in hits:
+                est, lo, hi = RG.noise_interval(ya, yb, full, block=block, n_boot=500, seed=t)
+                assert est == pytest.approx(rel_noise(ya, yb, full), rel=1e-9)
+                hits[block] += lo <= sigma <= hi
+        assert hits[8] >= 0.8 * 40, (corr, hits)
+        if corr:
+            assert hits[1] <= 0.6 * 40, hits
+    assert all(np.isnan(RG.noise_interval(ya, yb, np.zeros_like(full))))
+    one = np.zeros_like(full)
+    one[:4, :4] = True
+    est, lo, hi = RG.noise_interval(ya, yb, one)
+    assert np.isfinite(est) and np.isnan(lo) and np.isnan(hi)

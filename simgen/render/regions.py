@@ -74,3 +74,42 @@ def judge_mean(mean: float, ref_mean: float, ref_se: float) -> bool | None:
     if not np.isfinite(ref_se) or ref_se > MAX_REF_SE or not ref_mean > 0:
         return None
     return bool(abs(mean / ref_mean - 1.0) <= MEAN_TOL)
+
+
+#: :func:`noise_interval`'s block size (px): the residual noise after the denoiser is
+#: correlated over a few pixels (on the demo scenes a Gaussian blur of sigma 2-4 px of the
+#: difference of two renders only halves it; README, "Render noise"), so single pixels are not
+#: independent draws and a per-pixel bootstrap would give too narrow an interval
+NOISE_BLOCK_PX = 8
+
+
+def noise_interval(ya: np.ndarray, yb: np.ndarray, mask: np.ndarray,
+                   block: int = NOISE_BLOCK_PX, n_boot: int = 2000, level: float = 0.95,
+                   seed: int = 0) -> tuple:
+    """The relative noise between two independent renders on ``mask``,
+    ``sqrt(mean((ya - yb)^2) / 2) / mean((ya + yb) / 2)`` (the rule's statistic), and its
+    ``level`` confidence interval: (estimate, low, high). The interval is a percentile
+    bootstrap (Efron & Tibshirani, *An Introduction to the Bootstrap*, 1993, ch. 13) over
+    ``block`` x ``block`` px tiles of the image resampled with replacement (the block
+    bootstrap for spatially dependent data: Kuensch, *The jackknife and the bootstrap for
+    general stationary observations*, Ann. Statist. 17(3), 1989), each tile carrying its
+    masked pixels' sums. Fewer than 2 tiles, or an empty mask: the estimate alone, with
+    (nan, nan): no interval from nothing."""
+    m = np.asarray(mask, bool)
+    if not m.any():
+        return float("nan"), float("nan"), float("nan")
+    ya, yb = np.asarray(ya, np.float64)[m], np.asarray(yb, np.float64)[m]
+    d2, s = (ya - yb) ** 2 / 2, (ya + yb) / 2
+    est = float(np.sqrt(d2.mean()) / s.mean()) if s.mean() > 0 else float("nan")
+    yy, xx = np.nonzero(m)
+    tile = (yy // block) * (m.shape[1] // block + 1) + xx // block
+    _, inv = np.unique(tile, return_inverse=True)
+    n = np.bincount(inv).astype(np.float64)
+    if len(n) < 2 or not np.isfinite(est):
+        return est, float("nan"), float("nan")
+    D, S = np.bincount(inv, d2), np.bincount(inv, s)
+    pick = np.random.default_rng(seed).integers(0, len(n), (n_boot, len(n)))
+    nb = n[pick].sum(1)
+    bs = np.sqrt(D[pick].sum(1) / nb) / np.maximum(S[pick].sum(1) / nb, 1e-300)
+    lo, hi = np.percentile(bs, [50 * (1 - level), 50 * (1 + level)])
+    return est, float(lo), float(hi)
