@@ -27,6 +27,9 @@ luminance changes by more than 5 % per pixel) it prints
 * ``flat_noise_ci95``: the 95 % interval of ``flat_noise`` (printed in brackets), a block
   bootstrap over 8 px tiles (:func:`simgen.render.regions.noise_interval`: the residual noise
   is correlated over a few pixels); None where the region spans fewer than 2 tiles;
+* ``flat_noise_glare``, ``flat_noise_ambient``: each light group's own difference between the
+  two renders, ``sqrt(mean((Ga - Gb)^2) / 2)``, over the same mean of the total (which group
+  carries the noise; the two add in quadrature up to their correlation);
 * ``flat_ref_se``: the reference's relative standard error on the flat pixels, and the
   verdicts of the rule (:mod:`simgen.render.regions`: noise <= 2 %; mean within 1 % where the
   reference's SE <= 0.25 %, else n/a).
@@ -124,13 +127,14 @@ def measure(scene: str, w: int, h: int, spp: int, ref_spp: int, light_sampling: 
     desc = build_scene(scene, 0, 0)
     _render(desc, w, h, spp, 9, v, denoiser, light_sampling, part_filter,
             adaptive_spp)  # warm-up: kernel compilation
-    frames, secs, cpu = [], [], []
+    frames, groups, secs, cpu = [], [], [], []
     for s in (1, 2):
         t0, c0 = time.perf_counter(), time.process_time()
         fr = _render(desc, w, h, spp, s, v, denoiser, light_sampling, part_filter, adaptive_spp)
         secs.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
         frames.append(fr.glare_scene() @ YW)
+        groups.append({g: fr.groups[g] @ YW for g in ("glare", "ambient")})
     path = reference(scene, w, h, path_spp, v, cache)
     if ref_kind == "spatial":
         ref = spatial_reference(scene, w, h, ref_spp, ref_seeds, v, cache)
@@ -157,6 +161,10 @@ def measure(scene: str, w: int, h: int, spp: int, ref_spp: int, light_sampling: 
         rm, se = RG.reference_stats(ys, f)
         row["flat_ref_se"] = None if not np.isfinite(se) else se
         row["flat_noise_ok"] = bool(row["flat_noise"] <= RG.MAX_NOISE)
+        tot = 0.5 * (Ya[f] + Yb[f]).mean()
+        for g in ("glare", "ambient"):   # each group's share: its difference over the total
+            ga, gb = groups[0][g][f], groups[1][g][f]
+            row[f"flat_noise_{g}"] = float(np.sqrt(np.mean((ga - gb) ** 2) / 2) / tot)
         row["flat_mean_ok"] = RG.judge_mean(0.5 * (Ya[f] + Yb[f]).mean(), rm, se)
         if ref_kind == "spatial":
             row["flat_path_mean"], row["flat_path_se"] = _path_check(path["Y"], ybar, f)
@@ -223,7 +231,9 @@ def main(argv=None) -> int:
                   f"{_pct(ci[1], '{:.2f}')}] ({ok[d['flat_noise_ok']]:4s}) "
                   f"mean {_pct(d['flat_mean'])} % ({ok[d['flat_mean_ok']]:4s}) ref SE "
                   f"{_pct(d['flat_ref_se'], '{:5.2f}')} %{path}  "
-                  f"[interior {d['pixels']} px: {_pct(d['noise'], '{:.2f}')} / "
+                  f"[glare / ambient {_pct(d['flat_noise_glare'], '{:.2f}')} / "
+                  f"{_pct(d['flat_noise_ambient'], '{:.2f}')} %; "
+                  f"interior {d['pixels']} px: {_pct(d['noise'], '{:.2f}')} / "
                   f"{_pct(d['mean'])} %]  (ref {d['luminance_cd_m2']:.3g} cd/m^2)")
     return 0
 

@@ -457,8 +457,8 @@ def test_noise_interval_covers_the_true_noise_also_when_pixels_are_correlated():
     Gaussian of 2 px, rescaled to unit variance: the denoiser's residual is like that). The
     estimate is the rule's statistic (rel_noise); the 95 % block-bootstrap interval
     (RG.noise_interval, 8 px tiles) covers the true 5 % in at least 80 % of 40 seeded trials
-    in both cases (measured 0.975 / 0.9), where a per-pixel bootstrap (1 px tiles) covers it
-    in at most 60 % of the correlated ones (measured 0.35: too narrow). No interval from
+    in both cases (measured 38 / 37 of 40), where a per-pixel bootstrap (1 px tiles) covers it
+    in at most 60 % of the correlated ones (measured 6 of 40: too narrow). No interval from
     nothing: an empty mask gives nan, one tile the estimate with (nan, nan)."""
     from scipy.ndimage import gaussian_filter
 
