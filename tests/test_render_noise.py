@@ -26,10 +26,11 @@ MIN_FLAT = 30   # every part with at least this many flat pixels at 160 x 90 is 
 
 # (scene, part): the verdicts measured at this size (README, "Render noise"); a known miss is
 # an xfail(strict): it fails the suite the day the target is met, so that the list stays true
-# (measured 2026-12-22; README "Render noise" has the numbers)
+# (measured 2026-12-22; README "Render noise" has the numbers; the intervals: regions.noise_interval
+# on the same renders, benchmarks/render_noise.py at this size)
 KNOWN_MISS = {
-    ("tunnel", "walkway_l", "noise"): "2.02 % (53 flat px, a thin strip)",
-    ("night_road", "treeline_l", "noise"): "2.05 % (58 flat px; albedo 0.03)",
+    ("tunnel", "walkway_l", "noise"): "2.02 % [95 % interval 1.79-2.53] (53 flat px, a thin strip)",
+    ("night_road", "treeline_l", "noise"): "2.05 % [1.34-3.08] (58 flat px; albedo 0.03)",
     ("night_road", "treeline_r", "mean"): "-1.50 % against a reference SE of 0.20 %",
 }
 MEAN_NA = {("night_road", "hazard_car_windows"),   # reference SE 0.38 % (glossy)
