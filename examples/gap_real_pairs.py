@@ -4,7 +4,7 @@ scene change, measured processing floor) and print the per-pair table: verdict, 
 explained share (once the tone nuisance and scene changes are set aside) and scene-change area.
 
     python examples/gap_real_pairs.py [--pairs DIR] [--width 200] [--limit N] [--json OUT.json]
-        [--lines | --no-lines] [--only 20.jpg,44.jpg]
+        [--lines | --no-lines] [--stack | --no-stack] [--only 20.jpg,44.jpg]
 """
 
 from __future__ import annotations
@@ -24,11 +24,15 @@ PAIRS = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "rea
 
 
 def _one(job) -> dict:
-    flare, clear, width, cands, lines = job
+    flare, clear, width, cands, lines, stack = job
     if lines is not None:
         from simgen.gap import streaks
 
         streaks.LINE_DETECT = lines
+    if stack is not None:
+        from simgen.gap import lines as gap_lines
+
+        gap_lines.STACK_DETECT = stack
     _, rep = diagnose_pair(flare, clear, width, cands)
     v = rep["verdict"]
     return {"pair": f"{flare.name} / {clear.name}", "verdict": v["kind"],
@@ -54,6 +58,11 @@ def main(argv=None) -> int:
                          "candidates (streaks.LINE_DETECT, the default)")
     ap.add_argument("--no-lines", dest="lines", action="store_false",
                     help="without them (the run before simgen.gap.lines)")
+    ap.add_argument("--stack", action="store_true", default=None,
+                    help="add the stacked (parallel) lines beside each thin line as candidates "
+                         "(simgen.gap.lines.STACK_DETECT)")
+    ap.add_argument("--no-stack", dest="stack", action="store_false",
+                    help="without them")
     ap.add_argument("--only", default="", help="comma-separated flare names only (e.g. 20.jpg)")
     a = ap.parse_args(argv)
     pairs = read_pairs(a.pairs)[: a.limit or None]
@@ -63,7 +72,7 @@ def main(argv=None) -> int:
     cands = [c for c in a.candidates.split(",") if c]
     rows = []
     print("| pair | verdict | explained (held-out) | scene change |\n|---|---|---|---|")
-    jobs = [(f, c, a.width, cands, a.lines) for f, c in pairs]
+    jobs = [(f, c, a.width, cands, a.lines, a.stack) for f, c in pairs]
     if a.workers > 1:
         from multiprocessing import Pool
 

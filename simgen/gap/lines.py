@@ -29,6 +29,16 @@ per emitter); its width is the FWHM of the across-profile at the best offset (re
 refined between grid steps by the parabola through the peak's ``z`` and its neighbours'. A
 centre within ``SHARE_PX`` of one already scanned takes its lines (the fit refines a spike's
 offset and direction).
+
+**Stacked lines** (:func:`parallel_offsets`, with ``STACK_DETECT``): an extended source is its
+radiance convolved with the point-spread function (Goodman sec. 6.1), so a lamp made of several
+small emitters (an LED array, a filament's turns) gives *parallel* spikes, one per emitter,
+offset across by the emitters' across-coordinates; its clipped blob hides where they are. Along
+each kept direction the same segment contrast is taken at across-offsets up to
+``STACK_REACH_PX`` in ``BIN_PX`` steps; a local maximum at least ``STACK_MIN_PX`` from the
+line's own offset (further than the fit's offset refinement reaches) and ``STACK_SEP_PX`` from a
+stronger one, with ``z >= Z_MIN`` against the same null as the directions, is a parallel line
+(at most ``MAX_STACK`` per direction), a candidate spike of its own from the shifted centre.
 """
 
 from __future__ import annotations
@@ -52,6 +62,11 @@ MIN_SEGMENTS = 4  # ... over at least this many segments seen (besides the trimm
 SHARE_PX = 3.0  # a centre this close to one already scanned takes its lines
 LINE_SEP_DEG = 1.0  # a line is a new candidate further than this from one the emitter has
 CHUNK = 24  # directions per vectorised block (memory)
+STACK_DETECT = False  # look for parallel (stacked) lines along each kept direction
+STACK_REACH_PX = 12.0  # ... at across-offsets up to this ...
+STACK_MIN_PX = 3.0  # ... at least this far from the line's own offset ...
+STACK_SEP_PX = 2.5  # ... and this far from a stronger parallel line ...
+MAX_STACK = 3  # ... at most this many per direction
 
 
 def ray_contrast(ys: np.ndarray, xs: np.ndarray, vals: np.ndarray, cy: float, cx: float,
@@ -144,6 +159,67 @@ def ray_contrast(ys: np.ndarray, xs: np.ndarray, vals: np.ndarray, cy: float, cx
     return thetas, con, best_o, fwhm
 
 
+def across_contrast(ys: np.ndarray, xs: np.ndarray, vals: np.ndarray, cy: float, cx: float,
+                    theta: float, r1: float, offs: np.ndarray) -> np.ndarray:
+    """The ray contrast of :func:`ray_contrast` (per ``SEG_PX`` segment the mean within
+    ``ON_HALF_PX`` of the offset less the median of the bins ``SIDE_IN_PX``-``SIDE_OUT_PX``
+    across from it, over the segments their mean without the ``TRIM_SEGMENTS`` largest) along
+    the one direction ``theta`` from ``(cy, cx)``, at each across-offset of ``offs``
+    (``-inf`` where fewer than ``MIN_SEGMENTS`` segments are seen)."""
+    reach = float(np.max(np.abs(offs))) + SIDE_OUT_PX
+    nb = int(np.ceil(2 * reach / BIN_PX))
+    half = nb * BIN_PX / 2
+    centres = (np.arange(nb) + 0.5) * BIN_PX - half
+    dy, dx = ys - cy, xs - cx
+    al = dx * np.cos(theta) + dy * np.sin(theta)
+    ac = -dx * np.sin(theta) + dy * np.cos(theta)
+    ok = (al > RAY_R0_PX) & (al <= r1) & (np.abs(ac) < half)
+    ns = max(1, int(np.ceil((r1 - RAY_R0_PX) / SEG_PX)))
+    seg = np.minimum(((al[ok] - RAY_R0_PX) / SEG_PX).astype(int), ns - 1)
+    b = np.minimum(((ac[ok] + half) / BIN_PX).astype(int), nb - 1)
+    flat = seg * nb + b
+    tot = np.bincount(flat, weights=vals[ok], minlength=ns * nb).reshape(ns, nb)
+    cnt = np.bincount(flat, minlength=ns * nb).reshape(ns, nb).astype(float)
+    with np.errstate(all="ignore"):
+        mean = np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan)
+    out = np.full(len(offs), -np.inf)
+    for i, o in enumerate(offs):
+        d = np.abs(centres - o)
+        on = d < ON_HALF_PX
+        side = (d >= SIDE_IN_PX) & (d <= SIDE_OUT_PX)
+        n_on = cnt[:, on].sum(axis=1)
+        with np.errstate(all="ignore"):
+            v_on = np.where(n_on > 0, tot[:, on].sum(axis=1) / np.maximum(n_on, 1), np.nan)
+            ms = mean[:, side]
+            n_side = np.isfinite(ms).sum(axis=1)
+            bg = np.nanmedian(np.where(n_side[:, None] > 0, ms, 0.0), axis=1)
+        cs = np.where((n_side >= 3) & np.isfinite(v_on), v_on - bg, np.nan)
+        cs = np.sort(cs[np.isfinite(cs)])[::-1]
+        if cs.size >= MIN_SEGMENTS + TRIM_SEGMENTS:
+            out[i] = float(cs[TRIM_SEGMENTS:].mean())
+    return out
+
+
+def parallel_offsets(ys, xs, vals, cy: float, cx: float, theta: float, own: float, r1: float,
+                     med: float, mad: float) -> list[dict]:
+    """The parallel (stacked) lines beside the line of direction ``theta`` through ``(cy, cx)``
+    at across-offset ``own`` (module docstring, *Stacked lines*): ``{"offset_px", "z"}``,
+    strongest first; ``med``, ``mad``: the directions' null of the same emitter."""
+    offs = np.arange(-STACK_REACH_PX, STACK_REACH_PX + 1e-9, BIN_PX) + own
+    c = across_contrast(ys, xs, vals, cy, cx, theta, r1, offs)
+    z = np.where(np.isfinite(c), (c - med) / max(mad, 1e-30), -np.inf)
+    peak = np.zeros(len(z), bool)
+    peak[1:-1] = (z[1:-1] >= z[:-2]) & (z[1:-1] > z[2:]) & (z[1:-1] >= Z_MIN)
+    peak &= np.abs(offs - own) >= STACK_MIN_PX
+    kept: list[dict] = []
+    for i in np.flatnonzero(peak)[np.argsort(z[peak])[::-1]]:
+        if all(abs(offs[i] - k["offset_px"]) >= STACK_SEP_PX for k in kept):
+            kept.append({"offset_px": float(offs[i]), "z": float(z[i])})
+        if len(kept) >= MAX_STACK:
+            break
+    return kept
+
+
 def line_directions(excess: np.ndarray, use: np.ndarray, centres, r1: float | None = None
                     ) -> list[list[dict]]:
     """The significant thin-line directions through each of ``centres`` ((cy, cx) pairs) of
@@ -184,6 +260,10 @@ def line_directions(excess: np.ndarray, use: np.ndarray, centres, r1: float | No
                     kept.append({"angle": ang % (2 * np.pi), "z": float(z[i]),
                                  "contrast": float(con[i]), "offset_px": float(off[i]),
                                  "fwhm_px": float(fw[i])})
+                    if STACK_DETECT:
+                        kept[-1]["parallel"] = parallel_offsets(
+                            ys, xs, vals, float(cy), float(cx), kept[-1]["angle"],
+                            float(off[i]), r1, med, mad)
                 if len(idx) >= MAX_LINES:
                     break
         out.append(kept)
@@ -212,4 +292,16 @@ def add_line_directions(ems: list[dict], thin_max: np.ndarray, detect: np.ndarra
                 angles.append(ln["angle"])
         out[i]["angles"] = angles
         out[i]["lines"] = lines
+    # stacked lines: each a thin spike of its own from the centre shifted across to it
+    seen: set = set()
+    for i, lines in zip(idx, found):
+        if id(lines) in seen:  # a twin centre shares its lines (and their stacks)
+            continue
+        seen.add(id(lines))
+        cy, cx = ems[i]["centre"]
+        for ln in lines:
+            for p in ln.get("parallel", []):
+                a, o = ln["angle"], p["offset_px"]
+                out.append({"centre": [float(cy + o * np.cos(a)), float(cx - o * np.sin(a))],
+                            "angles": [a], "kind": "free", "parallel_of": [float(cy), float(cx)]})
     return out
