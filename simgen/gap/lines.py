@@ -182,22 +182,24 @@ def across_contrast(ys: np.ndarray, xs: np.ndarray, vals: np.ndarray, cy: float,
     cnt = np.bincount(flat, minlength=ns * nb).reshape(ns, nb).astype(float)
     with np.errstate(all="ignore"):
         mean = np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan)
-    out = np.full(len(offs), -np.inf)
-    for i, o in enumerate(offs):
-        d = np.abs(centres - o)
-        on = d < ON_HALF_PX
-        side = (d >= SIDE_IN_PX) & (d <= SIDE_OUT_PX)
-        n_on = cnt[:, on].sum(axis=1)
-        with np.errstate(all="ignore"):
-            v_on = np.where(n_on > 0, tot[:, on].sum(axis=1) / np.maximum(n_on, 1), np.nan)
-            ms = mean[:, side]
-            n_side = np.isfinite(ms).sum(axis=1)
-            bg = np.nanmedian(np.where(n_side[:, None] > 0, ms, 0.0), axis=1)
-        cs = np.where((n_side >= 3) & np.isfinite(v_on), v_on - bg, np.nan)
-        cs = np.sort(cs[np.isfinite(cs)])[::-1]
-        if cs.size >= MIN_SEGMENTS + TRIM_SEGMENTS:
-            out[i] = float(cs[TRIM_SEGMENTS:].mean())
-    return out
+    # all offsets at once: per offset its on-line bins and its two sides (offsets x bins)
+    d = np.abs(centres[None, :] - np.asarray(offs, float)[:, None])
+    on = (d < ON_HALF_PX).astype(float)
+    side = (d >= SIDE_IN_PX) & (d <= SIDE_OUT_PX)
+    n_on = cnt @ on.T  # segments x offsets
+    with np.errstate(all="ignore"):
+        v_on = np.where(n_on > 0, (tot @ on.T) / np.maximum(n_on, 1), np.nan)
+        ms = np.where(side[None, :, :], mean[:, None, :], np.nan)  # segments x offsets x bins
+        n_side = np.isfinite(ms).sum(axis=2)
+        bg = np.nanmedian(np.where(n_side[..., None] > 0, ms, 0.0), axis=2)
+    cs = np.where((n_side >= 3) & np.isfinite(v_on), v_on - bg, np.nan)
+    # over the segments: the mean without the TRIM_SEGMENTS largest
+    n_seg = np.isfinite(cs).sum(axis=0)
+    srt = -np.sort(np.where(np.isfinite(cs), -cs, np.inf), axis=0)  # descending, NaN last
+    keep = np.arange(ns)[:, None] >= TRIM_SEGMENTS
+    tot_c = np.where(np.isfinite(srt) & keep, srt, 0.0).sum(axis=0)
+    return np.where(n_seg >= MIN_SEGMENTS + TRIM_SEGMENTS,
+                    tot_c / np.maximum(n_seg - TRIM_SEGMENTS, 1), -np.inf)
 
 
 def parallel_offsets(ys, xs, vals, cy: float, cx: float, theta: float, own: float, r1: float,

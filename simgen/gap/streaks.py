@@ -33,7 +33,11 @@ candidate directions, with the constants named below, are :mod:`simgen.gap.emitt
   aperture serves every source, so directions are also taken from the sum of the profiles of
   the ``MAX_SHARED_SOURCES`` largest regions' centres (each scaled to its own peak): *shared*
   spikes through every one of those sources (``MAX_SHARED_DIRS``); with ``LINE_DETECT`` also
-  the thin-line directions of :mod:`simgen.gap.lines` (a per-ray ridge contrast, z >= 4);
+  the thin-line directions of :mod:`simgen.gap.lines` (a per-ray ridge contrast, z >= 4), and
+  with :data:`simgen.gap.lines.STACK_DETECT` the *stacked* lines beside each of them (a lamp of
+  several small emitters hidden in one clipped blob gives one parallel spike per emitter, the
+  source convolved with the spike pattern, Goodman sec. 6.1): each a free spike of its own from
+  the centre shifted across to it;
 * **extended emitters**: a big lamp (or a light bar) is not a point: the flare shot's streaks
   are the clear shot's source convolved with the thin-spike pattern of the aperture (the image
   of an extended incoherent source is its radiance convolved with the point-spread function;
