@@ -1,4 +1,4 @@
-"""Stacked (parallel) streaks (:func:`simgen.gap.lines.parallel_offsets`, on with
+"""Stacked (parallel) streaks (:func:`simgen.gap.lines.parallel_offsets`; on by default,
 ``simgen.gap.lines.STACK_DETECT``): parallel thin lines beside a line through a lamp, drawn over
 a textured background by code written here (point-and-direction geometry, not the module's ray
 binning), must be found at their offsets to 1 px with nothing found beside a lone line or on
