@@ -279,7 +279,10 @@ def add_line_directions(ems: list[dict], thin_max: np.ndarray, detect: np.ndarra
     of every free and region emitter added to its candidates (those more than
     ``LINE_SEP_DEG`` from one it has: the fit refines a direction by
     +-1 degree, :data:`simgen.gap.streaks.REFINE_DEG`); each scanned
-    emitter records them as ``lines``. (A region's lines on a new point emitter at its
+    emitter records them as ``lines``; with ``STACK_DETECT`` each line's parallel (stacked)
+    lines (:func:`parallel_offsets`, in its ``parallel``) are appended as free emitters of one
+    direction at the centre shifted across to them (``parallel_of``: the emitter's centre).
+    (A region's lines on a new point emitter at its
     centroid instead, thin rather than as wide as the region, lowered ``flare/3.jpg`` held
     out from 0.21 to 0.01, starburst alone, 2026-12-22.)"""
     idx = [i for i, e in enumerate(ems) if e["kind"] in ("free", "region")]
