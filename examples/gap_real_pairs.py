@@ -4,7 +4,7 @@ scene change, measured processing floor) and print the per-pair table: verdict, 
 explained share (once the tone nuisance and scene changes are set aside) and scene-change area.
 
     python examples/gap_real_pairs.py [--pairs DIR] [--width 200] [--limit N] [--json OUT.json]
-        [--lines | --no-lines] [--only 20.jpg,44.jpg]
+        [--lines | --no-lines] [--second-split | --no-second-split] [--only 20.jpg,44.jpg]
 """
 
 from __future__ import annotations
@@ -24,11 +24,13 @@ PAIRS = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "rea
 
 
 def _one(job) -> dict:
-    flare, clear, width, cands, lines = job
-    if lines is not None:
-        from simgen.gap import streaks
+    flare, clear, width, cands, lines, second = job
+    from simgen.gap import streaks
 
+    if lines is not None:
         streaks.LINE_DETECT = lines
+    if second is not None:
+        streaks.SECOND_SPLIT = second
     _, rep = diagnose_pair(flare, clear, width, cands)
     v = rep["verdict"]
     return {"pair": f"{flare.name} / {clear.name}", "verdict": v["kind"],
@@ -54,6 +56,11 @@ def main(argv=None) -> int:
                          "candidates (streaks.LINE_DETECT, the default)")
     ap.add_argument("--no-lines", dest="lines", action="store_false",
                     help="without them (the run before simgen.gap.lines)")
+    ap.add_argument("--second-split", dest="second", action="store_true", default=None,
+                    help="a spike may also pass the selection on the second split of the fit "
+                         "tiles if it is a line (streaks.SECOND_SPLIT, the default)")
+    ap.add_argument("--no-second-split", dest="second", action="store_false",
+                    help="the first split only (the rule before)")
     ap.add_argument("--only", default="", help="comma-separated flare names only (e.g. 20.jpg)")
     a = ap.parse_args(argv)
     pairs = read_pairs(a.pairs)[: a.limit or None]
@@ -63,7 +70,7 @@ def main(argv=None) -> int:
     cands = [c for c in a.candidates.split(",") if c]
     rows = []
     print("| pair | verdict | explained (held-out) | scene change |\n|---|---|---|---|")
-    jobs = [(f, c, a.width, cands, a.lines) for f, c in pairs]
+    jobs = [(f, c, a.width, cands, a.lines, a.second) for f, c in pairs]
     if a.workers > 1:
         from multiprocessing import Pool
 

@@ -234,3 +234,82 @@ def test_shared_real_pairs(shared_data):
         share.append(v["explained_test"])
     assert sum(star) >= SHARED_STARBURST, (sum(star), share)
     assert np.median(share) >= SHARED_MEDIAN, (sum(star), share)
+
+
+# -- the selection rule on arrays written here (no photo pipeline) ------------------------------
+TILE = 16
+LAMP = (72.3, 104.6)  # a clipped lamp of radius 2.5 px on a fit tile
+
+
+def _direct(add, seed=4):
+    """Fit the photo-pair starburst (:func:`simgen.gap.streaks.fit_source_spikes`) to a smooth
+    background plus ``add`` (H x W) and noise of 0.002 around the lamp ``LAMP`` on the fit
+    tiles (the checkerboard of ``TILE`` px tiles); returns the fit (or None) and the held-out
+    share of ``add`` that its field explains, ``1 - SSE / sum(add^2)`` on the held-out tiles."""
+    from simgen.gap.streaks import fit_source_spikes
+
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[:H, :W].astype(np.float64)
+    lamp = np.hypot(yy - LAMP[0], xx - LAMP[1]) <= 2.5
+    sim0 = np.repeat((0.05 + 0.02 * np.sin(xx / 23.0) * np.cos(yy / 17.0))[:, :, None], 3, 2)
+    real = sim0 + add[:, :, None] + rng.normal(0.0, 0.002, sim0.shape)
+    real[lamp] = sim0[lamp] = 1.0
+    fit = ((yy // TILE + xx // TILE) % 2 == 0) & ~lamp
+    m = fit_source_spikes(real, sim0, np.repeat(fit[:, :, None], 3, 2), lamp, TILE)
+    test = ~fit & ~lamp
+    got = np.zeros((H, W)) if m is None else m["field"].mean(axis=2)
+    return m, float(1.0 - ((add - got)[test] ** 2).sum() / (add[test] ** 2).sum())
+
+
+def _line_shares(deg, cy, cx, length=100.0):
+    """Per split of :func:`simgen.gap.streaks.fit_halves`: the smaller share of a line's fit
+    pixels (within 1 px of a ray of ``length`` from ``(cy, cx)``) on one half."""
+    from simgen.gap.streaks import fit_halves
+
+    yy, xx = np.mgrid[:300, :300]
+    t = np.deg2rad(deg)
+    al = (xx - cx) * np.cos(t) + (yy - cy) * np.sin(t)
+    ac = -(xx - cx) * np.sin(t) + (yy - cy) * np.cos(t)
+    on = (np.abs(ac) < 1) & (al > 0) & (al < length) & ((yy // TILE + xx // TILE) % 2 == 0)
+    return [min(h.mean(), 1 - h.mean()) for h in fit_halves(yy[on], xx[on], TILE)]
+
+
+def test_a_diagonal_line_is_split_by_the_second_split():
+    """A 45-degree line (tile row - column constant) lies on one half of the first split of
+    the fit tiles wherever it starts; the second split puts at least a third of it on each."""
+    for cy, cx in ((100.0, 100.0), (113.5, 141.2), (150.2, 97.7)):
+        a, b = _line_shares(45.0, cy, cx)
+        assert a < 0.05 and b >= 1 / 3, (cy, cx, a, b)
+    for deg in (0.0, 18.0, 90.0, 135.0):  # elsewhere one of the two splits halves it
+        assert max(_line_shares(deg, 120.0, 110.0)) >= 0.25, deg
+
+
+def test_a_diagonal_spike_is_kept(monkeypatch):
+    """Two rays from the lamp, written here (45 and 160 degrees, peak 0.06 / 0.05, FWHM
+    1.2 px, fall-off 0.5): both are kept and explain at least 0.95 of their held-out light;
+    with the first split alone (``SECOND_SPLIT`` off, the rule before) the 45-degree ray is
+    lost (measured 2026-12-22: 0.987 against 0.917)."""
+    import simgen.gap.streaks as streaks
+
+    add = (_ray((H, W), *LAMP, 45.0, 0.06) + _ray((H, W), *LAMP, 160.0, 0.05))
+    m, share = _direct(add)
+    got = np.array([a for s in m["spikes"] for a in s["angles_deg"]])
+    assert np.min(np.abs((got - 45.0 + 180) % 360 - 180)) <= 2.0, got
+    assert share >= 0.95, share
+    monkeypatch.setattr(streaks, "SECOND_SPLIT", False)
+    m0, share0 = _direct(add)
+    got0 = np.array([a for s in m0["spikes"] for a in s["angles_deg"]])
+    assert np.min(np.abs((got0 - 45.0 + 180) % 360 - 180)) > 2.0, got0
+    assert share0 < share - 0.03, (share0, share)
+
+
+@pytest.mark.parametrize("by, bx", [(80.0, 128.0), (60.0, 88.0), (80.0, 112.0), (64.0, 96.0),
+                                    (82.0, 120.0), (96.0, 112.0)])
+def test_a_blob_beside_a_lamp_is_not_a_spike(by, bx):
+    """A round blob (Gaussian, sigma 3 px, peak 0.08) 10-25 px from the lamp, written here,
+    inside a fit tile or on a corner where fit tiles of two halves meet: the spikes explain at
+    most a quarter of its held-out light."""
+    yy, xx = np.mgrid[:H, :W].astype(np.float64)
+    blob = 0.08 * np.exp(-0.5 * (np.hypot(yy - by, xx - bx) / 3.0) ** 2)
+    _, share = _direct(blob)
+    assert share <= 0.25, share

@@ -113,32 +113,81 @@ FINE_FALLOFFS = (0.0, 0.5, 1.0, 1.5, 2.0)
 REFINE_DEG = np.linspace(-1.0, 1.0, 9)  # a kept spike's direction refined over these offsets
 REFINE_OFFSET_PX = np.linspace(-2.0, 2.0, 17)  # ... and its line shifted across by these
 LINE_DETECT = True  # add the thin-line directions of simgen.gap.lines to the candidates
+SECOND_SPLIT = True  # a spike may also pass on a second split of the fit tiles (_select) ...
+SEG_PX = 16.0  # ... if its gain is spread along it: in segments this long (a tile's side) ...
+TRIM_SEGMENTS = 1  # ... without this many with the largest gain ...
+SEG_SHARE = 0.25  # ... it still lowers the SSE by this share of the penalty
 
 
-def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support) -> np.ndarray:
-    """Greedy non-negative forward selection of the columns of ``B`` (weighted basis) for
-    ``y``: the column with the largest drop of the squared residual joins while that drop
-    exceeds ``penalty`` (per column) *and* a quarter of it on each of the two ``halves`` of the rows (True /
-    False: a spike must be a line on both, not a blob on one); amplitudes by NNLS on the
-    active set. ``support``: per column, the fit pixels within its line's FWHM (at least
-    ``MIN_SUPPORT_PX``). Returns the amplitudes (0 for columns left out)."""
+def fit_halves(ys: np.ndarray, xs: np.ndarray, tile_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """Two splits of the fit tiles (a checkerboard: tile row + column even) into halves, for
+    the pixels ``(ys, xs)``: ``a`` alternates every two tiles along every tile row and column
+    (``(ty // 2 + tx // 2) % 2``), ``b`` every two along the lattice of fit tiles' diagonal
+    ``(ty + 1, tx + 1)`` and its rows, every one along the other diagonal (``(3 ty - tx) / 2
+    mod 4 < 2``). A straight line from 36 to 56 degrees (or 216-236; +x towards +y) crosses
+    the fit tiles of one half of ``a`` only (tile row - column constant: ``ty // 2 + tx // 2``
+    keeps its parity), which ``b`` splits; ``b``'s own blind directions (about 15-21 and
+    71-78 degrees) ``a`` splits: of lines 100 px long from random origins at every whole
+    degree, 16 % have under a fifth of their fit pixels on one half of ``a``, 20 % of ``b``,
+    2 % of both (measured 2026-12-22, 16 px tiles)."""
+    ty, tx = ys // tile_px, xs // tile_px
+    return (ty // 2 + tx // 2) % 2 == 0, ((3 * ty - tx) // 2) % 4 < 2
+
+
+def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support,
+            seg: np.ndarray | None = None, halves_b: np.ndarray | None = None) -> np.ndarray:
+    """Greedy non-negative forward selection of the columns of ``B`` (weighted basis, CSC,
+    rows sorted in each column) for ``y``: the column with the largest drop of the squared
+    residual joins while that drop exceeds ``penalty`` (per column) *and* a quarter of it on
+    each of the two ``halves`` of the rows (True / False, split ``a`` of :func:`fit_halves`:
+    a line on both, not a blob on one); amplitudes by NNLS on the active set. ``support``: per
+    column, the fit pixels within its line's FWHM (at least ``MIN_SUPPORT_PX``).
+
+    With ``SECOND_SPLIT`` (and ``seg``, per stored entry of ``B`` its segment along its spike,
+    ``along // SEG_PX``, and ``halves_b``, split ``b``) a column also passes where it lowers
+    the residual by a quarter of the penalty on each half of ``halves_b`` *and* is a line, not
+    a blob: with its one amplitude ``a = c / |b|^2``, each segment's share of the drop is
+    ``2 a c_s - a^2 |b_s|^2`` (they sum to the drop ``c^2 / |b|^2``), and their sum without
+    the ``TRIM_SEGMENTS`` largest must exceed ``SEG_SHARE`` of the penalty (a blob lights one
+    segment, and the spike's empty rest costs; the same trimmed statistic as the line
+    detector's, :mod:`simgen.gap.lines`). Returns the amplitudes (0 for columns left out)."""
 
     from scipy import sparse
 
-    amp = np.zeros(B.shape[1])
+    k = B.shape[1]
+    amp = np.zeros(k)
     active: list[int] = []
     B = sparse.csc_matrix(B)  # a spike covers a few % of the pixels
-    H2 = np.stack([halves, ~halves], axis=1).astype(np.float64)
-    n2 = np.asarray(B.multiply(B).T @ H2) + 1e-30  # each column's squared norm on each half
+    second = SECOND_SPLIT and seg is not None and halves_b is not None
 
-    r = y.copy()
-    G = np.zeros((0, 0))
-    while len(active) < min(B.shape[1], MAX_SPIKES_TOTAL):
+    def split(h):
+        H2 = np.stack([h, ~h], axis=1).astype(np.float64)
+        return H2, np.asarray(B.multiply(B).T @ H2) + 1e-30  # each column's |b|^2 per half
+
+    def both_halves(H2, n2, r):
         c = np.asarray(B.T @ (H2 * r[:, None]))
         gains = np.where(c > 0, c * c / n2, 0.0)
-        g = gains.sum(axis=1)
+        return gains.sum(axis=1), gains.min(axis=1) > 0.25 * penalty
+
+    H2a, n2a = split(halves)
+    if second:
+        H2b, n2b = split(halves_b)
+        ns = int(seg.max()) + 1 if seg.size else 1
+        key = np.repeat(np.arange(k), np.diff(B.indptr)) * ns + seg
+        n2s = np.bincount(key, weights=B.data ** 2, minlength=k * ns).reshape(k, ns)
+    r = y.copy()
+    G = np.zeros((0, 0))
+    while len(active) < min(k, MAX_SPIKES_TOTAL):
         # a spike must be seen on both halves (gain) and over some length (support)
-        ok = (g > penalty) & (gains.min(axis=1) > 0.25 * penalty) & (support >= MIN_SUPPORT_PX)
+        g, shape = both_halves(H2a, n2a, r)
+        if second:
+            _, on_b = both_halves(H2b, n2b, r)
+            cs = np.bincount(key, weights=B.data * r[B.indices], minlength=k * ns).reshape(k, ns)
+            a = np.clip(cs.sum(axis=1) / (n2s.sum(axis=1) + 1e-30), 0.0, None)
+            gs = 2.0 * a[:, None] * cs - (a * a)[:, None] * n2s  # per segment; sum: the drop
+            trim = np.sort(gs, axis=1)[:, : max(ns - TRIM_SEGMENTS, 0)].sum(axis=1)
+            shape = shape | (on_b & (trim > SEG_SHARE * penalty))
+        ok = (g > penalty) & shape & (support >= MIN_SUPPORT_PX)
         ok[active] = False
         if not ok.any():
             break
@@ -193,7 +242,7 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     thin = thin_all[ys, xs]  # rows x 3
     y = thin.mean(axis=1) * w
     # the fit tiles in two halves alternating along every tile row and column (a spike crosses both)
-    halves = ((ys // tile_px) // 2 + (xs // tile_px) // 2) % 2 == 0
+    halves, halves_b = fit_halves(ys, xs, tile_px)
     sig = 1.4826 * float(np.median(np.abs(y - np.median(y))))
     n = y.size
     # BIC (Schwarz 1978) per parameter: free spike 3 (direction, offset, amplitude), shared 2
@@ -221,7 +270,7 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     k_all = len(cols)
     for width in WIDTHS_PX:
         s = width / 2.3548
-        rows, vals, cnt, logal = [], [], [], []
+        rows, vals, cnt, logal, segs = [], [], [], [], []
         for j, ((al, ac), (idx, pj)) in enumerate(zip(geo, near)):
             v = _cross(ac[idx], s, pj)
             nz = v != 0
@@ -229,8 +278,10 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
             vals.append(v[nz])
             cnt.append(int(nz.sum()))
             logal.append(np.log(np.maximum(al[idx[nz]], core[j])))
-        rows, vals, logal = (np.concatenate(x) if x else np.zeros(0)
-                             for x in (rows, vals, logal))
+            segs.append((al[idx[nz]] // SEG_PX).astype(np.int64))
+        rows, vals, logal, segs = (np.concatenate(x) if x else np.zeros(0)
+                                   for x in (rows, vals, logal, segs))
+        segs = segs.astype(np.int64)
         rows = rows.astype(np.int64)
         indptr = np.concatenate([[0], np.cumsum(cnt)]).astype(np.int64)
         support = np.bincount(np.repeat(np.arange(k_all), cnt), weights=vals >= 0.5,
@@ -238,7 +289,7 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
         for fall in FALLOFFS:
             B = sparse.csc_matrix((vals * (np.exp(-fall * logal) * w[rows]), rows, indptr),
                                   shape=(n, k_all))
-            amp = _select(B, y, halves, penalty, support)
+            amp = _select(B, y, halves, penalty, support, segs, halves_b)
             k_on = int((amp > 0).sum())
             sse = float(((y - B @ amp) ** 2).sum())
             bic = n * np.log(max(sse, 1e-300) / n) + 2 * k_on * np.log(n)
