@@ -63,13 +63,18 @@ dimension of a model", Ann. Stat. 6, 1978) of its parameters, ``BIC_FACTOR * log
 sigma^2`` each (``sigma``: the robust spread of the weighted residual), *and* by a quarter of it
 on each of two halves of the fit tiles that alternate along every tile row and column (a
 line on both, not a blob on one), seen on at least ``MIN_SUPPORT_PX`` pixels; amplitudes by
-NNLS on the spikes chosen so far. Width and fall-off on the grid ``WIDTHS_PX`` x ``FALLOFFS``,
-by BIC. Then each kept spike's offset across its line (``REFINE_OFFSET_PX``) and, for a free
-spike, its direction (``REFINE_DEG``) are refined, and the width, the fall-off
-(``FINE_WIDTHS_PX`` x ``FINE_FALLOFFS``) and one common scale (``SCALES``) are chosen on the
-fit tiles' log gap. Last, backward elimination on that log gap: a spike stays only while
-removing it would raise the log gap of the fit tiles (the linear fit of the thin part can take
-a line the log gap does not want); the least useful goes first. (Requiring a rise on each of
+NNLS on the spikes chosen so far. That split is blind to lines at 36-56 degrees (their fit
+tiles lie mostly on one half, :func:`fit_halves`), so a spike also joins when it lowers it
+by a quarter of the penalty on each half of a second split *and* its drop is spread along
+its length (``SECOND_SPLIT``: without its best ``SEG_PX`` segment it still lowers the SSE by
+``SEG_SHARE`` of the penalty; a blob lights one segment). Width and fall-off on the grid
+``WIDTHS_PX`` x ``FALLOFFS``, by BIC. Then each kept spike's offset across its line
+(``REFINE_OFFSET_PX``) and, for a free spike, its direction (``REFINE_DEG``) are refined,
+and the width, the fall-off (``FINE_WIDTHS_PX`` x ``FINE_FALLOFFS``) and one common scale
+(``SCALES``) are chosen on the fit tiles' log gap. Last, backward elimination on that log
+gap: a spike stays only while removing it would raise the log gap of the fit tiles (the
+linear fit of the thin part can take a line the log gap does not want); the least useful
+goes first. (Requiring a rise on each of
 the two halves of the fit tiles dropped true rays of the test's streaks.)
 
 Chromatic form (:mod:`simgen.gap.streaks_chroma`): after the elimination, the colour is
@@ -124,12 +129,13 @@ def fit_halves(ys: np.ndarray, xs: np.ndarray, tile_px: int) -> tuple[np.ndarray
     the pixels ``(ys, xs)``: ``a`` alternates every two tiles along every tile row and column
     (``(ty // 2 + tx // 2) % 2``), ``b`` every two along the lattice of fit tiles' diagonal
     ``(ty + 1, tx + 1)`` and its rows, every one along the other diagonal (``(3 ty - tx) / 2
-    mod 4 < 2``). A straight line from 36 to 56 degrees (or 216-236; +x towards +y) crosses
-    the fit tiles of one half of ``a`` only (tile row - column constant: ``ty // 2 + tx // 2``
-    keeps its parity), which ``b`` splits; ``b``'s own blind directions (about 15-21 and
-    71-78 degrees) ``a`` splits: of lines 100 px long from random origins at every whole
-    degree, 16 % have under a fifth of their fit pixels on one half of ``a``, 20 % of ``b``,
-    2 % of both (measured 2026-12-22, 16 px tiles)."""
+    mod 4 < 2``). On a 45-degree line the fit tiles have a constant tile row - column, along
+    which ``ty // 2 + tx // 2`` keeps its parity: the line is on one half of ``a``; for lines
+    100 px long at 36-56 degrees (or 216-236; +x towards +y) the median share on the smaller
+    half of ``a`` is under 10 %. ``b`` splits them; its own such directions (near 15-21 and
+    74-78 degrees) ``a`` splits: of such lines from random origins at every whole degree, 16 %
+    have under a fifth of their fit pixels on one half of ``a``, 20 % of ``b``, 2 % of both
+    (measured 2026-12-22, 16 px tiles)."""
     ty, tx = ys // tile_px, xs // tile_px
     return (ty // 2 + tx // 2) % 2 == 0, ((3 * ty - tx) // 2) % 4 < 2
 
