@@ -127,8 +127,8 @@ SEG_SHARE = 0.25  # ... it still lowers the SSE by this share of the penalty
 def fit_halves(ys: np.ndarray, xs: np.ndarray, tile_px: int) -> tuple[np.ndarray, np.ndarray]:
     """Two splits of the fit tiles (a checkerboard: tile row + column even) into halves, for
     the pixels ``(ys, xs)``: ``a`` alternates every two tiles along every tile row and column
-    (``(ty // 2 + tx // 2) % 2``), ``b`` every two along the lattice of fit tiles' diagonal
-    ``(ty + 1, tx + 1)`` and its rows, every one along the other diagonal (``(3 ty - tx) / 2
+    (``(ty // 2 + tx // 2) % 2``), ``b`` every two fit tiles along tile rows, columns and the
+    diagonal ``(ty + 1, tx + 1)``, every one along the other diagonal (``(3 ty - tx) / 2
     mod 4 < 2``). On a 45-degree line the fit tiles have a constant tile row - column, along
     which ``ty // 2 + tx // 2`` keeps its parity: the line is on one half of ``a``; for lines
     100 px long at 36-56 degrees (or 216-236; +x towards +y) the median share on the smaller
@@ -247,7 +247,8 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     w = 1.0 / np.clip(real[ys, xs].mean(axis=1), 1e-4, None)
     thin = thin_all[ys, xs]  # rows x 3
     y = thin.mean(axis=1) * w
-    # the fit tiles in two halves alternating along every tile row and column (a spike crosses both)
+    # the fit tiles in two halves alternating along every tile row and column (a spike crosses
+    # both), and a second split for the directions the first is blind to (fit_halves)
     halves, halves_b = fit_halves(ys, xs, tile_px)
     sig = 1.4826 * float(np.median(np.abs(y - np.median(y))))
     n = y.size
