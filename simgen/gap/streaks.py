@@ -196,7 +196,12 @@ def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support,
             a = np.clip(cs.sum(axis=1) / (n2s.sum(axis=1) + 1e-30), 0.0, None)
             gs = 2.0 * a[:, None] * cs - (a * a)[:, None] * n2s  # per segment; sum: the drop
             trim = np.sort(gs, axis=1)[:, : max(ns - TRIM_SEGMENTS, 0)].sum(axis=1)
-            shape = shape | (on_b & (trim > SEG_SHARE * penalty))
+            # split a is blind to the column only where a line of its drop would lower the
+            # residual by under a quarter of the penalty on a's smaller half (too few of its
+            # pixels there); where a line could pass a and the column does not, a has seen
+            # that it is not a line, and b does not overrule it
+            blind = g * n2a.min(axis=1) / n2a.sum(axis=1) <= 0.25 * penalty
+            shape = shape | (on_b & blind & (trim > SEG_SHARE * penalty))
         ok = (g > penalty) & shape & (support >= MIN_SUPPORT_PX)
         ok[active] = False
         if not ok.any():
