@@ -316,3 +316,50 @@ def test_a_blob_beside_a_lamp_is_not_a_spike(by, bx):
     blob = 0.08 * np.exp(-0.5 * (np.hypot(yy - by, xx - bx) / 3.0) ** 2)
     _, share = _direct(blob)
     assert share <= 0.25, share
+
+
+@pytest.mark.parametrize("deg, cy, cx", [(33.0, 40.3, 30.6), (30.0, 72.3, 104.6)])
+def test_the_second_split_does_not_overrule_the_first(deg, cy, cx):
+    """A 100 px line (FWHM 1.2 px, 0.03, noise 0.002), written here, with a share of its fit
+    pixels on the smaller half of the first split of the fit tiles (``(ty // 2 + tx // 2) % 2``)
+    that a line of its drop would pass there, but dark on that half: the first split has seen
+    that it is not a line, and the second split (``SECOND_SPLIT``) must not let it join
+    (before the rule that it admits a column only where the first split is blind: kept at
+    0.028 and 0.019, 2026-12-22). The same line lit on its whole length joins, and so does one
+    wholly on one half of the first split (40 degrees: that split is blind to it)."""
+    from scipy import sparse
+
+    from simgen.gap.streaks import _select
+
+    yy, xx = np.mgrid[:H, :W]
+    fit = (yy // TILE + xx // TILE) % 2 == 0
+    ys, xs = yy[fit].astype(float), xx[fit].astype(float)
+    ty, tx = yy[fit] // TILE, xx[fit] // TILE
+    half_a = (ty // 2 + tx // 2) % 2 == 0
+    half_b = ((3 * ty - tx) // 2) % 4 < 2
+    n = ys.size
+    penalty = np.array([3 * 2.0 * np.log(n) * 0.002**2])  # a free spike's BIC penalty
+    rng = np.random.default_rng(1)
+
+    def fit_line(deg, cy, cx, dark_small_half):
+        t = np.deg2rad(deg)
+        al = (xs - cx) * np.cos(t) + (ys - cy) * np.sin(t)
+        ac = -(xs - cx) * np.sin(t) + (ys - cy) * np.cos(t)
+        prof = np.where((al > 0) & (al < 100) & (np.abs(ac) < 3),
+                        np.exp(-0.5 * (ac / (1.2 / 2.3548)) ** 2), 0.0)
+        on = prof > 0.5
+        small = half_a if half_a[on].mean() < 0.5 else ~half_a
+        lit = ~small if dark_small_half else np.ones(n, bool)
+        y = 0.03 * prof * lit + rng.normal(0.0, 0.002, n)
+        B = sparse.csc_matrix(prof[:, None])
+        B.sort_indices()
+        seg = (al[B.indices] // 16).astype(np.int64)
+        amp = _select(B, y, half_a, penalty, np.array([50.0]), seg, half_b)[0]
+        return amp, min(small[on].mean(), 1.0), 0.03**2 * (prof[on & small] ** 2).sum()
+
+    amp, share, small_drop = fit_line(deg, cy, cx, True)
+    assert 0.03 < share < 0.5 and small_drop > 0.25 * penalty[0], (share, small_drop)
+    assert amp == 0.0, amp
+    assert fit_line(deg, cy, cx, False)[0] > 0.02
+    amp40, share40, _ = fit_line(40.0, cy=40.3, cx=30.6, dark_small_half=True)
+    assert share40 == 0.0 and amp40 > 0.02, (share40, amp40)
