@@ -71,8 +71,13 @@ NNLS on the spikes chosen so far. That split is blind to lines at 36-56 degrees 
 tiles lie mostly on one half, :func:`fit_halves`), so a spike also joins when it lowers it
 by a quarter of the penalty on each half of a second split *and* its drop is spread along
 its length (``SECOND_SPLIT``: without its best ``SEG_PX`` segment it still lowers the SSE by
-``SEG_SHARE`` of the penalty; a blob lights one segment). Width and fall-off on the grid
-``WIDTHS_PX`` x ``FALLOFFS``, by BIC. Then each kept spike's offset across its line
+``SEG_SHARE`` of the penalty; a blob lights one segment) *and* the first split is blind to it:
+a line of its drop would lower the SSE on the first split's smaller half by at most a quarter
+of the penalty (too few of its pixels there). Where a line could pass the first split and the
+spike does not, that split has seen it dark on one half, and the second does not overrule it
+(such a spike took the light of ``68.jpg``'s stacked line in the greedy selection and was then
+eliminated, the stacked line with it: held out 0.32, with the rule 0.59, 2026-12-22). Width
+and fall-off on the grid ``WIDTHS_PX`` x ``FALLOFFS``, by BIC. Then each kept spike's offset across its line
 (``REFINE_OFFSET_PX``) and, for a free spike, its direction (``REFINE_DEG``) are refined,
 and the width, the fall-off (``FINE_WIDTHS_PX`` x ``FINE_FALLOFFS``) and one common scale
 (``SCALES``) are chosen on the fit tiles' log gap. Last, backward elimination on that log
@@ -160,7 +165,10 @@ def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support,
     ``2 a c_s - a^2 |b_s|^2`` (they sum to the drop ``c^2 / |b|^2``), and their sum without
     the ``TRIM_SEGMENTS`` largest must exceed ``SEG_SHARE`` of the penalty (a blob lights one
     segment, and the spike's empty rest costs; the same trimmed statistic as the line
-    detector's, :mod:`simgen.gap.lines`). Returns the amplitudes (0 for columns left out)."""
+    detector's, :mod:`simgen.gap.lines`) *and* split ``a`` is blind to it: a line of its drop
+    ``g`` (per half ``a^2 |b_h|^2``) would lower it on ``a``'s smaller half by at most a quarter
+    of the penalty, ``g min_h |b_h|^2 / |b|^2 <= penalty / 4``. Returns the amplitudes (0 for
+    columns left out)."""
 
     from scipy import sparse
 
