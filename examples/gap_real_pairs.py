@@ -4,7 +4,7 @@ scene change, measured processing floor) and print the per-pair table: verdict, 
 explained share (once the tone nuisance and scene changes are set aside) and scene-change area.
 
     python examples/gap_real_pairs.py [--pairs DIR] [--width 200] [--limit N] [--json OUT.json]
-        [--lines | --no-lines] [--stack | --no-stack] [--second-split | --no-second-split]
+        [--lines | --no-lines] [--stack | --no-stack] [--second-split | --no-second-split] [--blind-only]
         [--only 20.jpg,44.jpg]
 """
 
@@ -25,7 +25,7 @@ PAIRS = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "rea
 
 
 def _one(job) -> dict:
-    flare, clear, width, cands, lines, stack, second = job
+    flare, clear, width, cands, lines, stack, second, blind = job
     from simgen.gap import streaks
 
     if lines is not None:
@@ -36,6 +36,8 @@ def _one(job) -> dict:
         gap_lines.STACK_DETECT = stack
     if second is not None:
         streaks.SECOND_SPLIT = second
+    if blind is not None:
+        streaks.BLIND_ONLY = blind
     _, rep = diagnose_pair(flare, clear, width, cands)
     v = rep["verdict"]
     return {"pair": f"{flare.name} / {clear.name}", "verdict": v["kind"],
@@ -71,6 +73,9 @@ def main(argv=None) -> int:
                          "tiles if it is a line (streaks.SECOND_SPLIT, the default)")
     ap.add_argument("--no-second-split", dest="second", action="store_false",
                     help="the first split only (the rule before)")
+    ap.add_argument("--blind-only", dest="blind", action="store_true", default=None,
+                    help="the second split admits a spike only where the first split is blind "
+                         "to it (streaks.BLIND_ONLY; off by default)")
     ap.add_argument("--only", default="", help="comma-separated flare names only (e.g. 20.jpg)")
     a = ap.parse_args(argv)
     pairs = read_pairs(a.pairs)[: a.limit or None]
@@ -80,7 +85,7 @@ def main(argv=None) -> int:
     cands = [c for c in a.candidates.split(",") if c]
     rows = []
     print("| pair | verdict | explained (held-out) | scene change |\n|---|---|---|---|")
-    jobs = [(f, c, a.width, cands, a.lines, a.stack, a.second) for f, c in pairs]
+    jobs = [(f, c, a.width, cands, a.lines, a.stack, a.second, a.blind) for f, c in pairs]
     if a.workers > 1:
         from multiprocessing import Pool
 

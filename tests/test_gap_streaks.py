@@ -319,16 +319,17 @@ def test_a_blob_beside_a_lamp_is_not_a_spike(by, bx):
 
 
 @pytest.mark.parametrize("deg, cy, cx", [(33.0, 40.3, 30.6), (30.0, 72.3, 104.6)])
-def test_the_second_split_does_not_overrule_the_first(deg, cy, cx):
+def test_the_second_split_does_not_overrule_the_first(deg, cy, cx, monkeypatch):
     """A 100 px line (FWHM 1.2 px, 0.03, noise 0.002), written here, with a share of its fit
     pixels on the smaller half of the first split of the fit tiles (``(ty // 2 + tx // 2) % 2``)
     that a line of its drop would pass there, but dark on that half: the first split has seen
-    that it is not a line, and the second split (``SECOND_SPLIT``) must not let it join
-    (before the rule that it admits a column only where the first split is blind: kept at
-    0.028 and 0.019, 2026-12-22). The same line lit on its whole length joins, and so does one
-    wholly on one half of the first split (40 degrees: that split is blind to it)."""
+    that it is not a line, and the second split (``SECOND_SPLIT``) with ``BLIND_ONLY`` must not
+    let it join (without it, the default: kept at 0.028 and 0.019, 2026-12-22, asserted here).
+    The same line lit on its whole length joins, and so does one wholly on one half of the
+    first split (40 degrees: that split is blind to it)."""
     from scipy import sparse
 
+    import simgen.gap.streaks as streaks
     from simgen.gap.streaks import _select
 
     yy, xx = np.mgrid[:H, :W]
@@ -357,6 +358,9 @@ def test_the_second_split_does_not_overrule_the_first(deg, cy, cx):
         amp = _select(B, y, half_a, penalty, np.array([50.0]), seg, half_b)[0]
         return amp, min(small[on].mean(), 1.0), 0.03**2 * (prof[on & small] ** 2).sum()
 
+    monkeypatch.setattr(streaks, "BLIND_ONLY", False)
+    assert fit_line(deg, cy, cx, True)[0] > 0.01  # the default rule lets it in
+    monkeypatch.setattr(streaks, "BLIND_ONLY", True)
     amp, share, small_drop = fit_line(deg, cy, cx, True)
     assert 0.03 < share < 0.5 and small_drop > 0.25 * penalty[0], (share, small_drop)
     assert amp == 0.0, amp

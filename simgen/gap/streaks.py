@@ -71,12 +71,14 @@ NNLS on the spikes chosen so far. That split is blind to lines at 36-56 degrees 
 tiles lie mostly on one half, :func:`fit_halves`), so a spike also joins when it lowers it
 by a quarter of the penalty on each half of a second split *and* its drop is spread along
 its length (``SECOND_SPLIT``: without its best ``SEG_PX`` segment it still lowers the SSE by
-``SEG_SHARE`` of the penalty; a blob lights one segment) *and* the first split is blind to it:
-a line of its drop would lower the SSE on the first split's smaller half by at most a quarter
-of the penalty (too few of its pixels there). Where a line could pass the first split and the
-spike does not, that split has seen it dark on one half, and the second does not overrule it
-(such a spike took the light of ``68.jpg``'s stacked line in the greedy selection and was then
-eliminated, the stacked line with it: held out 0.32, with the rule 0.59, 2026-12-22). Width
+``SEG_SHARE`` of the penalty; a blob lights one segment). With ``BLIND_ONLY`` (off by
+default) also only where the first split is blind to it: a line of its drop would lower the
+SSE on the first split's smaller half by at most a quarter of the penalty (too few of its
+pixels there); where a line could pass the first split and the spike does not, that split has
+seen it dark on one half, and the second does not overrule it. (Such a spike took the light of
+``68.jpg``'s stacked line in the greedy selection and was then eliminated, the stacked line
+with it: held out 0.32, with the rule 0.59; but over the 52 shared pairs it lost more than it
+gained elsewhere, ``starburst`` 27 -> 26, 6 pairs down, 4 up, 2026-12-22, README.) Width
 and fall-off on the grid ``WIDTHS_PX`` x ``FALLOFFS``, by BIC. Then each kept spike's offset across its line
 (``REFINE_OFFSET_PX``) and, for a free spike, its direction (``REFINE_DEG``) are refined,
 and the width, the fall-off (``FINE_WIDTHS_PX`` x ``FINE_FALLOFFS``) and one common scale
@@ -131,6 +133,7 @@ SECOND_SPLIT = True  # a spike may also pass on a second split of the fit tiles 
 SEG_PX = 16.0  # ... if its gain is spread along it: in segments this long (a tile's side) ...
 TRIM_SEGMENTS = 1  # ... without this many with the largest gain ...
 SEG_SHARE = 0.25  # ... it still lowers the SSE by this share of the penalty
+BLIND_ONLY = False  # ... and only where the first split is blind to it (off: 52-pair loss)
 
 
 def fit_halves(ys: np.ndarray, xs: np.ndarray, tile_px: int) -> tuple[np.ndarray, np.ndarray]:
@@ -165,7 +168,8 @@ def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support,
     ``2 a c_s - a^2 |b_s|^2`` (they sum to the drop ``c^2 / |b|^2``), and their sum without
     the ``TRIM_SEGMENTS`` largest must exceed ``SEG_SHARE`` of the penalty (a blob lights one
     segment, and the spike's empty rest costs; the same trimmed statistic as the line
-    detector's, :mod:`simgen.gap.lines`) *and* split ``a`` is blind to it: a line of its drop
+    detector's, :mod:`simgen.gap.lines`); with ``BLIND_ONLY`` only where split ``a`` is blind
+    to it: a line of its drop
     ``g`` (per half ``a^2 |b_h|^2``) would lower it on ``a``'s smaller half by at most a quarter
     of the penalty, ``g min_h |b_h|^2 / |b|^2 <= penalty / 4``. Returns the amplitudes (0 for
     columns left out)."""
@@ -208,8 +212,9 @@ def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support,
             # residual by under a quarter of the penalty on a's smaller half (too few of its
             # pixels there); where a line could pass a and the column does not, a has seen
             # that it is not a line, and b does not overrule it
-            blind = g * n2a.min(axis=1) / n2a.sum(axis=1) <= 0.25 * penalty
-            shape = shape | (on_b & blind & (trim > SEG_SHARE * penalty))
+            if BLIND_ONLY:
+                on_b &= g * n2a.min(axis=1) / n2a.sum(axis=1) <= 0.25 * penalty
+            shape = shape | (on_b & (trim > SEG_SHARE * penalty))
         ok = (g > penalty) & shape & (support >= MIN_SUPPORT_PX)
         ok[active] = False
         if not ok.any():
