@@ -169,9 +169,9 @@ def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support,
     the ``TRIM_SEGMENTS`` largest must exceed ``SEG_SHARE`` of the penalty (a blob lights one
     segment, and the spike's empty rest costs; the same trimmed statistic as the line
     detector's, :mod:`simgen.gap.lines`); with ``BLIND_ONLY`` only where split ``a`` is blind
-    to it: a line of its drop
-    ``g`` (per half ``a^2 |b_h|^2``) would lower it on ``a``'s smaller half by at most a quarter
-    of the penalty, ``g min_h |b_h|^2 / |b|^2 <= penalty / 4``. Returns the amplitudes (0 for
+    to it: a line of its drop ``g`` (per half ``a^2 |b_h|^2``) would lower it on ``a``'s
+    smaller half by at most a quarter of the penalty, ``g min_h |b_h|^2 / |b|^2 <= penalty /
+    4``. Returns the amplitudes (0 for
     columns left out)."""
 
     from scipy import sparse
