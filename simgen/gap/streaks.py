@@ -79,8 +79,8 @@ seen it dark on one half, and the second does not overrule it. (Such a spike too
 ``68.jpg``'s stacked line in the greedy selection and was then eliminated, the stacked line
 with it: held out 0.32, with the rule 0.59; but over the 52 shared pairs it lost more than it
 gained elsewhere, ``starburst`` 27 -> 26, 6 pairs down, 4 up, 2026-12-22, README.) Width
-and fall-off on the grid ``WIDTHS_PX`` x ``FALLOFFS``, by BIC. Then each kept spike's offset across its line
-(``REFINE_OFFSET_PX``) and, for a free spike, its direction (``REFINE_DEG``) are refined,
+and fall-off on the grid ``WIDTHS_PX`` x ``FALLOFFS``, by BIC. Then each kept spike's offset
+across its line (``REFINE_OFFSET_PX``) and, for a free spike, its direction (``REFINE_DEG``) are refined,
 and the width, the fall-off (``FINE_WIDTHS_PX`` x ``FINE_FALLOFFS``) and one common scale
 (``SCALES``) are chosen on the fit tiles' log gap. Last, backward elimination on that log
 gap: a spike stays only while removing it would raise the log gap of the fit tiles (the
@@ -171,8 +171,7 @@ def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support,
     detector's, :mod:`simgen.gap.lines`); with ``BLIND_ONLY`` only where split ``a`` is blind
     to it: a line of its drop ``g`` (per half ``a^2 |b_h|^2``) would lower it on ``a``'s
     smaller half by at most a quarter of the penalty, ``g min_h |b_h|^2 / |b|^2 <= penalty /
-    4``. Returns the amplitudes (0 for
-    columns left out)."""
+    4``. Returns the amplitudes (0 for columns left out)."""
 
     from scipy import sparse
 
