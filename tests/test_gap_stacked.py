@@ -11,9 +11,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-
-from simgen.camera.transfer import encode, quantise
-from simgen.io.png import write_png
+from conftest import write_phone_pair
 
 H, W = 150, 220
 LAMP = (61.3, 97.6)  # (y, x)
@@ -104,16 +102,6 @@ def test_a_lone_line_and_texture_have_no_parallel_line(monkeypatch):
     assert len(lone) == 2 and all(not f["parallel"] for f in lone), lone
 
 
-def _write(d, flare, clear, seed=3):
-    rng = np.random.default_rng(seed)
-    paths = []
-    for name, img in (("flare.png", flare), ("clear.png", clear)):
-        e = encode(np.clip(img, 0, 1), "srgb") + rng.normal(0.0, 1.5 / 255, img.shape)
-        write_png(d / name, quantise(np.clip(e, 0, 1), 8))
-        paths.append(d / name)
-    return paths
-
-
 def _led_pair(tmp_path):
     """A textured wall, a lamp that is a row of three small emitters 6 px apart clipped into
     one blob, each emitter with full thin lines in two directions (so the lines are parallel,
@@ -133,7 +121,7 @@ def _led_pair(tmp_path):
     clear[np.hypot(yy - 120.2, xx - 170.4) <= 1.2] = 1.0
     add += _full_lines((H, W), [(120.2, 170.4)], 120.0, 0.03, 1.2)
     flare = clear + add[:, :, None] * np.array([1.0, 1.0, 1.1])
-    return _write(tmp_path, flare, clear)
+    return write_phone_pair(tmp_path, flare, clear)
 
 
 @pytest.mark.slow
@@ -171,7 +159,7 @@ def test_a_ring_is_not_starburst_with_stacked_lines(tmp_path, monkeypatch):
     clear[np.hypot(yy - 70.3, xx - 90.6) <= 4.0] = 1.0
     r = np.hypot(yy - 70.3, xx - 90.6)
     ring = 0.04 * (np.exp(-0.5 * ((r - 25.0) / 1.5) ** 2) + np.exp(-0.5 * ((r - 31.0) / 1.5) ** 2))
-    fl, cl = _write(tmp_path, clear + ring[:, :, None], clear)
+    fl, cl = write_phone_pair(tmp_path, clear + ring[:, :, None], clear)
     _, rep = diagnose_pair(fl, cl, W, ("starburst",))
     v = rep["verdict"]
     assert not (v["kind"] == "explained" and "starburst" in v["effects"]), v["text"]

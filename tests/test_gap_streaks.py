@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import write_phone_pair
 from scipy import ndimage
 
-from simgen.camera.transfer import encode, quantise
 from simgen.gap.emitters import find_emitters, ridge
 from simgen.gap.pairs import diagnose_pair
-from simgen.io.png import write_png
 from simgen.render.analytic import night_scene
 
 REAL = "real/flare7kpp_fork_pairs"
@@ -48,18 +47,6 @@ def _scene():
     return clear, [cents[order[0]], cents[order[2]]]
 
 
-def _write(d, flare, clear, seed=3):
-    """Both shots as 8-bit sRGB PNGs, each with its own noise of 1.5 code values (two
-    exposures of a phone: noise and processing differ)."""
-    rng = np.random.default_rng(seed)
-    paths = []
-    for name, img in (("flare.png", flare), ("clear.png", clear)):
-        e = encode(np.clip(img, 0, 1), "srgb") + rng.normal(0.0, 1.5 / 255, img.shape)
-        write_png(d / name, quantise(np.clip(e, 0, 1), 8))
-        paths.append(d / name)
-    return paths
-
-
 @pytest.fixture(scope="module")
 def streak_pair(tmp_path_factory):
     clear, cents = _scene()
@@ -71,7 +58,7 @@ def streak_pair(tmp_path_factory):
             add += _ray((H, W), cy + oy, cx + ox, deg, amp)
     # slightly warm streaks (their colour is fitted)
     flare = clear + add[:, :, None] * np.array([1.1, 1.0, 0.85])
-    return _write(tmp_path_factory.mktemp("streaks"), flare, clear), origins
+    return write_phone_pair(tmp_path_factory.mktemp("streaks"), flare, clear), origins
 
 
 def test_emitters_and_directions_are_found(streak_pair):
@@ -137,7 +124,7 @@ def test_chromatic_streaks_take_the_chromatic_form(tmp_path, monkeypatch):
                 s = lam[c] / lam[1]
                 flare[:, :, c] += 2.0 * _ray((H, W), cy + oy, cx + ox, deg, amp, 1.2 * s) * \
                     np.exp(-np.clip(along, 0, None) / (30.0 * s))
-    (fl, cl) = _write(tmp_path, flare, clear)
+    (fl, cl) = write_phone_pair(tmp_path, flare, clear)
 
     def starburst():
         _, rep = diagnose_pair(fl, cl, W, ("starburst",))
@@ -184,7 +171,7 @@ def test_wide_bars_from_a_big_lamp_are_explained_by_starburst(tmp_path):
     clear[np.hypot(yy - cy, xx - cx) <= rad] = 1.0
     add = _bars((H, W), cy, cx, rad, [(8.0, 0.15), (101.0, 0.1), (188.0, 0.12), (275.0, 0.08)])
     flare = clear + add[:, :, None] * np.array([1.0, 1.0, 0.9])
-    (fl, cl) = _write(tmp_path, flare, clear)
+    (fl, cl) = write_phone_pair(tmp_path, flare, clear)
     _, rep = diagnose_pair(fl, cl, W, ("starburst", "extra_glare", "ghosts"))
     v = rep["verdict"]
     assert "starburst" in v["effects"] and v["explained_test"] >= 0.8, v["text"]
@@ -201,7 +188,7 @@ def test_a_ring_is_not_explained_by_starburst(tmp_path):
     cy, cx = cents[0]
     r = np.hypot(yy - cy, xx - cx)
     ring = 0.04 * np.exp(-0.5 * ((r - 25.0) / 1.5) ** 2)
-    (flare, clr) = _write(tmp_path, clear + ring[:, :, None], clear)
+    (flare, clr) = write_phone_pair(tmp_path, clear + ring[:, :, None], clear)
     _, rep = diagnose_pair(flare, clr, W, ("starburst",))
     assert not (rep["verdict"]["kind"] == "explained" and "starburst" in
                 rep["verdict"]["effects"]), rep["verdict"]["text"]

@@ -69,6 +69,20 @@ STACK_SEP_PX = 2.5  # ... and this far from a stronger parallel line ...
 MAX_STACK = 3  # ... at most this many per direction
 
 
+def _trimmed_mean(cs: np.ndarray, axis: int, min_seen: int) -> np.ndarray:
+    """Over ``axis`` (the segments) of the segment contrasts ``cs`` (NaN: not seen): their mean
+    without the ``TRIM_SEGMENTS`` largest, ``-inf`` where fewer than ``min_seen`` are seen.
+    (:func:`ray_contrast` asks ``MIN_SEGMENTS`` seen, :func:`across_contrast`
+    ``MIN_SEGMENTS + TRIM_SEGMENTS``, as the module docstring states.)"""
+    fin = np.isfinite(cs)
+    n_seg = fin.sum(axis=axis)
+    srt = np.flip(np.sort(np.where(fin, cs, -np.inf), axis=axis), axis=axis)  # descending
+    keep = (np.arange(cs.shape[axis]) >= TRIM_SEGMENTS).reshape(
+        [-1 if a == axis else 1 for a in range(cs.ndim)])
+    tot_c = np.where(np.isfinite(srt) & keep, srt, 0.0).sum(axis=axis)
+    return np.where(n_seg >= min_seen, tot_c / np.maximum(n_seg - TRIM_SEGMENTS, 1), -np.inf)
+
+
 def ray_contrast(ys: np.ndarray, xs: np.ndarray, vals: np.ndarray, cy: float, cx: float,
                  r1: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Per direction of the ``RAY_STEP_DEG`` grid (radians, from +x towards +y): the ridge
@@ -131,13 +145,7 @@ def ray_contrast(ys: np.ndarray, xs: np.ndarray, vals: np.ndarray, cy: float, cx
             cs = np.where((n_side >= 3) & np.isfinite(v_on), v_on - bg, np.nan)
             # over the segments: the mean without the TRIM_SEGMENTS largest (a bright blob
             # that the ray crosses lights one or two segments, a line many)
-            n_seg = np.isfinite(cs).sum(axis=1)
-            srt = np.sort(np.where(np.isfinite(cs), cs, -np.inf), axis=1)[:, ::-1]
-            srt = np.where(np.isfinite(srt), srt, 0.0)
-            keep = np.arange(ns)[None, :] >= TRIM_SEGMENTS
-            tot_c = (srt * keep).sum(axis=1)
-            cc = np.where(n_seg >= MIN_SEGMENTS, tot_c / np.maximum(n_seg - TRIM_SEGMENTS, 1),
-                          -np.inf)
+            cc = _trimmed_mean(cs, 1, MIN_SEGMENTS)
             better = cc > con[s:s + k_th]
             con[s:s + k_th] = np.where(better, cc, con[s:s + k_th])
             best_o[s:s + k_th] = np.where(better, o, best_o[s:s + k_th])
@@ -194,12 +202,7 @@ def across_contrast(ys: np.ndarray, xs: np.ndarray, vals: np.ndarray, cy: float,
         bg = np.nanmedian(np.where(n_side[..., None] > 0, ms, 0.0), axis=2)
     cs = np.where((n_side >= 3) & np.isfinite(v_on), v_on - bg, np.nan)
     # over the segments: the mean without the TRIM_SEGMENTS largest
-    n_seg = np.isfinite(cs).sum(axis=0)
-    srt = -np.sort(np.where(np.isfinite(cs), -cs, np.inf), axis=0)  # descending, NaN last
-    keep = np.arange(ns)[:, None] >= TRIM_SEGMENTS
-    tot_c = np.where(np.isfinite(srt) & keep, srt, 0.0).sum(axis=0)
-    return np.where(n_seg >= MIN_SEGMENTS + TRIM_SEGMENTS,
-                    tot_c / np.maximum(n_seg - TRIM_SEGMENTS, 1), -np.inf)
+    return _trimmed_mean(cs, 0, MIN_SEGMENTS + TRIM_SEGMENTS)
 
 
 def parallel_offsets(ys, xs, vals, cy: float, cx: float, theta: float, own: float, r1: float,
