@@ -35,14 +35,18 @@ luminance changes by more than 5 % per pixel) it prints
   reference's SE <= 0.25 %, else n/a).
 
 It also prints the render seconds per frame, wall and process CPU (all threads), the mean
-of the two renders after a warm-up render. Run from an older checkout (``PYTHONPATH``), it
+of the two renders after a warm-up render. ``--glare-spp-factor 1,2,3`` measures each factor
+of the glare group's spp (``render_description(..., group_spp_factor={"glare": f})``; the
+ambient group at ``--spp``) against the same reference, one result per factor; the renders
+are interleaved (seed 1 at every factor, then seed 2 at every factor: A B C A B C), so that
+the CPU times per frame are comparable under a changing load. Run from an older checkout (``PYTHONPATH``), it
 measures that code (without the ``light_sampling`` argument). References are cached in
 ``--cache`` (keyed by scene, size, spp and seeds).
 
 Usage: ``python benchmarks/render_noise.py [--scenes tunnel,night_road] [--size 400x225]
 [--spp 8] [--reference spatial|path] [--ref-spp 36] [--ref-seeds 8] [--path-spp 256]
 [--light-sampling spatial|global] [--denoiser auto|oidn|none] [--no-part-filter]
-[--adaptive-spp 0.5]
+[--adaptive-spp 0.5] [--glare-spp-factor 1,2,3,4]
 [--min-pixels 100] [--json]``.
 """
 
@@ -69,7 +73,7 @@ REF_SEED0 = 101
 
 
 def _render(desc, w, h, spp, seed, variant, denoiser, light_sampling, part_filter=True,
-            adaptive_spp=0.0):
+            adaptive_spp=0.0, glare_factor=1.0):
     """``render_description`` with ``light_sampling`` where this checkout has it (a checkout
     from before spatial light sampling renders with Mitsuba's path integrator)."""
     import inspect
@@ -81,6 +85,8 @@ def _render(desc, w, h, spp, seed, variant, denoiser, light_sampling, part_filte
         kw["part_filter"] = part_filter
     if adaptive_spp:
         kw["adaptive_spp"] = adaptive_spp
+    if glare_factor != 1.0:
+        kw["group_spp_factor"] = {"glare": glare_factor}
     return render_description(desc, w, h, spp, seed, 0, variant, **kw)
 
 
@@ -122,19 +128,25 @@ def _path_check(yp: np.ndarray, ybar: np.ndarray, q: np.ndarray) -> tuple:
 def measure(scene: str, w: int, h: int, spp: int, ref_spp: int, light_sampling: str,
             denoiser: str, cache: Path, min_pixels: int, part_filter: bool = True,
             ref_kind: str = "spatial", ref_seeds: int = 8, path_spp: int = 256,
-            adaptive_spp: float = 0.0) -> dict:
+            adaptive_spp: float = 0.0, glare_factors=(1.0,)) -> list:
+    """One result per glare-spp factor (module docstring), the renders interleaved."""
     v = select_variant()
     desc = build_scene(scene, 0, 0)
-    _render(desc, w, h, spp, 9, v, denoiser, light_sampling, part_filter,
-            adaptive_spp)  # warm-up: kernel compilation
-    frames, groups, secs, cpu = [], [], [], []
+    for gf in glare_factors:  # warm-up: kernel compilation
+        _render(desc, w, h, spp, 9, v, denoiser, light_sampling, part_filter, adaptive_spp, gf)
+    runs = {gf: {"frames": [], "groups": [], "secs": [], "cpu": [], "meta": None}
+            for gf in glare_factors}
     for s in (1, 2):
-        t0, c0 = time.perf_counter(), time.process_time()
-        fr = _render(desc, w, h, spp, s, v, denoiser, light_sampling, part_filter, adaptive_spp)
-        secs.append(time.perf_counter() - t0)
-        cpu.append(time.process_time() - c0)
-        frames.append(fr.glare_scene() @ YW)
-        groups.append({g: fr.groups[g] @ YW for g in ("glare", "ambient")})
+        for gf in glare_factors:
+            r = runs[gf]
+            t0, c0 = time.perf_counter(), time.process_time()
+            fr = _render(desc, w, h, spp, s, v, denoiser, light_sampling, part_filter,
+                         adaptive_spp, gf)
+            r["secs"].append(time.perf_counter() - t0)
+            r["cpu"].append(time.process_time() - c0)
+            r["frames"].append(fr.glare_scene() @ YW)
+            r["groups"].append({g: fr.groups[g] @ YW for g in ("glare", "ambient")})
+            r["meta"] = fr.meta
     path = reference(scene, w, h, path_spp, v, cache)
     if ref_kind == "spatial":
         ref = spatial_reference(scene, w, h, ref_spp, ref_seeds, v, cache)
@@ -143,7 +155,16 @@ def measure(scene: str, w: int, h: int, spp: int, ref_spp: int, light_sampling: 
         ref, ys = path, path["Y"][None]
     ybar = ys.mean(axis=0)
     names = np.array(ref["names"] + ["<none>"])[ref["part_index"]]
-    Ya, Yb = frames
+    return [_result(scene, w, h, spp, ref_kind, ref_spp, ref_seeds, path_spp, light_sampling,
+                    denoiser, part_filter, adaptive_spp, gf, runs[gf], ref, ys, ybar, names,
+                    path, min_pixels) for gf in glare_factors]
+
+
+def _result(scene, w, h, spp, ref_kind, ref_spp, ref_seeds, path_spp, light_sampling,
+            denoiser, part_filter, adaptive_spp, gf, run, ref, ys, ybar, names, path,
+            min_pixels) -> dict:
+    Ya, Yb = run["frames"]
+    groups = run["groups"]
     parts = {}
     for p in sorted(set(ref["names"])):
         m = interior(names == p)
@@ -173,9 +194,11 @@ def measure(scene: str, w: int, h: int, spp: int, ref_spp: int, light_sampling: 
             "ref_spp": ref_spp if ref_kind == "spatial" else path_spp,
             "ref_seeds": ref_seeds if ref_kind == "spatial" else 1, "path_spp": path_spp,
             "light_sampling": light_sampling, "denoiser": denoiser, "part_filter": part_filter,
-            "adaptive_spp": adaptive_spp,
-            "render_s_per_frame": float(np.mean(secs)), "render_cpu_s_per_frame":
-            float(np.mean(cpu)), "parts": parts}
+            "adaptive_spp": adaptive_spp, "glare_spp_factor": gf,
+            "group_spp": (run["meta"] or {}).get("group_spp"),
+            "render_s_per_frame": float(np.mean(run["secs"])), "render_cpu_s_per_frame":
+            float(np.mean(run["cpu"])), "render_cpu_s": [float(c) for c in run["cpu"]],
+            "parts": parts}
 
 
 def _pct(x, fmt="{:+6.2f}"):
@@ -202,13 +225,16 @@ def main(argv=None) -> int:
                     help="without the label-aware illumination filter after the denoiser")
     ap.add_argument("--adaptive-spp", type=float, default=0.0,
                     help="render_description's adaptive_spp (0: off)")
+    ap.add_argument("--glare-spp-factor", default="1",
+                    help="comma-separated factors of the glare group's spp (ambient at --spp)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     w, h = (int(x) for x in a.size.lower().split("x"))
-    res = [measure(s, w, h, a.spp, a.ref_spp, a.light_sampling, a.denoiser, a.cache,
-                   a.min_pixels, not a.no_part_filter, a.reference, a.ref_seeds, a.path_spp,
-                   a.adaptive_spp)
-           for s in a.scenes.split(",")]
+    factors = tuple(float(x) for x in a.glare_spp_factor.split(","))
+    res = [r for s in a.scenes.split(",")
+           for r in measure(s, w, h, a.spp, a.ref_spp, a.light_sampling, a.denoiser, a.cache,
+                            a.min_pixels, not a.no_part_filter, a.reference, a.ref_seeds,
+                            a.path_spp, a.adaptive_spp, factors)]
     if a.json:
         print(json.dumps(res, indent=1))
         return 0
@@ -218,9 +244,11 @@ def main(argv=None) -> int:
                else f"{r['ref_spp']} spp, path, no denoiser")
         print(f"{r['scene']} {r['size']} {r['spp']} spp, light sampling {r['light_sampling']}, "
               f"denoiser {r['denoiser']}, part filter {'on' if r['part_filter'] else 'off'}, "
-              f"adaptive spp {r['adaptive_spp']}: "
+              f"adaptive spp {r['adaptive_spp']}, glare spp x{r['glare_spp_factor']:g} "
+              f"(group spp {r['group_spp']}): "
               f"{r['render_s_per_frame']:.2f} s/frame "
-              f"({r['render_cpu_s_per_frame']:.2f} CPU s) (reference {ref})")
+              f"({r['render_cpu_s_per_frame']:.2f} CPU s: "
+              f"{' / '.join(f'{c:.2f}' for c in r['render_cpu_s'])}) (reference {ref})")
         for p, d in r["parts"].items():
             ok = {True: "ok", False: "FAIL", None: "n/a"}
             ci = d["flat_noise_ci95"]

@@ -55,6 +55,13 @@ def _run_cli(capsys, *argv):
     (lambda t: t + "[exposure]\ncount = 1\n", "exposure.count"),
     (lambda t: t + "[mix]\nglare = { glare = -1.0 }\n", "mix.glare.glare"),
     (lambda t: "colour = 3\n" + t, "colour"),
+    (lambda t: t.replace("spp = 2", "spp = 2\ngroup_spp_factor = { uniform = 2.0 }"),
+     "group_spp_factor.uniform"),
+    (lambda t: t.replace("spp = 2", "spp = 2\ngroup_spp_factor = { glare = 0 }"),
+     "group_spp_factor.glare"),
+    (lambda t: t.replace("spp = 2", "spp = 2\ngroup_spp_factor = { glare = \"3\" }"),
+     "group_spp_factor.glare"),
+    (lambda t: t.replace("spp = 2", "spp = 2\ngroup_spp_factor = 3"), "group_spp_factor"),
 ])
 def test_bad_recipe_names_the_field(tmp_path, capsys, edit, field):
     bad = _recipe(tmp_path, edit(GOOD))

@@ -40,6 +40,8 @@ def frame_tasks(recipe: Recipe) -> list[dict]:
                           else [[n, p] for n, p in recipe.effects]), "exposure": recipe.exposure,
               "mix": recipe.mix, "glare_levels": recipe.glare_levels,
               "camera_sha256": {c: _profile_sha256(c) for c in recipe.cameras}}
+    if recipe.group_spp_factor:   # only when given: the task keys of older recipes stay
+        common["group_spp_factor"] = dict(recipe.group_spp_factor)
     for spec, k, seq in recipe.sequences():
         rseed = derive_seed(recipe.seed, "render", seq)
         fps = recipe.fps or float(spec.recipe.get("camera", {}).get("fps", 10.0))
@@ -74,7 +76,8 @@ def render_task(task: dict):
     baseline = task["stereo_baseline_m"] or None
     return render_frame(recipe, frame_index=task["index"], seed=task["render_seed"],
                         width=task["width"], height=task["height"], spp=task["spp"],
-                        variant=task["variant"], stereo_baseline_m=baseline)
+                        variant=task["variant"], stereo_baseline_m=baseline,
+                        group_spp_factor=task.get("group_spp_factor"))
 
 
 # render metadata that varies from run to run (wall-clock timings) never goes into a file

@@ -7,6 +7,9 @@ Recipe (TOML, e.g. ``datasets/ci.toml``; every field is validated and errors nam
     width = 96                        # image size in pixels
     height = 54
     spp = 8                           # Monte Carlo samples per pixel
+    group_spp_factor = { glare = 3 }  # optional: a light group's spp as a multiple of spp
+                                      # (groups glare, ambient; factor in (0, 64]; default 1;
+                                      # simgen.render.renderer.group_spp)
     fps = 10.0                        # optional frame rate of sequences (frames/s); default:
                                       # each scene recipe's camera.fps
     variant = "llvm_ad_rgb"           # optional Mitsuba variant override (default: auto)
@@ -70,9 +73,9 @@ from simgen.paths import REPO_DIR
 DEFAULT_MIX = {"glare": {"glare": 1.0, "ambient": 1.0}, "uniform": {"uniform": 1.0}}
 DEFAULT_EXPOSURE = {"mode": "auto", "count": 6, "over_stops": 2.0, "headroom": 0.5}
 EXPOSURE_MODES = ("auto", "relative", "ms")
-TOP_KEYS = {"name", "seed", "width", "height", "spp", "fps", "variant", "cameras", "tfs", "bits",
-            "stereo_baseline_m", "effects", "scenes", "exposure", "mix", "glare_levels",
-            "description"}
+TOP_KEYS = {"name", "seed", "width", "height", "spp", "group_spp_factor", "fps", "variant",
+            "cameras", "tfs", "bits", "stereo_baseline_m", "effects", "scenes", "exposure",
+            "mix", "glare_levels", "description"}
 SCENE_KEYS = {"name", "recipe", "id", "sequences", "frames"}
 
 
@@ -113,6 +116,7 @@ class Recipe:
     exposure: dict
     mix: dict
     glare_levels: dict
+    group_spp_factor: dict = field(default_factory=dict)  # {} = every group at spp
 
     def sequences(self) -> list[tuple[SceneSpec, int, str]]:
         """``[(scene, sequence_index, sequence_name)]`` in dataset order."""
@@ -150,6 +154,12 @@ def parse_recipe(text: bytes, source: str = "recipe", base_dir: Path | None = No
     width = schema.integer(raw, "width", src, lo=8)
     height = schema.integer(raw, "height", src, lo=8)
     spp = schema.integer(raw, "spp", src, lo=1)
+    spp_factor = {}
+    if "group_spp_factor" in raw:
+        from simgen.render.renderer import check_spp_factor
+
+        spp_factor = check_spp_factor(raw["group_spp_factor"], "group_spp_factor",
+                                      lambda name, msg: schema.field_error(src, name, msg))
     fps = (schema.number(raw, "fps", src, lo=0, lo_open=True, hi=240.0) if "fps" in raw
            else None)  # None: each scene recipe's camera.fps
     variant = raw.get("variant")
@@ -251,7 +261,8 @@ def parse_recipe(text: bytes, source: str = "recipe", base_dir: Path | None = No
     return Recipe(source=source, text=text, raw=raw, name=name, seed=seed, width=width,
                   height=height, spp=spp, fps=fps, variant=variant, cameras=cameras, tfs=tfs,
                   bits=bits, stereo_baseline_m=baseline, effects=effects, scenes=scenes,
-                  exposure=exposure, mix=mix, glare_levels=levels)
+                  exposure=exposure, mix=mix, glare_levels=levels,
+                  group_spp_factor=spp_factor)
 
 
 def _parse_exposure(d, src) -> dict:

@@ -61,6 +61,49 @@ from simgen.render.scenes.model import SceneDescription
 
 Y_WEIGHTS = np.array(REC709_Y, np.float32)
 GROUPS = ("glare", "ambient", "uniform")
+#: the path-traced light groups, whose samples per pixel ``group_spp_factor`` scales (the
+#: ``uniform`` group is made from the albedo AOV, not traced)
+TRACED_GROUPS = ("glare", "ambient")
+MAX_SPP_FACTOR = 64.0
+
+
+def _input_error(name: str, msg: str) -> InputError:
+    return InputError(f"{name}: {msg}")
+
+
+def check_spp_factor(value, where: str = "group_spp_factor", error=_input_error) -> dict:
+    """``group_spp_factor`` validated: ``{group: factor}`` with groups from
+    :data:`TRACED_GROUPS` and factors in (0, ``MAX_SPP_FACTOR``] (a missing group: 1). ``None``
+    or ``{}``: every group at ``spp``. Raises ``error(name, message)`` (default
+    :class:`InputError` ``"<name>: <message>"``) naming ``where`` or ``where.<group>``."""
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise error(where, f"must be a table of light group = factor (groups "
+                           f"{', '.join(TRACED_GROUPS)}), got {value!r}")
+    out = {}
+    for g, f in value.items():
+        if g not in TRACED_GROUPS:
+            raise error(f"{where}.{g}", f"unknown light group (one of "
+                                        f"{', '.join(TRACED_GROUPS)}; 'uniform' is not traced)")
+        if (isinstance(f, bool) or not isinstance(f, (int, float, np.integer, np.floating))
+                or not np.isfinite(f) or not 0.0 < float(f) <= MAX_SPP_FACTOR):
+            raise error(f"{where}.{g}", f"must be a number in (0, {MAX_SPP_FACTOR:g}], "
+                                        f"got {f!r}")
+        out[str(g)] = float(f)
+    return out
+
+
+def group_spp(spp: int, factor: dict | None = None) -> dict:
+    """Samples per pixel asked of each traced group: ``max(1, round(spp * factor[g]))`` (factor
+    1 for a group not in ``factor``); ``all`` (every emitter in one render) takes the glare
+    group's, as it carries the glare sources. The multi-jittered sampler may round a count up
+    (to a product of two near-equal integers, e.g. 32 -> 35): ``meta["group_spp"]`` records
+    the count each group's sampler took."""
+    f = check_spp_factor(factor)
+    out = {g: max(1, int(round(int(spp) * f.get(g, 1.0)))) for g in TRACED_GROUPS}
+    out["all"] = out["glare"]
+    return out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -213,7 +256,8 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
                        light_sampling: str = "auto",
                        light_samples: int | None = None,
                        part_filter: bool = True,
-                       adaptive_spp: float = 0.0) -> RenderedFrame:
+                       adaptive_spp: float = 0.0,
+                       group_spp_factor: dict | None = None) -> RenderedFrame:
     """Render a built :class:`SceneDescription` (see module docstring). ``groups_to_render``
     may also contain ``"all"``: every emitter on in one render (used to check linearity).
     ``denoiser`` (default: ``desc.denoiser``) is ``"oidn"``, ``"none"`` or ``"auto"``
@@ -223,7 +267,11 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     ``part_filter`` (with a denoiser): the label-aware illumination filter after it
     (:func:`simgen.render.denoise.part_filter`); ``adaptive_spp`` (llvm/cuda variants): the
     fraction of each group's ``spp`` spent on the tiles with the highest measured noise
-    (:mod:`simgen.render.adaptive`; 0 = off, every pixel gets ``spp``)."""
+    (:mod:`simgen.render.adaptive`; 0 = off, every pixel gets ``spp``);
+    ``group_spp_factor`` (``{"glare": 3.0}``): a light group's samples per pixel, as a multiple
+    of ``spp`` (:func:`group_spp`; default: every group at ``spp``): the samples go where the
+    noise is (the demo's remaining render noise is the glare group's; README, "Render noise").
+    Labels and the auxiliary and seen-emission passes do not depend on it."""
     denoiser = DN.resolve(desc.denoiser if denoiser is None else denoiser)
     light_sampling = LS.resolve(light_sampling, variant)
     adaptive_spp = AD.check_fraction(adaptive_spp)
@@ -293,26 +341,29 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     out = {}
     params = mi.traverse(scene)
     eparams = emitter_params(params, emitter_groups)
-    sensor = make_sensor(mi, cam, W, H, spp, centre_sampling=False,
-                         sampler=LS.PATH_SAMPLER if light_sampling == "spatial" else "independent")
-    em_sensor = make_sensor(mi, cam, W, H, aux_spp, centre_sampling=False)
     sampler_type = LS.PATH_SAMPLER if light_sampling == "spatial" else "independent"
-    half_spp = AD.first_pass_spp(spp, adaptive_spp) if adaptive_spp > 0 else None
-    half_sensor = (make_sensor(mi, cam, W, H, half_spp, centre_sampling=False,
-                               sampler=sampler_type) if half_spp else None)
+    spp_of = group_spp(spp, group_spp_factor)   # each traced group's samples per pixel
+    em_sensor = make_sensor(mi, cam, W, H, aux_spp, centre_sampling=False)
     if jit:
-        make_opaque(sensor)
         make_opaque(em_sensor)
-        if half_sensor is not None:
-            make_opaque(half_sensor)
+    film = BD.band_film(W, H) if spectral else None
+    sensors = {}   # (kind, spp) -> sensor, shared by the groups that take the same spp
+
+    def sensor_for(kind: str, n: int):
+        if (kind, n) not in sensors:
+            s = make_sensor(mi, cam, W, H, n, centre_sampling=False, sampler=sampler_type,
+                            **({"film": film} if kind == "bands" else {}))
+            if jit:
+                make_opaque(s)
+            sensors[kind, n] = s
+        return sensors[kind, n]
+
+    half_spp = ({g: AD.first_pass_spp(n, adaptive_spp) for g, n in spp_of.items()}
+                if adaptive_spp > 0 else None)
     bands = {} if spectral else None
-    if spectral:  # the same sensors with the band film
-        film = BD.band_film(W, H)
-        band_sensor = make_sensor(mi, cam, W, H, spp, centre_sampling=False, film=film,
-                                  sampler=sampler_type)
+    if spectral:  # the seen emission's sensor with the band film
         band_em_sensor = make_sensor(mi, cam, W, H, aux_spp, centre_sampling=False, film=film)
         if jit:
-            make_opaque(band_sensor)
             make_opaque(band_em_sensor)
     split = denoiser != "none"
     if light_sampling == "spatial":
@@ -340,10 +391,13 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
                     "light_samples": ({g: paths[g].nl for g in paths}
                                       if light_sampling == "spatial" else None),
                     "adaptive_spp": ({"fraction": adaptive_spp, "tile_px": AD.TILE,
-                                      "first_pass_spp": 2 * half_spp,
-                                      "budget_samples": int(spp) * W * H, "extra_samples": {},
-                                      "traced_samples": {}}
+                                      "first_pass_spp": 2 * AD.first_pass_spp(spp,
+                                                                              adaptive_spp),
+                                      "budget_samples": int(spp) * W * H,
+                                      "group_first_pass_spp": {}, "group_budget_samples": {},
+                                      "extra_samples": {}, "traced_samples": {}}
                                      if half_spp else None)}
+    taken_spp = {}   # the samples per pixel each group's sampler took
     for gi, g in enumerate(("glare", "ambient", "all")):
         if g not in groups_to_render:
             continue
@@ -363,19 +417,26 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
         if light_sampling == "spatial":
             LS.set_lights(paths[g], mi, scene, ltable,
                           [g == "all" or emitter_groups[k] == g for k in ltable["keys"]])
+        n_g = spp_of[g]
+        main_sensor = sensor_for("rgb", n_g)
+        taken_spp[g] = int(main_sensor.sampler().sample_count())
         if half_spp:
-            ab = [np.array(mi.render(scene, sensor=half_sensor, integrator=paths[g],
-                                     spp=half_spp,
+            h_g = half_spp[g]
+            ab = [np.array(mi.render(scene, sensor=sensor_for("rgb", h_g), integrator=paths[g],
+                                     spp=h_g,
                                      seed=_render_seed(seed, frame_index, gi + k, variant)),
                            dtype=np.float32)[..., :3] for k in (1, 21)]
             refl, _xp, used, traced = AD.refine(
-                mi, scene, sensor, paths[g], ab[0], ab[1], int(spp), adaptive_spp,
+                mi, scene, main_sensor, paths[g], ab[0], ab[1], n_g, adaptive_spp,
                 lambda j, gi=gi: _render_seed(seed, frame_index, 1000 + 100 * gi + j,
                                               variant))
-            denoise_meta["adaptive_spp"]["extra_samples"][g] = used
-            denoise_meta["adaptive_spp"]["traced_samples"][g] = traced
+            am = denoise_meta["adaptive_spp"]
+            am["extra_samples"][g] = used
+            am["traced_samples"][g] = traced
+            am["group_first_pass_spp"][g] = 2 * h_g
+            am["group_budget_samples"][g] = n_g * W * H
         else:
-            img = mi.render(scene, sensor=sensor, integrator=paths[g], spp=int(spp),
+            img = mi.render(scene, sensor=main_sensor, integrator=paths[g], spp=n_g,
                             seed=_render_seed(seed, frame_index, gi + 1, variant))
             refl = np.array(img, dtype=np.float32)[..., :3]
         if split:
@@ -391,7 +452,8 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
             out[g] = refl
         if spectral:
             # (seed offsets: 1 / 21 the RGB passes, 11 / 31 the seen emission, 41 the bands)
-            b = np.array(mi.render(scene, sensor=band_sensor, integrator=paths[g], spp=int(spp),
+            b = np.array(mi.render(scene, sensor=sensor_for("bands", n_g), integrator=paths[g],
+                                   spp=n_g,
                                    seed=_render_seed(seed, frame_index, gi + 41, variant)),
                          dtype=np.float32)
             if split:  # guided by the denoised RGB's luminance; then the seen emission
@@ -446,6 +508,10 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
 
     meta = {
         "scene": desc.scene, "frame_index": int(frame_index), "seed": int(seed), "spp": int(spp),
+        # the light groups' own samples per pixel (render_description's group_spp_factor):
+        # the factors as given, and the count each group's sampler took
+        "group_spp_factor": check_spp_factor(group_spp_factor),
+        "group_spp": taken_spp,
         "variant": variant, "width": W, "height": H, "fps": float(desc.fps),
         "time_s": float(desc.time_s), "max_depth": int(desc.max_depth),
         "units": "linear Rec.709 RGB, Y = 0.2126 R + 0.7152 G + 0.0722 B in cd/m^2",
@@ -483,10 +549,12 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
 
 def render_frame(recipe, frame_index: int = 0, seed: int = 0, width: int = 480,
                  height: int = 270, spp: int = 64, variant: str | None = None,
-                 stereo_baseline_m: float | None = None) -> RenderedFrame:
+                 stereo_baseline_m: float | None = None,
+                 group_spp_factor: dict | None = None) -> RenderedFrame:
     """Render frame ``frame_index`` (time ``frame_index / camera.fps``) of the scene ``recipe``
     (a validated dict, a path or a scene name) with layout seed ``seed`` at ``width x height``
-    and ``spp`` samples per pixel per light group. ``stereo_baseline_m`` adds ``fr.stereo``, the
+    and ``spp`` samples per pixel per light group (``group_spp_factor``, e.g. ``{"glare": 3}``:
+    a group's spp as a multiple of ``spp``, :func:`group_spp`). ``stereo_baseline_m`` adds ``fr.stereo``, the
     right camera displaced by that baseline along the camera x axis (same seed and layout).
     The same arguments give bit-identical arrays."""
     recipe = load_scene_recipe(recipe)
@@ -495,19 +563,22 @@ def render_frame(recipe, frame_index: int = 0, seed: int = 0, width: int = 480,
             raise InputError(f"{name}: must be an integer >= {lo}, got {val!r}")
     if not isinstance(frame_index, (int, np.integer)) or frame_index < 0:
         raise InputError(f"frame_index: must be an integer >= 0, got {frame_index!r}")
+    group_spp_factor = check_spp_factor(group_spp_factor)
     variant = variant or select_variant(spectral=recipe["render"]["spectral"])
     if recipe["render"]["spectral"] and "spectral" not in variant:
         raise InputError(f"variant: recipe asks for spectral rendering but variant is {variant!r}")
     build = SCENES[recipe["scene"]]
     desc = build(recipe, int(frame_index), int(seed))
-    fr = render_description(desc, width, height, spp, seed, frame_index, variant)
+    fr = render_description(desc, width, height, spp, seed, frame_index, variant,
+                            group_spp_factor=group_spp_factor)
     fr.meta["recipe"] = recipe.get("_source", "")
     fr.meta["name"] = recipe["name"]
     if stereo_baseline_m is not None:
         if not (0.0 < float(stereo_baseline_m) < 10.0):
             raise InputError(f"stereo_baseline_m: must be in (0, 10) m, got {stereo_baseline_m}")
         desc_r = build(recipe, int(frame_index), int(seed), float(stereo_baseline_m))
-        fr.stereo = render_description(desc_r, width, height, spp, seed, frame_index, variant)
+        fr.stereo = render_description(desc_r, width, height, spp, seed, frame_index, variant,
+                                       group_spp_factor=group_spp_factor)
         fr.meta["stereo_baseline_m"] = float(stereo_baseline_m)
         fr.stereo.meta["stereo_baseline_m"] = float(stereo_baseline_m)
         fr.stereo.meta["stereo_side"] = "right"
