@@ -15,11 +15,13 @@ For each size (the demo's, from datasets/demo.toml, and the IMX290's full 1936x1
   draw's), ``sweep_cost_ratio_cpu`` and ``sweep_cost_ratio_bilinear_cpu``: on a machine shared
   with other jobs, wall time depends on when each stage ran, CPU time much less.
 
-The full size renders at ``--full-spp``, by default the demo's spp (datasets/demo.toml), the
-settings at which the render-noise target is stated and met (with the denoiser).
+The full size renders at ``--full-spp``, by default the demo's spp (datasets/demo.toml), and
+both sizes with the demo's ``group_spp_factor`` (the glare group's samples per pixel as a
+multiple of spp; ``--glare-spp-factor F`` overrides it): the settings at which the
+render-noise target is stated (with the denoiser; README, "Render noise").
 
 Usage: ``python benchmarks/generate.py [--json] [--spp N] [--full-spp N] [--camera ID]
-[--sizes demo,full]``.
+[--glare-spp-factor F] [--sizes demo,full]``.
 """
 
 from __future__ import annotations
@@ -46,9 +48,9 @@ N_SWEEP = 20
 
 
 def bench_size(scene: str, width: int, height: int, spp: int, cam: Camera, seed: int = 3,
-               cam_alt: Camera | None = None) -> dict:
+               cam_alt: Camera | None = None, group_spp_factor: dict | None = None) -> dict:
     c0, t0 = time.process_time(), time.perf_counter()
-    fr = render_frame(scene, 0, seed, width, height, spp)
+    fr = render_frame(scene, 0, seed, width, height, spp, group_spp_factor=group_spp_factor)
     render_s = time.perf_counter() - t0
     render_cpu = time.process_time() - c0
     timers = fr.meta.get("render_seconds", {})
@@ -82,6 +84,7 @@ def bench_size(scene: str, width: int, height: int, spp: int, cam: Camera, seed:
                "sweep_cpu_s_bilinear": round(alt_cpu, 3),
                "sweep_cost_ratio_bilinear_cpu": round(alt_cpu / render_cpu, 4)}
     return alt | {"scene": scene, "width": width, "height": height, "spp": spp,
+            "group_spp": fr.meta.get("group_spp"),
             "render_s_per_frame": round(render_s, 3), "render_s_per_group": groups,
             "render_other_s": {k: round(float(v), 3) for k, v in timers.items()
                                if k[:-2] not in fr.groups},
@@ -103,6 +106,9 @@ def main(argv=None) -> int:
                     "datasets/demo.toml's)")
     ap.add_argument("--full-spp", type=int, default=None, help="spp at 1936x1096 (default: "
                     "datasets/demo.toml's, where the render-noise target holds)")
+    ap.add_argument("--glare-spp-factor", type=float, default=None,
+                    help="the glare group's spp / spp (default: datasets/demo.toml's "
+                    "group_spp_factor, else 1)")
     ap.add_argument("--sizes", default="demo,full")
     args = ap.parse_args(argv)
     demo = tomllib.loads((REPO / "datasets" / "demo.toml").read_text())
@@ -115,18 +121,21 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     render_frame(args.scene, 0, 1, 64, 36, 2)  # warm-up: imports, JIT compilation
     warm = time.perf_counter() - t0
+    factor = dict(demo.get("group_spp_factor", {}))
+    if args.glare_spp_factor is not None:
+        factor["glare"] = args.glare_spp_factor
     sizes = {"demo": (demo["width"], demo["height"], args.spp or demo["spp"]),
              "full": (1936, 1096, args.full_spp or demo["spp"])}
     out = {"variant": variant, "camera": args.camera, "warmup_render_s": round(warm, 2),
            "results": []}
     for name in args.sizes.split(","):
         w, h, spp = sizes[name]
-        r = bench_size(args.scene, w, h, spp, cam, cam_alt=cam_alt)
+        r = bench_size(args.scene, w, h, spp, cam, cam_alt=cam_alt, group_spp_factor=factor)
         r["size"] = name
         out["results"].append(r)
         if not args.json:
-            print(f"[{name}] {w}x{h} {args.scene} spp={spp}: render {r['render_s_per_frame']:.2f}"
-                  f" s/frame (groups {r['render_s_per_group']}); camera "
+            print(f"[{name}] {w}x{h} {args.scene} spp={spp} (group spp {r['group_spp']}): "
+                  f"render {r['render_s_per_frame']:.2f} s/frame (groups {r['render_s_per_group']}); camera "
                   f"{r['camera_captures_per_s']:.2f} captures/s ({r['capture_ms']:.0f} ms); "
                   f"{N_SWEEP}-capture sweep {r['sweep_s']:.2f} s -> sweep_cost_ratio "
                   f"{r['sweep_cost_ratio']:.3f} (target <= 0.25)"
