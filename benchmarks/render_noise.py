@@ -231,6 +231,11 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     w, h = (int(x) for x in a.size.lower().split("x"))
     factors = tuple(float(x) for x in a.glare_spp_factor.split(","))
+    if a.json:   # Mitsuba's warnings (e.g. a sample count rounded up) go to stdout
+        import mitsuba as mi
+
+        mi.set_variant(select_variant())
+        mi.set_log_level(mi.LogLevel.Error)
     res = [r for s in a.scenes.split(",")
            for r in measure(s, w, h, a.spp, a.ref_spp, a.light_sampling, a.denoiser, a.cache,
                             a.min_pixels, not a.no_part_filter, a.reference, a.ref_seeds,
