@@ -1,5 +1,6 @@
 """Render noise with the renderer's defaults (OIDN denoiser, spatial light sampling,
-multi-jittered samples): relative std between two independent renders (same layout, sampler
+multi-jittered samples) and the demo's light-group sample budget (the glare group at
+datasets/demo.toml's ``group_spp_factor``): relative std between two independent renders (same layout, sampler
 seeds 1 and 2) on every flat region of both demo scenes, and the mean against a reference
 that can judge 1 %: K independent renders with the spatial light sampling and no denoiser
 (unbiased: checked against Mitsuba's own path integrator below), whose standard error comes
@@ -7,9 +8,12 @@ from the spread of the K region means (``simgen.render.regions``: the rule). The
 (directly seen emitters) keep their luminance. Also the parts of the spatial light sampling
 (simgen/render/lights.py)."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from simgen.dataset.recipe import load_recipe
 from simgen.render import denoise as DN
 from simgen.render import lights as LS
 from simgen.render import regions as RG
@@ -21,17 +25,24 @@ YW = np.array([0.2126, 0.7152, 0.0722])
 W, H = 160, 90
 SPP = 48  # the demo's samples per frame (400 x 225 x 8 spp = 160 x 90 x 50) at this size,
 # rounded down to a count the multi-jittered sampler takes as it is (6 x 8)
+# the demo's light-group sample budget (datasets/demo.toml's group_spp_factor: the glare
+# group at a multiple of spp, chosen by the rule in README, "Render noise")
+DEMO_SPP_FACTOR = load_recipe(Path(__file__).resolve().parent.parent / "datasets" / "demo.toml",
+                              check_scenes=False).group_spp_factor
 REF_SPP, REF_SEEDS = 64, tuple(range(101, 109))   # K = 8 independent reference renders
 MIN_FLAT = 30   # every part with at least this many flat pixels at 160 x 90 is measured
 
-# (scene, part): the verdicts measured at this size (README, "Render noise"); a known miss is
-# an xfail(strict): it fails the suite the day the target is met, so that the list stays true
-# (measured 2026-12-22; README "Render noise" has the numbers; the intervals: regions.noise_interval
-# on the same renders, benchmarks/render_noise.py at this size)
+# (scene, part): the verdicts measured at this size with the demo's group_spp_factor (README,
+# "Render noise"); a known miss is an xfail(strict): it fails the suite the day the target is
+# met, so that the list stays true (measured 2026-12-22; README "Render noise" has the numbers;
+# the intervals: regions.noise_interval on the same renders, benchmarks/render_noise.py at
+# this size with --glare-spp-factor)
 KNOWN_MISS = {
-    ("tunnel", "walkway_l", "noise"): "2.02 % [95 % interval 1.79-2.53] (53 flat px, a thin strip)",
-    ("night_road", "treeline_l", "noise"): "2.05 % [1.34-3.08] (58 flat px; albedo 0.03)",
-    ("night_road", "treeline_r", "mean"): "-1.50 % against a reference SE of 0.20 %",
+    ("night_road", "treeline_l", "noise"): "3.32 % [95 % interval 2.19-4.81] (58 flat px; "
+                                           "albedo 0.03; 2.05 % [1.34-3.08] with the glare "
+                                           "group at spp)",
+    ("night_road", "hazard_car_windows", "noise"): "2.38 % [1.18-6.97] (39 flat px, glossy; "
+                                                   "1.99 % with the glare group at spp)",
 }
 MEAN_NA = {("night_road", "hazard_car_windows"),   # reference SE 0.38 % (glossy)
            ("night_road", "treeline_l")}           # reference SE 0.72 %
@@ -52,7 +63,8 @@ def _measure(scene):
         return _MEASURED[scene]
     v = select_variant()
     desc = build_scene(scene, 0, 0)
-    a, b = (render_description(desc, W, H, SPP, s, 0, v, denoiser="oidn") for s in (1, 2))
+    a, b = (render_description(desc, W, H, SPP, s, 0, v, denoiser="oidn",
+                               group_spp_factor=DEMO_SPP_FACTOR) for s in (1, 2))
     ref = RG.spatial_reference(desc, W, H, REF_SPP, REF_SEEDS, v)
     names = np.array(ref["names"] + ["<none>"])[ref["part_index"]]
     Ya, Yb = (f.glare_scene() @ YW for f in (a, b))
@@ -100,7 +112,8 @@ def test_every_flat_region_is_measured(scene):
 @needs_oidn
 @pytest.mark.parametrize(("scene", "part", "check"), list(_cases()))
 def test_flat_region_noise_and_mean(scene, part, check):
-    """The target on one flat region at the demo's samples per frame (160 x 90, 48 spp): the
+    """The target on one flat region at the demo's samples per frame (160 x 90, 48 spp, the
+    glare group at the demo's group_spp_factor): the
     relative noise between two renders <= 2 % (RG.MAX_NOISE), and the mean of the two within
     1 % of the reference where the reference's SE is at most 0.25 % (RG.judge_mean; n/a
     elsewhere: then the check is only that the SE is reported)."""
@@ -129,6 +142,11 @@ def test_tunnel_defaults_and_sources_keep_their_luminance():
     assert a.meta["denoise"]["light_sampling"] == "spatial"
     assert a.meta["denoise"]["light_samples"] == {"glare": 4, "ambient": 1}
     assert a.meta["denoise"]["part_filter"] == DN.PART_FILTER
+    # the demo's sample budget: the ambient group at SPP, the glare group at its factor (the
+    # sampler may round the count up)
+    assert a.meta["group_spp_factor"] == DEMO_SPP_FACTOR
+    assert a.meta["group_spp"]["ambient"] == SPP
+    assert a.meta["group_spp"]["glare"] >= round(SPP * DEMO_SPP_FACTOR.get("glare", 1.0))
     Ya, Yb = (f.glare_scene() @ YW for f in (a, b))
     Yr = d["ref"]["Y"].mean(axis=0)
     lamps = binary_dilation(np.char.startswith(names.astype(str), "tunnel_lamp_")
