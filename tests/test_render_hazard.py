@@ -20,7 +20,8 @@ def test_demo_night_road_reaches_high_by_glare_energy_per_camera(repo_root):
     assert tasks
     best, staged = {}, 0
     for task in tasks:
-        task = dict(task, spp=4)  # the glare energy is set by the sources, not by MC noise
+        # the glare energy is set by the sources, not by MC noise: 4 spp in every group
+        task = dict({k: v for k, v in task.items() if k != "group_spp_factor"}, spp=4)
         fr = render_task(task)
         vis = {o["name"]: o["visibility"] for o in fr.objects}
         # the staged hazard (oncoming car with a sign beside its headlamps) is in full view in
@@ -55,7 +56,8 @@ def test_tunnel_recommended_exposure_meters_the_lit_scene(repo_root):
 
     rec = load_recipe(repo_root / "datasets" / "demo.toml")
     task = next(t for t in frame_tasks(rec) if t["scene"] == "tunnel")
-    task = dict(task, width=200, height=112, spp=2, stereo_baseline_m=None)
+    task = dict({k: v for k, v in task.items() if k != "group_spp_factor"}, width=200,
+                height=112, spp=2, stereo_baseline_m=None)   # 2 spp in every group
     fr = render_task(task)
     uniform = luminance(fr.groups["uniform"])
     target = GLARE_TARGETS["tunnel"]["min_glare_energy"]
