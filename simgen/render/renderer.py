@@ -408,6 +408,7 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
             if spectral:
                 bands[g] = np.zeros((H, W, len(BD.BAND_CENTRES_NM)), np.float32)
             timings[f"{g}_s"] = 0.0
+            taken_spp[g] = 0   # no emitter in the group: nothing traced
             continue
         for k, gg in emitter_groups.items():
             for pk, orig in eparams[k]:
@@ -509,7 +510,7 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     meta = {
         "scene": desc.scene, "frame_index": int(frame_index), "seed": int(seed), "spp": int(spp),
         # the light groups' own samples per pixel (render_description's group_spp_factor):
-        # the factors as given, and the count each group's sampler took
+        # the factors as given, and the count each group's sampler took (0: no emitters)
         "group_spp_factor": check_spp_factor(group_spp_factor),
         "group_spp": taken_spp,
         "variant": variant, "width": W, "height": H, "fps": float(desc.fps),
