@@ -41,6 +41,25 @@ def test_group_spp_rounds_and_defaults():
     assert check_spp_factor(None) == {} and check_spp_factor({}) == {}
 
 
+def test_sample_count_is_mitsubas_multijitter_rounding():
+    """lights.sample_count against Mitsuba's own multi-jittered sampler (independent code: its
+    sample_count() after construction) for every count up to 300; other samplers take n."""
+    import mitsuba as mi
+
+    from simgen.render import lights as LS
+
+    mi.set_variant(select_variant())
+    level = mi.log_level()
+    mi.set_log_level(mi.LogLevel.Error)   # it warns about each rounding
+    try:
+        for n in range(1, 301):
+            s = mi.load_dict({"type": "multijitter", "sample_count": n})
+            assert LS.sample_count(n) == s.sample_count(), n
+    finally:
+        mi.set_log_level(level)
+    assert LS.sample_count(32) == 35 and LS.sample_count(32, "independent") == 32
+
+
 @pytest.mark.parametrize(("value", "name"), [
     ({"uniform": 2}, "group_spp_factor.uniform"), ({"sky": 2}, "group_spp_factor.sky"),
     ({"glare": 0}, "group_spp_factor.glare"), ({"glare": -1.0}, "group_spp_factor.glare"),

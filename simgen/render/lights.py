@@ -80,6 +80,22 @@ LIGHT_SAMPLING = ("spatial", "global", "auto")
 PATH_SAMPLER = "multijitter"
 #: share of the global distribution in the spatial one (module docstring)
 EPS = 0.1
+
+
+def sample_count(n: int, sampler: str = PATH_SAMPLER) -> int:
+    """The samples per pixel ``sampler`` takes when asked for ``n``: Mitsuba's ``multijitter``
+    uses a ``ceil(n / r) x r`` grid with ``r = isqrt(n)`` (its ``set_sample_count``; e.g.
+    32 -> 35), any other sampler ``n``. The renderer asks for this count, so that Mitsuba
+    does not warn about its rounding on every render (checked against Mitsuba's own sampler in
+    ``tests/test_render_spp_factor.py``)."""
+    import math
+
+    n = int(n)
+    if sampler != "multijitter":
+        return n
+    r = math.isqrt(n)
+    return -(-n // r) * r
+
 #: distance bound of spot lights (m): the beam is not followed closer than this
 SPOT_RADIUS_M = 0.5
 #: selection grid (:func:`build_grid`): number of cells, smallest cell edge (m)

@@ -342,7 +342,9 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     params = mi.traverse(scene)
     eparams = emitter_params(params, emitter_groups)
     sampler_type = LS.PATH_SAMPLER if light_sampling == "spatial" else "independent"
-    spp_of = group_spp(spp, group_spp_factor)   # each traced group's samples per pixel
+    # each traced group's samples per pixel, as its sampler takes them
+    spp_of = {g: LS.sample_count(n, sampler_type)
+              for g, n in group_spp(spp, group_spp_factor).items()}
     em_sensor = make_sensor(mi, cam, W, H, aux_spp, centre_sampling=False)
     if jit:
         make_opaque(em_sensor)
