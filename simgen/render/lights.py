@@ -80,6 +80,16 @@ LIGHT_SAMPLING = ("spatial", "global", "auto")
 PATH_SAMPLER = "multijitter"
 #: share of the global distribution in the spatial one (module docstring)
 EPS = 0.1
+#: distance bound of spot lights (m): the beam is not followed closer than this
+SPOT_RADIUS_M = 0.5
+#: selection grid (:func:`build_grid`): number of cells, smallest cell edge (m)
+MAX_CELLS = 8192
+MIN_CELL_M = 0.5
+KIND_AREA, KIND_SPOT, KIND_ENV = 0, 1, 2
+#: fewest columns of the per-cell selection tables (:func:`padded_count`)
+MIN_TABLE_COLUMNS = 8
+#: next-event estimates per path vertex, per light group (module docstring, "Light samples")
+LIGHT_SAMPLES = {"glare": 4, "ambient": 1, "all": 4}
 
 
 def sample_count(n: int, sampler: str = PATH_SAMPLER) -> int:
@@ -95,17 +105,6 @@ def sample_count(n: int, sampler: str = PATH_SAMPLER) -> int:
         return n
     r = math.isqrt(n)
     return -(-n // r) * r
-
-#: distance bound of spot lights (m): the beam is not followed closer than this
-SPOT_RADIUS_M = 0.5
-#: selection grid (:func:`build_grid`): number of cells, smallest cell edge (m)
-MAX_CELLS = 8192
-MIN_CELL_M = 0.5
-KIND_AREA, KIND_SPOT, KIND_ENV = 0, 1, 2
-#: fewest columns of the per-cell selection tables (:func:`padded_count`)
-MIN_TABLE_COLUMNS = 8
-#: next-event estimates per path vertex, per light group (module docstring, "Light samples")
-LIGHT_SAMPLES = {"glare": 4, "ambient": 1, "all": 4}
 
 
 def resolve(name: str, variant: str) -> str:
