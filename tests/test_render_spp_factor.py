@@ -2,6 +2,8 @@
 validation, the recipe key, and that the group really gets the samples (its Monte Carlo noise
 falls as 1 / sqrt(spp) with the independent sampler, the other group is untouched)."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -126,3 +128,24 @@ def test_glare_factor_gives_the_glare_group_its_samples():
         se = {f: np.std(ga - gb) / np.sqrt(2) / np.sqrt(2 * m.sum()) for f, (ga, gb) in g.items()}
         mean = {f: np.mean(ga + gb) / 2 for f, (ga, gb) in g.items()}
         assert abs(mean[4] - mean[1]) <= 3 * np.hypot(se[1], se[4]), (part, mean, se)
+
+
+@pytest.mark.slow
+def test_generated_frame_json_records_the_group_spp(tmp_path):
+    """End to end: ``simgen generate`` of a one-frame recipe with ``group_spp_factor`` writes
+    the factor and the samples each group took into frame.json's ``render_meta``, and the
+    manifest's recipe keeps the key."""
+    from simgen.cli import main
+
+    recipe = tmp_path / "r.toml"
+    recipe.write_text(RECIPE.format(extra="group_spp_factor = { glare = 3 }")
+                      + "[exposure]\nmode = \"relative\"\nvalues = [1.0]\n")
+    out = tmp_path / "ds"
+    assert main(["generate", str(recipe), "--out", str(out), "--no-progress"]) == 0
+    frames = list(out.glob("*/frames/*/frame.json"))
+    assert len(frames) == 1
+    meta = json.loads(frames[0].read_text())["render_meta"]
+    assert meta["spp"] == 1 and meta["group_spp_factor"] == {"glare": 3.0}
+    assert meta["group_spp"] == {"glare": 3, "ambient": 1}
+    assert json.loads((out / "manifest.json").read_text())["recipe"]["group_spp_factor"] == {
+        "glare": 3}
