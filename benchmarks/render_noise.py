@@ -42,7 +42,7 @@ measures that code (without the ``light_sampling`` argument). References are cac
 Usage: ``python benchmarks/render_noise.py [--scenes tunnel,night_road] [--size 400x225]
 [--spp 8] [--reference spatial|path] [--ref-spp 36] [--ref-seeds 8] [--path-spp 256]
 [--light-sampling spatial|global] [--denoiser auto|oidn|none] [--no-part-filter]
-[--adaptive-spp 0.5]
+[--adaptive-spp 0.5] [--no-glossy-selection]
 [--min-pixels 100] [--json]``.
 """
 
@@ -69,7 +69,7 @@ REF_SEED0 = 101
 
 
 def _render(desc, w, h, spp, seed, variant, denoiser, light_sampling, part_filter=True,
-            adaptive_spp=0.0):
+            adaptive_spp=0.0, glossy_selection=None):
     """``render_description`` with ``light_sampling`` where this checkout has it (a checkout
     from before spatial light sampling renders with Mitsuba's path integrator)."""
     import inspect
@@ -81,6 +81,8 @@ def _render(desc, w, h, spp, seed, variant, denoiser, light_sampling, part_filte
         kw["part_filter"] = part_filter
     if adaptive_spp:
         kw["adaptive_spp"] = adaptive_spp
+    if glossy_selection is not None:
+        kw["glossy_selection"] = glossy_selection
     return render_description(desc, w, h, spp, seed, 0, variant, **kw)
 
 
@@ -122,15 +124,16 @@ def _path_check(yp: np.ndarray, ybar: np.ndarray, q: np.ndarray) -> tuple:
 def measure(scene: str, w: int, h: int, spp: int, ref_spp: int, light_sampling: str,
             denoiser: str, cache: Path, min_pixels: int, part_filter: bool = True,
             ref_kind: str = "spatial", ref_seeds: int = 8, path_spp: int = 256,
-            adaptive_spp: float = 0.0) -> dict:
+            adaptive_spp: float = 0.0, glossy_selection: bool | None = None) -> dict:
     v = select_variant()
     desc = build_scene(scene, 0, 0)
     _render(desc, w, h, spp, 9, v, denoiser, light_sampling, part_filter,
-            adaptive_spp)  # warm-up: kernel compilation
+            adaptive_spp, glossy_selection)  # warm-up: kernel compilation
     frames, groups, secs, cpu = [], [], [], []
     for s in (1, 2):
         t0, c0 = time.perf_counter(), time.process_time()
-        fr = _render(desc, w, h, spp, s, v, denoiser, light_sampling, part_filter, adaptive_spp)
+        fr = _render(desc, w, h, spp, s, v, denoiser, light_sampling, part_filter, adaptive_spp,
+                     glossy_selection)
         secs.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
         frames.append(fr.glare_scene() @ YW)
@@ -173,7 +176,7 @@ def measure(scene: str, w: int, h: int, spp: int, ref_spp: int, light_sampling: 
             "ref_spp": ref_spp if ref_kind == "spatial" else path_spp,
             "ref_seeds": ref_seeds if ref_kind == "spatial" else 1, "path_spp": path_spp,
             "light_sampling": light_sampling, "denoiser": denoiser, "part_filter": part_filter,
-            "adaptive_spp": adaptive_spp,
+            "adaptive_spp": adaptive_spp, "glossy_selection": glossy_selection,
             "render_s_per_frame": float(np.mean(secs)), "render_cpu_s_per_frame":
             float(np.mean(cpu)), "parts": parts}
 
@@ -202,12 +205,15 @@ def main(argv=None) -> int:
                     help="without the label-aware illumination filter after the denoiser")
     ap.add_argument("--adaptive-spp", type=float, default=0.0,
                     help="render_description's adaptive_spp (0: off)")
+    ap.add_argument("--no-glossy-selection", action="store_true",
+                    help="without the BSDF-weighted emitter choice at glossy vertices (the "
+                    "renders only; the reference keeps the defaults)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     w, h = (int(x) for x in a.size.lower().split("x"))
     res = [measure(s, w, h, a.spp, a.ref_spp, a.light_sampling, a.denoiser, a.cache,
                    a.min_pixels, not a.no_part_filter, a.reference, a.ref_seeds, a.path_spp,
-                   a.adaptive_spp)
+                   a.adaptive_spp, False if a.no_glossy_selection else None)
            for s in a.scenes.split(",")]
     if a.json:
         print(json.dumps(res, indent=1))
@@ -218,7 +224,8 @@ def main(argv=None) -> int:
                else f"{r['ref_spp']} spp, path, no denoiser")
         print(f"{r['scene']} {r['size']} {r['spp']} spp, light sampling {r['light_sampling']}, "
               f"denoiser {r['denoiser']}, part filter {'on' if r['part_filter'] else 'off'}, "
-              f"adaptive spp {r['adaptive_spp']}: "
+              f"adaptive spp {r['adaptive_spp']}, glossy selection "
+              f"{'off' if r['glossy_selection'] is False else 'default'}: "
               f"{r['render_s_per_frame']:.2f} s/frame "
               f"({r['render_cpu_s_per_frame']:.2f} CPU s) (reference {ref})")
         for p, d in r["parts"].items():

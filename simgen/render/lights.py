@@ -58,6 +58,11 @@ tunnel's ceiling from 3.2 to 2.4 % (16 spp: 2.8 %), for 17-19 % more CPU time pe
 one: with one, its noise was at most 0.45 % of the luminance on the flat roads, verges, lane
 markings, treelines, walls and ceiling (the glare group's: 1.2-3.6 %).
 
+Glossy vertices: where the BSDF has a glossy lobe, ``p_j`` (in the estimate and in both MIS
+weights) is replaced by a defensive mixture of it and a BSDF-weighted choice
+(:mod:`simgen.render.glossy`, in the light groups of ``GLOSSY_SELECTION``): a glossy coat
+mirrors a small far lamp that the illuminance-based ``p_j`` picks rarely.
+
 Measured (``benchmarks/render_noise.py``, README "Render noise"): per-pixel noise without
 the denoiser at 160x90 and 16 spp, tunnel road / lower wall 0.45 / 0.50 (global) -> 0.15 /
 0.12 (this, with the independent sampler); the grid costs about 0.1 s per frame to build.
@@ -72,6 +77,7 @@ from __future__ import annotations
 import numpy as np
 
 from simgen.errors import InputError
+from simgen.render import glossy as GL
 from simgen.render.convert import emitter_components, jit_array, part_of_key
 from simgen.render.scenes.model import SceneDescription
 
@@ -90,6 +96,9 @@ KIND_AREA, KIND_SPOT, KIND_ENV = 0, 1, 2
 MIN_TABLE_COLUMNS = 8
 #: next-event estimates per path vertex, per light group (module docstring, "Light samples")
 LIGHT_SAMPLES = {"glare": 4, "ambient": 1, "all": 4}
+#: the BSDF-weighted emitter choice at glossy vertices, per light group
+#: (:mod:`simgen.render.glossy`)
+GLOSSY_SELECTION = {"glare": True, "ambient": False, "all": True}
 
 
 def resolve(name: str, variant: str) -> str:
@@ -264,16 +273,27 @@ def build_grid(desc: SceneDescription, table: dict) -> None:
                      "dims": dims}
 
 
-def integrator(mi, max_depth: int, hide_emitters: bool, light_samples: int = 1):
+def integrator(mi, max_depth: int, hide_emitters: bool, light_samples: int = 1,
+               glossy_selection: bool = False):
     """A new spatial-light-sampling path integrator of the active variant, taking
-    ``light_samples`` next-event estimates at each path vertex (module docstring)."""
+    ``light_samples`` next-event estimates at each path vertex (module docstring), with the
+    BSDF-weighted emitter choice at glossy vertices if ``glossy_selection``."""
     if int(light_samples) < 1:
         raise InputError(f"light_samples: must be an integer >= 1, got {light_samples!r}")
     props = mi.Properties()
     props["max_depth"] = int(max_depth)
     props["hide_emitters"] = bool(hide_emitters)
     props["light_samples"] = int(light_samples)
+    props["glossy_selection"] = bool(glossy_selection)
     return _integrator_class(mi)(props)
+
+
+def global_share(table: dict, on) -> np.ndarray:
+    """``g_j``: the emitters' ``sampling_weight`` normalised over those ``on`` (uniform over
+    them where every weight is 0)."""
+    on = np.asarray(on, bool)
+    sw = np.where(on, table["sampling_weight"], 0.0)
+    return sw / sw.sum() if sw.sum() > 0 else np.where(on, 1.0 / max(on.sum(), 1), 0.0)
 
 
 def grid_pmf(table: dict, on) -> tuple:
@@ -282,8 +302,7 @@ def grid_pmf(table: dict, on) -> tuple:
     table row) selectable; each row sums to 1 (a cell where no emitter that is on has any
     weight takes the global distribution)."""
     on = np.asarray(on, bool)
-    sw = np.where(on, table["sampling_weight"], 0.0)
-    g = sw / sw.sum() if sw.sum() > 0 else np.where(on, 1.0 / max(on.sum(), 1), 0.0)
+    g = global_share(table, on)
     w = np.where(on[None], table["grid"]["w"], np.float32(0.0))
     ws = w.sum(1, keepdims=True, dtype=np.float64)
     pmf = np.where(ws > 0, (1.0 - EPS) * w / np.where(ws > 0, ws, 1.0) + EPS * g[None],
@@ -354,6 +373,7 @@ def set_lights(integ, mi, scene, table: dict, on) -> None:
         "stride": dr.opaque(mi.UInt32, npad),
         "any": bool(on.any() and n), "cell_m": size, "cells": int(np.prod(dims)),
     }
+    integ.lights.update(GL.buffers(mi, table, on, npad, f, u))
 
 
 _CLASSES: dict = {}
@@ -381,6 +401,7 @@ def _integrator_class(mi):
             self.rr_depth = int(props.get("rr_depth", 5))
             self.hide = bool(props.get("hide_emitters", False))
             self.nl = int(props.get("light_samples", 1))
+            self.glossy = bool(props.get("glossy_selection", False))
             self.lights = None
 
         def _row(self, p, active):
@@ -419,6 +440,7 @@ def _integrator_class(mi):
             prev_pdf = mi.Float(1.0)
             prev_delta = mi.Bool(True)
             prev_row = mi.UInt32(0)
+            prev_W = mi.Float(0.0)
             valid = mi.Bool(False)
             emitters = lt["emitters"]
             while active:
@@ -438,8 +460,13 @@ def _integrator_class(mi):
                 idx = dr.gather(mi.UInt32, lt["lut"],
                                 dr.reinterpret_array(mi.UInt32, ds.emitter), hit)
                 nd = hit & ~prev_delta
-                em_pdf = self.nl * ds.emitter.pdf_direction(prev_si, ds, nd) * \
-                    dr.gather(mi.Float, lt["pmf"], prev_row + idx, nd)
+                pj_hit = dr.gather(mi.Float, lt["pmf"], prev_row + idx, nd)
+                if self.glossy:  # the glossy choice's probability at the previous vertex
+                    gh = nd & (prev_W > 0)
+                    q_hit = GL.weight(self, prev_si, prev_si.bsdf(), ctx, prev_row, idx, gh)
+                    pj_hit = dr.select(gh, GL.DEFENSIVE * pj_hit + (1.0 - GL.DEFENSIVE) * q_hit
+                                       / prev_W, pj_hit)
+                em_pdf = self.nl * ds.emitter.pdf_direction(prev_si, ds, nd) * pj_hit
                 Le = ds.emitter.eval(si, hit & (prev_pdf > 0))
                 L += dr.select(hit, beta * _mis_weight(prev_pdf, dr.select(nd, em_pdf, 0.0))
                                * Le, 0.0)
@@ -449,11 +476,21 @@ def _integrator_class(mi):
                 # next-event estimation with the spatial emitter choice
                 row = self._row(si.p, active_next)
                 active_em = active_next & mi.has_flag(bsdf.flags(), mi.BSDFFlags.Smooth)
+                W = mi.Float(0.0)  # the glossy choice's B (0: the spatial choice)
                 if lt["any"]:
+                    us, u2s = [], []
+                    for _k in range(self.nl):  # the draw order of one choice per sample
+                        us.append(sampler.next_1d(active_em))
+                        u2s.append(sampler.next_2d(active_em))
+                    if self.glossy:
+                        glossy = active_em & mi.has_flag(bsdf.flags(),
+                                                         mi.BSDFFlags.GlossyReflection)
+                        picks, W = GL.select(self, si, bsdf, ctx, row, us, glossy, active_em)
+                    else:
+                        picks = [self._select(row, u, active_em) for u in us]
                     for _k in range(self.nl):
-                        u = sampler.next_1d(active_em)
-                        u2 = sampler.next_2d(active_em)
-                        j, pj = self._select(row, u, active_em)
+                        u2 = u2s[_k]
+                        j, pj = picks[_k]
                         a_em = active_em & (pj > 0)
                         em = dr.gather(mi.EmitterPtr, emitters, j, a_em)
                         ds_em, spec = em.sample_direction(si, u2, a_em)
@@ -475,6 +512,7 @@ def _integrator_class(mi):
                 prev_pdf = bs.pdf
                 prev_delta = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta)
                 prev_row = row
+                prev_W = W
                 bmax = dr.max(mi.unpolarized_spectrum(beta))
                 active_next &= bmax != 0
                 rr = depth + 1 >= self.rr_depth

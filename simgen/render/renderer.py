@@ -213,7 +213,8 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
                        light_sampling: str = "auto",
                        light_samples: int | None = None,
                        part_filter: bool = True,
-                       adaptive_spp: float = 0.0) -> RenderedFrame:
+                       adaptive_spp: float = 0.0,
+                       glossy_selection: bool | None = None) -> RenderedFrame:
     """Render a built :class:`SceneDescription` (see module docstring). ``groups_to_render``
     may also contain ``"all"``: every emitter on in one render (used to check linearity).
     ``denoiser`` (default: ``desc.denoiser``) is ``"oidn"``, ``"none"`` or ``"auto"``
@@ -223,7 +224,9 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     ``part_filter`` (with a denoiser): the label-aware illumination filter after it
     (:func:`simgen.render.denoise.part_filter`); ``adaptive_spp`` (llvm/cuda variants): the
     fraction of each group's ``spp`` spent on the tiles with the highest measured noise
-    (:mod:`simgen.render.adaptive`; 0 = off, every pixel gets ``spp``)."""
+    (:mod:`simgen.render.adaptive`; 0 = off, every pixel gets ``spp``); ``glossy_selection``
+    (spatial only): the BSDF-weighted emitter choice at glossy vertices in every group (default:
+    ``lights.GLOSSY_SELECTION`` per group)."""
     denoiser = DN.resolve(desc.denoiser if denoiser is None else denoiser)
     light_sampling = LS.resolve(light_sampling, variant)
     adaptive_spp = AD.check_fraction(adaptive_spp)
@@ -318,7 +321,9 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     if light_sampling == "spatial":
         paths = {g: LS.integrator(mi, int(desc.max_depth), bool(split),
                                   LS.LIGHT_SAMPLES[g] if light_samples is None
-                                  else int(light_samples))
+                                  else int(light_samples),
+                                  LS.GLOSSY_SELECTION[g] if glossy_selection is None
+                                  else bool(glossy_selection))
                  for g in ("glare", "ambient", "all") if g in groups_to_render}
         if set(groups_to_render) & {"glare", "ambient", "all"}:
             # before any group is switched off: the table keeps every sampling weight
@@ -339,6 +344,8 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
                     "light_sampling": light_sampling,
                     "light_samples": ({g: paths[g].nl for g in paths}
                                       if light_sampling == "spatial" else None),
+                    "glossy_selection": ({g: paths[g].glossy for g in paths}
+                                         if light_sampling == "spatial" else None),
                     "adaptive_spp": ({"fraction": adaptive_spp, "tile_px": AD.TILE,
                                       "first_pass_spp": 2 * half_spp,
                                       "budget_samples": int(spp) * W * H, "extra_samples": {},
