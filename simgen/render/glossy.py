@@ -30,10 +30,14 @@ cone. This is a light bound in the sense of the many-light importance of Conty E
 PBRT 4th ed. 12.6.3, evaluated per emitter instead of per tree node. Where ``B = 0`` the choice is
 the spatial one.
 
-The draw is one pass over the emitters that are on, one weighted reservoir per light sample
-(Chao 1982, "A general purpose unequal probability sampling plan", Biometrika 69(3)). The
-reservoir keeps emitter ``k`` with probability ``q_k / (q_1 + ... + q_k)``, using the sample's
-one uniform, rescaled after each step, so each sample needs no more random numbers than before.
+The draw inverts the cumulative distribution of ``q`` at the sample's uniform (rescaled to the
+branch the sample took): two passes over the emitters that are on, the first for ``B``, the
+second for the first emitter whose cumulative ``q`` passes ``u B``. The choice is monotone in
+``u``, so the multi-jittered light samples stay stratified over the emitters, as in the spatial
+choice. A one-pass weighted reservoir (Chao 1982, Biometrika 69(3); one uniform rescaled at each
+step) was tried first: it scatters each emitter's share of ``u`` over many small intervals,
+loses that stratification, and raised the noise on the tunnel's high-albedo bus and car bodies
+(bus 1.02 -> 1.73 %, car05 1.32 -> 1.82 %, 400x225, 8 spp).
 The estimate divides by ``p'_j``, which is at least ``G p_j > 0`` wherever the spatial choice
 could pick ``j``, so it stays unbiased. Multiple importance sampling uses ``p'_j`` on both
 strategies (Veach 1997, 9.2, power heuristic): the light estimate's own ``p'_j``, and for a
@@ -144,34 +148,41 @@ def select(integ, si, bsdf, ctx, row, us, glossy, active):
           for s_, u in zip(spat, us)]
     js = [integ._select(row, u, active)[0] for u in ur]
 
-    def cond(k, W, *st):
+    def cond(k, *st):
         return glossy & (k < lt["n_on"])
 
-    def body(k, W, *st):
-        jr, qr, uu, qs = (list(st[i * nl:(i + 1) * nl]) for i in range(4))
+    def total(k, W, *qs):  # pass 1: B, and q of each sample's spatial candidate
         j = dr.gather(mi.UInt32, lt["on_idx"], k, glossy)
         q = weight(integ, si, bsdf, ctx, row, j, glossy)
-        W = W + q
-        p = dr.select(W > 0, q / W, 0.0)
+        return (k + 1, W + q, *[dr.select(j == js[i], q, qs[i]) for i in range(nl)])
+
+    st = dr.while_loop((mi.UInt32(0), mi.Float(0.0), *[mi.Float(0.0) for _ in range(nl)]),
+                       cond, total)
+    W, qs = dr.select(glossy, st[1], 0.0), st[2:]
+    thr = [u * W for u in ur]
+
+    def scan(k, C, *st):  # pass 2: the inverse cumulative distribution at u B
+        jr, qr, done = (list(st[i * nl:(i + 1) * nl]) for i in range(3))
+        j = dr.gather(mi.UInt32, lt["on_idx"], k, glossy)
+        q = weight(integ, si, bsdf, ctx, row, j, glossy)
+        C = C + q
         for i in range(nl):
-            take = uu[i] < p
+            # the first emitter whose cumulative weight passes the threshold; the last one
+            # with q > 0 where rounding leaves the threshold at B
+            take = ~done[i] & (q > 0)
             jr[i] = dr.select(take, j, jr[i])
             qr[i] = dr.select(take, q, qr[i])
-            uu[i] = dr.select(take, uu[i] / p, (uu[i] - p) / (1.0 - p))
-            qs[i] = dr.select(j == js[i], q, qs[i])
-        return (k + 1, W, *jr, *qr, *uu, *qs)
+            done[i] = done[i] | (take & (C > thr[i]))
+        return (k + 1, C, *jr, *qr, *done)
 
-    z = [mi.Float(0.0) for _ in range(nl)]
-    state = dr.while_loop(
-        (mi.UInt32(0), mi.Float(0.0), *[mi.UInt32(0) for _ in range(nl)], *z,
-         *[mi.Float(u) for u in ur], *[mi.Float(0.0) for _ in range(nl)]),
-        cond, body)
-    W = dr.select(glossy, state[1], 0.0)
+    st = dr.while_loop((mi.UInt32(0), mi.Float(0.0), *[mi.UInt32(0) for _ in range(nl)],
+                        *[mi.Float(0.0) for _ in range(nl)], *[mi.Bool(False) for _ in range(nl)]),
+                       cond, scan)
     out = []
     for i in range(nl):
         use = ~spat[i] & (W > 0)
-        j = dr.select(use, state[2 + i], js[i])
-        q = dr.select(use, state[2 + nl + i], state[2 + 3 * nl + i])
+        j = dr.select(use, st[2 + i], js[i])
+        q = dr.select(use, st[2 + nl + i], qs[i])
         pj = dr.gather(mi.Float, lt["pmf"], row + j, active)
         out.append((j, dr.select(W > 0, g * pj + (1.0 - g) * q / W, pj)))
     return out, W
