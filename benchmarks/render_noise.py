@@ -42,7 +42,7 @@ measures that code (without the ``light_sampling`` argument). References are cac
 Usage: ``python benchmarks/render_noise.py [--scenes tunnel,night_road] [--size 400x225]
 [--spp 8] [--reference spatial|path] [--ref-spp 36] [--ref-seeds 8] [--path-spp 256]
 [--light-sampling spatial|global] [--denoiser auto|oidn|none] [--no-part-filter]
-[--adaptive-spp 0.5] [--no-glossy-selection]
+[--adaptive-spp 0.5] [--no-glossy-selection | --glossy-selection]
 [--min-pixels 100] [--json]``.
 """
 
@@ -205,15 +205,19 @@ def main(argv=None) -> int:
                     help="without the label-aware illumination filter after the denoiser")
     ap.add_argument("--adaptive-spp", type=float, default=0.0,
                     help="render_description's adaptive_spp (0: off)")
-    ap.add_argument("--no-glossy-selection", action="store_true",
-                    help="without the BSDF-weighted emitter choice at glossy vertices (the "
-                    "renders only; the reference keeps the defaults)")
+    gsel = ap.add_mutually_exclusive_group()
+    gsel.add_argument("--no-glossy-selection", action="store_true",
+                      help="without the BSDF-weighted emitter choice at glossy vertices (the "
+                      "renders only; the reference keeps the scene's default)")
+    gsel.add_argument("--glossy-selection", action="store_true",
+                      help="with it in every scene (the renders only)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     w, h = (int(x) for x in a.size.lower().split("x"))
     res = [measure(s, w, h, a.spp, a.ref_spp, a.light_sampling, a.denoiser, a.cache,
                    a.min_pixels, not a.no_part_filter, a.reference, a.ref_seeds, a.path_spp,
-                   a.adaptive_spp, False if a.no_glossy_selection else None)
+                   a.adaptive_spp,
+                   False if a.no_glossy_selection else True if a.glossy_selection else None)
            for s in a.scenes.split(",")]
     if a.json:
         print(json.dumps(res, indent=1))
@@ -225,7 +229,7 @@ def main(argv=None) -> int:
         print(f"{r['scene']} {r['size']} {r['spp']} spp, light sampling {r['light_sampling']}, "
               f"denoiser {r['denoiser']}, part filter {'on' if r['part_filter'] else 'off'}, "
               f"adaptive spp {r['adaptive_spp']}, glossy selection "
-              f"{'off' if r['glossy_selection'] is False else 'default'}: "
+              f"{ {False: 'off', True: 'on', None: 'default'}[r['glossy_selection']]}: "
               f"{r['render_s_per_frame']:.2f} s/frame "
               f"({r['render_cpu_s_per_frame']:.2f} CPU s) (reference {ref})")
         for p, d in r["parts"].items():

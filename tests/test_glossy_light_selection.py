@@ -24,7 +24,7 @@ LAMPS = ("far_lamp", "near_lamp0", "near_lamp1", "spot_down", "spot_away")
 def glossy_floor(alpha: float, only: str | None = None) -> SceneDescription:
     """The test scene (module docstring); ``only``: that emitter alone emits (the geometry is
     the same)."""
-    desc = SceneDescription(scene="test", max_depth=2)  # direct light only
+    desc = SceneDescription(scene="test", max_depth=2, glossy_selection=True)  # direct light
     desc.camera = CameraPose(np.array([0.0, 0.0, 1.5]), np.array([1.0, 0.0, -0.15]),
                              np.array([0.0, 0.0, 1.0]), 40.0)
     v, f, _ = G.quad([(0, -10, 0), (40, -10, 0), (40, 10, 0), (0, 10, 0)])
@@ -63,15 +63,16 @@ def _noise(a, b, m):
 def test_glossy_selection_cuts_the_noise_of_a_small_lamps_highlight(alpha):
     """Relative noise between two renders (16 spp, no denoiser) on the floor: with the
     BSDF-weighted choice at most a quarter of the spatial choice's (measured 0.21 against
-    13.9 at alpha 0.05, 0.060 against 3.29 at 0.15: the spot near the highlight takes most
-    of the cell's spatial choice), and the default in the glare group."""
+    13.9 at alpha 0.05, 0.059 against 3.29 at 0.15: the spot near the highlight takes most
+    of the cell's spatial choice), and the default in the glare group of a scene that turns it
+    on. Fails without the glossy choice (the two are then the same renders)."""
     v = select_variant()
     desc = glossy_floor(alpha)
     kw = dict(denoiser="none", groups_to_render=("glare",))
     on = [render_description(desc, W, H, 16, s, 0, v, **kw) for s in (1, 2)]
     off = [render_description(desc, W, H, 16, s, 0, v, glossy_selection=False, **kw)
            for s in (1, 2)]
-    assert on[0].meta["denoise"]["glossy_selection"]["glare"] is LS.GLOSSY_SELECTION["glare"]
+    assert on[0].meta["denoise"]["glossy_selection"] == {"glare": LS.GLOSSY_SELECTION["glare"]}
     assert off[0].meta["denoise"]["glossy_selection"] == {"glare": False}
     names = np.array(on[0].part_names + ["<none>"])[on[0].part_index]
     m = interior(names == "floor")
@@ -87,8 +88,8 @@ def test_glossy_selection_keeps_the_mean_of_each_emitter_alone(alpha):
     five emitters of Mitsuba's path integrator with that emitter alone (1024 spp each): within
     3 combined standard errors and 1 %, on the whole floor and on its highlight (the pixels
     where the far lamp gives more than half the light); the combined SE is at most 0.4 %, so
-    the check can fail (measured: SE 0.25 / 0.30 % at alpha 0.05, 0.04 / 0.06 % at 0.15; the
-    means -0.09 / -0.12 % and -0.01 / -0.04 %)."""
+    the check can fail (measured: SE 0.25 / 0.29 % at alpha 0.05, 0.05 / 0.07 % at 0.15; the
+    means -0.04 / -0.05 % and +0.01 / +0.00 %)."""
     v = select_variant()
     kw = dict(denoiser="none", groups_to_render=("glare",))
     on = [_lum(render_description(glossy_floor(alpha), W, H, 128, s, 0, v, **kw))

@@ -226,7 +226,8 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     fraction of each group's ``spp`` spent on the tiles with the highest measured noise
     (:mod:`simgen.render.adaptive`; 0 = off, every pixel gets ``spp``); ``glossy_selection``
     (spatial only): the BSDF-weighted emitter choice at glossy vertices in every group (default:
-    ``lights.GLOSSY_SELECTION`` per group)."""
+    where the scene's ``desc.glossy_selection`` (recipe ``render.glossy_selection``) is on, the
+    groups of ``lights.GLOSSY_SELECTION``)."""
     denoiser = DN.resolve(desc.denoiser if denoiser is None else denoiser)
     light_sampling = LS.resolve(light_sampling, variant)
     adaptive_spp = AD.check_fraction(adaptive_spp)
@@ -322,8 +323,8 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
         paths = {g: LS.integrator(mi, int(desc.max_depth), bool(split),
                                   LS.LIGHT_SAMPLES[g] if light_samples is None
                                   else int(light_samples),
-                                  LS.GLOSSY_SELECTION[g] if glossy_selection is None
-                                  else bool(glossy_selection))
+                                  LS.GLOSSY_SELECTION[g] and bool(desc.glossy_selection)
+                                  if glossy_selection is None else bool(glossy_selection))
                  for g in ("glare", "ambient", "all") if g in groups_to_render}
         if set(groups_to_render) & {"glare", "ambient", "all"}:
             # before any group is switched off: the table keeps every sampling weight

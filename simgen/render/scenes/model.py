@@ -169,6 +169,7 @@ class SceneDescription:
     max_depth: int = 4
     spectral: bool = False
     denoiser: str = "none"  # "oidn", "none" or "auto" (simgen.render.denoise)
+    glossy_selection: bool = False  # BSDF-weighted emitter choice (simgen.render.glossy)
     meta: dict = field(default_factory=dict)
 
     def add_part(self, part: Part) -> Part:

@@ -35,6 +35,8 @@ _COMMON = {
         "uniform_fill_cd_m2": (_F, 30.0, 1e-3, 1e5),
         # reflected light through Intel Open Image Denoise (simgen/render/denoise.py)
         "denoiser": (_S, "auto", ("auto", "oidn", "none")),
+        # BSDF-weighted emitter choice at glossy vertices (simgen/render/glossy.py)
+        "glossy_selection": (_B, False),
     },
     "road": {
         "lanes": (_I, 2, 1, 8),

@@ -64,7 +64,8 @@ def new_description(recipe: dict, scene: str, frame_index: int,
                             uniform_fill_cd_m2=recipe["render"]["uniform_fill_cd_m2"],
                             max_depth=recipe["render"]["max_depth"],
                             spectral=recipe["render"]["spectral"],
-                            denoiser=recipe["render"]["denoiser"])
+                            denoiser=recipe["render"]["denoiser"],
+                            glossy_selection=recipe["render"]["glossy_selection"])
     desc.camera = camera_pose(recipe, t, lateral_offset_m)
     desc.ego_velocity_mps = (recipe["camera"]["speed_mps"], 0.0, 0.0)
     return desc
