@@ -13,9 +13,11 @@ nearly all the variance: per pixel 208 % of the mean, the windows' region mean 2
 whole part's level then moves with the few picks.
 
 So at a vertex whose BSDF has a glossy lobe (``GlossyReflection``; in the light groups of
-``lights.GLOSSY_SELECTION``) the emitter is drawn from a defensive mixture (Hesterberg 1995,
-"Weighted average importance sampling and defensive mixture distributions", Technometrics
-37(2)) of the spatial choice and a BSDF-weighted one:
+``lights.GLOSSY_SELECTION``, in scenes with ``render.glossy_selection`` on: the night road; in
+the tunnel it moved car05's windows past the rule, README "Render noise") the emitter is
+drawn from a defensive mixture (Hesterberg 1995, "Weighted average importance sampling and
+defensive mixture distributions", Technometrics 37(2)) of the spatial choice and a
+BSDF-weighted one:
 
     p'_j(x) = G p_j(x) + (1 - G) q_j(x) / B(x),   B = sum_k q_k,   q_j = b_j(x) s_j(c),
 

@@ -60,8 +60,9 @@ markings, treelines, walls and ceiling (the glare group's: 1.2-3.6 %).
 
 Glossy vertices: where the BSDF has a glossy lobe, ``p_j`` (in the estimate and in both MIS
 weights) is replaced by a defensive mixture of it and a BSDF-weighted choice
-(:mod:`simgen.render.glossy`, in the light groups of ``GLOSSY_SELECTION``): a glossy coat
-mirrors a small far lamp that the illuminance-based ``p_j`` picks rarely.
+(:mod:`simgen.render.glossy`; in the light groups of ``GLOSSY_SELECTION`` of the scenes that
+turn it on): a glossy coat mirrors a small far lamp that the illuminance-based ``p_j`` picks
+rarely.
 
 Measured (``benchmarks/render_noise.py``, README "Render noise"): per-pixel noise without
 the denoiser at 160x90 and 16 spp, tunnel road / lower wall 0.45 / 0.50 (global) -> 0.15 /
@@ -96,8 +97,8 @@ KIND_AREA, KIND_SPOT, KIND_ENV = 0, 1, 2
 MIN_TABLE_COLUMNS = 8
 #: next-event estimates per path vertex, per light group (module docstring, "Light samples")
 LIGHT_SAMPLES = {"glare": 4, "ambient": 1, "all": 4}
-#: the BSDF-weighted emitter choice at glossy vertices, per light group
-#: (:mod:`simgen.render.glossy`)
+#: the BSDF-weighted emitter choice at glossy vertices (:mod:`simgen.render.glossy`): the light
+#: groups that take it in a scene that turns it on (``SceneDescription.glossy_selection``)
 GLOSSY_SELECTION = {"glare": True, "ambient": False, "all": True}
 
 
