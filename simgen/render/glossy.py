@@ -60,36 +60,36 @@ import numpy as np
 DEFENSIVE = 0.25
 
 
-def buffers(mi, table: dict, on, npad: int, f, u) -> dict:
+def buffers(mi, table: dict, on, npad: int, f, u, eps_g: np.ndarray, kinds: tuple) -> dict:
     """The per-emitter arrays of the glossy choice (the emitters' order of
     :func:`simgen.render.lights.emitter_table`, padded to ``npad``; ``f`` / ``u`` make opaque
     float / uint32 JIT arrays): the indices of the emitters ``on`` and their count, centres,
     bounding radii (area emitters; 0 for spots), ``EPS g_j``, the emitter-side bound's axis
     (unit: a planar area emitter's normal or a spot's beam axis; 0: no bound), a spot's
-    cut-off cosine (-2: not a spot), and 0 for the environment (no direction to weigh)."""
+    cut-off cosine (-2: not a spot), and 0 for the environment (no direction to weigh).
+    ``eps_g``: ``EPS g_j`` per emitter; ``kinds``: the table's (area, spot, environment) codes."""
     import drjit as dr
 
-    from simgen.render import lights as LS
-
+    area, spot, env = kinds
     on = np.asarray(on, bool)
     n = len(table["keys"])
     on_idx = np.flatnonzero(on)
     cen = np.zeros((npad, 3), np.float32)
     cen[:n] = table["centre"]
     not_env = np.zeros(npad, np.float32)
-    not_env[:n] = table["kind"] != LS.KIND_ENV
+    not_env[:n] = table["kind"] != env
     gsh = np.zeros(npad, np.float32)
-    gsh[:n] = LS.EPS * LS.global_share(table, on)
+    gsh[:n] = eps_g
     radius = np.zeros(npad, np.float32)
-    radius[:n] = np.where(table["kind"] == LS.KIND_AREA, np.sqrt(table["r2"]), 0.0)
+    radius[:n] = np.where(table["kind"] == area, np.sqrt(table["r2"]), 0.0)
     # the emitter's side of the glossy target: a planar area emitter's axis (front half-space),
     # a spot's beam axis and cut-off cosine (its cone); zero axis: no bound
     axn = np.linalg.norm(table["axis"], axis=1)
-    facing = (table["kind"] == LS.KIND_SPOT) | ((table["kind"] == LS.KIND_AREA) & (axn > 0.9))
+    facing = (table["kind"] == spot) | ((table["kind"] == area) & (axn > 0.9))
     axis = np.zeros((npad, 3), np.float32)
     axis[:n] = np.where(facing[:, None], table["axis"] / np.maximum(axn, 1e-12)[:, None], 0.0)
     cos_cut = np.full(npad, -2.0, np.float32)
-    cos_cut[:n] = np.where(table["kind"] == LS.KIND_SPOT, np.cos(table["cutoff"]), -2.0)
+    cos_cut[:n] = np.where(table["kind"] == spot, np.cos(table["cutoff"]), -2.0)
     return {"on_idx": u(np.pad(on_idx, (0, npad - len(on_idx)))),
             "n_on": dr.opaque(mi.UInt32, len(on_idx)),
             "centre": [f(cen[:, k]) for k in range(3)], "not_env": f(not_env),

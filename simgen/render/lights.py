@@ -374,7 +374,8 @@ def set_lights(integ, mi, scene, table: dict, on) -> None:
         "stride": dr.opaque(mi.UInt32, npad),
         "any": bool(on.any() and n), "cell_m": size, "cells": int(np.prod(dims)),
     }
-    integ.lights.update(GL.buffers(mi, table, on, npad, f, u))
+    integ.lights.update(GL.buffers(mi, table, on, npad, f, u, EPS * global_share(table, on),
+                                   (KIND_AREA, KIND_SPOT, KIND_ENV)))
 
 
 _CLASSES: dict = {}
