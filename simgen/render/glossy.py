@@ -37,9 +37,10 @@ branch the sample took): two passes over the emitters that are on, the first for
 second for the first emitter whose cumulative ``q`` passes ``u B``. The choice is monotone in
 ``u``, so the multi-jittered light samples stay stratified over the emitters, as in the spatial
 choice. A one-pass weighted reservoir (Chao 1982, Biometrika 69(3); one uniform rescaled at each
-step) was tried first: it scatters each emitter's share of ``u`` over many small intervals,
-loses that stratification, and raised the noise on the tunnel's high-albedo bus and car bodies
-(bus 1.02 -> 1.73 %, car05 1.32 -> 1.82 %, 400x225, 8 spp).
+step) was tried first: it scatters each emitter's share of ``u`` over many small intervals and
+loses that stratification. Tunnel, forced on, 400x225, 8 spp, after the denoiser: bus body /
+car05 body / car05 windows 1.73 / 1.82 / 2.24 % with the reservoir, 1.69 / 1.45 / 2.03 % with
+this draw, 1.02 / 1.32 / 1.56 % without the glossy choice (so the tunnel keeps it off).
 The estimate divides by ``p'_j``, which is at least ``G p_j > 0`` wherever the spatial choice
 could pick ``j``, so it stays unbiased. Multiple importance sampling uses ``p'_j`` on both
 strategies (Veach 1997, 9.2, power heuristic): the light estimate's own ``p'_j``, and for a
@@ -56,7 +57,9 @@ from __future__ import annotations
 
 import numpy as np
 
-#: ``G``: the share of the spatial choice in the glossy mixture (module docstring)
+#: ``G``: the share of the spatial choice in the glossy mixture (module docstring; a defensive
+#: share chosen, not tuned: it bounds the weight ``1 / p'_j`` by ``1 / (G p_j)``, 4x the spatial
+#: choice's)
 DEFENSIVE = 0.25
 
 
