@@ -30,11 +30,12 @@ MIN_FLAT = 30   # every part with at least this many flat pixels at 160 x 90 is 
 # on the same renders, benchmarks/render_noise.py at this size)
 KNOWN_MISS = {
     ("tunnel", "walkway_l", "noise"): "2.02 % [95 % interval 1.79-2.53] (53 flat px, a thin strip)",
-    ("night_road", "treeline_l", "noise"): "2.05 % [1.34-3.08] (58 flat px; albedo 0.03)",
-    ("night_road", "treeline_r", "mean"): "-1.50 % against a reference SE of 0.20 %",
+    # night road: with its glossy emitter choice (simgen/render/glossy.py), 2026-12-22 06:16
+    ("night_road", "treeline_l", "noise"): "2.12 % [1.54-3.00] (61 flat px; albedo 0.03)",
+    ("night_road", "treeline_r", "mean"): "-1.43 % against a reference SE of 0.19 %",
 }
-MEAN_NA = {("night_road", "hazard_car_windows"),   # reference SE 0.38 % (glossy)
-           ("night_road", "treeline_l")}           # reference SE 0.72 %
+MEAN_NA = {("night_road", "hazard_car_windows"),   # reference SE 0.41 % (glossy)
+           ("night_road", "treeline_l")}           # reference SE 0.71 %
 PARTS = {"tunnel": ("bus01_body", "ceiling", "road", "walkway_l", "walkway_r", "wall_l_lower",
                     "wall_l_upper", "wall_r_lower", "wall_r_upper"),
          "night_road": ("hazard_car_windows", "road", "treeline_l", "treeline_r", "verge_r")}
