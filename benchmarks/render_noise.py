@@ -46,7 +46,7 @@ measures that code (without the ``light_sampling`` argument). References are cac
 Usage: ``python benchmarks/render_noise.py [--scenes tunnel,night_road] [--size 400x225]
 [--spp 8] [--reference spatial|path] [--ref-spp 36] [--ref-seeds 8] [--path-spp 256]
 [--light-sampling spatial|global] [--denoiser auto|oidn|none] [--no-part-filter]
-[--adaptive-spp 0.5] [--glare-spp-factor 1,2,3,4]
+[--adaptive-spp 0.5] [--glare-spp-factor 1,2,3,4] [--no-glossy-selection | --glossy-selection]
 [--min-pixels 100] [--json]``.
 """
 
@@ -73,7 +73,7 @@ REF_SEED0 = 101
 
 
 def _render(desc, w, h, spp, seed, variant, denoiser, light_sampling, part_filter=True,
-            adaptive_spp=0.0, glare_factor=1.0):
+            adaptive_spp=0.0, glare_factor=1.0, glossy_selection=None):
     """``render_description`` with ``light_sampling`` where this checkout has it (a checkout
     from before spatial light sampling renders with Mitsuba's path integrator)."""
     import inspect
@@ -87,6 +87,8 @@ def _render(desc, w, h, spp, seed, variant, denoiser, light_sampling, part_filte
         kw["adaptive_spp"] = adaptive_spp
     if glare_factor != 1.0:
         kw["group_spp_factor"] = {"glare": glare_factor}
+    if glossy_selection is not None:
+        kw["glossy_selection"] = glossy_selection
     return render_description(desc, w, h, spp, seed, 0, variant, **kw)
 
 
@@ -128,12 +130,14 @@ def _path_check(yp: np.ndarray, ybar: np.ndarray, q: np.ndarray) -> tuple:
 def measure(scene: str, w: int, h: int, spp: int, ref_spp: int, light_sampling: str,
             denoiser: str, cache: Path, min_pixels: int, part_filter: bool = True,
             ref_kind: str = "spatial", ref_seeds: int = 8, path_spp: int = 256,
-            adaptive_spp: float = 0.0, glare_factors=(1.0,)) -> list:
+            adaptive_spp: float = 0.0, glare_factors=(1.0,),
+            glossy_selection: bool | None = None) -> list:
     """One result per glare-spp factor (module docstring), the renders interleaved."""
     v = select_variant()
     desc = build_scene(scene, 0, 0)
     for gf in glare_factors:  # warm-up: kernel compilation
-        _render(desc, w, h, spp, 9, v, denoiser, light_sampling, part_filter, adaptive_spp, gf)
+        _render(desc, w, h, spp, 9, v, denoiser, light_sampling, part_filter, adaptive_spp, gf,
+                glossy_selection)
     runs = {gf: {"frames": [], "groups": [], "secs": [], "cpu": [], "meta": None}
             for gf in glare_factors}
     for s in (1, 2):
@@ -141,7 +145,7 @@ def measure(scene: str, w: int, h: int, spp: int, ref_spp: int, light_sampling: 
             r = runs[gf]
             t0, c0 = time.perf_counter(), time.process_time()
             fr = _render(desc, w, h, spp, s, v, denoiser, light_sampling, part_filter,
-                         adaptive_spp, gf)
+                         adaptive_spp, gf, glossy_selection)
             r["secs"].append(time.perf_counter() - t0)
             r["cpu"].append(time.process_time() - c0)
             r["frames"].append(fr.glare_scene() @ YW)
@@ -157,12 +161,12 @@ def measure(scene: str, w: int, h: int, spp: int, ref_spp: int, light_sampling: 
     names = np.array(ref["names"] + ["<none>"])[ref["part_index"]]
     return [_result(scene, w, h, spp, ref_kind, ref_spp, ref_seeds, path_spp, light_sampling,
                     denoiser, part_filter, adaptive_spp, gf, runs[gf], ref, ys, ybar, names,
-                    path, min_pixels) for gf in glare_factors]
+                    path, min_pixels, glossy_selection) for gf in glare_factors]
 
 
 def _result(scene, w, h, spp, ref_kind, ref_spp, ref_seeds, path_spp, light_sampling,
             denoiser, part_filter, adaptive_spp, gf, run, ref, ys, ybar, names, path,
-            min_pixels) -> dict:
+            min_pixels, glossy_selection=None) -> dict:
     Ya, Yb = run["frames"]
     groups = run["groups"]
     parts = {}
@@ -195,6 +199,7 @@ def _result(scene, w, h, spp, ref_kind, ref_spp, ref_seeds, path_spp, light_samp
             "ref_seeds": ref_seeds if ref_kind == "spatial" else 1, "path_spp": path_spp,
             "light_sampling": light_sampling, "denoiser": denoiser, "part_filter": part_filter,
             "adaptive_spp": adaptive_spp, "glare_spp_factor": gf,
+            "glossy_selection": glossy_selection,
             "group_spp": (run["meta"] or {}).get("group_spp"),
             "render_s_per_frame": float(np.mean(run["secs"])), "render_cpu_s_per_frame":
             float(np.mean(run["cpu"])), "render_cpu_s": [float(c) for c in run["cpu"]],
@@ -227,10 +232,17 @@ def main(argv=None) -> int:
                     help="render_description's adaptive_spp (0: off)")
     ap.add_argument("--glare-spp-factor", default="1",
                     help="comma-separated factors of the glare group's spp (ambient at --spp)")
+    gsel = ap.add_mutually_exclusive_group()
+    gsel.add_argument("--no-glossy-selection", action="store_true",
+                      help="without the BSDF-weighted emitter choice at glossy vertices (the "
+                      "renders only; the reference keeps the scene's default)")
+    gsel.add_argument("--glossy-selection", action="store_true",
+                      help="with it in every scene (the renders only)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     w, h = (int(x) for x in a.size.lower().split("x"))
     factors = tuple(float(x) for x in a.glare_spp_factor.split(","))
+    gs = False if a.no_glossy_selection else True if a.glossy_selection else None
     if a.json:   # Mitsuba's warnings (e.g. a sample count rounded up) go to stdout
         import mitsuba as mi
 
@@ -239,7 +251,7 @@ def main(argv=None) -> int:
     res = [r for s in a.scenes.split(",")
            for r in measure(s, w, h, a.spp, a.ref_spp, a.light_sampling, a.denoiser, a.cache,
                             a.min_pixels, not a.no_part_filter, a.reference, a.ref_seeds,
-                            a.path_spp, a.adaptive_spp, factors)]
+                            a.path_spp, a.adaptive_spp, factors, gs)]
     if a.json:
         print(json.dumps(res, indent=1))
         return 0
@@ -250,7 +262,8 @@ def main(argv=None) -> int:
         print(f"{r['scene']} {r['size']} {r['spp']} spp, light sampling {r['light_sampling']}, "
               f"denoiser {r['denoiser']}, part filter {'on' if r['part_filter'] else 'off'}, "
               f"adaptive spp {r['adaptive_spp']}, glare spp x{r['glare_spp_factor']:g} "
-              f"(group spp {r['group_spp']}): "
+              f"(group spp {r['group_spp']}), glossy selection "
+              f"{ {False: 'off', True: 'on', None: 'default'}[r['glossy_selection']]}: "
               f"{r['render_s_per_frame']:.2f} s/frame "
               f"({r['render_cpu_s_per_frame']:.2f} CPU s: "
               f"{' / '.join(f'{c:.2f}' for c in r['render_cpu_s'])}) (reference {ref})")

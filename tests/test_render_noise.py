@@ -44,8 +44,8 @@ KNOWN_MISS = {
     ("night_road", "hazard_car_windows", "noise"): "2.38 % [1.18-6.97] (39 flat px, glossy; "
                                                    "1.99 % with the glare group at spp)",
 }
-MEAN_NA = {("night_road", "hazard_car_windows"),   # reference SE 0.38 % (glossy)
-           ("night_road", "treeline_l")}           # reference SE 0.72 %
+MEAN_NA = {("night_road", "hazard_car_windows"),   # reference SE 0.41 % (glossy)
+           ("night_road", "treeline_l")}           # reference SE 0.71 %
 PARTS = {"tunnel": ("bus01_body", "ceiling", "road", "walkway_l", "walkway_r", "wall_l_lower",
                     "wall_l_upper", "wall_r_lower", "wall_r_upper"),
          "night_road": ("hazard_car_windows", "road", "treeline_l", "treeline_r", "verge_r")}

@@ -257,7 +257,8 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
                        light_samples: int | None = None,
                        part_filter: bool = True,
                        adaptive_spp: float = 0.0,
-                       group_spp_factor: dict | None = None) -> RenderedFrame:
+                       group_spp_factor: dict | None = None,
+                       glossy_selection: bool | None = None) -> RenderedFrame:
     """Render a built :class:`SceneDescription` (see module docstring). ``groups_to_render``
     may also contain ``"all"``: every emitter on in one render (used to check linearity).
     ``denoiser`` (default: ``desc.denoiser``) is ``"oidn"``, ``"none"`` or ``"auto"``
@@ -271,7 +272,10 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     ``group_spp_factor`` (``{"glare": 3.0}``): a light group's samples per pixel, as a multiple
     of ``spp`` (:func:`group_spp`; default: every group at ``spp``): the samples go where the
     noise is (the demo's remaining render noise is the glare group's; README, "Render noise").
-    Labels and the auxiliary and seen-emission passes do not depend on it."""
+    Labels and the auxiliary and seen-emission passes do not depend on it. ``glossy_selection``
+    (spatial only): the BSDF-weighted emitter choice at glossy vertices in every group (default:
+    where the scene's ``desc.glossy_selection`` (recipe ``render.glossy_selection``) is on, the
+    groups of ``lights.GLOSSY_SELECTION``)."""
     denoiser = DN.resolve(desc.denoiser if denoiser is None else denoiser)
     light_sampling = LS.resolve(light_sampling, variant)
     adaptive_spp = AD.check_fraction(adaptive_spp)
@@ -371,7 +375,9 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     if light_sampling == "spatial":
         paths = {g: LS.integrator(mi, int(desc.max_depth), bool(split),
                                   LS.LIGHT_SAMPLES[g] if light_samples is None
-                                  else int(light_samples))
+                                  else int(light_samples),
+                                  LS.GLOSSY_SELECTION[g] and bool(desc.glossy_selection)
+                                  if glossy_selection is None else bool(glossy_selection))
                  for g in ("glare", "ambient", "all") if g in groups_to_render}
         if set(groups_to_render) & {"glare", "ambient", "all"}:
             # before any group is switched off: the table keeps every sampling weight
@@ -392,6 +398,8 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
                     "light_sampling": light_sampling,
                     "light_samples": ({g: paths[g].nl for g in paths}
                                       if light_sampling == "spatial" else None),
+                    "glossy_selection": ({g: paths[g].glossy for g in paths}
+                                         if light_sampling == "spatial" else None),
                     "adaptive_spp": ({"fraction": adaptive_spp, "tile_px": AD.TILE,
                                       "first_pass_spp": 2 * AD.first_pass_spp(spp,
                                                                               adaptive_spp),
