@@ -5,6 +5,7 @@ explained share (once the tone nuisance and scene changes are set aside) and sce
 
     python examples/gap_real_pairs.py [--pairs DIR] [--width 200] [--limit N] [--json OUT.json]
         [--lines | --no-lines] [--stack | --no-stack] [--second-split | --no-second-split] [--blind-only]
+        [--reentry | --no-reentry]
         [--only 20.jpg,44.jpg]
 """
 
@@ -25,7 +26,7 @@ PAIRS = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "rea
 
 
 def _one(job) -> dict:
-    flare, clear, width, cands, lines, stack, second, blind = job
+    flare, clear, width, cands, lines, stack, second, blind, reentry = job
     from simgen.gap import streaks
 
     if lines is not None:
@@ -38,6 +39,8 @@ def _one(job) -> dict:
         streaks.SECOND_SPLIT = second
     if blind is not None:
         streaks.BLIND_ONLY = blind
+    if reentry is not None:
+        streaks.REENTRY = reentry
     _, rep = diagnose_pair(flare, clear, width, cands)
     v = rep["verdict"]
     return {"pair": f"{flare.name} / {clear.name}", "verdict": v["kind"],
@@ -76,6 +79,11 @@ def main(argv=None) -> int:
     ap.add_argument("--blind-only", dest="blind", action="store_true", default=None,
                     help="the second split admits a spike only where the first split is blind "
                          "to it (streaks.BLIND_ONLY; off by default)")
+    ap.add_argument("--reentry", action="store_true", default=None,
+                    help="offer the candidates again that a spike dropped by the backward "
+                         "elimination had pushed out (streaks.REENTRY, the default)")
+    ap.add_argument("--no-reentry", dest="reentry", action="store_false",
+                    help="one pass of selection and elimination (the rule before)")
     ap.add_argument("--only", default="", help="comma-separated flare names only (e.g. 20.jpg)")
     a = ap.parse_args(argv)
     pairs = read_pairs(a.pairs)[: a.limit or None]
@@ -85,7 +93,8 @@ def main(argv=None) -> int:
     cands = [c for c in a.candidates.split(",") if c]
     rows = []
     print("| pair | verdict | explained (held-out) | scene change |\n|---|---|---|---|")
-    jobs = [(f, c, a.width, cands, a.lines, a.stack, a.second, a.blind) for f, c in pairs]
+    jobs = [(f, c, a.width, cands, a.lines, a.stack, a.second, a.blind, a.reentry)
+            for f, c in pairs]
     if a.workers > 1:
         from multiprocessing import Pool
 

@@ -134,6 +134,8 @@ SEG_PX = 16.0  # ... if its gain is spread along it: in segments this long (a ti
 TRIM_SEGMENTS = 1  # ... without this many with the largest gain ...
 SEG_SHARE = 0.25  # ... it still lowers the SSE by this share of the penalty
 BLIND_ONLY = False  # ... and only where the first split is blind to it (off: 52-pair loss)
+REENTRY = True  # the columns an eliminated spike pushed out are offered again (stepwise) ...
+MAX_REENTRY = 3  # ... in at most this many more passes
 
 
 def fit_halves(ys: np.ndarray, xs: np.ndarray, tile_px: int) -> tuple[np.ndarray, np.ndarray]:
@@ -153,7 +155,8 @@ def fit_halves(ys: np.ndarray, xs: np.ndarray, tile_px: int) -> tuple[np.ndarray
 
 
 def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support,
-            seg: np.ndarray | None = None, halves_b: np.ndarray | None = None) -> np.ndarray:
+            seg: np.ndarray | None = None, halves_b: np.ndarray | None = None,
+            barred: np.ndarray | None = None) -> np.ndarray:
     """Greedy non-negative forward selection of the columns of ``B`` (weighted basis, CSC,
     rows sorted in each column) for ``y``: the column with the largest drop of the squared
     residual joins while that drop exceeds ``penalty`` (per column) *and* a quarter of it on
@@ -216,6 +219,8 @@ def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support,
             shape = shape | (on_b & (trim > SEG_SHARE * penalty))
         ok = (g > penalty) & shape & (support >= MIN_SUPPORT_PX)
         ok[active] = False
+        if barred is not None:
+            ok &= ~barred
         if not ok.any():
             break
         j = int(np.argmax(np.where(ok, g, -1.0)))
@@ -278,7 +283,6 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     penalty = np.array([(2.0 if e["kind"] == "shared" else 3.0) * p1 for e, _ in cols])
     geo = [_geometry(ys.astype(float), xs.astype(float), e["centre"][0], e["centre"][1], a)
            for e, a in cols]
-    best = None
     # no extrapolation towards the source: a spike is flat from its emitter out to the nearest
     # fit pixel that sees it (within its FWHM at the wider grid width), never brighter inside
     # the basis is sparse: per column, the pixels ahead of its emitter (for a point emitter,
@@ -296,6 +300,7 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
         near.append((idx, pj))
     core = np.array(core)
     k_all = len(cols)
+    grid = []  # (width, fall-off, weighted basis, support) over WIDTHS_PX x FALLOFFS
     for width in WIDTHS_PX:
         s = width / 2.3548
         rows, vals, cnt, logal, segs = [], [], [], [], []
@@ -317,7 +322,23 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
         for fall in FALLOFFS:
             B = sparse.csc_matrix((vals * (np.exp(-fall * logal) * w[rows]), rows, indptr),
                                   shape=(n, k_all))
-            amp = _select(B, y, halves, penalty, support, segs, halves_b)
+            grid.append((width, fall, B, support, segs))
+    lr = np.log(np.clip(real[ys, xs], 1e-12, None))
+    s0 = sim0[ys, xs]
+    ysf, xsf = ys.astype(float), xs.astype(float)
+
+    def log_gap(Bk, sel, colour):
+        """The fit tiles' log gap per half of split ``a`` with the spikes ``Bk[:, sel]``."""
+        add = Bk[:, sel].sum(axis=1)[:, None] * colour[None, :]
+        q = ((lr - np.log(np.clip(s0 + add, 1e-12, sat))) ** 2).sum(axis=1)
+        return np.array([q[halves].sum(), q[~halves].sum()])
+
+    def one_pass(barred):
+        """Selection, refinement, fine grid and elimination with the columns ``barred`` out;
+        ``None`` when the selection keeps none."""
+        best = None
+        for width, fall, B, support, segs in grid:
+            amp = _select(B, y, halves, penalty, support, segs, halves_b, barred)
             k_on = int((amp > 0).sum())
             sse = float(((y - B @ amp) ** 2).sum())
             bic = n * np.log(max(sse, 1e-300) / n) + 2 * k_on * np.log(n)
@@ -328,104 +349,120 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
                 colour = np.clip((yc * f[:, None]).sum(0) / ((f * f).sum() + 1e-30), 0, None)
                 colour = colour / colour.mean() if colour.mean() > 0 else np.ones(3)
                 best = (bic, width, fall, amp, colour)
-    if best is None:
-        return None
-    _, width, fall, amp, colour = best
-    lr = np.log(np.clip(real[ys, xs], 1e-12, None))
-    s0 = sim0[ys, xs]
-    # refine each kept spike's direction and offset (a line one pixel off its streak explains
-    # little of it), one spike at a time against the others, then the amplitudes again
-    on = np.flatnonzero(amp > 0)
-    ysf, xsf = ys.astype(float), xs.astype(float)
+        if best is None:
+            return None
+        _, width, fall, amp, colour = best
+        # refine each kept spike's direction and offset (a line one pixel off its streak
+        # explains little of it), one spike at a time against the others, then the amplitudes
+        on = np.flatnonzero(amp > 0)
 
-    def column(e, a, off, c0):
-        cy = e["centre"][0] + off * np.cos(a)
-        cx = e["centre"][1] - off * np.sin(a)
-        al, ac = _geometry(ysf, xsf, cy, cx, a)
-        return _profile(al, ac, width, fall, _shifted_projection(e, a, cy, cx), c0) * w, (cy, cx)
+        def column(e, a, off, c0):
+            cy = e["centre"][0] + off * np.cos(a)
+            cx = e["centre"][1] - off * np.sin(a)
+            al, ac = _geometry(ysf, xsf, cy, cx, a)
+            return _profile(al, ac, width, fall, _shifted_projection(e, a, cy, cx), c0) * w
 
-    cols = list(cols)
-    B = np.stack([column(cols[j][0], cols[j][1], 0.0, core[j])[0] for j in on], axis=1)
-    a_on = amp[on].copy()
-    for i, j in enumerate(on):
-        r = y - B @ a_on + B[:, i] * a_on[i]
-        e, a = cols[j]
-        bestg, bestc = -1.0, None
-        for da in np.deg2rad([0.0] if e["kind"] == "shared" else REFINE_DEG):
-            # a line shifted across by ``off`` has the same along-coordinate and its
-            # across-coordinate less ``off`` (that of :func:`column`): the geometry once per
-            # direction, on the pixels ahead of the emitter (and, for a point emitter, within
-            # the cut of the widest shift; the spike is 0 elsewhere)
-            al0, ac0 = _geometry(ysf, xsf, e["centre"][0], e["centre"][1], a + da)
-            sub = al0 > 0
-            if e.get("pixels") is None:
-                sub &= np.abs(ac0) < CUT_SIGMA * width / 2.3548 + np.abs(REFINE_OFFSET_PX).max()
-            sub = np.flatnonzero(sub)
-            pw = np.maximum(al0[sub], core[j]) ** (-fall)
-            ws, rs, acs = w[sub], r[sub], ac0[sub]
-            pj0 = _projection(e, a + da)
-            for off in REFINE_OFFSET_PX:
-                b = _cross(acs - off, width / 2.3548, None if pj0 is None else pj0 - off) * pw * ws
-                c = float(b @ rs)
-                g = c * c / (float(b @ b) + 1e-30) if c > 0 else 0.0
-                if g > bestg:
-                    cen = (e["centre"][0] + off * np.cos(a + da),
-                           e["centre"][1] - off * np.sin(a + da))
-                    bestg, bestc = g, ((sub, b), a + da, cen)
-        full = np.zeros(y.size)
-        full[bestc[0][0]] = bestc[0][1]
-        bestc = (full,) + bestc[1:]
-        B[:, i] = bestc[0]
-        cols[j] = ({"centre": [float(bestc[2][0]), float(bestc[2][1])], "kind": e["kind"],
-                    "pixels": e.get("pixels")}, bestc[1])
-        a_on[i] = max(float(bestc[0] @ r) / (float(bestc[0] @ bestc[0]) + 1e-30), 0.0)
+        cl = list(cols)
+        B = np.stack([column(cl[j][0], cl[j][1], 0.0, core[j]) for j in on], axis=1)
+        a_on = amp[on].copy()
+        for i, j in enumerate(on):
+            r = y - B @ a_on + B[:, i] * a_on[i]
+            e, a = cl[j]
+            bestg, bestc = -1.0, None
+            for da in np.deg2rad([0.0] if e["kind"] == "shared" else REFINE_DEG):
+                # a line shifted across by ``off`` has the same along-coordinate and its
+                # across-coordinate less ``off`` (that of :func:`column`): the geometry once
+                # per direction, on the pixels ahead of the emitter (and, for a point emitter,
+                # within the cut of the widest shift; the spike is 0 elsewhere)
+                al0, ac0 = _geometry(ysf, xsf, e["centre"][0], e["centre"][1], a + da)
+                sub = al0 > 0
+                if e.get("pixels") is None:
+                    sub &= np.abs(ac0) < CUT_SIGMA * width / 2.3548 + \
+                        np.abs(REFINE_OFFSET_PX).max()
+                sub = np.flatnonzero(sub)
+                pw = np.maximum(al0[sub], core[j]) ** (-fall)
+                ws, rs, acs = w[sub], r[sub], ac0[sub]
+                pj0 = _projection(e, a + da)
+                for off in REFINE_OFFSET_PX:
+                    b = _cross(acs - off, width / 2.3548,
+                               None if pj0 is None else pj0 - off) * pw * ws
+                    c = float(b @ rs)
+                    g = c * c / (float(b @ b) + 1e-30) if c > 0 else 0.0
+                    if g > bestg:
+                        cen = (e["centre"][0] + off * np.cos(a + da),
+                               e["centre"][1] - off * np.sin(a + da))
+                        bestg, bestc = g, ((sub, b), a + da, cen)
+            full = np.zeros(y.size)
+            full[bestc[0][0]] = bestc[0][1]
+            B[:, i] = full
+            cl[j] = ({"centre": [float(bestc[2][0]), float(bestc[2][1])], "kind": e["kind"],
+                      "pixels": e.get("pixels")}, bestc[1])
+            a_on[i] = max(float(full @ r) / (float(full @ full) + 1e-30), 0.0)
 
-    # then the width and fall-off of the kept spikes on a finer grid
-    geo_on = [_geometry(ysf, xsf, cols[j][0]["centre"][0], cols[j][0]["centre"][1], cols[j][1])
-              for j in on]
-    proj_on = [_projection(*cols[j]) for j in on]
-    core_on = core[on]
-    fine = None
-    for wd in FINE_WIDTHS_PX:
-        for fo in FINE_FALLOFFS:
-            Bf = np.stack([_profile(al, ac, wd, fo, pj, c0)
-                           for (al, ac), pj, c0 in zip(geo_on, proj_on, core_on)],
-                          axis=1) * w[:, None]
-            a_f = _nnls_tall(Bf, y)
-            # judged on the fit pixels' log gap, the score of the diagnosis
-            add = (Bf @ a_f / w)[:, None] * colour[None, :]
-            for k in SCALES:  # and one common scale (the linearised fit's bias)
-                g = float(((lr - np.log(np.clip(s0 + k * add, 1e-12, sat))) ** 2).sum())
-                if fine is None or g < fine[0]:
-                    fine = (g, wd, fo, a_f * k)
-    _, width, fall, a_on = fine
-    # backward elimination on the fit pixels' log gap, the diagnosis's score: a spike stays
-    # only while it lowers it (the linear fit of the thin part can take a line that the log
-    # gap does not want); the spike of least worth goes first
-    Bk = np.stack([_profile(al, ac, width, fall, pj, c0)
-                   for (al, ac), pj, c0 in zip(geo_on, proj_on, core_on)], axis=1) * a_on[None, :]
-    keep = a_on > 0
+        # then the width and fall-off of the kept spikes on a finer grid
+        geo_on = [_geometry(ysf, xsf, cl[j][0]["centre"][0], cl[j][0]["centre"][1], cl[j][1])
+                  for j in on]
+        proj_on = [_projection(*cl[j]) for j in on]
+        core_on = core[on]
+        fine = None
+        for wd in FINE_WIDTHS_PX:
+            for fo in FINE_FALLOFFS:
+                Bf = np.stack([_profile(al, ac, wd, fo, pj, c0)
+                               for (al, ac), pj, c0 in zip(geo_on, proj_on, core_on)],
+                              axis=1) * w[:, None]
+                a_f = _nnls_tall(Bf, y)
+                # judged on the fit pixels' log gap, the score of the diagnosis
+                add = (Bf @ a_f / w)[:, None] * colour[None, :]
+                for k in SCALES:  # and one common scale (the linearised fit's bias)
+                    g = float(((lr - np.log(np.clip(s0 + k * add, 1e-12, sat))) ** 2).sum())
+                    if fine is None or g < fine[0]:
+                        fine = (g, wd, fo, a_f * k)
+        _, width, fall, a_on = fine
+        # backward elimination on the fit pixels' log gap, the diagnosis's score: a spike
+        # stays only while it lowers it (the linear fit of the thin part can take a line that
+        # the log gap does not want); the spike of least worth goes first
+        Bk = np.stack([_profile(al, ac, width, fall, pj, c0)
+                       for (al, ac), pj, c0 in zip(geo_on, proj_on, core_on)],
+                      axis=1) * a_on[None, :]
+        keep = a_on > 0
+        g_cur = log_gap(Bk, keep, colour)
+        while keep.sum():
+            worth = []
+            for i in np.flatnonzero(keep):
+                k2 = keep.copy()
+                k2[i] = False
+                worth.append((float((log_gap(Bk, k2, colour) - g_cur).sum()), i))
+            v, i = min(worth)
+            if v > 0:
+                break
+            keep[i] = False
+            g_cur = log_gap(Bk, keep, colour)
+        return {"on": on, "keep": keep, "cols": cl, "a_on": np.where(keep, a_on, 0.0),
+                "width": width, "fall": fall, "colour": colour, "geo_on": geo_on,
+                "proj_on": proj_on, "core_on": core_on, "g_cur": g_cur, "gap": float(g_cur.sum())}
 
-    def log_gap(sel):
-        add = Bk[:, sel].sum(axis=1)[:, None] * colour[None, :]
-        q = ((lr - np.log(np.clip(s0 + add, 1e-12, sat))) ** 2).sum(axis=1)
-        return np.array([q[halves].sum(), q[~halves].sum()])
-
-    g_cur = log_gap(keep)
-    while keep.sum():
-        worth = []
-        for i in np.flatnonzero(keep):
-            k2 = keep.copy()
-            k2[i] = False
-            worth.append((float((log_gap(k2) - g_cur).sum()), i))
-        v, i = min(worth)
-        if v > 0:
+    # stepwise with re-entry (REENTRY, module docstring): the columns the elimination dropped
+    # are barred and the rest re-offered, until a pass drops none; the pass of the lowest fit
+    # tiles' log gap is kept
+    barred = np.zeros(k_all, bool)
+    res = one_pass(barred)
+    passes = [res] if res is not None else []
+    while REENTRY and res is not None and len(passes) <= MAX_REENTRY:
+        dropped = res["on"][~res["keep"]]
+        if not dropped.size:
             break
-        keep[i] = False
-        g_cur = log_gap(keep)
-    if not keep.any():
+        barred[dropped] = True
+        res = one_pass(barred)
+        if res is not None:
+            passes.append(res)
+    passes = [p for p in passes if p["keep"].any()]
+    if not passes:
         return None
-    a_on = np.where(keep, a_on, 0.0)
+    res = min(passes, key=lambda p: p["gap"])
+    on, cols, a_on, width, fall, colour = (res[k] for k in ("on", "cols", "a_on", "width",
+                                                             "fall", "colour"))
+    geo_on, proj_on, core_on, g_cur = (res[k] for k in ("geo_on", "proj_on", "core_on",
+                                                         "g_cur"))
     # the chromatic form (spikes stretched with wavelength, simgen.gap.streaks_chroma) when it
     # wins on the fit tiles' log gap by more than its one extra parameter's BIC penalty
     chroma = fit_chromatic(geo_on, proj_on, core_on, a_on, width, fall, w, thin, lr, s0, sat,
