@@ -354,3 +354,64 @@ def test_the_second_split_does_not_overrule_the_first(deg, cy, cx, monkeypatch):
     assert fit_line(deg, cy, cx, False)[0] > 0.02
     amp40, share40, _ = fit_line(40.0, cy=40.3, cx=30.6, dark_small_half=True)
     assert share40 == 0.0 and amp40 > 0.02, (share40, amp40)
+
+
+def test_a_line_pushed_out_by_an_eliminated_spike_comes_back(monkeypatch):
+    """Stepwise selection with re-entry (``REENTRY``), on arrays written here: a line from the
+    lamp at 0 degrees (FWHM 1.2 px, 0.03) and one at 90 degrees, and behind the lamp, along
+    the first line's extension, a dark band (the real 0.08 below the base, 16 px wide, 100 px
+    long) with a gap on the line: the thin part (the excess less its median) sees a line
+    there that the excess does not have. A candidate spike from 100 px behind the lamp at 0
+    degrees covers both; at fall-off 0 it has the larger drop of the linear fit, joins first
+    and takes the line's light (its amplitude is above the line's: the line no longer passes
+    ``_select``), and the
+    backward elimination on the log gap then drops it (it lights the band's gap, where the
+    excess is none). With one pass (the rule before) the 0-degree line is lost (held-out
+    share of its light at most 0.1; measured 2026-12-22: 0.00); with re-entry the dropped
+    spike is barred and the line offered again: kept, held-out share at least 0.95 (0.999),
+    and the spike from behind is not."""
+    import simgen.gap.streaks as streaks
+
+    rng = np.random.default_rng(4)
+    yy, xx = np.mgrid[:H, :W].astype(np.float64)
+    lamp = np.hypot(yy - LAMP[0], xx - LAMP[1]) <= 2.5
+    sim0 = np.repeat((0.2 + 0.02 * np.sin(xx / 23.0) * np.cos(yy / 17.0))[:, :, None], 3, 2)
+    s = 1.2 / 2.3548
+    dy, dx = yy - LAMP[0], xx - LAMP[1]
+    line = np.where(dx > 0, 0.03 * np.exp(-0.5 * (dy / s) ** 2), 0.0)
+    down = np.where(dy > 0, 0.03 * np.exp(-0.5 * (dx / s) ** 2), 0.0)
+    band = (dx < -3) & (dx > -100) & (np.abs(dy) < 8)
+    gap = np.where(band, -0.08 * (1.0 - np.exp(-0.5 * (dy / s) ** 2)), 0.0)
+    real = sim0 + (line + down + gap)[:, :, None] + rng.normal(0.0, 0.002, sim0.shape)
+    real[lamp] = sim0[lamp] = 1.0
+    fit = ((yy // TILE + xx // TILE) % 2 == 0) & ~lamp
+    behind = [LAMP[0], LAMP[1] - 100.0]
+    ems = [{"centre": list(LAMP), "angles": [0.0, np.pi / 2], "kind": "free"},
+           {"centre": behind, "angles": [0.0], "kind": "free"}]
+    test = ~fit & ~lamp & (dx > 3)
+
+    def fit_lines(reentry):
+        monkeypatch.setattr(streaks, "REENTRY", reentry)
+        m = streaks.fit_source_spikes(real, sim0, np.repeat(fit[:, :, None], 3, 2), lamp, TILE,
+                                      emitters=[dict(e) for e in ems])
+        got = m["field"].mean(axis=2)
+        share = float(1.0 - ((line - got)[test] ** 2).sum() / (line[test] ** 2).sum())
+        kept = {(tuple(np.round(o, 1)), round(a % 360.0))
+                for sp in m["spikes"] for o, a in zip(sp["origins"], sp["angles_deg"])}
+        return share, kept
+
+    picks = []
+    select = streaks._select
+    monkeypatch.setattr(streaks, "_select", lambda *a: picks.append(select(*a)) or picks[-1])
+    share0, kept0 = fit_lines(False)
+    # at fall-off 0 (the lines' own) on both grid widths the spike from behind (column 2)
+    # joins and the 0-degree line (column 0) does not
+    flat = picks[:: len(streaks.FALLOFFS)]
+    assert streaks.FALLOFFS[0] == 0.0 and len(flat) == len(streaks.WIDTHS_PX)
+    assert all(p[2] > 0 and p[0] == 0 for p in flat), picks
+    assert share0 <= 0.1, (share0, kept0)
+    assert not any(o[1] < 50 for o, _ in kept0), kept0  # the spike from behind: eliminated
+    share1, kept1 = fit_lines(True)
+    assert share1 >= 0.95, (share1, kept1)
+    assert any(abs(o[1] - LAMP[1]) < 3 and a in (0, 360) for o, a in kept1), kept1
+    assert not any(o[1] < 50 for o, _ in kept1), kept1

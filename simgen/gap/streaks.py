@@ -88,6 +88,17 @@ linear fit of the thin part can take a line the log gap does not want); the leas
 goes first. (Requiring a rise on each of
 the two halves of the fit tiles dropped true rays of the test's streaks.)
 
+Re-entry (``REENTRY``; stepwise selection, Efroymson, "Multiple regression analysis", in
+Ralston & Wilf (eds.), *Mathematical Methods for Digital Computers*, Wiley, 1960): a spike the
+elimination drops may have pushed other candidates out of the greedy selection (they were
+rejected while it held their light). Then the dropped spikes are barred and the whole pass
+(the selection on the grid with the same tests, the refinement, the fine grid, the
+elimination) is run again, until a pass drops none, at most ``MAX_REENTRY`` more; of the passes
+the one of the lowest log gap on the fit tiles is kept. (In Efroymson's procedure a removed
+variable may enter again, an F-to-enter above the F-to-remove preventing a cycle; here the
+entry test, the linear fit of the thin part, and the removal test, the log gap, differ, so a
+dropped spike would join again at once: it stays out.)
+
 Chromatic form (:mod:`simgen.gap.streaks_chroma`): after the elimination, the colour is
 refitted on the kept spikes, and spikes stretched with wavelength (width and a length
 envelope) replace the mono ones when they win on the fit tiles' log gap by more than the BIC
