@@ -97,7 +97,10 @@ elimination) is run again, until a pass drops none, at most ``MAX_REENTRY`` more
 the one of the lowest log gap on the fit tiles is kept. (In Efroymson's procedure a removed
 variable may enter again, an F-to-enter above the F-to-remove preventing a cycle; here the
 entry test, the linear fit of the thin part, and the removal test, the log gap, differ, so a
-dropped spike would join again at once: it stays out.)
+dropped spike would join again at once: it stays out.) On the 52 shared pairs (2026-12-22,
+README) ``starburst`` 27 -> 28, median held-out share 0.496 -> 0.516, mean change +0.007
+[-0.001, +0.017]; ``68.jpg`` 0.32 -> 0.52 (its stacked line is kept again). With
+``BLIND_ONLY`` too: 27, 3 pairs up and 5 down against re-entry alone.
 
 Chromatic form (:mod:`simgen.gap.streaks_chroma`): after the elimination, the colour is
 refitted on the kept spikes, and spikes stretched with wavelength (width and a length
