@@ -20,7 +20,11 @@ within ``ON_HALF_PX`` of ``o`` less the *median* of its bin means between ``SIDE
 ``SIDE_OUT_PX`` of ``o`` on both sides (its parallel neighbours: a median, so that a textured
 side does not count); the ray's contrast at ``o`` is the mean over its segments without the
 ``TRIM_SEGMENTS`` largest (a bright blob the ray crosses lights one or two segments, a line
-many; at least ``MIN_SEGMENTS`` more seen), and the ray's contrast the largest over
+many; at least ``MIN_SEGMENTS`` segments seen; the stacked lines' offsets below ask
+``MIN_SEGMENTS`` more than the trimmed: ``MIN_SEGMENTS + TRIM_SEGMENTS`` on the rays too
+lowered 5 of the 52 shared pairs' held-out shares and raised 2, mean change -0.005, 95 % pair
+bootstrap interval [-0.012, +0.000], ``starburst`` 28 either way, 2026-12-22, README), and the
+ray's contrast the largest over
 ``|o| <= MAX_OFFSET_PX`` in ``OFFSET_STEP_PX`` steps (a line passing near, not through, the emitter's centre).
 The null spread is that of the same statistic over all directions (most directions hold no
 spike): ``z = (c - median) / (1.4826 MAD)``. A direction is kept when it is a local
@@ -58,7 +62,7 @@ SEP_DEG = 4.0  # at least this far from a stronger kept direction
 MAX_LINES = 8  # at most this many per emitter
 SEG_PX = 8.0  # a ray in segments of this length along it ...
 TRIM_SEGMENTS = 2  # ... its contrast the mean of theirs without this many largest ...
-MIN_SEGMENTS = 4  # ... over at least this many segments seen (besides the trimmed)
+MIN_SEGMENTS = 4  # ... over at least this many seen (stacked lines: besides the trimmed)
 SHARE_PX = 3.0  # a centre this close to one already scanned takes its lines
 LINE_SEP_DEG = 1.0  # a line is a new candidate further than this from one the emitter has
 CHUNK = 24  # directions per vectorised block (memory)
@@ -73,7 +77,7 @@ def _trimmed_mean(cs: np.ndarray, axis: int, min_seen: int) -> np.ndarray:
     """Over ``axis`` (the segments) of the segment contrasts ``cs`` (NaN: not seen): their mean
     without the ``TRIM_SEGMENTS`` largest, ``-inf`` where fewer than ``min_seen`` are seen.
     (:func:`ray_contrast` asks ``MIN_SEGMENTS`` seen, :func:`across_contrast`
-    ``MIN_SEGMENTS + TRIM_SEGMENTS``, as the module docstring states.)"""
+    ``MIN_SEGMENTS + TRIM_SEGMENTS``; the module docstring says why not one rule.)"""
     fin = np.isfinite(cs)
     n_seg = fin.sum(axis=axis)
     srt = np.flip(np.sort(np.where(fin, cs, -np.inf), axis=axis), axis=axis)  # descending
@@ -173,7 +177,7 @@ def across_contrast(ys: np.ndarray, xs: np.ndarray, vals: np.ndarray, cy: float,
     ``ON_HALF_PX`` of the offset less the median of the bins ``SIDE_IN_PX``-``SIDE_OUT_PX``
     across from it, over the segments their mean without the ``TRIM_SEGMENTS`` largest) along
     the one direction ``theta`` from ``(cy, cx)``, at each across-offset of ``offs``
-    (``-inf`` where fewer than ``MIN_SEGMENTS`` segments are seen)."""
+    (``-inf`` where fewer than ``MIN_SEGMENTS + TRIM_SEGMENTS`` segments are seen)."""
     reach = float(np.max(np.abs(offs))) + SIDE_OUT_PX
     nb = int(np.ceil(2 * reach / BIN_PX))
     half = nb * BIN_PX / 2
