@@ -347,6 +347,8 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
         q = ((lr - np.log(np.clip(s0 + add, 1e-12, sat))) ** 2).sum(axis=1)
         return np.array([q[halves].sum(), q[~halves].sum()])
 
+    cands = tuple(cols)
+
     def one_pass(barred):
         """Selection, refinement, fine grid and elimination with the columns ``barred`` out;
         ``None`` when the selection keeps none."""
@@ -376,7 +378,7 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
             al, ac = _geometry(ysf, xsf, cy, cx, a)
             return _profile(al, ac, width, fall, _shifted_projection(e, a, cy, cx), c0) * w
 
-        cl = list(cols)
+        cl = list(cands)  # refined per pass; the candidates stay as found
         B = np.stack([column(cl[j][0], cl[j][1], 0.0, core[j]) for j in on], axis=1)
         a_on = amp[on].copy()
         for i, j in enumerate(on):
