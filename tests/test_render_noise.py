@@ -41,8 +41,6 @@ KNOWN_MISS = {
     ("night_road", "treeline_l", "noise"): "3.32 % [95 % interval 2.19-4.81] (58 flat px; "
                                            "albedo 0.03; 2.05 % [1.34-3.08] with the glare "
                                            "group at spp)",
-    ("night_road", "hazard_car_windows", "noise"): "2.38 % [1.18-6.97] (39 flat px, glossy; "
-                                                   "1.99 % with the glare group at spp)",
 }
 MEAN_NA = {("night_road", "hazard_car_windows"),   # reference SE 0.41 % (glossy)
            ("night_road", "treeline_l")}           # reference SE 0.71 %
