@@ -5,7 +5,7 @@ explained share (once the tone nuisance and scene changes are set aside) and sce
 
     python examples/gap_real_pairs.py [--pairs DIR] [--width 200] [--limit N] [--json OUT.json]
         [--lines | --no-lines] [--stack | --no-stack] [--second-split | --no-second-split] [--blind-only]
-        [--only 20.jpg,44.jpg]
+        [--bright-sources N] [--line-owners | --no-line-owners] [--only 20.jpg,44.jpg]
 """
 
 from __future__ import annotations
@@ -25,8 +25,13 @@ PAIRS = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "rea
 
 
 def _one(job) -> dict:
-    flare, clear, width, cands, lines, stack, second, blind = job
-    from simgen.gap import streaks
+    flare, clear, width, cands, lines, stack, second, blind, bright, owners = job
+    from simgen.gap import emitters, streaks
+
+    if bright is not None:
+        emitters.BRIGHT_SOURCES = bright
+    if owners is not None:
+        emitters.LINE_OWNERS = owners
 
     if lines is not None:
         streaks.LINE_DETECT = lines
@@ -76,6 +81,15 @@ def main(argv=None) -> int:
     ap.add_argument("--blind-only", dest="blind", action="store_true", default=None,
                     help="the second split admits a spike only where the first split is blind "
                          "to it (streaks.BLIND_ONLY; off by default)")
+    ap.add_argument("--bright-sources", dest="bright", type=int, default=None,
+                    help="free emitters offered to this many brightest (largest) clipped "
+                         "regions besides the sharpest (simgen.gap.emitters.BRIGHT_SOURCES; "
+                         "0: the rule before)")
+    ap.add_argument("--line-owners", dest="owners", action="store_true", default=None,
+                    help="hand a candidate line through two sources to the one it brightens "
+                         "towards (simgen.gap.emitters.LINE_OWNERS)")
+    ap.add_argument("--no-line-owners", dest="owners", action="store_false",
+                    help="without (the rule before)")
     ap.add_argument("--only", default="", help="comma-separated flare names only (e.g. 20.jpg)")
     a = ap.parse_args(argv)
     pairs = read_pairs(a.pairs)[: a.limit or None]
@@ -85,7 +99,8 @@ def main(argv=None) -> int:
     cands = [c for c in a.candidates.split(",") if c]
     rows = []
     print("| pair | verdict | explained (held-out) | scene change |\n|---|---|---|---|")
-    jobs = [(f, c, a.width, cands, a.lines, a.stack, a.second, a.blind) for f, c in pairs]
+    jobs = [(f, c, a.width, cands, a.lines, a.stack, a.second, a.blind, a.bright, a.owners)
+            for f, c in pairs]
     if a.workers > 1:
         from multiprocessing import Pool
 

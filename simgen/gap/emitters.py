@@ -10,11 +10,28 @@ to Fourier Optics*, 3rd ed., sec. 4.2-4.4) and the whole procedure.
   (:func:`angular_profiles`, :func:`_sharpness`): a line seen from a point off it spreads over
   angles. ``CENTRES_PER_SOURCE`` centres per region and the ``MAX_SOURCES`` sharpest overall are
   refined to a quarter pixel.
+* **The brightest sources** (``BRIGHT_SOURCES``): a spike's amplitude is its emitter's flux
+  times the aperture's pattern (the source convolved with the diffraction pattern; Goodman
+  sec. 6.1), and a source's flux grows with its clipped area (``~ area ** 1.5``,
+  :func:`simgen.gap.photo.point_sources`); but the sharpest profiles are often those of small
+  glints that see a bright edge or another lamp's streak end-on (a line seen from a point on
+  its extension falls in one angular bin). So each of the ``BRIGHT_SOURCES`` largest clipped
+  regions is also offered a free emitter at its centroid (the clear shot's source position,
+  refined to a quarter pixel like the others), whatever its sharpness.
 * **Candidate directions**: the peaks of each centre's profile (*free*), the peaks of the summed
   profiles of the largest regions' centres (*shared*: one aperture serves every source), and
   the profiles of the ``MAX_REGIONS`` largest clipped regions (*region*: extended emitters,
   :func:`extended_regions`, whose spikes are as wide as they are; the thin part's median window
   grows with them, :func:`ridge_window`; Goodman sec. 6.1).
+* **Whose line** (:func:`line_owners`, with ``LINE_OWNERS``): a spike falls along its length
+  from its source (``r**-2`` for a clean edge; Born & Wolf, *Principles of Optics*, sec. 8.5),
+  so a line through two sources belongs to the one it brightens towards. A free or shared
+  candidate from ``E`` whose ray runs (within ``OWNER_ACROSS_PX``) into another clipped region
+  ``L`` with a free emitter, where the line's light (per step the brightest of its across
+  samples, on the detection pixels, ``OWNER_MIN_PX`` clear of both sources' glare) is higher on
+  the half of the segment next to ``L`` than on the half next to ``E`` by more than ``OWNER_Z``
+  standard errors (at least ``OWNER_MIN_SAMPLES`` steps seen on each half), is dropped from
+  ``E``, and ``L``'s free emitter nearest to the line gets the reversed direction.
 """
 
 from __future__ import annotations
@@ -22,6 +39,7 @@ from __future__ import annotations
 import numpy as np
 
 MAX_SOURCES = 12  # candidate emitters (the sharpest over all sources) ...
+BRIGHT_SOURCES = 8  # ... and the sharpest centre of each of this many brightest sources ...
 CENTRES_PER_SOURCE = 3  # ... at most this many per clipped region ...
 CENTRE_SEP_PX = 2.0  # ... at least this far apart
 EMITTER_REACH_PX = 4  # an emitter lies within this many pixels of its clipped region
@@ -39,6 +57,12 @@ SHARP_PEAKS = 4  # centre sharpness: the sum of this many highest peaks
 REGION_MIN_DIAM_PX = 3.0  # a clipped region this wide (equivalent diameter) or more is also ...
 MAX_REGIONS = 4  # ... an extended emitter (the largest this many): its spikes are its shape's
 RIDGE_MAX_PX = 21  # the thin part's median window grows to twice the widest such region, to this
+LINE_OWNERS = False  # hand a line through two sources to the one it brightens towards (off:
+#   52-pair loss, README) ...
+OWNER_ACROSS_PX = 1.0  # ... a ray runs into a clipped region within this across ...
+OWNER_MIN_PX = 6.0  # ... at least this far out ...
+OWNER_MIN_SAMPLES = 4  # ... with this many seen steps on each half of the segment ...
+OWNER_Z = 2.0  # ... brighter on the half next to it by this many standard errors
 
 
 def _sharpness(q: np.ndarray) -> np.ndarray:
@@ -162,8 +186,9 @@ def find_emitters(rdg: np.ndarray, sources: np.ndarray, regions: list | None = N
     """Emitters and their candidate spike directions from the ridge image ``rdg``
     (:func:`ridge` of the excess on the fit pixels): for every connected region of ``sources``
     the point within ``EMITTER_REACH_PX`` of it whose angular profile is sharpest (whole
-    pixels), the ``MAX_SOURCES`` sharpest of those refined to a quarter pixel; and the extended
-    ``regions`` (:func:`extended_regions` of ``sources``, computed when None)."""
+    pixels), the ``MAX_SOURCES`` sharpest of those refined to a quarter pixel, and the centroids
+    of the ``BRIGHT_SOURCES`` largest regions; and the extended ``regions``
+    (:func:`extended_regions` of ``sources``, computed when None)."""
     from scipy import ndimage
 
     H, W = rdg.shape
@@ -194,19 +219,31 @@ def find_emitters(rdg: np.ndarray, sources: np.ndarray, regions: list | None = N
             if len(kept) >= CENTRES_PER_SOURCE:
                 break
     found.sort(key=lambda t: -t[0])
-    out = []
-    for _, cy0, cx0 in found:
+    out: list[dict] = []
+
+    def add_free(cy0, cx0):  # refined to a quarter pixel, unless one is already this close
         if any(np.hypot(cy0 - e["centre"][0], cx0 - e["centre"][1]) < CENTRE_SEP_PX
                for e in out):
-            continue
+            return
         oy, ox = (a.ravel() for a in np.meshgrid(np.arange(-2, 3) * 0.25, np.arange(-2, 3) * 0.25))
         cy, cx = cy0 + oy, cx0 + ox
         q = angular_profiles(ys, xs, vals, cy, cx, r1)
         k = int(np.argmax(_sharpness(q)))
         out.append({"centre": [float(cy[k]), float(cx[k])], "angles": _candidate_angles(q[k]),
                     "kind": "free"})
+
+    for _, cy0, cx0 in found:
+        add_free(cy0, cx0)
         if len(out) >= MAX_SOURCES:
             break
+    # the brightest sources throw the strongest spikes (a spike's amplitude is its emitter's
+    # flux times the aperture's pattern, Goodman sec. 6.1; flux ~ clipped area ** 1.5,
+    # simgen.gap.photo.point_sources): each of the BRIGHT_SOURCES largest regions is offered
+    # its sharpest centre whatever the sharpness elsewhere
+    if BRIGHT_SOURCES:
+        big = np.argsort(-area, kind="stable")[:BRIGHT_SOURCES]
+        for cy0, cx0 in ndimage.center_of_mass(np.ones(sources.shape), lab, big + 1):
+            add_free(float(cy0), float(cx0))
     # one aperture for all sources: directions shared by every source's sharpest centre, from
     # the sum of their profiles (each scaled to its own peak, so that many faint lamps count)
     per_blob.sort(key=lambda t: -t[0])
@@ -224,4 +261,102 @@ def find_emitters(rdg: np.ndarray, sources: np.ndarray, regions: list | None = N
         q = angular_profiles(ys, xs, vals, np.array([cy0]), np.array([cx0]), r1)
         out.append({"centre": [cy0, cx0], "angles": _candidate_angles(q[0]), "kind": "region",
                     "pixels": (py, px)})
+    return out
+
+
+def _nearest_label(lab: np.ndarray, cy: float, cx: float, reach: float) -> int:
+    """The label of ``lab`` (connected clipped regions) nearest to ``(cy, cx)`` within
+    ``reach`` pixels (0: none)."""
+    H, W = lab.shape
+    r = int(np.ceil(reach))
+    y0, y1 = max(int(round(cy)) - r, 0), min(int(round(cy)) + r + 1, H)
+    x0, x1 = max(int(round(cx)) - r, 0), min(int(round(cx)) + r + 1, W)
+    py, px = np.nonzero(lab[y0:y1, x0:x1])
+    if not py.size:
+        return 0
+    d = np.hypot(py + y0 - cy, px + x0 - cx)
+    k = int(np.argmin(d))
+    return int(lab[py[k] + y0, px[k] + x0]) if d[k] <= reach else 0
+
+
+def line_owners(ems: list[dict], thin: np.ndarray, detect: np.ndarray, sources: np.ndarray
+                ) -> list[dict]:
+    """``ems`` with every candidate direction handed to its line's owner (module docstring,
+    *Whose line*): a free or shared candidate from emitter ``E`` whose ray (within
+    ``OWNER_ACROSS_PX``) runs into another clipped region ``L`` that has a free emitter, and
+    along which the thin part ``thin`` (H x W, on ``detect``) is brighter on the half of the
+    segment ``E``-``L`` next to ``L`` than on the half next to ``E`` by more than
+    ``OWNER_Z`` standard errors, is dropped from ``E`` (the first such ``L`` along the ray);
+    ``L``'s free emitter nearest to the line gets the reversed direction (unless within
+    :data:`simgen.gap.lines.LINE_SEP_DEG` of one it has). A spike falls along
+    its length from its source (``r**-2`` for a clean edge; Born & Wolf sec. 8.5), so a line
+    through two sources that brightens towards ``L`` is ``L``'s spike seen from ``E``."""
+    from scipy import ndimage
+
+    from simgen.gap.lines import LINE_SEP_DEG
+
+    lab, n = ndimage.label(sources)
+    if not n:
+        return ems
+    H, W = lab.shape
+    own = [_nearest_label(lab, e["centre"][0], e["centre"][1], EMITTER_REACH_PX + 1.0)
+           for e in ems]
+    free_of: dict[int, list[int]] = {}
+    for i, (e, j) in enumerate(zip(ems, own)):
+        if e["kind"] == "free" and j:
+            free_of.setdefault(j, []).append(i)
+    out = [dict(e, angles=list(e["angles"])) for e in ems]
+    t = np.arange(1.0, float(np.hypot(H, W)), 1.0)
+    offs = np.arange(-OWNER_ACROSS_PX, OWNER_ACROSS_PX + 1e-9, 1.0)
+    gifts: list[tuple[int, float]] = []
+    for i, e in enumerate(ems):
+        if e["kind"] not in ("free", "shared"):
+            continue
+        cy, cx = e["centre"]
+        keep = []
+        for a in e["angles"]:
+            c, s = np.cos(a), np.sin(a)
+            # the ray's samples: along t, across offs (rows: t, columns: offsets)
+            yy = cy + t[:, None] * s + offs[None, :] * c
+            xx = cx + t[:, None] * c - offs[None, :] * s
+            iy, ix = np.rint(yy).astype(int), np.rint(xx).astype(int)
+            inside = (iy >= 0) & (iy < H) & (ix >= 0) & (ix < W)
+            iy, ix = np.clip(iy, 0, H - 1), np.clip(ix, 0, W - 1)
+            hit = np.where(inside, lab[iy, ix], 0)
+            hit[(hit == own[i]) | (t[:, None] < OWNER_MIN_PX)] = 0
+            # the line's light per step (the brightest of its across samples, seen ones only)
+            seen = inside & detect[iy, ix] & (lab[iy, ix] == 0)
+            v = np.where(seen, thin[iy, ix], -np.inf).max(axis=1)
+            owner = 0
+            done: set = set()
+            for k in np.flatnonzero((hit > 0).any(axis=1)):  # each region it runs into
+                j = int(hit[k][hit[k] > 0][0])
+                if j in done:
+                    continue
+                done.add(j)
+                if j not in free_of:
+                    continue
+                # the two halves, each without OWNER_MIN_PX next to its source (its glare)
+                tk = t[:k]
+                ok = np.isfinite(v[:k]) & (tk >= OWNER_MIN_PX) & (tk <= t[k] - OWNER_MIN_PX)
+                ve = v[:k][ok & (tk < t[k] / 2)]
+                vl = v[:k][ok & (tk >= t[k] / 2)]
+                if min(ve.size, vl.size) < OWNER_MIN_SAMPLES:
+                    continue
+                se = np.sqrt(ve.var() / ve.size + vl.var() / vl.size)
+                if vl.mean() - ve.mean() > OWNER_Z * max(se, 1e-30):
+                    owner = j
+                    break
+            if owner:  # to the owner's free emitter nearest to the line
+                dist = [abs(-(ems[m]["centre"][1] - cx) * s + (ems[m]["centre"][0] - cy) * c)
+                        for m in free_of[owner]]
+                gifts.append((free_of[owner][int(np.argmin(dist))], (a + np.pi) % (2 * np.pi)))
+            else:
+                keep.append(a)
+        out[i]["angles"] = keep
+    sep = np.deg2rad(LINE_SEP_DEG)
+    for i, a in gifts:
+        d = [abs((a - b + np.pi) % (2 * np.pi) - np.pi) for b in out[i]["angles"]]
+        if not d or min(d) > sep:
+            out[i]["angles"].append(a)
     return out
