@@ -200,10 +200,12 @@ def test_a_ring_is_not_explained_by_starburst(tmp_path):
 # (simgen.gap.lines, 2026-12-22) 7 (68.jpg too) and 0.552; with the stacked lines (simgen.gap.lines.
 # STACK_DETECT, 2026-12-22) 7 and 0.571; the selection's second split (streaks.SECOND_SPLIT,
 # 2026-12-22) alone left 7 and 0.552; both together (2026-12-22) 7 and 0.552 (the stacked
-# lines' gain on 68.jpg does not survive the second split) (2026-12-15, before the extended emitters and
-# the glare exception of the scene-change rule: 3 of 13, 0.234). The issue's acceptance (75 %
-# and 0.5 over all 52) is NOT met; these assert what is reached, less a margin of 0.01 for the
-# median. The full 52 are in the README's per-pair table.
+# lines' gain on 68.jpg does not survive the second split); with the bright sources' free
+# emitters (emitters.BRIGHT_SOURCES, 2026-12-22) 7 and 0.552 (2026-12-15, before the extended
+# emitters and the glare exception of the scene-change rule: 3 of 13, 0.234). The issue's
+# acceptance over all 52: starburst in 75 % is NOT met (30/52), the median 0.5 is (0.515);
+# these assert what is reached here, less a margin of 0.01 for the median. The full 52 are in
+# the README's per-pair table.
 SHARED_STARBURST = 7
 SHARED_MEDIAN = 0.54
 

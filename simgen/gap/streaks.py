@@ -26,7 +26,9 @@ candidate directions, with the constants named below, are :mod:`simgen.gap.emitt
   residual and wide structure): the sum per 1-degree bin over radii ``PROFILE_R0_PX`` to
   ``PROFILE_REACH`` of the image, of the pixels above the ``BRIGHT_QUANTILE`` of the positive
   thin part. ``CENTRES_PER_SOURCE`` centres per region and the ``MAX_SOURCES`` sharpest overall
-  are refined to a quarter pixel;
+  are refined to a quarter pixel, and so are the centroids of the ``BRIGHT_SOURCES`` largest
+  regions (the brightest sources throw the strongest spikes, Goodman sec. 6.1, whatever the
+  sharpness of small glints that see a bright line end-on);
 * **which edges diffract**: an irregular aperture (blades not equal, a scratch, a smear) gives
   spikes at unequal angles with unequal strengths. Candidate directions are the peaks of each
   centre's profile (``MAX_CANDIDATES``, at least ``SPIKE_SEP_DEG`` apart): *free* spikes. One
