@@ -39,9 +39,9 @@ from __future__ import annotations
 import numpy as np
 
 MAX_SOURCES = 12  # candidate emitters (the sharpest over all sources) ...
-BRIGHT_SOURCES = 8  # ... and the sharpest centre of each of this many brightest sources ...
 CENTRES_PER_SOURCE = 3  # ... at most this many per clipped region ...
 CENTRE_SEP_PX = 2.0  # ... at least this far apart
+BRIGHT_SOURCES = 8  # and a free emitter at the centroid of each of this many largest regions
 EMITTER_REACH_PX = 4  # an emitter lies within this many pixels of its clipped region
 RIDGE_PX = 5  # the ridge image: the excess less its median over this square
 PROFILE_BINS = 360  # angular profile: 1 degree bins
@@ -239,7 +239,8 @@ def find_emitters(rdg: np.ndarray, sources: np.ndarray, regions: list | None = N
     # the brightest sources throw the strongest spikes (a spike's amplitude is its emitter's
     # flux times the aperture's pattern, Goodman sec. 6.1; flux ~ clipped area ** 1.5,
     # simgen.gap.photo.point_sources): each of the BRIGHT_SOURCES largest regions is offered
-    # its sharpest centre whatever the sharpness elsewhere
+    # a free emitter at its centroid (the clear shot's source position), whatever the
+    # sharpness elsewhere
     if BRIGHT_SOURCES:
         big = np.argsort(-area, kind="stable")[:BRIGHT_SOURCES]
         for cy0, cx0 in ndimage.center_of_mass(np.ones(sources.shape), lab, big + 1):
