@@ -201,11 +201,11 @@ def test_a_ring_is_not_explained_by_starburst(tmp_path):
 # (simgen.gap.lines, 2026-12-22) 7 (68.jpg too) and 0.552; with the stacked lines
 # (simgen.gap.lines.STACK_DETECT, 2026-12-22) 7 and 0.571; the selection's second split
 # (streaks.SECOND_SPLIT, 2026-12-22) alone left 7 and 0.552; both together (2026-12-22) 7 and
-# 0.552 (the stacked lines' gain on 68.jpg does not survive the second split); with the re-entry
-# after the elimination (streaks.REENTRY, 2026-12-22) 7 and 0.552. Of the issue's acceptance over
-# all 52 the 75 % is NOT met (28/52) and the median 0.5 is (0.516, with the re-entry); these
-# assert what is reached on the 13, less a margin of 0.01 for the median. The full 52 are in the
-# README's per-pair table.
+# 0.552 (the stacked lines' gain on 68.jpg does not survive the second split); the re-entry
+# after the elimination (streaks.REENTRY) and the bright sources' free emitters
+# (emitters.BRIGHT_SOURCES), each alone (2026-12-22): 7 and 0.552. Of the issue's acceptance over
+# all 52 the 75 % is NOT met and the median 0.5 is (README's per-pair table); these assert what
+# is reached on the 13, less a margin of 0.01 for the median.
 SHARED_STARBURST = 7
 SHARED_MEDIAN = 0.54
 

@@ -26,7 +26,9 @@ candidate directions, with the constants named below, are :mod:`simgen.gap.emitt
   residual and wide structure): the sum per 1-degree bin over radii ``PROFILE_R0_PX`` to
   ``PROFILE_REACH`` of the image, of the pixels above the ``BRIGHT_QUANTILE`` of the positive
   thin part. ``CENTRES_PER_SOURCE`` centres per region and the ``MAX_SOURCES`` sharpest overall
-  are refined to a quarter pixel;
+  are refined to a quarter pixel, and so are the centroids of the ``BRIGHT_SOURCES`` largest
+  regions (the brightest sources throw the strongest spikes, Goodman sec. 6.1, whatever the
+  sharpness of small glints that see a bright line end-on);
 * **which edges diffract**: an irregular aperture (blades not equal, a scratch, a smear) gives
   spikes at unequal angles with unequal strengths. Candidate directions are the peaks of each
   centre's profile (``MAX_CANDIDATES``, at least ``SPIKE_SEP_DEG`` apart): *free* spikes. One
@@ -117,7 +119,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from simgen.gap.emitters import extended_regions, find_emitters, ridge, ridge_window, thin_part
+from simgen.gap import emitters as gap_emitters
+from simgen.gap.emitters import (
+    extended_regions,
+    find_emitters,
+    line_owners,
+    ridge,
+    ridge_window,
+    thin_part,
+)
 from simgen.gap.lines import add_line_directions
 from simgen.gap.spikes import (
     CUT_SIGMA,
@@ -278,6 +288,8 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
         ridge(excess.mean(axis=2), detect, rpx), sources, regs)
     if emitters is None and LINE_DETECT:
         ems = add_line_directions(ems, thin_all.max(axis=2), detect)
+    if emitters is None and gap_emitters.LINE_OWNERS:
+        ems = line_owners(ems, thin_all.max(axis=2), detect, sources)
     cols = [(e, a) for e in ems for a in e["angles"]]
     if not cols or use.sum() < 50:
         return None
