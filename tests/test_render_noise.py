@@ -38,9 +38,10 @@ MIN_FLAT = 30   # every part with at least this many flat pixels at 160 x 90 is 
 # the intervals: regions.noise_interval on the same renders, benchmarks/render_noise.py at
 # this size with --glare-spp-factor)
 KNOWN_MISS = {
-    ("night_road", "treeline_l", "noise"): "3.32 % [95 % interval 2.19-4.81] (58 flat px; "
+    ("night_road", "treeline_l", "noise"): "3.59 % [95 % interval 2.33-5.22] (58 flat px; "
                                            "albedo 0.03; 2.05 % [1.34-3.08] with the glare "
-                                           "group at spp)",
+                                           "group at spp and no glossy choice; 1.16 % at "
+                                           "400x225)",
 }
 MEAN_NA = {("night_road", "hazard_car_windows"),   # reference SE 0.41 % (glossy)
            ("night_road", "treeline_l")}           # reference SE 0.71 %
