@@ -98,34 +98,61 @@ class GapProblem(NoiseFloor):
         self.sources = src
 
     # -- simulation (cached optics) -----------------------------------------------------------
+    # the optics cache: at most OPT_CACHE_ENTRIES convolutions, or, where OPT_CACHE_BYTES is set
+    # (a subclass with small images), as many as fit in that many bytes, and then also the
+    # images with the irradiance-stage effects applied (the same values: every effect of
+    # these stages is deterministic in its parameters, a seeded pattern's seed included)
+    OPT_CACHE_ENTRIES = 4
+    OPT_CACHE_BYTES: int | None = None
+
+    def _cache_put(self, cache: dict, key, img: np.ndarray) -> None:
+        if self.OPT_CACHE_BYTES is None:
+            while len(cache) >= self.OPT_CACHE_ENTRIES:
+                cache.pop(next(iter(cache)))
+        else:
+            while cache and sum(v.nbytes for v in cache.values()) + img.nbytes > \
+                    self.OPT_CACHE_BYTES:
+                cache.pop(next(iter(cache)))
+        cache[key] = img
+
     def optical(self, camera: Camera) -> np.ndarray:
         """``camera.optical_image(self.radiance)``, with the convolution (radiance- and GSF-stage
-        effects) cached: candidates that act on the irradiance reuse it."""
+        effects) cached: candidates that act on the irradiance reuse it (and, with
+        ``OPT_CACHE_BYTES``, the irradiance-stage result too: a coordinate descent revisits
+        parameters, and a combination refits an effect from the same start)."""
         cache = self.__dict__.setdefault("_opt_cache", {})
         pre = [(e, p) for e, p in camera.effects if e.stage in ("radiance", "gsf")]
         key = (id(camera.gsf), tuple((e.name, tuple(sorted(p.items()))) for e, p in pre))
+        post = [(e, p) for e, p in camera.effects if e.stage == "irradiance"]
+        pkey = None
+        if post and self.OPT_CACHE_BYTES is not None:
+            pkey = (key, id(camera.profile),
+                    tuple((e.name, tuple(sorted(p.items()))) for e, p in post))
+            hit = self.__dict__.setdefault("_post_cache", {}).get(pkey)
+            if hit is not None:
+                return hit
         if key not in cache:
-            if len(cache) >= 4:
-                cache.pop(next(iter(cache)))
             pcam = Camera(camera.profile, gsf=camera.gsf, effects=[(e.name, p) for e, p in pre],
                           convolver=camera.convolver)
             if any(e.stage == "radiance" for e, _ in pre):
-                cache[key] = pcam.optical_image(self.radiance)
+                img = pcam.optical_image(self.radiance)
             else:  # GSF-stage effects only: the radiance's spectrum is shared (optical_image)
                 H, W = self.radiance.shape[:2]
                 if "_rad_spec" not in self.__dict__:
                     self._rad_spec = forward(self.radiance.astype(np.float64, copy=False),
                                              camera.convolver.workers)
-                cache[key] = np.clip(camera.convolver(self.radiance, pcam.effective_gsf(H, W),
-                                                      image_spectrum=self._rad_spec), 0.0, None)
+                img = np.clip(camera.convolver(self.radiance, pcam.effective_gsf(H, W),
+                                               image_spectrum=self._rad_spec), 0.0, None)
+            self._cache_put(cache, key, img)
         img = cache[key]
         H, W = img.shape[:2]
-        post = [(e, p) for e, p in camera.effects if e.stage == "irradiance"]
         if post:
             ctx = camera.context(H, W)
             for eff, params in post:
                 img = eff.apply(img, ctx, **params)
             img = np.clip(img, 0.0, None)
+            if pkey is not None:
+                self._cache_put(self._post_cache, pkey, img)
         return img
 
     def simulate(self, camera: Camera) -> np.ndarray:

@@ -102,6 +102,9 @@ class PairGapProblem(GapProblem):
     """:class:`GapProblem` for an LDR photo pair (see the module docstring)."""
 
     fit_sweeps, fit_grid = 2, 7
+    # small images: keep every optics result of a diagnosis (a few hundred kB each; the
+    # combination refits revisit them), up to this many bytes per cache
+    OPT_CACHE_BYTES = 128 * 2**20
 
     def __init__(self, flare_linear: np.ndarray, clear_linear: np.ndarray, snr_floor: float = 3.0,
                  jpeg_noise_codes: float = 1.0, edge_quantile: float = 0.7,
