@@ -95,7 +95,7 @@ def grow_combination(prob, ranked: list[dict], cameras: dict, sims: dict, g0: fl
             prob.excess_test(combo_sim, "test")["significant"]:
         trials = prob._next_effect(pool, combo_cam.effects, every=True)
         members = list(zip(combo["effects"], combo["params"]))
-        joint = [joint_refit(prob, members, t) for t in trials[:JOINT_TOP]]
+        joint = prob._map_fits(lambda t, m=members: joint_refit(prob, m, t), trials[:JOINT_TOP])
         for r in trials + joint:
             r["step"] = combo_step(combo["explained_test"], r["explained_test"],
                                    prob.improvement_test(combo_sim, r["sim"], "test"))

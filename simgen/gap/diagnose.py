@@ -36,6 +36,7 @@ effect and close most of the gap.
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 
@@ -60,6 +61,7 @@ MAX_FIT_SAMPLES = 150_000  # fit on a fixed random subset of the fit tiles beyon
 PYRAMID_MIN_PIXELS = 100_000  # fit on a 2 x 2-binned level first from this size on
 REFINE_GRID, REFINE_WIDTH = 3, 0.04  # refinement on the next finer level: one sweep of 3 points
 # over +-0.02 of each parameter's (unit) range around the coarser level's value
+_CACHE_LOCK = threading.Lock()  # the optics caches of problems whose fits run in threads
 
 
 class GapProblem(NoiseFloor):
@@ -104,16 +106,37 @@ class GapProblem(NoiseFloor):
     # these stages is deterministic in its parameters, a seeded pattern's seed included)
     OPT_CACHE_ENTRIES = 4
     OPT_CACHE_BYTES: int | None = None
+    # independent candidate fits (the single fits, a greedy step's trials, its joint refits)
+    # run in this many threads (:meth:`_map_fits`); every fit is deterministic and writes only
+    # caches of the same values, so the results are those of the sequential run
+    FIT_THREADS = 1
+
+    def _map_fits(self, fn, items) -> list:
+        """``[fn(x) for x in items]``, in up to ``FIT_THREADS`` threads, results in order (the
+        array work of a fit, NumPy's, SciPy's FFT and sparse products and OpenCV's filters,
+        runs without the GIL, so two fits share two cores)."""
+        items = list(items)
+        if self.FIT_THREADS <= 1 or len(items) < 2:
+            return [fn(x) for x in items]
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(min(self.FIT_THREADS, len(items))) as ex:
+            return list(ex.map(fn, items))
+
+    def _cache_get(self, cache: dict, key):
+        with _CACHE_LOCK:
+            return cache.get(key)
 
     def _cache_put(self, cache: dict, key, img: np.ndarray) -> None:
-        if self.OPT_CACHE_BYTES is None:
-            while len(cache) >= self.OPT_CACHE_ENTRIES:
-                cache.pop(next(iter(cache)))
-        else:
-            while cache and sum(v.nbytes for v in cache.values()) + img.nbytes > \
-                    self.OPT_CACHE_BYTES:
-                cache.pop(next(iter(cache)))
-        cache[key] = img
+        with _CACHE_LOCK:
+            if self.OPT_CACHE_BYTES is None:
+                while len(cache) >= self.OPT_CACHE_ENTRIES:
+                    cache.pop(next(iter(cache)))
+            else:
+                while cache and sum(v.nbytes for v in cache.values()) + img.nbytes > \
+                        self.OPT_CACHE_BYTES:
+                    cache.pop(next(iter(cache)))
+            cache[key] = img
 
     def optical(self, camera: Camera) -> np.ndarray:
         """``camera.optical_image(self.radiance)``, with the convolution (radiance- and GSF-stage
@@ -128,10 +151,11 @@ class GapProblem(NoiseFloor):
         if post and self.OPT_CACHE_BYTES is not None:
             pkey = (key, id(camera.profile),
                     tuple((e.name, tuple(sorted(p.items()))) for e, p in post))
-            hit = self.__dict__.setdefault("_post_cache", {}).get(pkey)
+            hit = self._cache_get(self.__dict__.setdefault("_post_cache", {}), pkey)
             if hit is not None:
                 return hit
-        if key not in cache:
+        img = self._cache_get(cache, key)
+        if img is None:
             pcam = Camera(camera.profile, gsf=camera.gsf, effects=[(e.name, p) for e, p in pre],
                           convolver=camera.convolver)
             if any(e.stage == "radiance" for e, _ in pre):
@@ -144,7 +168,6 @@ class GapProblem(NoiseFloor):
                 img = np.clip(camera.convolver(self.radiance, pcam.effective_gsf(H, W),
                                                image_spectrum=self._rad_spec), 0.0, None)
             self._cache_put(cache, key, img)
-        img = cache[key]
         H, W = img.shape[:2]
         if post:
             ctx = camera.context(H, W)
@@ -238,8 +261,9 @@ class GapProblem(NoiseFloor):
             trials.append(self.fit_effect(c, 1, REFINE_GRID, base=base,
                                           start=scale_px(EFFECTS[c], screen[c]["params"], 2.0)))
         else:
-            trials += [self.fit_effect(c, base=base) for c in pyr]
-        trials += [self.fit_effect(c, base=base) for c in pool if c not in pyr]
+            trials += self._map_fits(lambda c: self.fit_effect(c, base=base), pyr)
+        trials += self._map_fits(lambda c: self.fit_effect(c, base=base),
+                                 [c for c in pool if c not in pyr])
         for r in trials:
             if r.get("sim") is None:
                 r["sim"] = self.simulate(r["camera"])
@@ -463,8 +487,7 @@ class GapProblem(NoiseFloor):
         test0 = self.excess_test(self.base_sim)
         ranked, cameras, sims = [], {}, {}
         if test0["significant"] or not combine:
-            for c in cands:
-                r = self.fit_effect(c)
+            for c, r in zip(cands, self._map_fits(self.fit_effect, cands)):
                 cameras[c] = r.pop("camera")
                 sim = r.pop("sim", None)
                 if sim is None:

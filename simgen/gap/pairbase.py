@@ -105,6 +105,7 @@ class PairGapProblem(GapProblem):
     # small images: keep every optics result of a diagnosis (a few hundred kB each; the
     # combination refits revisit them), up to this many bytes per cache
     OPT_CACHE_BYTES = 128 * 2**20
+    FIT_THREADS = 2  # the candidates' independent fits in two threads (GapProblem._map_fits)
 
     def __init__(self, flare_linear: np.ndarray, clear_linear: np.ndarray, snr_floor: float = 3.0,
                  jpeg_noise_codes: float = 1.0, edge_quantile: float = 0.7,
