@@ -450,7 +450,8 @@ class RobustPairGapProblem(PairGapProblem):
         # the emitters and their directions are found once (on the first residual: its thin
         # part, which another effect's smooth light does not change) and reused in combinations
         m = fit_source_spikes(self.real, sim0, self.part("fit"), self.sources, self.tile_px,
-                              self.sat, detect=detect, emitters=self.__dict__.get("_emitters"))
+                              self.sat, detect=detect, emitters=self.__dict__.get("_emitters"),
+                              cache=self.__dict__.setdefault("_spike_cache", {}))
         if m is not None:
             self._emitters = m.pop("emitters")
         flux = float(self.radiance[self.sources].sum())

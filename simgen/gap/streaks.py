@@ -180,7 +180,7 @@ def fit_halves(ys: np.ndarray, xs: np.ndarray, tile_px: int) -> tuple[np.ndarray
 
 def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support,
             seg: np.ndarray | None = None, halves_b: np.ndarray | None = None,
-            barred: np.ndarray | None = None) -> np.ndarray:
+            barred: np.ndarray | None = None, pre: dict | None = None) -> np.ndarray:
     """Greedy non-negative forward selection of the columns of ``B`` (weighted basis, CSC,
     rows sorted in each column) for ``y``: the column with the largest drop of the squared
     residual joins while that drop exceeds ``penalty`` (per column) *and* a quarter of it on
@@ -198,7 +198,12 @@ def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support,
     detector's, :mod:`simgen.gap.lines`); with ``BLIND_ONLY`` only where split ``a`` is blind
     to it: a line of its drop ``g`` (per half ``a^2 |b_h|^2``) would lower it on ``a``'s
     smaller half by at most a quarter of the penalty, ``g min_h |b_h|^2 / |b|^2 <= penalty /
-    4``. Returns the amplitudes (0 for columns left out)."""
+    4``. Returns the amplitudes (0 for columns left out).
+
+    ``pre``: a dict kept with ``B`` (and its ``halves``, ``seg``, ``halves_b``) across calls:
+    the sums that do not depend on ``y`` (per column and half ``|b|^2``, per segment, the Gram
+    matrix ``B^T B``) are computed once into it (the same values: each entry is the same sum
+    of the same products in the same order)."""
 
     from scipy import sparse
 
@@ -217,12 +222,20 @@ def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support,
         gains = np.where(c > 0, c * c / n2, 0.0)
         return gains.sum(axis=1), gains.min(axis=1) > 0.25 * penalty
 
-    H2a, n2a = split(halves)
+    pre = {} if pre is None else pre
+    if "a" not in pre:  # "a" last: a fit in another thread may be reading it
+        pre["gram"] = (B.T @ B).toarray()
+        pre["a"] = split(halves)
+    H2a, n2a = pre["a"]
+    gram = pre["gram"]
     if second:
-        H2b, n2b = split(halves_b)
-        ns = int(seg.max()) + 1 if seg.size else 1
-        key = np.repeat(np.arange(k), np.diff(B.indptr)) * ns + seg
-        n2s = np.bincount(key, weights=B.data ** 2, minlength=k * ns).reshape(k, ns)
+        if "b" not in pre:
+            ns = int(seg.max()) + 1 if seg.size else 1
+            key = np.repeat(np.arange(k), np.diff(B.indptr)) * ns + seg
+            pre["b"] = split(halves_b) + (ns, key, np.bincount(
+                key, weights=B.data ** 2, minlength=k * ns).reshape(k, ns))
+        H2b, n2b, ns, key, n2s = pre["b"]
+    By = np.asarray(B.T @ y).ravel()  # each column's b . y
     r = y.copy()
     G = np.zeros((0, 0))
     while len(active) < min(k, MAX_SPIKES_TOTAL):
@@ -249,64 +262,25 @@ def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support,
             break
         j = int(np.argmax(np.where(ok, g, -1.0)))
         # the active columns' Gram matrix, grown by the new column
-        gj = (B[:, active + [j]].T @ B[:, j]).toarray().ravel()
+        gj = gram[active + [j], j]
         G = np.block([[G, gj[:-1, None]], [gj[None, :-1], gj[-1:, None]]])
         active.append(j)
-        sol = _nnls_gram(G, np.asarray(B[:, active].T @ y).ravel())
+        sol = _nnls_gram(G, By[active])
         amp[:] = 0.0
         amp[active] = sol
         r = y - np.asarray(B @ amp).ravel()
     return amp
 
 
-def _shifted_projection(e: dict, theta: float, cy: float, cx: float):
-    """:func:`_projection` of ``e``'s pixels about the shifted origin ``(cy, cx)``."""
-    if e.get("pixels") is None:
-        return None
-    py, px = e["pixels"]
-    return _geometry(py, px, cy, cx, theta)[1]
-
-
-def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sources: np.ndarray,
-                      tile_px: int, sat: float = 1.0, detect: np.ndarray | None = None,
-                      emitters: list | None = None) -> dict | None:
-    """Fit the photo-pair starburst (module docstring) to ``real`` on top of ``sim0`` on the
-    fit pixels ``fit`` (H x W x 3, bool; directions found on ``detect``, H x W, default the
-    same pixels, unless ``emitters`` (:func:`find_emitters`) are given); ``None`` when no spike
-    is kept. Returns ``field`` (H x W x 3, what the spikes add), ``spikes`` (per emitter:
-    centre, angles in degrees, amplitudes), ``width_px``, ``falloff``, ``colour``,
-    ``n_spikes``, ``n_candidates``, ``n_params`` and ``emitters``."""
-    H, W = real.shape[:2]
-    use = fit.all(axis=2)
-    if detect is None:
-        detect = use
-    excess = real - sim0
-    regs = extended_regions(sources)
-    rpx = ridge_window(regs)
-    thin_all = thin_part(excess, detect, rpx)
-    ems = emitters if emitters is not None else find_emitters(
-        ridge(excess.mean(axis=2), detect, rpx), sources, regs)
-    if emitters is None and LINE_DETECT:
-        ems = add_line_directions(ems, thin_all.max(axis=2), detect)
-    if emitters is None and gap_emitters.LINE_OWNERS:
-        ems = line_owners(ems, thin_all.max(axis=2), detect, sources)
-    cols = [(e, a) for e in ems for a in e["angles"]]
-    if not cols or use.sum() < 50:
-        return None
+def _spike_grid(ys: np.ndarray, xs: np.ndarray, w: np.ndarray, cols: list, n: int):
+    """Per candidate column of ``cols`` its ``core`` (the flat inner radius) and, over
+    ``WIDTHS_PX`` x ``FALLOFFS``, the weighted sparse basis of the selection (:func:`_select`):
+    ``(core, [(width, fall-off, B, support, segments, {})])`` (the dict: :func:`_select`'s
+    per-basis sums, filled on first use). It depends on the emitters, the fit pixels and the
+    weights only (not on the excess), so :func:`fit_source_spikes` reuses it across the fits
+    of one pair (``cache``)."""
     from scipy import sparse
 
-    ys, xs = np.nonzero(use)
-    w = 1.0 / np.clip(real[ys, xs].mean(axis=1), 1e-4, None)
-    thin = thin_all[ys, xs]  # rows x 3
-    y = thin.mean(axis=1) * w
-    # the fit tiles in two halves alternating along every tile row and column (a spike crosses
-    # both), and a second split for the directions the first is blind to (fit_halves)
-    halves, halves_b = fit_halves(ys, xs, tile_px)
-    sig = 1.4826 * float(np.median(np.abs(y - np.median(y))))
-    n = y.size
-    # BIC (Schwarz 1978) per parameter: free spike 3 (direction, offset, amplitude), shared 2
-    p1 = BIC_FACTOR * np.log(n) * max(sig, 1e-9) ** 2
-    penalty = np.array([(2.0 if e["kind"] == "shared" else 3.0) * p1 for e, _ in cols])
     geo = [_geometry(ys.astype(float), xs.astype(float), e["centre"][0], e["centre"][1], a)
            for e, a in cols]
     # no extrapolation towards the source: a spike is flat from its emitter out to the nearest
@@ -348,7 +322,67 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
         for fall in FALLOFFS:
             B = sparse.csc_matrix((vals * (np.exp(-fall * logal) * w[rows]), rows, indptr),
                                   shape=(n, k_all))
-            grid.append((width, fall, B, support, segs))
+            grid.append((width, fall, B, support, segs, {}))
+    return core, grid
+
+
+def _shifted_projection(e: dict, theta: float, cy: float, cx: float):
+    """:func:`_projection` of ``e``'s pixels about the shifted origin ``(cy, cx)``."""
+    if e.get("pixels") is None:
+        return None
+    py, px = e["pixels"]
+    return _geometry(py, px, cy, cx, theta)[1]
+
+
+def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sources: np.ndarray,
+                      tile_px: int, sat: float = 1.0, detect: np.ndarray | None = None,
+                      emitters: list | None = None, cache: dict | None = None) -> dict | None:
+    """Fit the photo-pair starburst (module docstring) to ``real`` on top of ``sim0`` on the
+    fit pixels ``fit`` (H x W x 3, bool; directions found on ``detect``, H x W, default the
+    same pixels, unless ``emitters`` (:func:`find_emitters`) are given); ``None`` when no spike
+    is kept; ``cache``: a dict kept across the fits of one pair (the selection's basis,
+    :func:`_spike_grid`, reused while the emitters, fit pixels and weights are the same). Returns
+    ``field`` (H x W x 3, what the spikes add), ``spikes`` (per emitter:
+    centre, angles in degrees, amplitudes), ``width_px``, ``falloff``, ``colour``,
+    ``n_spikes``, ``n_candidates``, ``n_params`` and ``emitters``."""
+    H, W = real.shape[:2]
+    use = fit.all(axis=2)
+    if detect is None:
+        detect = use
+    excess = real - sim0
+    regs = extended_regions(sources)
+    rpx = ridge_window(regs)
+    thin_all = thin_part(excess, detect, rpx)
+    ems = emitters if emitters is not None else find_emitters(
+        ridge(excess.mean(axis=2), detect, rpx), sources, regs)
+    if emitters is None and LINE_DETECT:
+        ems = add_line_directions(ems, thin_all.max(axis=2), detect)
+    if emitters is None and gap_emitters.LINE_OWNERS:
+        ems = line_owners(ems, thin_all.max(axis=2), detect, sources)
+    cols = [(e, a) for e in ems for a in e["angles"]]
+    if not cols or use.sum() < 50:
+        return None
+    ys, xs = np.nonzero(use)
+    w = 1.0 / np.clip(real[ys, xs].mean(axis=1), 1e-4, None)
+    thin = thin_all[ys, xs]  # rows x 3
+    y = thin.mean(axis=1) * w
+    # the fit tiles in two halves alternating along every tile row and column (a spike crosses
+    # both), and a second split for the directions the first is blind to (fit_halves)
+    halves, halves_b = fit_halves(ys, xs, tile_px)
+    sig = 1.4826 * float(np.median(np.abs(y - np.median(y))))
+    n = y.size
+    # BIC (Schwarz 1978) per parameter: free spike 3 (direction, offset, amplitude), shared 2
+    p1 = BIC_FACTOR * np.log(n) * max(sig, 1e-9) ** 2
+    penalty = np.array([(2.0 if e["kind"] == "shared" else 3.0) * p1 for e, _ in cols])
+    hit = None if cache is None else cache.get("spike_grid")
+    if hit is not None and hit[0] is ems and np.array_equal(hit[1], use) and \
+            np.array_equal(hit[2], w):
+        core, grid = hit[3]
+    else:
+        core, grid = _spike_grid(ys, xs, w, cols, n)
+        if cache is not None:  # the emitters, fit pixels and weights: the same in every fit
+            cache["spike_grid"] = (ems, use, w, (core, grid))
+    k_all = len(cols)
     lr = np.log(np.clip(real[ys, xs], 1e-12, None))
     s0 = sim0[ys, xs]
     ysf, xsf = ys.astype(float), xs.astype(float)
@@ -365,8 +399,8 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
         """Selection, refinement, fine grid and elimination with the columns ``barred`` out;
         ``None`` when the selection keeps none."""
         best = None
-        for width, fall, B, support, segs in grid:
-            amp = _select(B, y, halves, penalty, support, segs, halves_b, barred)
+        for width, fall, B, support, segs, pre in grid:
+            amp = _select(B, y, halves, penalty, support, segs, halves_b, barred, pre)
             k_on = int((amp > 0).sum())
             sse = float(((y - B @ amp) ** 2).sum())
             bic = n * np.log(max(sse, 1e-300) / n) + 2 * k_on * np.log(n)
