@@ -445,9 +445,12 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
                 pw = np.maximum(al0[sub], core[j]) ** (-fall)
                 ws, rs, acs = w[sub], r[sub], ac0[sub]
                 pj0 = _projection(e, a + da)
-                for off in REFINE_OFFSET_PX:
-                    b = _cross(acs - off, width / 2.3548,
-                               None if pj0 is None else pj0 - off) * pw * ws
+                # a point emitter's shifted lines all at once (the same values, row by row)
+                bs = None if pj0 is not None else _cross(
+                    acs[None, :] - REFINE_OFFSET_PX[:, None], width / 2.3548) * pw * ws
+                for k_off, off in enumerate(REFINE_OFFSET_PX):
+                    b = bs[k_off] if bs is not None else \
+                        _cross(acs - off, width / 2.3548, pj0 - off) * pw * ws
                     c = float(b @ rs)
                     g = c * c / (float(b @ b) + 1e-30) if c > 0 else 0.0
                     if g > bestg:
