@@ -73,6 +73,17 @@ STACK_SEP_PX = 2.5  # ... and this far from a stronger parallel line ...
 MAX_STACK = 3  # ... at most this many per direction
 
 
+def _nanmedian(x: np.ndarray) -> np.ndarray:
+    """:func:`numpy.nanmedian` over the last axis, the same values (the middle one of the sorted
+    finite values, the mean of the two middle ones for an even count; NaN where none is
+    finite), by one sort: NumPy's takes small rows through masked arrays, ~10x slower."""
+    srt = np.sort(x, axis=-1)  # NaN sorts last
+    n = np.isfinite(srt).sum(axis=-1)
+    lo = np.take_along_axis(srt, np.maximum((n - 1) // 2, 0)[..., None], -1)[..., 0]
+    hi = np.take_along_axis(srt, np.minimum(n // 2, x.shape[-1] - 1)[..., None], -1)[..., 0]
+    return np.where(n > 0, 0.5 * (lo + hi), np.nan)
+
+
 def _trimmed_mean(cs: np.ndarray, axis: int, min_seen: int) -> np.ndarray:
     """Over ``axis`` (the segments) of the segment contrasts ``cs`` (NaN: not seen): their mean
     without the ``TRIM_SEGMENTS`` largest, ``-inf`` where fewer than ``min_seen`` are seen.
@@ -153,21 +164,22 @@ def ray_contrast(ys: np.ndarray, xs: np.ndarray, vals: np.ndarray, cy: float, cx
             better = cc > con[s:s + k_th]
             con[s:s + k_th] = np.where(better, cc, con[s:s + k_th])
             best_o[s:s + k_th] = np.where(better, o, best_o[s:s + k_th])
-        # the across-profile's FWHM at the best offset (all segments' pixels together)
+        # the across-profile's FWHM at the best offset (all segments' pixels together), for
+        # the directions of positive contrast: the profile less the median of its sides, the
+        # bins near the offset at least half its peak there
         tot1, cnt1 = tot.sum(axis=1), cnt.sum(axis=1)
-        for i in range(k_th):
-            if not np.isfinite(con[s + i]) or con[s + i] <= 0:
-                continue
-            m = np.where(cnt1[i] > 0, tot1[i] / np.maximum(cnt1[i], 1), np.nan)
-            d = centres - best_o[s + i]
-            side = (np.abs(d) >= SIDE_IN_PX) & (np.abs(d) <= SIDE_OUT_PX) & np.isfinite(m)
-            near = (np.abs(d) < SIDE_IN_PX) & np.isfinite(m)
-            if not side.any() or near.sum() < 3:
-                continue
-            prof = m - np.median(m[side])
-            pk = float(np.max(prof[near]))
-            if pk > 0:
-                fwhm[s + i] = BIN_PX * float((near & (prof >= 0.5 * pk)).sum())
+        with np.errstate(all="ignore"):
+            m = np.where(cnt1 > 0, tot1 / np.maximum(cnt1, 1), np.nan)  # directions x bins
+        d = np.abs(centres[None, :] - best_o[s:s + k_th, None])
+        side = (d >= SIDE_IN_PX) & (d <= SIDE_OUT_PX) & np.isfinite(m)
+        near = (d < SIDE_IN_PX) & np.isfinite(m)
+        prof = m - _nanmedian(np.where(side, m, np.nan))[:, None]
+        with np.errstate(all="ignore"):
+            pk = np.max(np.where(near, prof, -np.inf), axis=1)
+            good = np.isfinite(con[s:s + k_th]) & (con[s:s + k_th] > 0) & side.any(axis=1) & \
+                (near.sum(axis=1) >= 3) & (pk > 0)
+            width = BIN_PX * (near & (prof >= 0.5 * pk[:, None])).sum(axis=1)
+        fwhm[s:s + k_th] = np.where(good, width, fwhm[s:s + k_th])
     return thetas, con, best_o, fwhm
 
 
@@ -203,7 +215,7 @@ def across_contrast(ys: np.ndarray, xs: np.ndarray, vals: np.ndarray, cy: float,
         v_on = np.where(n_on > 0, (tot @ on.T) / np.maximum(n_on, 1), np.nan)
         ms = np.where(side[None, :, :], mean[:, None, :], np.nan)  # segments x offsets x bins
         n_side = np.isfinite(ms).sum(axis=2)
-        bg = np.nanmedian(np.where(n_side[..., None] > 0, ms, 0.0), axis=2)
+        bg = _nanmedian(np.where(n_side[..., None] > 0, ms, 0.0))
     cs = np.where((n_side >= 3) & np.isfinite(v_on), v_on - bg, np.nan)
     # over the segments: the mean without the TRIM_SEGMENTS largest
     return _trimmed_mean(cs, 0, MIN_SEGMENTS + TRIM_SEGMENTS)
