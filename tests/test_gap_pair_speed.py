@@ -112,3 +112,25 @@ def test_lines_nanmedian_is_numpys():
             warnings.simplefilter("ignore", RuntimeWarning)
             ref = np.nanmedian(x, axis=2)
         np.testing.assert_array_equal(_nanmedian(x), ref)
+
+
+def test_line_scans_in_threads_equal_the_sequential_ones(monkeypatch):
+    """:func:`simgen.gap.lines.line_directions` with its scans in threads gives the sequential
+    result, twins (a centre within ``SHARE_PX`` of one scanned) sharing their centre's list."""
+    from simgen.gap import lines
+
+    rng = np.random.default_rng(7)
+    H, W = 90, 140
+    yy, xx = np.mgrid[:H, :W].astype(np.float64)
+    exc = rng.normal(0.0, 0.002, (H, W))
+    centres = [(30.0, 40.0), (31.0, 41.5), (60.0, 100.0), (20.0, 110.0)]
+    for (cy, cx), t in zip(centres[::2], np.deg2rad((20.0, 115.0))):
+        along = (xx - cx) * np.cos(t) + (yy - cy) * np.sin(t)
+        across = -(xx - cx) * np.sin(t) + (yy - cy) * np.cos(t)
+        exc += np.where(along > 0, 0.02 * np.exp(-0.5 * (across / 0.6) ** 2), 0.0)
+    use = np.ones((H, W), bool)
+    got = lines.line_directions(exc, use, centres)
+    monkeypatch.setattr(lines, "SCAN_THREADS", 1)
+    ref = lines.line_directions(exc, use, centres)
+    assert got == ref and any(got)
+    assert got[1] is got[0] and ref[1] is ref[0]

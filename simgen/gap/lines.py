@@ -71,6 +71,7 @@ STACK_REACH_PX = 12.0  # ... at across-offsets up to this ...
 STACK_MIN_PX = 3.0  # ... at least this far from the line's own offset ...
 STACK_SEP_PX = 2.5  # ... and this far from a stronger parallel line ...
 MAX_STACK = 3  # ... at most this many per direction
+SCAN_THREADS = 2  # the emitters' scans in this many threads (each scan is independent)
 
 
 def _nanmedian(x: np.ndarray) -> np.ndarray:
@@ -252,15 +253,9 @@ def line_directions(excess: np.ndarray, use: np.ndarray, centres, r1: float | No
     vals = excess[ys, xs].astype(np.float64)
     ys, xs = ys.astype(np.float64), xs.astype(np.float64)
     r1 = float(np.hypot(H, W)) if r1 is None else float(r1)
-    out = []
     sep = int(round(SEP_DEG / RAY_STEP_DEG))
-    done: list[tuple] = []
-    for cy, cx in centres:
-        twin = [k for (a, b), k in done if np.hypot(cy - a, cx - b) <= SHARE_PX]
-        if twin:  # a centre this close sees the same lines (the fit refines them)
-            out.append(out[twin[0]])
-            continue
-        done.append(((cy, cx), len(out)))
+
+    def scan(cy, cx) -> list[dict]:
         th, con, off, fw = ray_contrast(ys, xs, vals, float(cy), float(cx), r1)
         fin = np.isfinite(con)
         kept: list[dict] = []
@@ -287,7 +282,31 @@ def line_directions(excess: np.ndarray, use: np.ndarray, centres, r1: float | No
                             float(off[i]), r1, med, mad)
                 if len(idx) >= MAX_LINES:
                     break
-        out.append(kept)
+        return kept
+
+    # a centre this close to one scanned before sees the same lines (the fit refines them):
+    # it shares that centre's list; the others are scanned, in SCAN_THREADS threads
+    twin_of: list = []
+    done: list[tuple] = []
+    for i, (cy, cx) in enumerate(centres):
+        twin = [k for (a, b), k in done if np.hypot(cy - a, cx - b) <= SHARE_PX]
+        twin_of.append(twin[0] if twin else None)
+        if not twin:
+            done.append(((cy, cx), i))
+    todo = [(float(cy), float(cx)) for (cy, cx), _ in done]
+    if SCAN_THREADS > 1 and len(todo) > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(min(SCAN_THREADS, len(todo))) as ex:
+            found = list(ex.map(lambda c: scan(*c), todo))
+    else:
+        found = [scan(*c) for c in todo]
+    out: list = [None] * len(twin_of)
+    for (_, i), kept in zip(done, found):
+        out[i] = kept
+    for i, t in enumerate(twin_of):
+        if t is not None:
+            out[i] = out[t]
     return out
 
 
