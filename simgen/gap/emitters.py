@@ -75,8 +75,16 @@ def _sharpness(q: np.ndarray) -> np.ndarray:
 
 def angular_profiles(ys, xs, vals, cy: np.ndarray, cx: np.ndarray, r1: float) -> np.ndarray:
     """Angular profiles (``len(cy)`` x ``PROFILE_BINS``) of the excess samples ``vals`` at
-    ``(ys, xs)`` around each centre: the sum of ``vals * r`` per 1-degree bin of direction, at
-    radii ``PROFILE_R0_PX .. r1``, less its running mean over ``PROFILE_MEDIAN_DEG``."""
+    ``(ys, xs)`` around each centre: the sum of ``vals`` per 1-degree bin of direction, at
+    radii ``PROFILE_R0_PX .. r1``, less its running mean over ``PROFILE_MEDIAN_DEG``.
+
+    The plain sum, not ``vals * r``: a line from the centre
+    puts about one sample per pixel of its length into its bin, so the bin sums its light along
+    it (the Radon line integral), while independent clutter falls into a bin in proportion to
+    its area, ``r dr`` per 1-degree bin. For a line of constant light the bin's signal to the
+    clutter's spread is ``int w dr / sqrt(int w**2 r dr)`` over ``r0 .. r1``: for ``r0 << r1``
+    ``sqrt(2)`` with ``w = 1`` (the code), ``1`` with ``w = r``, ``sqrt(ln(r1 / r0))`` with
+    ``w = 1 / r`` (the matched weight; not tried on the pairs)."""
     from scipy.ndimage import uniform_filter1d
 
     dy = ys[None, :] - cy[:, None]
