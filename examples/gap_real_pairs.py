@@ -6,7 +6,8 @@ explained share (once the tone nuisance and scene changes are set aside) and sce
     python examples/gap_real_pairs.py [--pairs DIR] [--width 200] [--limit N] [--json OUT.json]
         [--lines | --no-lines] [--stack | --no-stack] [--second-split | --no-second-split] [--blind-only]
         [--reentry | --no-reentry]
-        [--bright-sources N] [--line-owners | --no-line-owners] [--only 20.jpg,44.jpg]
+        [--bright-sources N] [--line-owners | --no-line-owners]
+        [--frame-lines | --no-frame-lines] [--only 20.jpg,44.jpg]
 """
 
 from __future__ import annotations
@@ -26,8 +27,12 @@ PAIRS = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "rea
 
 
 def _one(job) -> dict:
-    flare, clear, width, cands, lines, stack, second, blind, reentry, bright, owners = job
+    flare, clear, width, cands, lines, stack, second, blind, reentry, bright, owners, frame = job
     from simgen.gap import emitters, streaks
+    from simgen.gap import lines as gap_lines
+
+    if frame is not None:
+        gap_lines.FRAME_LINES = frame
 
     if bright is not None:
         emitters.BRIGHT_SOURCES = bright
@@ -37,8 +42,6 @@ def _one(job) -> dict:
     if lines is not None:
         streaks.LINE_DETECT = lines
     if stack is not None:
-        from simgen.gap import lines as gap_lines
-
         gap_lines.STACK_DETECT = stack
     if second is not None:
         streaks.SECOND_SPLIT = second
@@ -98,6 +101,11 @@ def main(argv=None) -> int:
                          "towards (simgen.gap.emitters.LINE_OWNERS)")
     ap.add_argument("--no-line-owners", dest="owners", action="store_false",
                     help="without (the rule before)")
+    ap.add_argument("--frame-lines", dest="frame", action="store_true", default=None,
+                    help="add an emitter for each straight line of the frame that no candidate "
+                         "covers (simgen.gap.lines.FRAME_LINES, the default)")
+    ap.add_argument("--no-frame-lines", dest="frame", action="store_false",
+                    help="without them (the rule before)")
     ap.add_argument("--only", default="", help="comma-separated flare names only (e.g. 20.jpg)")
     a = ap.parse_args(argv)
     pairs = read_pairs(a.pairs)[: a.limit or None]
@@ -108,7 +116,7 @@ def main(argv=None) -> int:
     rows = []
     print("| pair | verdict | explained (held-out) | scene change |\n|---|---|---|---|")
     jobs = [(f, c, a.width, cands, a.lines, a.stack, a.second, a.blind, a.reentry, a.bright,
-             a.owners)
+             a.owners, a.frame)
             for f, c in pairs]
     if a.workers > 1:
         from multiprocessing import Pool

@@ -43,6 +43,23 @@ each kept direction the same segment contrast is taken at across-offsets up to
 line's own offset (further than the fit's offset refinement reaches) and ``STACK_SEP_PX`` from a
 stronger one, with ``z >= Z_MIN`` against the same null as the directions, is a parallel line
 (at most ``MAX_STACK`` per direction), a candidate spike of its own from the shifted centre.
+
+**Lines of no emitter** (:func:`frame_lines`, :func:`add_frame_lines`, with ``FRAME_LINES``):
+a source outside the frame still throws its spikes into it (the point-spread function reaches
+far beyond the source's image; Goodman sec. 6.1), and a source that got no candidate emitter
+(a lamp not among the sharpest, or not clipped) throws them too; the rays above start only at
+the emitters. So the same segment contrast is taken along every straight line of the frame
+(a discrete Radon transform over all directions and offsets, Deans 1983 ch. 1): per direction
+of a ``FRAME_STEP_DEG`` grid over 0-180 degrees and across-offset in ``BIN_PX`` bins, with the
+stacked lines' rule of ``MIN_SEGMENTS + TRIM_SEGMENTS`` segments seen, scaled by the square
+root of the segments averaged (short lines spread more); ``z`` over the robust spread of all
+lines, kept from ``FRAME_Z_MIN`` (a Bonferroni bound over the frame's
+independent lines), local maxima ``FRAME_SEP_DEG`` / ``FRAME_SEP_PX`` from a stronger one, at
+most ``MAX_FRAME_LINES``. A line that a candidate ray already runs along is left to it; one
+through a clipped region gets a free emitter there (both directions), any other a free
+emitter just outside the frame at its brighter end (a spike falls along its length from its
+source), pointing in: 3 parameters (direction, offset, amplitude) like any free spike, and
+the selection's rules are unchanged.
 """
 
 from __future__ import annotations
@@ -316,4 +333,181 @@ def add_line_directions(ems: list[dict], thin_max: np.ndarray, detect: np.ndarra
                 a, o = ln["angle"], p["offset_px"]
                 out.append({"centre": [float(cy + o * np.cos(a)), float(cx - o * np.sin(a))],
                             "angles": [a], "kind": "free", "parallel_of": [float(cy), float(cx)]})
+    return out
+
+
+# -- lines of no emitter: a source outside the frame, or one with no candidate ----------------
+FRAME_LINES = True  # look for straight lines over the whole frame that no candidate covers
+FRAME_STEP_DEG = 1.0  # their direction grid (0-180 degrees: a line, not a ray)
+FRAME_Z_MIN = 5.0  # kept: contrast this many robust sigmas over the null of all lines (the
+#   one-sided Gaussian tail of a 5 % family-wise error over ~6e4 independent lines of a
+#   200 x 267 frame, 180 directions x ~335 one-pixel offsets: 4.8, Bonferroni)
+MAX_FRAME_LINES = 8  # at most this many
+FRAME_SEP_DEG = 4.0  # a kept line this far in direction ...
+FRAME_SEP_PX = 3.0  # ... or this far across from a stronger one
+COVER_DEG = 2.0  # a line is covered by a candidate ray within this of its direction ...
+COVER_PX = 2.0  # ... passing within this of it (the fit refines +-1 degree, +-2 px)
+SOURCE_REACH_PX = 2.0  # a line through a clipped region within this: its emitter is there
+
+
+def frame_lines(excess: np.ndarray, use: np.ndarray) -> list[dict]:
+    """Straight lines of ``excess`` (H x W, the thin part's maximum over channels) seen on
+    ``use``, wherever they pass (module docstring, *Lines of no emitter*): per direction of
+    the ``FRAME_STEP_DEG`` grid over 0-180 degrees and across-offset ``rho`` (``BIN_PX`` bins,
+    from the frame's centre) the segment contrast of :func:`ray_contrast` (per ``SEG_PX``
+    segment the mean within ``ON_HALF_PX`` less the median of the bins ``SIDE_IN_PX`` -
+    ``SIDE_OUT_PX`` to both sides; over the segments their mean without the
+    ``TRIM_SEGMENTS`` largest, at least ``MIN_SEGMENTS + TRIM_SEGMENTS`` seen), times the square
+    root of the segments averaged (a mean of ``n`` spreads as ``1 / sqrt(n)``: the lines near
+    the frame's corners are short); ``z`` over the robust spread of all lines. Returns
+    ``{"theta", "rho", "z", "contrast", "halves"}`` (``halves``: the trimmed contrast of the
+    segments before and after the line's middle, along ``theta``), strongest first, at most
+    ``MAX_FRAME_LINES``."""
+    H, W = excess.shape
+    ys, xs = np.nonzero(use & np.isfinite(excess))
+    if ys.size < 100:
+        return []
+    vals = excess[ys, xs].astype(np.float64)
+    dy, dx = ys - 0.5 * (H - 1), xs - 0.5 * (W - 1)
+    R = 0.5 * float(np.hypot(H, W)) + 1.0
+    nb = int(np.ceil(2 * R / BIN_PX))
+    ns = int(np.ceil(2 * R / SEG_PX))
+    centres = (np.arange(nb) + 0.5) * BIN_PX - R
+    k_in, k_out = int(round(SIDE_IN_PX / BIN_PX)), int(round(SIDE_OUT_PX / BIN_PX))
+    side_off = np.concatenate([-np.arange(k_in, k_out + 1), np.arange(k_in, k_out + 1)])
+    on_off = np.arange(-int(np.ceil(ON_HALF_PX / BIN_PX)) + 1, int(np.ceil(ON_HALF_PX / BIN_PX)))
+    j = np.arange(nb)
+    side_idx = j[:, None] + side_off[None, :]
+    side_ok = (side_idx >= 0) & (side_idx < nb)
+    side_idx = np.clip(side_idx, 0, nb - 1)
+    thetas = np.deg2rad(np.arange(0.0, 180.0, FRAME_STEP_DEG))
+    con = np.full((len(thetas), nb), -np.inf)
+    halves = np.full((len(thetas), nb, 2), -np.inf)
+    for t, th in enumerate(thetas):
+        al = dx * np.cos(th) + dy * np.sin(th)
+        ac = -dx * np.sin(th) + dy * np.cos(th)
+        seg = np.clip(((al + R) / SEG_PX).astype(int), 0, ns - 1)
+        b = np.clip(((ac + R) / BIN_PX).astype(int), 0, nb - 1)
+        flat = seg * nb + b
+        tot = np.bincount(flat, weights=vals, minlength=ns * nb).reshape(ns, nb)
+        cnt = np.bincount(flat, minlength=ns * nb).reshape(ns, nb).astype(float)
+        with np.errstate(all="ignore"):
+            mean = np.where(cnt > 0, tot / np.maximum(cnt, 1), np.nan)
+            ton = sum(np.roll(tot, -o, axis=1) for o in on_off)
+            non = sum(np.roll(cnt, -o, axis=1) for o in on_off)
+            v_on = np.where(non > 0, ton / np.maximum(non, 1), np.nan)
+            ms = np.where(side_ok[None], mean[:, side_idx], np.nan)  # ns x nb x sides
+            ms.sort(axis=2)  # NaN last
+            n_side = np.isfinite(ms).sum(axis=2)
+            lo = np.take_along_axis(ms, np.maximum((n_side - 1) // 2, 0)[..., None], 2)
+            hi = np.take_along_axis(ms, np.minimum(n_side // 2, ms.shape[2] - 1)[..., None], 2)
+            bg = 0.5 * (lo + hi)[..., 0]
+        cs = np.where((n_side >= 3) & np.isfinite(v_on), v_on - bg, np.nan)  # ns x nb
+        # a mean of n segments spreads as 1 / sqrt(n): times sqrt(n), short lines (near the
+        # frame's corners) and long ones share one null
+        fin = np.isfinite(cs)
+        con[t] = _trimmed_mean(cs, 0, MIN_SEGMENTS + TRIM_SEGMENTS) * \
+            np.sqrt(np.maximum(fin.sum(axis=0) - TRIM_SEGMENTS, 1))
+        # the two halves of each line's seen segments (which end is brighter)
+        order = np.cumsum(fin, axis=0)
+        first = fin & (order <= (fin.sum(axis=0) / 2.0)[None, :])
+        for h, part in enumerate((first, fin & ~first)):
+            halves[t, :, h] = _trimmed_mean(np.where(part, cs, np.nan), 0, MIN_SEGMENTS)
+    fin = np.isfinite(con)
+    if fin.sum() < 100:
+        return []
+    med = float(np.median(con[fin]))
+    mad = 1.4826 * float(np.median(np.abs(con[fin] - med)))
+    z = np.where(fin, (con - med) / max(mad, 1e-30), -np.inf)
+    # local maxima over direction (wrapping) and offset
+    from scipy.ndimage import maximum_filter
+
+    peak = (z >= maximum_filter(z, size=3, mode="wrap")) & (z >= FRAME_Z_MIN)
+    kept: list[dict] = []
+    sep_t = int(round(FRAME_SEP_DEG / FRAME_STEP_DEG))
+    ti, bi = np.nonzero(peak)
+    for k in np.argsort(z[ti, bi])[::-1]:
+        t, b = int(ti[k]), int(bi[k])
+        if any(min(abs(t - q["t"]), len(thetas) - abs(t - q["t"])) < sep_t and
+               abs(centres[b] - q["rho"]) < FRAME_SEP_PX for q in kept):
+            continue
+        kept.append({"t": t, "theta": float(thetas[t]), "rho": float(centres[b]),
+                     "z": float(z[t, b]), "contrast": float(con[t, b]),
+                     "halves": [float(halves[t, b, 0]), float(halves[t, b, 1])]})
+        if len(kept) >= MAX_FRAME_LINES:
+            break
+    return kept
+
+
+def _covered(ems: list[dict], theta: float, p0: np.ndarray) -> bool:
+    """Whether a candidate ray of ``ems`` runs along the line through ``p0`` (y, x) of
+    direction ``theta`` (within ``COVER_DEG`` and ``COVER_PX``)."""
+    u = np.array([np.sin(theta), np.cos(theta)])
+    for e in ems:
+        c = np.asarray(e["centre"], float)
+        d = c - p0
+        if abs(d[0] * u[1] - d[1] * u[0]) > COVER_PX:
+            continue
+        for a in e["angles"]:
+            if abs((a - theta + np.pi / 2) % np.pi - np.pi / 2) <= np.deg2rad(COVER_DEG):
+                return True
+    return False
+
+
+def add_frame_lines(ems: list[dict], thin_max: np.ndarray, detect: np.ndarray,
+                    sources: np.ndarray) -> list[dict]:
+    """``ems`` with an emitter for each significant line of :func:`frame_lines` that no
+    candidate ray covers (:func:`_covered`): where the line runs through a clipped region
+    (within ``SOURCE_REACH_PX``; of several the largest), a free emitter there (the point of
+    the line nearest to the region's centroid) with both directions along it; else (its
+    source is outside the frame) a free emitter just outside the frame where the line leaves
+    it at its brighter end (``halves``; a spike falls along its length from its source, Born
+    & Wolf sec. 8.5), pointing in. Each is marked ``frame_line``."""
+    from scipy import ndimage
+
+    H, W = thin_max.shape
+    lines = frame_lines(thin_max, detect)
+    if not lines:
+        return ems
+    lab, n = ndimage.label(sources)
+    dist, (iy, ix) = ndimage.distance_transform_edt(lab == 0, return_indices=True)
+    area = np.bincount(lab.ravel(), minlength=n + 1)[1:]
+    out = [dict(e) for e in ems]
+    cy0, cx0 = 0.5 * (H - 1), 0.5 * (W - 1)
+    for ln in lines:
+        th, rho = ln["theta"], ln["rho"]
+        u = np.array([np.sin(th), np.cos(th)])  # (y, x) along
+        p0 = np.array([cy0, cx0]) + rho * np.array([np.cos(th), -np.sin(th)])
+        if _covered(out, th, p0):
+            continue
+        t = np.arange(-np.hypot(H, W), np.hypot(H, W), 0.5)
+        py, px = p0[0] + t * u[0], p0[1] + t * u[1]
+        inside = (py >= -0.5) & (py <= H - 0.5) & (px >= -0.5) & (px <= W - 0.5)
+        if not inside.any():
+            continue
+        t, py, px = t[inside], py[inside], px[inside]
+        ry, rx = np.clip(np.rint(py).astype(int), 0, H - 1), np.clip(np.rint(px).astype(int), 0,
+                                                                         W - 1)
+        hit = dist[ry, rx] <= SOURCE_REACH_PX
+        if n and hit.any():
+            # the largest region it runs through (the brightest source: flux grows with the
+            # clipped area, simgen.gap.photo.point_sources)
+            js = np.unique(lab[iy[ry[hit], rx[hit]], ix[ry[hit], rx[hit]]])
+            j = int(js[np.argmax(area[js - 1])])
+            gy, gx = ndimage.center_of_mass(lab == j)
+            s = (gy - p0[0]) * u[0] + (gx - p0[1]) * u[1]
+            c = p0 + s * u
+            angles = [th % (2 * np.pi), (th + np.pi) % (2 * np.pi)]
+        else:
+            h0, h1 = ln["halves"]
+            # the brighter half's end: before the middle (-u side) or after it (+u side)
+            if h0 >= h1:
+                c, a = p0 + (t[0] - 1.0) * u, th
+            else:
+                c, a = p0 + (t[-1] + 1.0) * u, th + np.pi
+            angles = [a % (2 * np.pi)]
+        if _covered(out, angles[0], c):
+            continue
+        out.append({"centre": [float(c[0]), float(c[1])], "angles": angles, "kind": "free",
+                    "frame_line": {"z": ln["z"], "rho": rho, "theta_deg": float(np.degrees(th))}})
     return out

@@ -120,6 +120,7 @@ from __future__ import annotations
 import numpy as np
 
 from simgen.gap import emitters as gap_emitters
+from simgen.gap import lines as gap_lines
 from simgen.gap.emitters import (
     extended_regions,
     find_emitters,
@@ -128,7 +129,7 @@ from simgen.gap.emitters import (
     ridge_window,
     thin_part,
 )
-from simgen.gap.lines import add_line_directions
+from simgen.gap.lines import add_frame_lines, add_line_directions
 from simgen.gap.spikes import (
     CUT_SIGMA,
     R_CORE_PX,
@@ -288,6 +289,8 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
         ridge(excess.mean(axis=2), detect, rpx), sources, regs)
     if emitters is None and LINE_DETECT:
         ems = add_line_directions(ems, thin_all.max(axis=2), detect)
+    if emitters is None and gap_lines.FRAME_LINES:
+        ems = add_frame_lines(ems, thin_all.max(axis=2), detect, sources)
     if emitters is None and gap_emitters.LINE_OWNERS:
         ems = line_owners(ems, thin_all.max(axis=2), detect, sources)
     cols = [(e, a) for e in ems for a in e["angles"]]
