@@ -103,9 +103,9 @@ def main(argv=None) -> int:
                     help="without (the rule before)")
     ap.add_argument("--frame-lines", dest="frame", action="store_true", default=None,
                     help="add an emitter for each straight line of the frame that no candidate "
-                         "covers (simgen.gap.lines.FRAME_LINES, the default)")
+                         "covers (simgen.gap.lines.FRAME_LINES; off by default)")
     ap.add_argument("--no-frame-lines", dest="frame", action="store_false",
-                    help="without them (the rule before)")
+                    help="without them (the default)")
     ap.add_argument("--only", default="", help="comma-separated flare names only (e.g. 20.jpg)")
     a = ap.parse_args(argv)
     pairs = read_pairs(a.pairs)[: a.limit or None]

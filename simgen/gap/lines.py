@@ -59,7 +59,11 @@ most ``MAX_FRAME_LINES``. A line that a candidate ray already runs along is left
 through a clipped region gets a free emitter there (both directions), any other a free
 emitter just outside the frame at its brighter end (a spike falls along its length from its
 source), pointing in: 3 parameters (direction, offset, amplitude) like any free spike, and
-the selection's rules are unchanged.
+the selection's rules are unchanged. Off by default: on the 52 shared pairs (2026-12-22,
+README) no pair gained or lost ``starburst`` (30), up in 2, down in 4 (``21.jpg`` 0.37 ->
+0.32, ``68.jpg`` 0.56 -> 0.51), mean change -0.002, 95 % pair bootstrap interval [-0.005,
++0.001]: where the shots' lines lie on scored pixels a candidate ray already covers them, and
+the rest lie on the strongest-gradient pixels that are not scored.
 """
 
 from __future__ import annotations
@@ -337,7 +341,8 @@ def add_line_directions(ems: list[dict], thin_max: np.ndarray, detect: np.ndarra
 
 
 # -- lines of no emitter: a source outside the frame, or one with no candidate ----------------
-FRAME_LINES = True  # look for straight lines over the whole frame that no candidate covers
+FRAME_LINES = False  # look for straight lines over the whole frame that no candidate covers
+#   (off: on the 52 shared pairs 30 -> 30 starburst, mean change -0.002 [-0.005, +0.001], README)
 FRAME_STEP_DEG = 1.0  # their direction grid (0-180 degrees: a line, not a ray)
 FRAME_Z_MIN = 5.0  # kept: contrast this many robust sigmas over the null of all lines (the
 #   one-sided Gaussian tail of a 5 % family-wise error over ~6e4 independent lines of a

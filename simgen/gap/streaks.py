@@ -39,7 +39,9 @@ candidate directions, with the constants named below, are :mod:`simgen.gap.emitt
   with :data:`simgen.gap.lines.STACK_DETECT` the *stacked* lines beside each of them (a lamp of
   several small emitters hidden in one clipped blob gives one parallel spike per emitter, the
   source convolved with the spike pattern, Goodman sec. 6.1): each a free spike of its own from
-  the centre shifted across to it;
+  the centre shifted across to it; with :data:`simgen.gap.lines.FRAME_LINES` (off by default)
+  an emitter for each straight line of the frame that no candidate covers (a source outside
+  the frame, or one with no emitter);
 * **extended emitters**: a big lamp (or a light bar) is not a point: the flare shot's streaks
   are the clear shot's source convolved with the thin-spike pattern of the aperture (the image
   of an extended incoherent source is its radiance convolved with the point-spread function;
