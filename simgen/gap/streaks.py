@@ -39,7 +39,9 @@ candidate directions, with the constants named below, are :mod:`simgen.gap.emitt
   with :data:`simgen.gap.lines.STACK_DETECT` the *stacked* lines beside each of them (a lamp of
   several small emitters hidden in one clipped blob gives one parallel spike per emitter, the
   source convolved with the spike pattern, Goodman sec. 6.1): each a free spike of its own from
-  the centre shifted across to it;
+  the centre shifted across to it; with :data:`simgen.gap.lines.FRAME_LINES` (off by default)
+  an emitter for each straight line of the frame that no candidate covers (a source outside
+  the frame, or one with no emitter);
 * **extended emitters**: a big lamp (or a light bar) is not a point: the flare shot's streaks
   are the clear shot's source convolved with the thin-spike pattern of the aperture (the image
   of an extended incoherent source is its radiance convolved with the point-spread function;
@@ -120,6 +122,7 @@ from __future__ import annotations
 import numpy as np
 
 from simgen.gap import emitters as gap_emitters
+from simgen.gap import lines as gap_lines
 from simgen.gap.emitters import (
     extended_regions,
     find_emitters,
@@ -128,7 +131,7 @@ from simgen.gap.emitters import (
     ridge_window,
     thin_part,
 )
-from simgen.gap.lines import add_line_directions
+from simgen.gap.lines import add_frame_lines, add_line_directions
 from simgen.gap.spikes import (
     CUT_SIGMA,
     R_CORE_PX,
@@ -357,6 +360,8 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
         ridge(excess.mean(axis=2), detect, rpx), sources, regs)
     if emitters is None and LINE_DETECT:
         ems = add_line_directions(ems, thin_all.max(axis=2), detect)
+    if emitters is None and gap_lines.FRAME_LINES:
+        ems = add_frame_lines(ems, thin_all.max(axis=2), detect, sources)
     if emitters is None and gap_emitters.LINE_OWNERS:
         ems = line_owners(ems, thin_all.max(axis=2), detect, sources)
     cols = [(e, a) for e in ems for a in e["angles"]]
