@@ -130,6 +130,44 @@ def match_part_means(noisy: np.ndarray, denoised: np.ndarray, part_index: np.nda
     return (denoised * scale[idx].reshape(part_index.shape)[..., None]).astype(np.float32)
 
 
+#: the light groups whose reflected light is denoised as two components
+#: (:func:`denoise_split`): the glare group, which carries the render noise (README, "Render
+#: noise"); the ambient group's indirect light is smooth (sky, moon, fill) and its noise at
+#: most 0.3 % of the luminance on the flat regions, so it keeps one OIDN pass
+DIRECT_SPLIT = {"glare": True, "ambient": False, "all": True}
+
+
+def denoise_split(color: np.ndarray, direct: np.ndarray, albedo: np.ndarray | None,
+                  normal: np.ndarray | None, part_index: np.ndarray | None,
+                  method: str = "oidn") -> np.ndarray:
+    """The reflected light ``color`` denoised as two components, the direct light ``direct``
+    (the integrator's ``direct.*`` channels: :func:`simgen.render.lights.integrator`) and the
+    indirect light ``color - direct``, each by :func:`denoise` and matched to its own noisy
+    sums per part (:func:`match_part_means`), then added. Light transport is linear in the
+    paths, so the sum is the group's reflected light and each part keeps the noisy render's
+    sum of each component (the mean is not moved).
+
+    Why (README, "Render noise"): on a dim surface lit directly by far lamps and indirectly by
+    small, very bright surfaces (a street lamp's head beside its luminaire, the road in front
+    of a headlamp), the indirect light is a few rare large samples: at the night road's left
+    treeline (160x90) about 10 % of the glare group's mean and nearly all of its variance,
+    while the direct light is smooth (0.45 % per pixel at 195 spp). In one image OIDN treats a
+    rare sample of a few times the local level as noise at low spp, but as a real feature at
+    higher spp, where the sample's share of its pixel (1 / spp) makes it a bump of only
+    0.5-0.8x above a clean direct-light background: it keeps a blob of it, and the noise
+    between two renders after the denoiser grew with the samples (2.6 -> 4.7 % from 48 to 195
+    spp). Denoised alone, the indirect light is a noisy image throughout and OIDN smooths it
+    as such. Denoising the components of the path space apart is the decomposition of
+    Zimmer et al., *Path-space motion estimation and decomposition for robust animation
+    filtering*, CGF 34(4) (EGSR 2015), and of the diffuse / specular split of Bako et al.,
+    *Kernel-predicting convolutional networks for denoising Monte Carlo renderings*, ACM TOG
+    36(4) (SIGGRAPH 2017)."""
+    indirect = np.asarray(color, np.float32) - np.asarray(direct, np.float32)
+    out = match_part_means(direct, denoise(direct, albedo, normal, method), part_index)
+    return (out + match_part_means(indirect, denoise(indirect, albedo, normal, method),
+                                   part_index)).astype(np.float32)
+
+
 BAND_TILE_PX = 16  # :func:`guide_bands`: the cells are parts intersected with 16 x 16 px tiles
 
 

@@ -290,17 +290,25 @@ def build_grid(desc: SceneDescription, table: dict) -> None:
 
 
 def integrator(mi, max_depth: int, hide_emitters: bool, light_samples: int = 1,
-               glossy_selection: bool = False):
+               glossy_selection: bool = False, direct_aov: bool = False):
     """A new spatial-light-sampling path integrator of the active variant, taking
     ``light_samples`` next-event estimates at each path vertex (module docstring), with the
-    BSDF-weighted emitter choice at glossy vertices if ``glossy_selection``."""
+    BSDF-weighted emitter choice at glossy vertices if ``glossy_selection``. ``direct_aov``
+    (RGB variants): the film gets three more channels, ``direct.R/G/B``, the part of the
+    estimate that a ``max_depth = 2`` render with the same samples would give (the next-event
+    estimates at the first vertex and the emission that its BSDF-sampled ray hits): the
+    direct light, which :func:`simgen.render.denoise.denoise_split` denoises apart from the
+    rest (the indirect light)."""
     if int(light_samples) < 1:
         raise InputError(f"light_samples: must be an integer >= 1, got {light_samples!r}")
+    if direct_aov and "spectral" in mi.variant():
+        raise InputError("direct_aov: the direct-light channels need an RGB variant")
     props = mi.Properties()
     props["max_depth"] = int(max_depth)
     props["hide_emitters"] = bool(hide_emitters)
     props["light_samples"] = int(light_samples)
     props["glossy_selection"] = bool(glossy_selection)
+    props["direct_aov"] = bool(direct_aov)
     return _integrator_class(mi)(props)
 
 
@@ -419,6 +427,7 @@ def _integrator_class(mi):
             self.hide = bool(props.get("hide_emitters", False))
             self.nl = int(props.get("light_samples", 1))
             self.glossy = bool(props.get("glossy_selection", False))
+            self.direct = bool(props.get("direct_aov", False))
             self.lights = None
 
         def _row(self, p, active):
@@ -450,6 +459,7 @@ def _integrator_class(mi):
             ray = mi.Ray3f(ray)
             active = mi.Bool(active)
             L = mi.Spectrum(0.0)
+            Ld = mi.Spectrum(0.0)   # the direct light (integrator(): direct_aov)
             beta = mi.Spectrum(1.0)
             depth = mi.UInt32(0)
             eta = mi.Float(1.0)
@@ -485,8 +495,11 @@ def _integrator_class(mi):
                                        / prev_W, pj_hit)
                 em_pdf = self.nl * ds.emitter.pdf_direction(prev_si, ds, nd) * pj_hit
                 Le = ds.emitter.eval(si, hit & (prev_pdf > 0))
-                L += dr.select(hit, beta * _mis_weight(prev_pdf, dr.select(nd, em_pdf, 0.0))
+                Lh = dr.select(hit, beta * _mis_weight(prev_pdf, dr.select(nd, em_pdf, 0.0))
                                * Le, 0.0)
+                L += Lh
+                if self.direct:
+                    Ld += dr.select(depth <= 1, Lh, 0.0)
 
                 active_next = active & si.is_valid() & (depth + 1 < self.max_depth)
                 bsdf = si.bsdf(ray)
@@ -518,7 +531,10 @@ def _integrator_class(mi):
                         f_em, pdf_em = bsdf.eval_pdf(ctx, si, wo, a_em)
                         mis = dr.select(ds_em.delta, 1.0,
                                         _mis_weight(self.nl * ds_em.pdf * pj, pdf_em))
-                        L += dr.select(a_em, beta * mis * f_em * spec / (self.nl * pj), 0.0)
+                        Le_em = dr.select(a_em, beta * mis * f_em * spec / (self.nl * pj), 0.0)
+                        L += Le_em
+                        if self.direct:
+                            Ld += dr.select(depth == 0, Le_em, 0.0)
                 # BSDF sampling
                 bs, bw = bsdf.sample(ctx, si, sampler.next_1d(active_next),
                                      sampler.next_2d(active_next), active_next)
@@ -538,10 +554,10 @@ def _integrator_class(mi):
                 active_next &= ~rr | (sampler.next_1d(active_next) < rr_prob)
                 depth[active] += 1
                 active = active_next
-            return L, valid, []
+            return L, valid, [Ld[0], Ld[1], Ld[2]] if self.direct else []
 
         def aov_names(self):
-            return []
+            return ["direct.R", "direct.G", "direct.B"] if self.direct else []
 
         def to_string(self):
             return f"SpatialPath[max_depth={self.max_depth}, hide_emitters={self.hide}]"

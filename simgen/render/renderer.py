@@ -373,11 +373,15 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
             make_opaque(band_em_sensor)
     split = denoiser != "none"
     if light_sampling == "spatial":
+        # the direct light as three more film channels where it is denoised apart
+        # (denoise.DIRECT_SPLIT; RGB variants, not with adaptive_spp, which merges RGB only)
         paths = {g: LS.integrator(mi, int(desc.max_depth), bool(split),
                                   LS.LIGHT_SAMPLES[g] if light_samples is None
                                   else int(light_samples),
                                   LS.GLOSSY_SELECTION[g] and bool(desc.glossy_selection)
-                                  if glossy_selection is None else bool(glossy_selection))
+                                  if glossy_selection is None else bool(glossy_selection),
+                                  direct_aov=bool(split and DN.DIRECT_SPLIT[g] and not spectral
+                                                  and not adaptive_spp))
                  for g in ("glare", "ambient", "all") if g in groups_to_render}
         if set(groups_to_render) & {"glare", "ambient", "all"}:
             # before any group is switched off: the table keeps every sampling weight
@@ -400,6 +404,10 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
                                       if light_sampling == "spatial" else None),
                     "glossy_selection": ({g: paths[g].glossy for g in paths}
                                          if light_sampling == "spatial" else None),
+                    # the groups whose direct and indirect light are denoised apart
+                    # (denoise.denoise_split)
+                    "direct_split": {g: bool(getattr(paths[g], "direct", False))
+                                     for g in paths if g in groups_to_render},
                     "adaptive_spp": ({"fraction": adaptive_spp, "tile_px": AD.TILE,
                                       "first_pass_spp": 2 * AD.first_pass_spp(spp,
                                                                               adaptive_spp),
@@ -429,6 +437,7 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
             LS.set_lights(paths[g], mi, scene, ltable,
                           [g == "all" or emitter_groups[k] == g for k in ltable["keys"]])
         n_g = spp_of[g]
+        direct = None   # the direct light's channels (denoise.denoise_split)
         main_sensor = sensor_for("rgb", n_g)
         taken_spp[g] = int(main_sensor.sampler().sample_count())
         if half_spp:
@@ -447,15 +456,21 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
             am["group_first_pass_spp"][g] = 2 * h_g
             am["group_budget_samples"][g] = n_g * W * H
         else:
-            img = mi.render(scene, sensor=main_sensor, integrator=paths[g], spp=n_g,
-                            seed=_render_seed(seed, frame_index, gi + 1, variant))
-            refl = np.array(img, dtype=np.float32)[..., :3]
+            img = np.array(mi.render(scene, sensor=main_sensor, integrator=paths[g], spp=n_g,
+                                     seed=_render_seed(seed, frame_index, gi + 1, variant)),
+                           dtype=np.float32)
+            refl = img[..., :3]
+            if getattr(paths[g], "direct", False):
+                direct = img[..., 3:6]
         if split:
             em = np.array(mi.render(scene, sensor=em_sensor, integrator=seen, spp=aux_spp,
                                     seed=_render_seed(seed, frame_index, gi + 11, variant)),
                           dtype=np.float32)[..., :3]
-            refl = DN.match_part_means(refl, DN.denoise(refl, albedo, normal, denoiser),
-                                       part_index)
+            if direct is not None:
+                refl = DN.denoise_split(refl, direct, albedo, normal, part_index, denoiser)
+            else:
+                refl = DN.match_part_means(refl, DN.denoise(refl, albedo, normal, denoiser),
+                                           part_index)
             if part_filter:
                 refl = DN.part_filter(refl, albedo, normal, part_index)
             out[g] = (em + refl).astype(np.float32)
