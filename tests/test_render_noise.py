@@ -141,6 +141,8 @@ def test_tunnel_defaults_and_sources_keep_their_luminance():
     assert a.meta["denoise"]["light_sampling"] == "spatial"
     assert a.meta["denoise"]["light_samples"] == {"glare": 4, "ambient": 1}
     assert a.meta["denoise"]["part_filter"] == DN.PART_FILTER
+    # the glare group's direct and indirect light denoised apart (DN.denoise_split)
+    assert a.meta["denoise"]["direct_split"] == {"glare": True, "ambient": False}
     # the demo's sample budget: the ambient group at SPP, the glare group at its factor (the
     # sampler may round the count up)
     assert a.meta["group_spp_factor"] == DEMO_SPP_FACTOR
@@ -237,6 +239,80 @@ def test_light_samples_must_be_positive():
 
     with pytest.raises(InputError, match="light_samples"):
         LS.integrator(None, 3, False, 0)
+
+
+@needs_oidn
+def test_rare_indirect_samples_are_denoised_apart_from_the_direct_light():
+    """Independent data (no renderer): a flat dim part (albedo 0.03) whose light is a smooth
+    direct component (0.5 % per pixel at 195 spp) plus an indirect one of 10 % of the mean
+    made of rare large samples (each 136x the mean: 0.14 per pixel at 195 spp, so a bump of
+    0.7x the level where one lands), as on the night road's left treeline at 160x90 with the
+    glare group at 195 spp (its indirect light from the street lamps' heads and the road in
+    front of headlamps). Denoised in one pass (OIDN, then the part match) OIDN keeps a blob
+    of each such sample; denoised apart (DN.denoise_split) the noise between two renders is
+    at most 0.6 of that (measured 0.34 of it over three seeded pairs: 0.38-0.63 % against
+    1.26-1.51 %), and the part keeps the noisy render's luminance sum."""
+    H, W, n, bump = 48, 64, 195, 0.7 * 195
+    part = np.zeros((H, W), np.int32)
+    alb = np.full((H, W, 3), 0.03, np.float32)
+    nrm = np.zeros((H, W, 3), np.float32)
+    nrm[..., 2] = 1.0
+    one, split = [], []
+    for trial in range(3):
+        rng = np.random.default_rng(1000 + trial)
+        pair_one, pair_split = [], []
+        for _ in range(2):
+            direct = 0.02 * (1 + 0.005 * rng.standard_normal((H, W)))
+            indirect = 0.02 * rng.poisson(n * 0.1 / bump, (H, W)) * bump / n
+            d = np.repeat(direct[..., None], 3, -1).astype(np.float32)
+            t = (d + indirect[..., None]).astype(np.float32)
+            pair_one.append(DN.match_part_means(t, DN.denoise(t, alb, nrm), part) @ YW)
+            out = DN.denoise_split(t, d, alb, nrm, part)
+            assert (out @ YW).sum() == pytest.approx((t @ YW).sum(), rel=1e-4)
+            pair_split.append(out @ YW)
+        one.append(rel_noise(*pair_one, np.ones((H, W), bool)))
+        split.append(rel_noise(*pair_split, np.ones((H, W), bool)))
+    assert np.mean(split) <= 0.6 * np.mean(one), (split, one)
+
+
+@pytest.mark.slow
+@needs_oidn
+def test_direct_channels_are_the_first_vertex_estimate(monkeypatch):
+    """The integrator's ``direct.*`` channels (``lights.integrator(direct_aov=True)``), which
+    DN.denoise_split takes as the glare group's direct light: with ``max_depth`` 2 they are the
+    whole estimate (no indirect light); with 3 they equal the ``max_depth`` 2 render's with the
+    same seed (the first vertex draws the same samples), the rest is the indirect light, and
+    the estimate itself is the one the integrator gives without the channels."""
+    seen = []
+    real_split, real_denoise = DN.denoise_split, DN.denoise
+
+    def spy_split(c, d, *args, **kw):
+        seen.append((c.copy(), d.copy()))
+        return real_split(c, d, *args, **kw)
+
+    def spy_denoise(c, *args, **kw):
+        seen.append((c.copy(), None))
+        return real_denoise(c, *args, **kw)
+
+    monkeypatch.setattr(DN, "denoise_split", spy_split)
+    monkeypatch.setattr(DN, "denoise", spy_denoise)
+    v = select_variant()
+    out = {}
+    for depth, apart in ((2, True), (3, True), (3, False)):
+        monkeypatch.setitem(DN.DIRECT_SPLIT, "glare", apart)
+        desc = build_scene("night_road", 0, 0)
+        desc.max_depth = depth
+        seen.clear()
+        fr = render_description(desc, 48, 27, 8, 1, 0, v, denoiser="oidn",
+                                groups_to_render=("glare",))
+        assert fr.meta["denoise"]["direct_split"] == {"glare": apart}
+        out[depth, apart] = seen[0]
+    (c2, d2), (c3, d3), (c3_alone, _) = out[2, True], out[3, True], out[3, False]
+    scale = float(c3.max())
+    np.testing.assert_allclose(d2, c2, rtol=1e-5, atol=1e-6 * scale)
+    np.testing.assert_allclose(d3, d2, rtol=1e-4, atol=1e-6 * scale)
+    np.testing.assert_allclose(c3, c3_alone, rtol=1e-5, atol=1e-6 * scale)
+    assert (c3 - d3).sum() > 1e-3 * c3.sum()
 
 
 def test_match_part_means_restores_each_parts_noisy_sum():
