@@ -37,12 +37,9 @@ MIN_FLAT = 30   # every part with at least this many flat pixels at 160 x 90 is 
 # met, so that the list stays true (measured 2026-12-22; README "Render noise" has the numbers;
 # the intervals: regions.noise_interval on the same renders, benchmarks/render_noise.py at
 # this size with --glare-spp-factor)
-KNOWN_MISS = {
-    ("night_road", "treeline_l", "noise"): "3.59 % [95 % interval 2.33-5.22] (58 flat px; "
-                                           "albedo 0.03; 2.05 % [1.34-3.08] with the glare "
-                                           "group at spp and no glossy choice; 1.16 % at "
-                                           "400x225)",
-}
+KNOWN_MISS: dict = {}   # none since the glare group's direct and indirect light are denoised
+# apart (DN.denoise_split): the night road's left treeline (61 flat px, albedo 0.03) was 3.51 %
+# [95 % interval 2.27-5.10] at this size, 1.13 % [0.75-1.66] with it (README, "Render noise")
 MEAN_NA = {("night_road", "hazard_car_windows"),   # reference SE 0.41 % (glossy)
            ("night_road", "treeline_l")}           # reference SE 0.71 %
 PARTS = {"tunnel": ("bus01_body", "ceiling", "road", "walkway_l", "walkway_r", "wall_l_lower",

@@ -16,8 +16,10 @@ box-filtered over >= 16 samples: ``cleanAux``). OIDN's HDR mode works in a log-l
 internally, so it takes absolute cd/m^2 values. It is not an unbiased estimator: on dim
 surfaces beside bright ones it moved the mean by up to -11 % / +7 % (demo scenes, 8 spp), so
 the denoised reflected light is rescaled per scene part to the noisy render's luminance sum
-over that part, an unbiased estimate (:func:`match_part_means`). ``tests/test_render_noise.py``
-checks the means of flat regions against a high-spp reference. After that,
+over that part, an unbiased estimate (:func:`match_part_means`). In the light groups of
+``DIRECT_SPLIT`` (the glare group) the direct and the indirect light are denoised and matched
+apart (:func:`denoise_split`). ``tests/test_render_noise.py`` checks the means of flat regions
+against a high-spp reference. After that,
 :func:`part_filter` smooths the residual low-frequency noise of the illumination (reflected
 light over albedo) within each scene part, keeping each part's sum.
 

@@ -16,7 +16,8 @@
   (``render.denoiser``, default ``auto`` = Intel Open Image Denoise when ``pyoidn`` imports) each
   group is the directly seen emission (``max_depth = 1``, never filtered, so sources keep their
   luminance) plus the denoised reflected light (``hide_emitters``), guided by the albedo and
-  shading-normal AOVs (:mod:`simgen.render.denoise`);
+  shading-normal AOVs (:mod:`simgen.render.denoise`; in the glare group its direct and indirect
+  light apart, :func:`simgen.render.denoise.denoise_split`);
 * the ``uniform`` group, the uniform-light ground truth: the scene lit by a uniform radiance
   field ``L_fill`` (``render.uniform_fill_cd_m2``) with every light source off. A surface of
   diffuse reflectance ``rho`` in a uniform field reflects exactly ``rho * L_fill`` (the furnace
