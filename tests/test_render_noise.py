@@ -248,7 +248,8 @@ def test_rare_indirect_samples_are_denoised_apart_from_the_direct_light():
     front of headlamps). Denoised in one pass (OIDN, then the part match) OIDN keeps a blob
     of each such sample; denoised apart (DN.denoise_split) the noise between two renders is
     at most 0.6 of that (measured 0.34 of it over three seeded pairs: 0.38-0.63 % against
-    1.26-1.51 %), and the part keeps the noisy render's luminance sum."""
+    1.26-1.51 %), and the part keeps the noisy render's luminance sum. A part left to one pass
+    (``one_pass``) comes out as from DN.denoise and the part match."""
     H, W, n, bump = 48, 64, 195, 0.7 * 195
     part = np.zeros((H, W), np.int32)
     alb = np.full((H, W, 3), 0.03, np.float32)
@@ -267,6 +268,10 @@ def test_rare_indirect_samples_are_denoised_apart_from_the_direct_light():
             out = DN.denoise_split(t, d, alb, nrm, part)
             assert (out @ YW).sum() == pytest.approx((t @ YW).sum(), rel=1e-4)
             pair_split.append(out @ YW)
+            # a part left to one pass (the renderer's glossy parts) is denoised as before
+            np.testing.assert_array_equal(
+                DN.denoise_split(t, d, alb, nrm, part, one_pass=np.array([True])),
+                DN.match_part_means(t, DN.denoise(t, alb, nrm), part))
         one.append(rel_noise(*pair_one, np.ones((H, W), bool)))
         split.append(rel_noise(*pair_split, np.ones((H, W), bool)))
     assert np.mean(split) <= 0.6 * np.mean(one), (split, one)

@@ -141,7 +141,7 @@ DIRECT_SPLIT = {"glare": True, "ambient": False, "all": True}
 
 def denoise_split(color: np.ndarray, direct: np.ndarray, albedo: np.ndarray | None,
                   normal: np.ndarray | None, part_index: np.ndarray | None,
-                  method: str = "oidn") -> np.ndarray:
+                  method: str = "oidn", one_pass: np.ndarray | None = None) -> np.ndarray:
     """The reflected light ``color`` denoised as two components, the direct light ``direct``
     (the integrator's ``direct.*`` channels: :func:`simgen.render.lights.integrator`) and the
     indirect light ``color - direct``, each by :func:`denoise` and matched to its own noisy
@@ -163,11 +163,28 @@ def denoise_split(color: np.ndarray, direct: np.ndarray, albedo: np.ndarray | No
     Zimmer et al., *Path-space motion estimation and decomposition for robust animation
     filtering*, CGF 34(4) (EGSR 2015), and of the diffuse / specular split of Bako et al.,
     *Kernel-predicting convolutional networks for denoising Monte Carlo renderings*, ACM TOG
-    36(4) (SIGGRAPH 2017)."""
-    indirect = np.asarray(color, np.float32) - np.asarray(direct, np.float32)
+    36(4) (SIGGRAPH 2017).
+
+    ``one_pass`` (bool per part, or None): parts that keep the one-pass result, exactly that of
+    :func:`denoise` and :func:`match_part_means` on ``color`` (a third OIDN pass, run only where
+    such a part is in view). The renderer passes the parts that are not ``diffuse``: on a glossy
+    coat the direct light is the lamps' highlights, and denoised apart from the rest OIDN
+    spread more of them into the part's flat pixels (400x225, the glare group at 35 spp, 4
+    seeds, paired: the night road's car windows' flat mean +0.54 +- 0.08 %, car body +0.19 +-
+    0.06 %; the tunnel's car05 body +0.77 -> +1.01 %, past the 1 % rule); with their pixels'
+    whole light put in the direct image instead, the night road's car body's went +0.35 ->
+    +1.53 % (OIDN's output on a part depends on its surroundings)."""
+    c = np.asarray(color, np.float32)
+    indirect = c - np.asarray(direct, np.float32)
     out = match_part_means(direct, denoise(direct, albedo, normal, method), part_index)
-    return (out + match_part_means(indirect, denoise(indirect, albedo, normal, method),
-                                   part_index)).astype(np.float32)
+    out = out + match_part_means(indirect, denoise(indirect, albedo, normal, method), part_index)
+    if one_pass is not None and part_index is not None:
+        keep = np.append(np.asarray(one_pass, bool), False)   # index -1 (nothing hit): split
+        whole = keep[np.asarray(part_index)]
+        if whole.any():
+            one = match_part_means(c, denoise(c, albedo, normal, method), part_index)
+            out = np.where(whole[..., None], one, out)
+    return out.astype(np.float32)
 
 
 BAND_TILE_PX = 16  # :func:`guide_bands`: the cells are parts intersected with 16 x 16 px tiles

@@ -373,6 +373,8 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
         if jit:
             make_opaque(band_em_sensor)
     split = denoiser != "none"
+    # the parts denoise_split leaves to one pass: those not diffuse (glossy coats)
+    one_pass = np.array([p.material.kind != "diffuse" for p in desc.parts], bool)
     if light_sampling == "spatial":
         # the direct light as three more film channels where it is denoised apart
         # (denoise.DIRECT_SPLIT; RGB variants, not with adaptive_spp, which merges RGB only)
@@ -468,7 +470,8 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
                                     seed=_render_seed(seed, frame_index, gi + 11, variant)),
                           dtype=np.float32)[..., :3]
             if direct is not None:
-                refl = DN.denoise_split(refl, direct, albedo, normal, part_index, denoiser)
+                refl = DN.denoise_split(refl, direct, albedo, normal, part_index, denoiser,
+                                        one_pass=one_pass)
             else:
                 refl = DN.match_part_means(refl, DN.denoise(refl, albedo, normal, denoiser),
                                            part_index)
