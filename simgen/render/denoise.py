@@ -187,6 +187,23 @@ def denoise_split(color: np.ndarray, direct: np.ndarray, albedo: np.ndarray | No
     return out.astype(np.float32)
 
 
+def denoise_reflected(color: np.ndarray, direct: np.ndarray | None, albedo: np.ndarray,
+                      normal: np.ndarray, part_index: np.ndarray | None, method: str = "oidn",
+                      one_pass=None, filtered: bool = True) -> np.ndarray:
+    """The renderer's denoise chain for one light group's reflected light ``color``: OIDN and
+    the part match (:func:`denoise`, :func:`match_part_means`), or, given the group's direct
+    light ``direct`` (the integrator's ``direct.*`` channels; None: one pass; the renderer
+    gives them in the groups of ``DIRECT_SPLIT``, RGB variants, ``adaptive_spp`` off),
+    :func:`denoise_split` with the parts ``one_pass`` (bools per part: the renderer's are
+    those that are not ``diffuse``) on one pass; then :func:`part_filter` if ``filtered``."""
+    if direct is not None:
+        out = denoise_split(color, direct, albedo, normal, part_index, method,
+                            one_pass=None if one_pass is None else np.asarray(one_pass, bool))
+    else:
+        out = match_part_means(color, denoise(color, albedo, normal, method), part_index)
+    return part_filter(out, albedo, normal, part_index) if filtered else out
+
+
 BAND_TILE_PX = 16  # :func:`guide_bands`: the cells are parts intersected with 16 x 16 px tiles
 
 

@@ -16,8 +16,7 @@
   (``render.denoiser``, default ``auto`` = Intel Open Image Denoise when ``pyoidn`` imports) each
   group is the directly seen emission (``max_depth = 1``, never filtered, so sources keep their
   luminance) plus the denoised reflected light (``hide_emitters``), guided by the albedo and
-  shading-normal AOVs (:mod:`simgen.render.denoise`; in the glare group its direct and indirect
-  light apart, :func:`simgen.render.denoise.denoise_split`);
+  shading-normal AOVs (:mod:`simgen.render.denoise`; the glare group's direct / indirect apart);
 * the ``uniform`` group, the uniform-light ground truth: the scene lit by a uniform radiance
   field ``L_fill`` (``render.uniform_fill_cd_m2``) with every light source off. A surface of
   diffuse reflectance ``rho`` in a uniform field reflects exactly ``rho * L_fill`` (the furnace
@@ -373,11 +372,7 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
         if jit:
             make_opaque(band_em_sensor)
     split = denoiser != "none"
-    # the parts denoise_split leaves to one pass: those not diffuse (glossy coats)
-    one_pass = np.array([p.material.kind != "diffuse" for p in desc.parts], bool)
     if light_sampling == "spatial":
-        # the direct light as three more film channels where it is denoised apart
-        # (denoise.DIRECT_SPLIT; RGB variants, not with adaptive_spp, which merges RGB only)
         paths = {g: LS.integrator(mi, int(desc.max_depth), bool(split),
                                   LS.LIGHT_SAMPLES[g] if light_samples is None
                                   else int(light_samples),
@@ -407,8 +402,6 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
                                       if light_sampling == "spatial" else None),
                     "glossy_selection": ({g: paths[g].glossy for g in paths}
                                          if light_sampling == "spatial" else None),
-                    # the groups whose direct and indirect light are denoised apart
-                    # (denoise.denoise_split)
                     "direct_split": {g: bool(getattr(paths[g], "direct", False))
                                      for g in paths if g in groups_to_render},
                     "adaptive_spp": ({"fraction": adaptive_spp, "tile_px": AD.TILE,
@@ -439,8 +432,7 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
         if light_sampling == "spatial":
             LS.set_lights(paths[g], mi, scene, ltable,
                           [g == "all" or emitter_groups[k] == g for k in ltable["keys"]])
-        n_g = spp_of[g]
-        direct = None   # the direct light's channels (denoise.denoise_split)
+        n_g, direct = spp_of[g], None   # direct: the direct light's channels (DN.DIRECT_SPLIT)
         main_sensor = sensor_for("rgb", n_g)
         taken_spp[g] = int(main_sensor.sampler().sample_count())
         if half_spp:
@@ -462,21 +454,14 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
             img = np.array(mi.render(scene, sensor=main_sensor, integrator=paths[g], spp=n_g,
                                      seed=_render_seed(seed, frame_index, gi + 1, variant)),
                            dtype=np.float32)
-            refl = img[..., :3]
-            if getattr(paths[g], "direct", False):
-                direct = img[..., 3:6]
+            refl, direct = img[..., :3], (img[..., 3:6] if img.shape[-1] >= 6 else None)
         if split:
             em = np.array(mi.render(scene, sensor=em_sensor, integrator=seen, spp=aux_spp,
                                     seed=_render_seed(seed, frame_index, gi + 11, variant)),
                           dtype=np.float32)[..., :3]
-            if direct is not None:
-                refl = DN.denoise_split(refl, direct, albedo, normal, part_index, denoiser,
-                                        one_pass=one_pass)
-            else:
-                refl = DN.match_part_means(refl, DN.denoise(refl, albedo, normal, denoiser),
-                                           part_index)
-            if part_filter:
-                refl = DN.part_filter(refl, albedo, normal, part_index)
+            refl = DN.denoise_reflected(refl, direct, albedo, normal, part_index, denoiser,
+                                        [p.material.kind != "diffuse" for p in desc.parts],
+                                        part_filter)
             out[g] = (em + refl).astype(np.float32)
         else:
             out[g] = refl
