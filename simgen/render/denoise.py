@@ -16,8 +16,10 @@ box-filtered over >= 16 samples: ``cleanAux``). OIDN's HDR mode works in a log-l
 internally, so it takes absolute cd/m^2 values. It is not an unbiased estimator: on dim
 surfaces beside bright ones it moved the mean by up to -11 % / +7 % (demo scenes, 8 spp), so
 the denoised reflected light is rescaled per scene part to the noisy render's luminance sum
-over that part, an unbiased estimate (:func:`match_part_means`). ``tests/test_render_noise.py``
-checks the means of flat regions against a high-spp reference. After that,
+over that part, an unbiased estimate (:func:`match_part_means`). In the light groups of
+``DIRECT_SPLIT`` (the glare group) the direct and the indirect light are denoised and matched
+apart (:func:`denoise_split`). ``tests/test_render_noise.py`` checks the means of flat regions
+against a high-spp reference. After that,
 :func:`part_filter` smooths the residual low-frequency noise of the illumination (reflected
 light over albedo) within each scene part, keeping each part's sum.
 
@@ -128,6 +130,78 @@ def match_part_means(noisy: np.ndarray, denoised: np.ndarray, part_index: np.nda
     scale = np.where(ok, sn / np.where(ok, sd, 1.0), 1.0)
     scale = np.clip(scale, 1.0 / MAX_PART_SCALE, MAX_PART_SCALE).astype(np.float32)
     return (denoised * scale[idx].reshape(part_index.shape)[..., None]).astype(np.float32)
+
+
+#: the light groups whose reflected light is denoised as two components
+#: (:func:`denoise_split`): the glare group, which carries the render noise (README, "Render
+#: noise"); the ambient group's indirect light is smooth (sky, moon, fill) and its noise at
+#: most 0.3 % of the luminance on the flat regions, so it keeps one OIDN pass
+DIRECT_SPLIT = {"glare": True, "ambient": False, "all": True}
+
+
+def denoise_split(color: np.ndarray, direct: np.ndarray, albedo: np.ndarray | None,
+                  normal: np.ndarray | None, part_index: np.ndarray | None,
+                  method: str = "oidn", one_pass: np.ndarray | None = None) -> np.ndarray:
+    """The reflected light ``color`` denoised as two components, the direct light ``direct``
+    (the integrator's ``direct.*`` channels: :func:`simgen.render.lights.integrator`) and the
+    indirect light ``color - direct``, each by :func:`denoise` and matched to its own noisy
+    sums per part (:func:`match_part_means`), then added. Light transport is linear in the
+    paths, so the sum is the group's reflected light and each part keeps the noisy render's
+    sum of each component (the mean is not moved).
+
+    Why (README, "Render noise"): on a dim surface lit directly by far lamps and indirectly by
+    small, very bright surfaces (a street lamp's head beside its luminaire, the road in front
+    of a headlamp), the indirect light is a few rare large samples: at the night road's left
+    treeline (160x90) about 10 % of the glare group's mean and nearly all of its variance,
+    while the direct light is smooth (0.45 % per pixel at 195 spp). In one image OIDN treats a
+    rare sample of a few times the local level as noise at low spp, but as a real feature at
+    higher spp, where the sample's share of its pixel (1 / spp) makes it a bump of only
+    0.5-0.8x above a clean direct-light background: it keeps a blob of it, and the noise
+    between two renders after the denoiser grew with the samples (2.6 -> 4.7 % from 48 to 195
+    spp). Denoised alone, the indirect light is a noisy image throughout and OIDN smooths it
+    as such. Denoising the components of the path space apart is the decomposition of
+    Zimmer et al., *Path-space motion estimation and decomposition for robust animation
+    filtering*, CGF 34(4) (EGSR 2015), and of the diffuse / specular split of Bako et al.,
+    *Kernel-predicting convolutional networks for denoising Monte Carlo renderings*, ACM TOG
+    36(4) (SIGGRAPH 2017).
+
+    ``one_pass`` (bool per part, or None): parts that keep the one-pass result, exactly that of
+    :func:`denoise` and :func:`match_part_means` on ``color`` (a third OIDN pass, run only where
+    such a part is in view). The renderer passes the parts that are not ``diffuse``: on a glossy
+    coat the direct light is the lamps' highlights, and denoised apart from the rest OIDN
+    spread more of them into the part's flat pixels (400x225, the glare group at 35 spp, 4
+    seeds, paired: the night road's car windows' flat mean +0.54 +- 0.08 %, car body +0.19 +-
+    0.06 %; the tunnel's car05 body +0.77 -> +1.01 %, past the 1 % rule); with their pixels'
+    whole light put in the direct image instead, the night road's car body's went +0.35 ->
+    +1.53 % (OIDN's output on a part depends on its surroundings)."""
+    c = np.asarray(color, np.float32)
+    indirect = c - np.asarray(direct, np.float32)
+    out = match_part_means(direct, denoise(direct, albedo, normal, method), part_index)
+    out = out + match_part_means(indirect, denoise(indirect, albedo, normal, method), part_index)
+    if one_pass is not None and part_index is not None:
+        keep = np.append(np.asarray(one_pass, bool), False)   # index -1 (nothing hit): split
+        whole = keep[np.asarray(part_index)]
+        if whole.any():
+            one = match_part_means(c, denoise(c, albedo, normal, method), part_index)
+            out = np.where(whole[..., None], one, out)
+    return out.astype(np.float32)
+
+
+def denoise_reflected(color: np.ndarray, direct: np.ndarray | None, albedo: np.ndarray,
+                      normal: np.ndarray, part_index: np.ndarray | None, method: str = "oidn",
+                      one_pass=None, filtered: bool = True) -> np.ndarray:
+    """The renderer's denoise chain for one light group's reflected light ``color``: OIDN and
+    the part match (:func:`denoise`, :func:`match_part_means`), or, given the group's direct
+    light ``direct`` (the integrator's ``direct.*`` channels; None: one pass; the renderer
+    gives them in the groups of ``DIRECT_SPLIT``, RGB variants, ``adaptive_spp`` off),
+    :func:`denoise_split` with the parts ``one_pass`` (bools per part: the renderer's are
+    those that are not ``diffuse``) on one pass; then :func:`part_filter` if ``filtered``."""
+    if direct is not None:
+        out = denoise_split(color, direct, albedo, normal, part_index, method,
+                            one_pass=None if one_pass is None else np.asarray(one_pass, bool))
+    else:
+        out = match_part_means(color, denoise(color, albedo, normal, method), part_index)
+    return part_filter(out, albedo, normal, part_index) if filtered else out
 
 
 BAND_TILE_PX = 16  # :func:`guide_bands`: the cells are parts intersected with 16 x 16 px tiles

@@ -16,7 +16,7 @@
   (``render.denoiser``, default ``auto`` = Intel Open Image Denoise when ``pyoidn`` imports) each
   group is the directly seen emission (``max_depth = 1``, never filtered, so sources keep their
   luminance) plus the denoised reflected light (``hide_emitters``), guided by the albedo and
-  shading-normal AOVs (:mod:`simgen.render.denoise`);
+  shading-normal AOVs (:mod:`simgen.render.denoise`; the glare group's direct / indirect apart);
 * the ``uniform`` group, the uniform-light ground truth: the scene lit by a uniform radiance
   field ``L_fill`` (``render.uniform_fill_cd_m2``) with every light source off. A surface of
   diffuse reflectance ``rho`` in a uniform field reflects exactly ``rho * L_fill`` (the furnace
@@ -377,7 +377,9 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
                                   LS.LIGHT_SAMPLES[g] if light_samples is None
                                   else int(light_samples),
                                   LS.GLOSSY_SELECTION[g] and bool(desc.glossy_selection)
-                                  if glossy_selection is None else bool(glossy_selection))
+                                  if glossy_selection is None else bool(glossy_selection),
+                                  direct_aov=bool(split and DN.DIRECT_SPLIT[g] and not spectral
+                                                  and not adaptive_spp))
                  for g in ("glare", "ambient", "all") if g in groups_to_render}
         if set(groups_to_render) & {"glare", "ambient", "all"}:
             # before any group is switched off: the table keeps every sampling weight
@@ -400,6 +402,8 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
                                       if light_sampling == "spatial" else None),
                     "glossy_selection": ({g: paths[g].glossy for g in paths}
                                          if light_sampling == "spatial" else None),
+                    "direct_split": {g: bool(getattr(paths[g], "direct", False))
+                                     for g in paths if g in groups_to_render},
                     "adaptive_spp": ({"fraction": adaptive_spp, "tile_px": AD.TILE,
                                       "first_pass_spp": 2 * AD.first_pass_spp(spp,
                                                                               adaptive_spp),
@@ -428,7 +432,7 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
         if light_sampling == "spatial":
             LS.set_lights(paths[g], mi, scene, ltable,
                           [g == "all" or emitter_groups[k] == g for k in ltable["keys"]])
-        n_g = spp_of[g]
+        n_g, direct = spp_of[g], None   # direct: the direct light's channels (DN.DIRECT_SPLIT)
         main_sensor = sensor_for("rgb", n_g)
         taken_spp[g] = int(main_sensor.sampler().sample_count())
         if half_spp:
@@ -447,17 +451,17 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
             am["group_first_pass_spp"][g] = 2 * h_g
             am["group_budget_samples"][g] = n_g * W * H
         else:
-            img = mi.render(scene, sensor=main_sensor, integrator=paths[g], spp=n_g,
-                            seed=_render_seed(seed, frame_index, gi + 1, variant))
-            refl = np.array(img, dtype=np.float32)[..., :3]
+            img = np.array(mi.render(scene, sensor=main_sensor, integrator=paths[g], spp=n_g,
+                                     seed=_render_seed(seed, frame_index, gi + 1, variant)),
+                           dtype=np.float32)
+            refl, direct = img[..., :3], (img[..., 3:6] if img.shape[-1] >= 6 else None)
         if split:
             em = np.array(mi.render(scene, sensor=em_sensor, integrator=seen, spp=aux_spp,
                                     seed=_render_seed(seed, frame_index, gi + 11, variant)),
                           dtype=np.float32)[..., :3]
-            refl = DN.match_part_means(refl, DN.denoise(refl, albedo, normal, denoiser),
-                                       part_index)
-            if part_filter:
-                refl = DN.part_filter(refl, albedo, normal, part_index)
+            refl = DN.denoise_reflected(refl, direct, albedo, normal, part_index, denoiser,
+                                        [p.material.kind != "diffuse" for p in desc.parts],
+                                        part_filter)
             out[g] = (em + refl).astype(np.float32)
         else:
             out[g] = refl
