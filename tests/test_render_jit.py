@@ -76,3 +76,46 @@ def test_second_frame_compiles_no_new_kernel():
     assert hist[1], "frame 1 launched no kernel"
     new = set(hist[1]) - set(hist[0])
     assert not new, f"frame 1 compiled {len(new)} kernel(s) that frame 0 did not use"
+
+
+@needs_jit
+def test_second_frame_compiles_no_new_kernel_after_an_earlier_objects_garbage():
+    """The same two frames with the glossy emitter choice on, when a Mitsuba BSDF that an
+    earlier scene built (not made opaque, as ``build_mitsuba`` alone leaves it) is garbage in a
+    reference cycle, and the cyclic collector runs between the two frames (where it runs
+    depends on the whole process's allocations; in the suite it was one of the order
+    dependences). Dr.Jit traces each virtual call over every live BSDF of the process, so
+    frame 0 traced that BSDF too and frame 1 did not: every path-tracing kernel of frame 1 was
+    new, unless the renderer collects the garbage before it builds frame 0
+    (``renderer.collect_unreachable``)."""
+    import gc
+
+    import drjit as dr
+    import mitsuba as mi
+
+    from simgen.render import convert
+    from simgen.render.scenes.model import Material
+
+    mi.set_variant(VARIANT)
+    convert._BSDF_CACHE.clear()
+    cycle = [convert._bsdf(mi, Material("plastic", (0.3, 0.2, 0.1), alpha=0.2), False)]
+    convert._BSDF_CACHE.clear()
+    cycle.append(cycle)
+    del cycle
+    hist = []
+    enabled = gc.isenabled()
+    gc.disable()  # the collector runs where this test says: between the frames
+    try:
+        with dr.scoped_set_flag(dr.JitFlag.KernelHistory):
+            dr.kernel_history_clear()
+            for f in (0, 1):
+                desc = build_scene("tunnel", f, 0)
+                render_description(desc, 32, 18, 2, 0, f, VARIANT, glossy_selection=True)
+                hist.append(_jit_hashes(dr.kernel_history()))
+                gc.collect()
+    finally:
+        if enabled:
+            gc.enable()
+    assert hist[1], "frame 1 launched no kernel"
+    new = set(hist[1]) - set(hist[0])
+    assert not new, f"frame 1 compiled {len(new)} kernel(s) that frame 0 did not use"
