@@ -83,11 +83,11 @@ def test_second_frame_compiles_no_new_kernel_after_an_earlier_objects_garbage():
     """The same two frames with the glossy emitter choice on, when a Mitsuba BSDF that an
     earlier scene built (not made opaque, as ``build_mitsuba`` alone leaves it) is garbage in a
     reference cycle, and the cyclic collector runs between the two frames (where it runs
-    depends on the whole process's allocations; in the suite it was one of the order
-    dependences). Dr.Jit traces each virtual call over every live BSDF of the process, so
-    frame 0 traced that BSDF too and frame 1 did not: every path-tracing kernel of frame 1 was
-    new, unless the renderer collects the garbage before it builds frame 0
-    (``renderer.collect_unreachable``)."""
+    depends on the whole process's allocations: an order dependence, like the one with which
+    the suite once failed the test above). Dr.Jit traces each virtual call over every live
+    BSDF of the process, so frame 0 traced that BSDF too and frame 1 did not: frame 1's
+    path-tracing kernels were new, unless the renderer collects the garbage before it builds
+    frame 0 (``renderer.collect_unreachable``)."""
     import gc
 
     import drjit as dr

@@ -254,8 +254,8 @@ def collect_unreachable() -> None:
     live instance of the call's domain in the process, not only the scene's, in the order of
     their registry ids, and the compiled kernel depends on that set and order (deduplicated
     bodies, register order; seen with ``dr.kernel_history()``: a BSDF alive during frame 0 and
-    freed before frame 1 changed every kernel of frame 1, by register order alone where its
-    body was the scene's own). Mitsuba objects that an earlier scene or test left in a
+    freed before frame 1 changed frame 1's path-tracing kernels, by register order alone where
+    its body was the scene's own). Mitsuba objects that an earlier scene or test left in a
     reference cycle are freed by the cyclic collector at a moment that depends on the whole
     process's allocations, e.g. between two frames or between two groups of one frame, and the
     next frame then recompiles. Collected here, they are gone before frame 0 is built, so two
