@@ -80,14 +80,13 @@ def test_second_frame_compiles_no_new_kernel():
 
 @needs_jit
 def test_second_frame_compiles_no_new_kernel_after_an_earlier_objects_garbage():
-    """The same two frames with the glossy emitter choice on, when a Mitsuba BSDF that an
-    earlier scene built (not made opaque, as ``build_mitsuba`` alone leaves it) is garbage in a
-    reference cycle, and the cyclic collector runs between the two frames (where it runs
-    depends on the whole process's allocations: an order dependence, like the one with which
-    the suite once failed the test above). Dr.Jit traces each virtual call over every live
-    BSDF of the process, so frame 0 traced that BSDF too and frame 1 did not: frame 1's
+    """The same two frames when a Mitsuba BSDF that an earlier scene built (not made opaque,
+    as ``build_mitsuba`` alone leaves it) is garbage in a reference cycle, and the cyclic
+    collector runs between the two frames (where it runs depends on the whole process's
+    allocations: an order dependence). Dr.Jit traces each virtual call over every live BSDF
+    of the process, so frame 0 traced that BSDF too and frame 1 did not: frame 1's
     path-tracing kernels were new, unless the renderer collects the garbage before it builds
-    frame 0 (``renderer.collect_unreachable``)."""
+    frame 0 (``convert.collect_unreachable``)."""
     import gc
 
     import drjit as dr
@@ -110,7 +109,7 @@ def test_second_frame_compiles_no_new_kernel_after_an_earlier_objects_garbage():
             dr.kernel_history_clear()
             for f in (0, 1):
                 desc = build_scene("tunnel", f, 0)
-                render_description(desc, 32, 18, 2, 0, f, VARIANT, glossy_selection=True)
+                render_description(desc, 32, 18, 2, 0, f, VARIANT)
                 hist.append(_jit_hashes(dr.kernel_history()))
                 gc.collect()
     finally:

@@ -261,6 +261,26 @@ def make_opaque(obj) -> None:
             dr.make_opaque(v)
 
 
+def collect_unreachable() -> None:
+    """Free the unreachable Python objects now (``gc.collect()``), before a frame is built.
+
+    Dr.Jit traces a virtual call (``BSDF.eval``, ``Emitter.sample_direction``, ...) over every
+    live instance of the call's domain in the process, not only the scene's, in the order of
+    their registry ids, and the compiled kernel depends on that set and order (deduplicated
+    bodies, register order; seen with ``dr.kernel_history()``: a BSDF alive during frame 0 and
+    freed before frame 1 changed frame 1's path-tracing kernels, by register order alone where
+    its body was the scene's own). Mitsuba objects that an earlier scene or test left in a
+    reference cycle are freed by the cyclic collector at a moment that depends on the whole
+    process's allocations, e.g. between two frames or between two groups of one frame, and the
+    next frame then recompiles. Collected here, they are gone before frame 0 is built, so two
+    frames of the same scene see the same instances (``tests/test_render_jit.py``; called by
+    :func:`simgen.render.renderer.render_description`). Cost: one full collection per frame
+    (about 50 ms of CPU in a process with 10^5 tracked objects)."""
+    import gc
+
+    gc.collect()
+
+
 def emitter_params(params, groups: dict) -> dict:
     """{emitter key: [(param key, original value), ...]} of the emission and sampling-weight
     parameters to zero when the emitter's group is off."""

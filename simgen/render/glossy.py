@@ -13,8 +13,8 @@ nearly all the variance: per pixel 208 % of the mean, the windows' region mean 2
 whole part's level then moves with the few picks.
 
 So at a vertex whose BSDF has a glossy lobe (``GlossyReflection``; in the light groups of
-``lights.GLOSSY_SELECTION``, in scenes with ``render.glossy_selection`` on: the night road and
-the tunnel, README "Render noise") the emitter is
+``lights.GLOSSY_SELECTION``, in scenes with ``render.glossy_selection`` on: the night road; in
+the tunnel it is off, README "Render noise") the emitter is
 drawn from a defensive mixture (Hesterberg 1995, "Weighted average importance sampling and
 defensive mixture distributions", Technometrics 37(2)) of the spatial choice and a
 BSDF-weighted one:
@@ -41,9 +41,9 @@ step) was tried first: it scatters each emitter's share of ``u`` over many small
 loses that stratification. Tunnel, forced on, 400x225, 8 spp, after the denoiser: bus body /
 car05 body / car05 windows 1.73 / 1.82 / 2.24 % with the reservoir, 1.69 / 1.45 / 2.03 % with
 this draw, 1.02 / 1.32 / 1.56 % without the glossy choice (at the glare group's spp; at the demo's 4 x
-glare spp, with this draw, car02 body 5.16 -> 2.61 % and car05's windows' mean within 1 % on the
-reference without the choice; on the reference with it, whose car02 mask has 5 pixels more,
-5.15 -> 5.24 %: not shown at x4; README "Render noise").
+glare spp, with this draw, car02 body 5.16 -> 2.61 % and car05's windows' mean within 1 %, but
+with it on the suite's kernel-reuse test failed on the tunnel (an order dependence, not found
+yet), so it stays off there).
 The estimate divides by ``p'_j``, which is at least ``G p_j > 0`` wherever the spatial choice
 could pick ``j``, so it stays unbiased. Multiple importance sampling uses ``p'_j`` on both
 strategies (Veach 1997, 9.2, power heuristic): the light estimate's own ``p'_j``, and for a

@@ -40,7 +40,6 @@ as this scale: an area emitter of RGB radiance ``(v, v, v)`` renders with ``Y = 
 
 from __future__ import annotations
 
-import gc
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -51,6 +50,7 @@ from simgen.errors import InputError
 from simgen.photometry import REC709_Y
 from simgen.render import adaptive as AD
 from simgen.render import bands as BD
+from simgen.render import convert as CV
 from simgen.render import denoise as DN
 from simgen.render import lights as LS
 from simgen.render.convert import build_mitsuba, emitter_params, make_opaque, make_sensor, part_of_key
@@ -247,23 +247,6 @@ def _sources_meta(desc: SceneDescription) -> list:
     return out
 
 
-def collect_unreachable() -> None:
-    """Free the unreachable Python objects now (``gc.collect()``), before a frame is built.
-
-    Dr.Jit traces a virtual call (``BSDF.eval``, ``Emitter.sample_direction``, ...) over every
-    live instance of the call's domain in the process, not only the scene's, in the order of
-    their registry ids, and the compiled kernel depends on that set and order (deduplicated
-    bodies, register order; seen with ``dr.kernel_history()``: a BSDF alive during frame 0 and
-    freed before frame 1 changed frame 1's path-tracing kernels, by register order alone where
-    its body was the scene's own). Mitsuba objects that an earlier scene or test left in a
-    reference cycle are freed by the cyclic collector at a moment that depends on the whole
-    process's allocations, e.g. between two frames or between two groups of one frame, and the
-    next frame then recompiles. Collected here, they are gone before frame 0 is built, so two
-    frames of the same scene see the same instances (``tests/test_render_jit.py``). Cost: one
-    full collection per frame (about 50 ms of CPU in a process with 10^5 tracked objects)."""
-    gc.collect()
-
-
 # ----------------------------------------------------------------------------------------------
 # rendering
 
@@ -303,7 +286,7 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
     spectral = "spectral" in variant
     jit = not variant.startswith("scalar")
     if jit:
-        collect_unreachable()
+        CV.collect_unreachable()
     t_start = time.perf_counter()
     scene, emitter_groups, keys = build_mitsuba(mi, desc, spectral)
     if jit:
