@@ -50,6 +50,7 @@ from simgen.errors import InputError
 from simgen.photometry import REC709_Y
 from simgen.render import adaptive as AD
 from simgen.render import bands as BD
+from simgen.render import convert as CV
 from simgen.render import denoise as DN
 from simgen.render import lights as LS
 from simgen.render.convert import build_mitsuba, emitter_params, make_opaque, make_sensor, part_of_key
@@ -283,9 +284,11 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
         raise InputError("adaptive_spp: needs an llvm or cuda variant (set it to 0)")
     mi = _activate(variant)
     spectral = "spectral" in variant
+    jit = not variant.startswith("scalar")
+    if jit:
+        CV.collect_unreachable()
     t_start = time.perf_counter()
     scene, emitter_groups, keys = build_mitsuba(mi, desc, spectral)
-    jit = not variant.startswith("scalar")
     if jit:
         make_opaque(scene)
     t_build = time.perf_counter() - t_start
