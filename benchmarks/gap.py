@@ -94,6 +94,8 @@ def main(argv=None) -> int:
         print(json.dumps(out, indent=2))
     else:
         for k, v in out.items():
+            if v is None and k == "pair" and not a.no_pair:
+                print(f"pair: skipped (no photo pairs at {PAIRS})")
             if v:
                 print(f"{k}: {v['seconds']:.1f} s wall, {v['cpu_s']:.1f} s CPU, load "
                       f"{v['load_average']:.1f} (target {v['target_s']:.0f} s, "
