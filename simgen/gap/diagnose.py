@@ -36,7 +36,6 @@ effect and close most of the gap.
 from __future__ import annotations
 
 import math
-import threading
 
 import numpy as np
 
@@ -45,6 +44,7 @@ from simgen.camera.effects import EFFECTS, resolve
 from simgen.camera.model import Camera
 from simgen.errors import InputError
 from simgen.gap.combo import grow_combination
+from simgen.gap.fitcache import FitCache
 from simgen.gap.floor import NoiseFloor
 from simgen.gap.where import localise, structure
 
@@ -61,10 +61,9 @@ MAX_FIT_SAMPLES = 150_000  # fit on a fixed random subset of the fit tiles beyon
 PYRAMID_MIN_PIXELS = 100_000  # fit on a 2 x 2-binned level first from this size on
 REFINE_GRID, REFINE_WIDTH = 3, 0.04  # refinement on the next finer level: one sweep of 3 points
 # over +-0.02 of each parameter's (unit) range around the coarser level's value
-_CACHE_LOCK = threading.Lock()  # the optics caches of problems whose fits run in threads
 
 
-class GapProblem(NoiseFloor):
+class GapProblem(FitCache, NoiseFloor):
     """One (radiance, real capture, camera) triple and the machinery to score simulators."""
 
     def __init__(self, radiance: np.ndarray, real_linear: np.ndarray, camera: Camera,
@@ -100,44 +99,6 @@ class GapProblem(NoiseFloor):
         self.sources = src
 
     # -- simulation (cached optics) -----------------------------------------------------------
-    # the optics cache: at most OPT_CACHE_ENTRIES convolutions, or, where OPT_CACHE_BYTES is set
-    # (a subclass with small images), as many as fit in that many bytes, and then also the
-    # images with the irradiance-stage effects applied (the same values: every effect of
-    # these stages is deterministic in its parameters, a seeded pattern's seed included)
-    OPT_CACHE_ENTRIES = 4
-    OPT_CACHE_BYTES: int | None = None
-    # independent candidate fits (the single fits, a greedy step's trials, its joint refits)
-    # run in this many threads (:meth:`_map_fits`); every fit is deterministic and writes only
-    # caches of the same values, so the results are those of the sequential run
-    FIT_THREADS = 1
-
-    def _map_fits(self, fn, items) -> list:
-        """``[fn(x) for x in items]``, in up to ``FIT_THREADS`` threads, results in order (the
-        array work of a fit, NumPy's, SciPy's FFT and sparse products and OpenCV's filters,
-        runs without the GIL, so two fits share two cores)."""
-        items = list(items)
-        if self.FIT_THREADS <= 1 or len(items) < 2:
-            return [fn(x) for x in items]
-        from concurrent.futures import ThreadPoolExecutor
-
-        with ThreadPoolExecutor(min(self.FIT_THREADS, len(items))) as ex:
-            return list(ex.map(fn, items))
-
-    def _cache_get(self, cache: dict, key):
-        with _CACHE_LOCK:
-            return cache.get(key)
-
-    def _cache_put(self, cache: dict, key, img: np.ndarray) -> None:
-        with _CACHE_LOCK:
-            if self.OPT_CACHE_BYTES is None:
-                while len(cache) >= self.OPT_CACHE_ENTRIES:
-                    cache.pop(next(iter(cache)))
-            else:
-                while cache and sum(v.nbytes for v in cache.values()) + img.nbytes > \
-                        self.OPT_CACHE_BYTES:
-                    cache.pop(next(iter(cache)))
-            cache[key] = img
-
     def optical(self, camera: Camera) -> np.ndarray:
         """``camera.optical_image(self.radiance)``, with the convolution (radiance- and GSF-stage
         effects) cached: candidates that act on the irradiance reuse it (and, with

@@ -284,8 +284,7 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
         raise InputError("adaptive_spp: needs an llvm or cuda variant (set it to 0)")
     mi = _activate(variant)
     spectral = "spectral" in variant
-    jit = not variant.startswith("scalar")
-    if jit:
+    if (jit := not variant.startswith("scalar")):
         CV.collect_unreachable()
     t_start = time.perf_counter()
     scene, emitter_groups, keys = build_mitsuba(mi, desc, spectral)
@@ -440,8 +439,7 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
         taken_spp[g] = int(main_sensor.sampler().sample_count())
         if half_spp:
             h_g = half_spp[g]
-            ab = [np.array(mi.render(scene, sensor=sensor_for("rgb", h_g), integrator=paths[g],
-                                     spp=h_g,
+            ab = [np.array(mi.render(scene, sensor=sensor_for("rgb", h_g), integrator=paths[g], spp=h_g,
                                      seed=_render_seed(seed, frame_index, gi + k, variant)),
                            dtype=np.float32)[..., :3] for k in (1, 21)]
             refl, _xp, used, traced = AD.refine(
@@ -463,8 +461,7 @@ def render_description(desc: SceneDescription, width: int, height: int, spp: int
                                     seed=_render_seed(seed, frame_index, gi + 11, variant)),
                           dtype=np.float32)[..., :3]
             refl = DN.denoise_reflected(refl, direct, albedo, normal, part_index, denoiser,
-                                        [p.material.kind != "diffuse" for p in desc.parts],
-                                        part_filter)
+                                        [p.material.kind != "diffuse" for p in desc.parts], part_filter)
             out[g] = (em + refl).astype(np.float32)
         else:
             out[g] = refl
