@@ -97,7 +97,8 @@ def denoise(color: np.ndarray, albedo: np.ndarray | None, normal: np.ndarray | N
 #: the largest single-frame change the other way: the left walkway at 160x90, -0.56 -> -0.79 %;
 #: 64 changed nothing more on these scenes
 MIN_PART_PIXELS = 128
-#: the per-part factor is clipped to this range (module docstring of :func:`match_part_means`)
+#: the per-part factor's range (:func:`match_part_means`): below it the factor is clipped to
+#: ``1 / MAX_PART_SCALE``; above it the noisy sum is an outlier and the part is left unmatched
 MAX_PART_SCALE = 1.1
 
 
@@ -112,10 +113,17 @@ def match_part_means(noisy: np.ndarray, denoised: np.ndarray, part_index: np.nda
     dims or brightens dim surfaces beside bright ones by a few %, the same way every frame).
     One factor per part, applied to all three channels, keeps the denoised chromaticity and adds
     no pixel noise. Parts with fewer than ``min_pixels`` pixels, or a non-positive sum, are left
-    unchanged; the factor is clipped to ``[1 / MAX_PART_SCALE, MAX_PART_SCALE]``: the
-    denoiser's bias measured on the demo scenes is within about +-10 %, and a larger ratio is
-    a Monte Carlo outlier of the noisy sum (a firefly on a dim part: +17 % on a treeline at
-    400x225, 8 spp), which the clip keeps from brightening the whole part."""
+    unchanged. The denoiser's bias measured on the demo scenes is within about +-10 %
+    (``MAX_PART_SCALE``): a noisy sum more than that above the denoised one is a Monte Carlo
+    outlier of the noisy sum (a firefly: one or two pixels of 100-200x the part's median), and
+    the part keeps the denoiser's output (factor 1); a factor below ``1 / MAX_PART_SCALE`` is
+    clipped to it. Rule, measured (README, "Render noise"): the outlier's light sits in its own
+    pixels (a glossy part's highlight or edge), so a whole-part factor (clipped at 1.1, as
+    before) brightened the part's other pixels by up to 10 %: the night road's oncoming car's
+    windows at 400x225, 8 spp, the ambient group at 8 spp (23 % of their flat luminance),
+    fireflies in 4 of 14 seeded renders (noisy / denoised 1.17-1.32), their flat mean +0.91 +-
+    0.31 % over seeds 1-14 (+2.33 % on seeds 1-2) with the clip, +0.29 +- 0.17 % (+0.13 %)
+    with the part left to OIDN; the whole part -0.58 -> -0.94 % (reference SE 0.53 %)."""
     if part_index is None:
         return denoised
     w = np.asarray(REC709_Y, np.float64)
@@ -128,7 +136,8 @@ def match_part_means(noisy: np.ndarray, denoised: np.ndarray, part_index: np.nda
     ok = (n >= min_pixels) & (sd > 0) & (sn > 0)
     ok[0] = False
     scale = np.where(ok, sn / np.where(ok, sd, 1.0), 1.0)
-    scale = np.clip(scale, 1.0 / MAX_PART_SCALE, MAX_PART_SCALE).astype(np.float32)
+    scale = np.where(scale > MAX_PART_SCALE, 1.0,   # an outlier of the noisy sum: unmatched
+                     np.maximum(scale, 1.0 / MAX_PART_SCALE)).astype(np.float32)
     return (denoised * scale[idx].reshape(part_index.shape)[..., None]).astype(np.float32)
 
 
