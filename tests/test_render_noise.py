@@ -271,7 +271,8 @@ def test_rare_indirect_samples_are_denoised_apart_from_the_direct_light():
             # a part left to one pass (the renderer's glossy parts) is denoised as before
             np.testing.assert_array_equal(
                 DN.denoise_split(t, d, alb, nrm, part, one_pass=np.array([True])),
-                DN.match_part_means(t, DN.denoise(t, alb, nrm), part))
+                DN.match_part_means(t, DN.denoise(t, alb, nrm), part,
+                                    outlier_parts=np.array([True])))
         one.append(rel_noise(*pair_one, np.ones((H, W), bool)))
         split.append(rel_noise(*pair_split, np.ones((H, W), bool)))
     assert np.mean(split) <= 0.6 * np.mean(one), (split, one)
@@ -320,9 +321,10 @@ def test_direct_channels_are_the_first_vertex_estimate(monkeypatch):
 def test_match_part_means_restores_each_parts_noisy_sum():
     """Independent data: two parts with a known noisy sum, a 'denoised' copy biased by -6 % on
     one and +3 % on the other, restored to the noisy sums; a small part
-    and the sky left alone; a firefly's part (noisy sum more than MAX_PART_SCALE above the
-    denoised one: an outlier) left as denoised, its other pixels not brightened; a denoised
-    part far too bright scaled down by at most the clip."""
+    and the sky left alone; a firefly's part rescaled by at most the clip, and, where it is one
+    of ``outlier_parts`` (the renderer's glossy parts: noisy sum more than MAX_PART_SCALE above
+    the denoised one), left as denoised, its other pixels not brightened; a denoised part far
+    too bright scaled down by at most the clip."""
     rng = np.random.default_rng(3)
     H, W = 40, 60
     part = np.zeros((H, W), np.int32)
@@ -342,16 +344,21 @@ def test_match_part_means_restores_each_parts_noisy_sum():
             np.testing.assert_allclose(out[m][:, 1] / out[m][:, 0], 0.8, rtol=1e-5)
         for p in (2, -1):
             np.testing.assert_array_equal(out[part == p], den[part == p])
-    # a firefly that makes the noisy sum 3x the denoised one: an outlier, the part keeps the
-    # denoised values (a whole-part factor would brighten its other pixels); part 1 matched
+    # a firefly that makes the noisy sum 3x the denoised one: the factor stops at the clip
     spike = (base * (1 + 0.01 * rng.standard_normal((H, W, 1)))).astype(np.float32)
     spike[10, 10] = 2.0 * (den[part == 0] @ YW).sum()
     out = DN.match_part_means(spike, den, part)
+    ratio = (out[part == 0] @ YW).sum() / (den[part == 0] @ YW).sum()
+    assert ratio == pytest.approx(DN.MAX_PART_SCALE, rel=1e-5)
+    # on a part of outlier_parts: an outlier, the part keeps the denoised values (a whole-part
+    # factor would brighten its other pixels); part 1, not an outlier, matched
+    glossy = np.array([True, True, False])
+    out = DN.match_part_means(spike, den, part, outlier_parts=glossy)
     np.testing.assert_array_equal(out[part == 0], den[part == 0])
     assert (out[part == 1] @ YW).sum() == pytest.approx((spike[part == 1] @ YW).sum(), rel=1e-5)
     # just within the range: matched (noisy sum 1.08x the denoised one)
     near = (den * np.float32(1.08)).astype(np.float32)
-    out = DN.match_part_means(near, den, part)
+    out = DN.match_part_means(near, den, part, outlier_parts=glossy)
     assert (out[part == 0] @ YW).sum() == pytest.approx((near[part == 0] @ YW).sum(), rel=1e-5)
     # the denoised part 3x too bright: scaled down by the clip, 1 / MAX_PART_SCALE
     out = DN.match_part_means(den, (3 * den).astype(np.float32), part)

@@ -97,13 +97,13 @@ def denoise(color: np.ndarray, albedo: np.ndarray | None, normal: np.ndarray | N
 #: the largest single-frame change the other way: the left walkway at 160x90, -0.56 -> -0.79 %;
 #: 64 changed nothing more on these scenes
 MIN_PART_PIXELS = 128
-#: the per-part factor's range (:func:`match_part_means`): below it the factor is clipped to
-#: ``1 / MAX_PART_SCALE``; above it the noisy sum is an outlier and the part is left unmatched
+#: the per-part factor is clipped to this range; above it, on the glossy parts, the part is left
+#: unmatched (:func:`match_part_means`)
 MAX_PART_SCALE = 1.1
 
 
 def match_part_means(noisy: np.ndarray, denoised: np.ndarray, part_index: np.ndarray | None,
-                     min_pixels: int = MIN_PART_PIXELS) -> np.ndarray:
+                     min_pixels: int = MIN_PART_PIXELS, outlier_parts=None) -> np.ndarray:
     """``denoised`` rescaled so that over each scene part (the pixels whose centre ray hits
     that part, ``part_index``) its summed luminance equals the noisy render's.
 
@@ -113,17 +113,23 @@ def match_part_means(noisy: np.ndarray, denoised: np.ndarray, part_index: np.nda
     dims or brightens dim surfaces beside bright ones by a few %, the same way every frame).
     One factor per part, applied to all three channels, keeps the denoised chromaticity and adds
     no pixel noise. Parts with fewer than ``min_pixels`` pixels, or a non-positive sum, are left
-    unchanged. The denoiser's bias measured on the demo scenes is within about +-10 %
-    (``MAX_PART_SCALE``): a noisy sum more than that above the denoised one is a Monte Carlo
-    outlier of the noisy sum (a firefly: one or two pixels of 100-200x the part's median), and
-    the part keeps the denoiser's output (factor 1); a factor below ``1 / MAX_PART_SCALE`` is
-    clipped to it. Rule, measured (README, "Render noise"): the outlier's light sits in its own
-    pixels (a glossy part's highlight or edge), so a whole-part factor (clipped at 1.1, as
-    before) brightened the part's other pixels by up to 10 %: the night road's oncoming car's
-    windows at 400x225, 8 spp, the ambient group at 8 spp (23 % of their flat luminance),
+    unchanged. The factor is clipped to ``[1 / MAX_PART_SCALE, MAX_PART_SCALE]``: the
+    denoiser's bias measured on the demo scenes is within about +-10 %, and a larger ratio is
+    a Monte Carlo outlier of the noisy sum (a firefly on a dim part: +17 % on a treeline at
+    400x225, 8 spp), which the clip keeps from brightening the whole part by more than 10 %.
+    On a diffuse part a firefly's place is random, so its light belongs to the whole part and
+    the clipped factor spreads it there. On the parts of ``outlier_parts`` (bool per part; the
+    renderer's: those that are not ``diffuse``) a noisy sum more than ``MAX_PART_SCALE`` above
+    the denoised one leaves the part as denoised (factor 1): on a glossy coat the firefly (one
+    or two pixels of 100-200x the part's median) sits at its highlights and edges, so a
+    whole-part factor brightened the part's other pixels by 10 %. Measured (README, "Render
+    noise"): the night road's oncoming car's windows at 400x225, 8 spp, the ambient group at 8
+    spp (23 % of their flat luminance),
     fireflies in 4 of 14 seeded renders (noisy / denoised 1.17-1.32), their flat mean +0.91 +-
     0.31 % over seeds 1-14 (+2.33 % on seeds 1-2) with the clip, +0.29 +- 0.17 % (+0.13 %)
-    with the part left to OIDN; the whole part -0.58 -> -0.94 % (reference SE 0.53 %)."""
+    with the part left to OIDN; the whole part -0.58 -> -0.94 % (reference SE 0.53 %). The
+    same rule on every part took the night road's left treeline at 160x90 (diffuse, an
+    ambient firefly in one render) from 1.13 to 1.40 % noise."""
     if part_index is None:
         return denoised
     w = np.asarray(REC709_Y, np.float64)
@@ -136,8 +142,13 @@ def match_part_means(noisy: np.ndarray, denoised: np.ndarray, part_index: np.nda
     ok = (n >= min_pixels) & (sd > 0) & (sn > 0)
     ok[0] = False
     scale = np.where(ok, sn / np.where(ok, sd, 1.0), 1.0)
-    scale = np.where(scale > MAX_PART_SCALE, 1.0,   # an outlier of the noisy sum: unmatched
-                     np.maximum(scale, 1.0 / MAX_PART_SCALE)).astype(np.float32)
+    if outlier_parts is not None:   # an outlier of the noisy sum: the part left as denoised
+        op = np.zeros(len(scale), bool)
+        flags = np.asarray(outlier_parts, bool)[:len(scale) - 1]
+        op[1:1 + len(flags)] = flags
+        unmatched = op & (scale > MAX_PART_SCALE)
+        scale = np.where(unmatched, 1.0, scale)
+    scale = np.clip(scale, 1.0 / MAX_PART_SCALE, MAX_PART_SCALE).astype(np.float32)
     return (denoised * scale[idx].reshape(part_index.shape)[..., None]).astype(np.float32)
 
 
@@ -175,7 +186,8 @@ def denoise_split(color: np.ndarray, direct: np.ndarray, albedo: np.ndarray | No
     36(4) (SIGGRAPH 2017).
 
     ``one_pass`` (bool per part, or None): parts that keep the one-pass result, exactly that of
-    :func:`denoise` and :func:`match_part_means` on ``color`` (a third OIDN pass, run only where
+    :func:`denoise` and :func:`match_part_means` on ``color`` with ``outlier_parts=one_pass``
+    (a third OIDN pass, run only where
     such a part is in view). The renderer passes the parts that are not ``diffuse``: on a glossy
     coat the direct light is the lamps' highlights, and denoised apart from the rest OIDN
     spread more of them into the part's flat pixels (400x225, the glare group at 35 spp, 4
@@ -191,7 +203,8 @@ def denoise_split(color: np.ndarray, direct: np.ndarray, albedo: np.ndarray | No
         keep = np.append(np.asarray(one_pass, bool), False)   # index -1 (nothing hit): split
         whole = keep[np.asarray(part_index)]
         if whole.any():
-            one = match_part_means(c, denoise(c, albedo, normal, method), part_index)
+            one = match_part_means(c, denoise(c, albedo, normal, method), part_index,
+                                   outlier_parts=one_pass)
             out = np.where(whole[..., None], one, out)
     return out.astype(np.float32)
 
@@ -209,7 +222,8 @@ def denoise_reflected(color: np.ndarray, direct: np.ndarray | None, albedo: np.n
         out = denoise_split(color, direct, albedo, normal, part_index, method,
                             one_pass=None if one_pass is None else np.asarray(one_pass, bool))
     else:
-        out = match_part_means(color, denoise(color, albedo, normal, method), part_index)
+        out = match_part_means(color, denoise(color, albedo, normal, method), part_index,
+                               outlier_parts=one_pass)
     return part_filter(out, albedo, normal, part_index) if filtered else out
 
 
