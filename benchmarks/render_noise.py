@@ -41,7 +41,8 @@ ambient group at ``--spp``) against the same reference, one result per factor; t
 are interleaved (seed 1 at every factor, then seed 2 at every factor: A B C A B C), so that
 the CPU times per frame are comparable under a changing load. Run from an older checkout (``PYTHONPATH``), it
 measures that code (without the ``light_sampling`` argument). References are cached in
-``--cache`` (keyed by scene, size, spp and seeds).
+``--cache`` (keyed by scene, size, spp and seeds, and the spatial reference by the scene's
+``render.glossy_selection``).
 
 Usage: ``python benchmarks/render_noise.py [--scenes tunnel,night_road] [--size 400x225]
 [--spp 8] [--reference spatial|path] [--ref-spp 36] [--ref-seeds 8] [--path-spp 256]
@@ -109,11 +110,13 @@ def reference(scene: str, w: int, h: int, spp: int, variant: str, cache: Path) -
 def spatial_reference(scene: str, w: int, h: int, spp: int, k: int, variant: str,
                       cache: Path) -> dict:
     """:func:`simgen.render.regions.spatial_reference`, seeds ``REF_SEED0 ... + k - 1``."""
-    f = cache / f"spref_{scene}_{w}x{h}_{spp}x{k}.npz"
+    desc = build_scene(scene, 0, 0)
+    # keyed by the scene's glossy emitter choice too: the reference is rendered with it
+    f = cache / f"spref_{scene}_{w}x{h}_{spp}x{k}_g{int(bool(desc.glossy_selection))}.npz"
     if f.exists():
         z = np.load(f, allow_pickle=False)
         return {"Y": z["Y"], "part_index": z["part_index"], "names": list(z["names"])}
-    out = RG.spatial_reference(build_scene(scene, 0, 0), w, h, spp,
+    out = RG.spatial_reference(desc, w, h, spp,
                                range(REF_SEED0, REF_SEED0 + k), variant)
     cache.mkdir(parents=True, exist_ok=True)
     np.savez(f, Y=out["Y"], part_index=out["part_index"], names=np.array(out["names"]))
