@@ -26,29 +26,36 @@ PAIRS = Path(__file__).resolve().parent.parent.parent / "shared" / "data" / "rea
     "flare7kpp_fork_pairs"
 
 
+# the rule switches: (flag, module of simgen.gap, attribute, help with, help without or None)
+SWITCHES = (
+    ("lines", "streaks", "LINE_DETECT", "add the thin-line directions (simgen.gap.lines) to the "
+     "starburst's candidates (streaks.LINE_DETECT, the default)",
+     "without them (the run before simgen.gap.lines)"),
+    ("stack", "lines", "STACK_DETECT", "add the stacked (parallel) lines beside each thin line as "
+     "candidates (simgen.gap.lines.STACK_DETECT, the default)", "without them"),
+    ("second-split", "streaks", "SECOND_SPLIT", "a spike may also pass the selection on the "
+     "second split of the fit tiles if it is a line (streaks.SECOND_SPLIT, the default)",
+     "the first split only (the rule before)"),
+    ("blind-only", "streaks", "BLIND_ONLY", "the second split admits a spike only where the "
+     "first split is blind to it (streaks.BLIND_ONLY; off by default)", None),
+    ("reentry", "streaks", "REENTRY", "offer the candidates again that a spike dropped by the "
+     "backward elimination had pushed out (streaks.REENTRY, the default)",
+     "one pass of selection and elimination (the rule before)"),
+    ("line-owners", "emitters", "LINE_OWNERS", "hand a candidate line through two sources to "
+     "the one it brightens towards (simgen.gap.emitters.LINE_OWNERS)",
+     "without (the rule before)"),
+    ("frame-lines", "lines", "FRAME_LINES", "add an emitter for each straight line of the frame "
+     "that no candidate covers (simgen.gap.lines.FRAME_LINES; off by default)",
+     "without them (the default)"),
+)
+
+
 def _one(job) -> dict:
-    flare, clear, width, cands, lines, stack, second, blind, reentry, bright, owners, frame = job
-    from simgen.gap import emitters, streaks
-    from simgen.gap import lines as gap_lines
+    flare, clear, width, cands, settings = job
+    import importlib
 
-    if frame is not None:
-        gap_lines.FRAME_LINES = frame
-
-    if bright is not None:
-        emitters.BRIGHT_SOURCES = bright
-    if owners is not None:
-        emitters.LINE_OWNERS = owners
-
-    if lines is not None:
-        streaks.LINE_DETECT = lines
-    if stack is not None:
-        gap_lines.STACK_DETECT = stack
-    if second is not None:
-        streaks.SECOND_SPLIT = second
-    if blind is not None:
-        streaks.BLIND_ONLY = blind
-    if reentry is not None:
-        streaks.REENTRY = reentry
+    for (mod, attr), value in settings.items():  # in this worker process
+        setattr(importlib.import_module(f"simgen.gap.{mod}"), attr, value)
     _, rep = diagnose_pair(flare, clear, width, cands)
     v = rep["verdict"]
     return {"pair": f"{flare.name} / {clear.name}", "verdict": v["kind"],
@@ -69,43 +76,16 @@ def main(argv=None) -> int:
     ap.add_argument("--candidates", default="starburst,extra_glare,ghosts")
     ap.add_argument("--workers", type=int, default=1, help="processes (default 1)")
     ap.add_argument("--json", help="write the table as JSON here")
-    ap.add_argument("--lines", action="store_true", default=None,
-                    help="add the thin-line directions (simgen.gap.lines) to the starburst's "
-                         "candidates (streaks.LINE_DETECT, the default)")
-    ap.add_argument("--no-lines", dest="lines", action="store_false",
-                    help="without them (the run before simgen.gap.lines)")
-    ap.add_argument("--stack", action="store_true", default=None,
-                    help="add the stacked (parallel) lines beside each thin line as candidates "
-                         "(simgen.gap.lines.STACK_DETECT, the default)")
-    ap.add_argument("--no-stack", dest="stack", action="store_false",
-                    help="without them")
-    ap.add_argument("--second-split", dest="second", action="store_true", default=None,
-                    help="a spike may also pass the selection on the second split of the fit "
-                         "tiles if it is a line (streaks.SECOND_SPLIT, the default)")
-    ap.add_argument("--no-second-split", dest="second", action="store_false",
-                    help="the first split only (the rule before)")
-    ap.add_argument("--blind-only", dest="blind", action="store_true", default=None,
-                    help="the second split admits a spike only where the first split is blind "
-                         "to it (streaks.BLIND_ONLY; off by default)")
-    ap.add_argument("--reentry", action="store_true", default=None,
-                    help="offer the candidates again that a spike dropped by the backward "
-                         "elimination had pushed out (streaks.REENTRY, the default)")
-    ap.add_argument("--no-reentry", dest="reentry", action="store_false",
-                    help="one pass of selection and elimination (the rule before)")
-    ap.add_argument("--bright-sources", dest="bright", type=int, default=None,
+    for flag, mod, attr, on, off in SWITCHES:
+        ap.add_argument(f"--{flag}", dest=f"{mod}.{attr}", action="store_true", default=None,
+                        help=on)
+        if off:
+            ap.add_argument(f"--no-{flag}", dest=f"{mod}.{attr}", action="store_false", help=off)
+    ap.add_argument("--bright-sources", dest="emitters.BRIGHT_SOURCES", type=int, default=None,
+                    metavar="N",
                     help="free emitters offered to this many brightest (largest) clipped "
                          "regions besides the sharpest (simgen.gap.emitters.BRIGHT_SOURCES; "
                          "0: the rule before)")
-    ap.add_argument("--line-owners", dest="owners", action="store_true", default=None,
-                    help="hand a candidate line through two sources to the one it brightens "
-                         "towards (simgen.gap.emitters.LINE_OWNERS)")
-    ap.add_argument("--no-line-owners", dest="owners", action="store_false",
-                    help="without (the rule before)")
-    ap.add_argument("--frame-lines", dest="frame", action="store_true", default=None,
-                    help="add an emitter for each straight line of the frame that no candidate "
-                         "covers (simgen.gap.lines.FRAME_LINES; off by default)")
-    ap.add_argument("--no-frame-lines", dest="frame", action="store_false",
-                    help="without them (the default)")
     ap.add_argument("--only", default="", help="comma-separated flare names only (e.g. 20.jpg)")
     a = ap.parse_args(argv)
     pairs = read_pairs(a.pairs)[: a.limit or None]
@@ -115,9 +95,8 @@ def main(argv=None) -> int:
     cands = [c for c in a.candidates.split(",") if c]
     rows = []
     print("| pair | verdict | explained (held-out) | scene change |\n|---|---|---|---|")
-    jobs = [(f, c, a.width, cands, a.lines, a.stack, a.second, a.blind, a.reentry, a.bright,
-             a.owners, a.frame)
-            for f, c in pairs]
+    settings = {tuple(k.split(".")): v for k, v in vars(a).items() if "." in k and v is not None}
+    jobs = [(f, c, a.width, cands, settings) for f, c in pairs]
     if a.workers > 1:
         from multiprocessing import Pool
 

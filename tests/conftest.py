@@ -50,6 +50,25 @@ def write_phone_pair(d: Path, flare: np.ndarray, clear: np.ndarray, seed: int = 
     return paths
 
 
+def line_clutter(rng: np.random.Generator, shape: tuple, sigma: float, blur: float) -> np.ndarray:
+    """A textured background for the line detectors' tests: smoothed noise (scale ``blur`` px,
+    spread ``sigma``) plus 60 bright dots (4 sigma) and 25 short bars in random directions
+    (3 sigma, texture that is line-like locally), mean about 0 (float64)."""
+    import cv2
+
+    t = cv2.GaussianBlur(rng.standard_normal(shape).astype(np.float32), (0, 0), blur)
+    t = t / t.std() * sigma
+    for _ in range(60):
+        y, x = rng.integers(0, shape[0]), rng.integers(0, shape[1])
+        t[max(y - 1, 0):y + 2, max(x - 1, 0):x + 2] += 4 * sigma
+    for _ in range(25):
+        y, x = rng.uniform(0, shape[0]), rng.uniform(0, shape[1])
+        a = rng.uniform(0, np.pi)
+        cv2.line(t, (int(x), int(y)), (int(x + 8 * np.cos(a)), int(y + 8 * np.sin(a))),
+                 float(3 * sigma), 1)
+    return t.astype(np.float64)
+
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     """A fresh, fixed-seed generator per test."""

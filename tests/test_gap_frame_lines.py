@@ -6,29 +6,14 @@ frame at the brighter end, pointing in; the texture alone gives at most one line
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
+from conftest import line_clutter
 
 from simgen.gap.lines import FRAME_Z_MIN, add_frame_lines, frame_lines
 
 H, W = 150, 220
 # (a point of the line (y, x) outside the frame, direction in degrees from +x towards +y)
 LINES = (((-30.0, 40.0), 62.0), ((90.0, 260.0), 167.0))
-
-
-def _texture(rng, shape, sigma, blur=0.7):
-    """Smoothed noise plus 4-sigma dots and 3-sigma short bars (as in test_gap_lines.py)."""
-    t = cv2.GaussianBlur(rng.standard_normal(shape).astype(np.float32), (0, 0), blur)
-    t = t / t.std() * sigma
-    for _ in range(60):
-        y, x = rng.integers(0, shape[0]), rng.integers(0, shape[1])
-        t[max(y - 1, 0):y + 2, max(x - 1, 0):x + 2] += 4 * sigma
-    for _ in range(25):
-        y, x = rng.uniform(0, shape[0]), rng.uniform(0, shape[1])
-        a = rng.uniform(0, np.pi)
-        cv2.line(t, (int(x), int(y)), (int(x + 8 * np.cos(a)), int(y + 8 * np.sin(a))),
-                 float(3 * sigma), 1)
-    return t.astype(np.float64)
 
 
 def _line(p, deg, amp, fwhm, fade=0.0):
@@ -54,7 +39,7 @@ def _dist_to(found, p, deg):
 
 def test_lines_from_outside_the_frame_are_found():
     rng = np.random.default_rng(21)
-    ex = _texture(rng, (H, W), 1.0)
+    ex = line_clutter(rng, (H, W), 1.0, 0.7)
     for p, deg in LINES:
         ex += _line(p, deg, 2.0, 1.3)
     found = frame_lines(ex, np.ones((H, W), bool))
@@ -72,7 +57,7 @@ def test_lines_from_outside_the_frame_are_found():
 
 def test_texture_alone_has_at_most_one_frame_line():
     rng = np.random.default_rng(22)
-    found = frame_lines(_texture(rng, (H, W), 1.0), np.ones((H, W), bool))
+    found = frame_lines(line_clutter(rng, (H, W), 1.0, 0.7), np.ones((H, W), bool))
     assert len(found) <= 1, found
     assert all(f["z"] >= FRAME_Z_MIN for f in found)
 
@@ -81,7 +66,7 @@ def test_the_emitter_of_a_line_from_outside_is_outside_at_its_brighter_end():
     rng = np.random.default_rng(23)
     # one line entering at the top, fading downwards (its source above the frame)
     p, deg = LINES[0]
-    ex = _texture(rng, (H, W), 1.0) + _line(p, deg, 4.0, 1.3, fade=1.0 / 120.0)
+    ex = line_clutter(rng, (H, W), 1.0, 0.7) + _line(p, deg, 4.0, 1.3, fade=1.0 / 120.0)
     use = np.ones((H, W), bool)
     ems = add_frame_lines([], ex, use, np.zeros((H, W), bool))
     ours = [e for e in ems if e.get("frame_line")]

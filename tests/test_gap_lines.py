@@ -5,9 +5,9 @@ be named ``starburst`` with the detector on (``simgen.gap.streaks.LINE_DETECT``)
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 import pytest
+from conftest import line_clutter
 
 from simgen.camera.transfer import encode, quantise
 from simgen.gap.lines import line_directions
@@ -16,23 +16,6 @@ from simgen.io.png import write_png
 H, W = 150, 220
 LAMP = (61.3, 97.6)  # (y, x)
 LINES_DEG = (14.0, 101.0, 163.0)  # full lines through the lamp (both rays of each)
-
-
-def _texture(rng, shape, sigma, blur=2.0):
-    """A textured background: smoothed noise (scale ``blur`` px) plus scattered bright dots and short
-    random bars, mean about 0."""
-    t = cv2.GaussianBlur(rng.standard_normal(shape).astype(np.float32), (0, 0), blur)
-    t = t / t.std() * sigma
-    for _ in range(60):  # dots
-        y, x = rng.integers(0, shape[0]), rng.integers(0, shape[1])
-        t[max(y - 1, 0):y + 2, max(x - 1, 0):x + 2] += 4 * sigma
-    for _ in range(25):  # short bars in random directions (texture that is line-like locally)
-        y, x = rng.uniform(0, shape[0]), rng.uniform(0, shape[1])
-        a = rng.uniform(0, np.pi)
-        p0 = (int(x), int(y))
-        p1 = (int(x + 8 * np.cos(a)), int(y + 8 * np.sin(a)))
-        cv2.line(t, p0, p1, float(3 * sigma), 1)
-    return t.astype(np.float64)
 
 
 def _lines(shape, cy, cx, degs, amp, fwhm):
@@ -54,7 +37,7 @@ def _ang_err(a, b):
 def test_thin_lines_over_texture_are_found_to_one_degree():
     rng = np.random.default_rng(11)
     # lines of peak 2 sigma of the texture (its dots are 4 sigma, its bars 3), 1.3 px wide
-    ex = _texture(rng, (H, W), 1.0, 0.7) + _lines((H, W), *LAMP, LINES_DEG, 2.0, 1.3)
+    ex = line_clutter(rng, (H, W), 1.0, 0.7) + _lines((H, W), *LAMP, LINES_DEG, 2.0, 1.3)
     use = np.ones((H, W), bool)
     yy, xx = np.mgrid[:H, :W]
     use &= np.hypot(yy - LAMP[0], xx - LAMP[1]) > 3  # the clipped core
@@ -72,7 +55,7 @@ def test_thin_lines_over_texture_are_found_to_one_degree():
 
 def test_texture_alone_has_no_line():
     rng = np.random.default_rng(12)
-    ex = _texture(rng, (H, W), 1.0, 0.7)
+    ex = line_clutter(rng, (H, W), 1.0, 0.7)
     (found,) = line_directions(ex, np.ones((H, W), bool), [LAMP])
     assert len(found) <= 1, found  # z >= 4 over 720 directions: at most a rare false one
 
@@ -87,7 +70,7 @@ def test_a_pair_with_thin_lines_through_its_lamps_is_starburst(tmp_path, monkeyp
     from simgen.gap.pairs import diagnose_pair
 
     rng = np.random.default_rng(5)
-    base = 0.08 + 0.02 * _texture(rng, (H, W), 1.0)
+    base = 0.08 + 0.02 * line_clutter(rng, (H, W), 1.0, 2.0)
     clear = np.repeat(np.clip(base, 0.01, None)[:, :, None], 3, axis=2) * \
         np.array([1.0, 0.9, 0.8])
     yy, xx = np.mgrid[:H, :W]

@@ -8,30 +8,14 @@ with the stacked lines than without; and a ring must still not be explained by s
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 import pytest
-from conftest import write_phone_pair
+from conftest import line_clutter, write_phone_pair
 
 H, W = 150, 220
 LAMP = (61.3, 97.6)  # (y, x)
 DIR_DEG = 17.0  # the lines' direction
 OFFSETS = (0.0, 5.5, -6.0)  # across-offsets of the drawn parallel lines (px, +y side of +x)
-
-
-def _texture(rng, shape, sigma, blur=0.7):
-    """Smoothed noise of spread ``sigma`` plus bright dots (4 sigma) and short bars (3 sigma)."""
-    t = cv2.GaussianBlur(rng.standard_normal(shape).astype(np.float32), (0, 0), blur)
-    t = t / t.std() * sigma
-    for _ in range(60):
-        y, x = rng.integers(0, shape[0]), rng.integers(0, shape[1])
-        t[max(y - 1, 0):y + 2, max(x - 1, 0):x + 2] += 4 * sigma
-    for _ in range(25):
-        y, x = rng.uniform(0, shape[0]), rng.uniform(0, shape[1])
-        a = rng.uniform(0, np.pi)
-        cv2.line(t, (int(x), int(y)), (int(x + 8 * np.cos(a)), int(y + 8 * np.sin(a))),
-                 float(3 * sigma), 1)
-    return t.astype(np.float64)
 
 
 def _line_points(cy, cx, deg, offsets):
@@ -75,7 +59,7 @@ def _detect(ex, monkeypatch):
 def test_stacked_lines_are_found_at_their_offsets(monkeypatch):
     rng = np.random.default_rng(21)
     pts = _line_points(*LAMP, DIR_DEG, OFFSETS)
-    ex = _texture(rng, (H, W), 1.0) + _full_lines((H, W), pts, DIR_DEG, 2.0, 1.3)
+    ex = line_clutter(rng, (H, W), 1.0, 0.7) + _full_lines((H, W), pts, DIR_DEG, 2.0, 1.3)
     found = _detect(ex, monkeypatch)
     rays = [f for f in found if min(abs((np.degrees(f["angle"]) - r + 180) % 360 - 180)
                                     for r in (DIR_DEG, DIR_DEG + 180)) <= 1.0]
@@ -92,7 +76,7 @@ def test_stacked_lines_are_found_at_their_offsets(monkeypatch):
 
 def test_a_lone_line_and_texture_have_no_parallel_line(monkeypatch):
     rng = np.random.default_rng(22)
-    ex = _texture(rng, (H, W), 1.0)
+    ex = line_clutter(rng, (H, W), 1.0, 0.7)
     found = _detect(ex, monkeypatch)
     assert sum(len(f["parallel"]) for f in found) <= 1, found
     pts = _line_points(*LAMP, DIR_DEG, (0.0,))
@@ -107,7 +91,7 @@ def _led_pair(tmp_path):
     one blob, each emitter with full thin lines in two directions (so the lines are parallel,
     6 px apart), and a second small lamp with one thin line."""
     rng = np.random.default_rng(7)
-    base = 0.08 + 0.02 * _texture(rng, (H, W), 1.0, 2.0)
+    base = 0.08 + 0.02 * line_clutter(rng, (H, W), 1.0, 2.0)
     clear = np.repeat(np.clip(base, 0.01, None)[:, :, None], 3, axis=2) * np.array([1.0, 0.9, 0.8])
     yy, xx = np.mgrid[:H, :W].astype(np.float64)
     cy, cx = 70.3, 90.6
@@ -153,7 +137,7 @@ def test_a_ring_is_not_starburst_with_stacked_lines(tmp_path, monkeypatch):
 
     monkeypatch.setattr(lines, "STACK_DETECT", True)
     rng = np.random.default_rng(8)
-    base = 0.08 + 0.02 * _texture(rng, (H, W), 1.0, 2.0)
+    base = 0.08 + 0.02 * line_clutter(rng, (H, W), 1.0, 2.0)
     clear = np.repeat(np.clip(base, 0.01, None)[:, :, None], 3, axis=2)
     yy, xx = np.mgrid[:H, :W].astype(np.float64)
     clear[np.hypot(yy - 70.3, xx - 90.6) <= 4.0] = 1.0
