@@ -433,11 +433,8 @@ def frame_lines(excess: np.ndarray, use: np.ndarray) -> list[dict]:
             non = sum(np.roll(cnt, -o, axis=1) for o in on_off)
             v_on = np.where(non > 0, ton / np.maximum(non, 1), np.nan)
             ms = np.where(side_ok[None], mean[:, side_idx], np.nan)  # ns x nb x sides
-            ms.sort(axis=2)  # NaN last
             n_side = np.isfinite(ms).sum(axis=2)
-            lo = np.take_along_axis(ms, np.maximum((n_side - 1) // 2, 0)[..., None], 2)
-            hi = np.take_along_axis(ms, np.minimum(n_side // 2, ms.shape[2] - 1)[..., None], 2)
-            bg = 0.5 * (lo + hi)[..., 0]
+            bg = _nanmedian(ms)
         cs = np.where((n_side >= 3) & np.isfinite(v_on), v_on - bg, np.nan)  # ns x nb
         # a mean of n segments spreads as 1 / sqrt(n): times sqrt(n), short lines (near the
         # frame's corners) and long ones share one null

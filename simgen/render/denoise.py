@@ -219,8 +219,7 @@ def denoise_reflected(color: np.ndarray, direct: np.ndarray | None, albedo: np.n
     :func:`denoise_split` with the parts ``one_pass`` (bools per part: the renderer's are
     those that are not ``diffuse``) on one pass; then :func:`part_filter` if ``filtered``."""
     if direct is not None:
-        out = denoise_split(color, direct, albedo, normal, part_index, method,
-                            one_pass=None if one_pass is None else np.asarray(one_pass, bool))
+        out = denoise_split(color, direct, albedo, normal, part_index, method, one_pass=one_pass)
     else:
         out = match_part_means(color, denoise(color, albedo, normal, method), part_index,
                                outlier_parts=one_pass)

@@ -40,10 +40,9 @@ choice. A one-pass weighted reservoir (Chao 1982, Biometrika 69(3); one uniform 
 step) was tried first: it scatters each emitter's share of ``u`` over many small intervals and
 loses that stratification. Tunnel, forced on, 400x225, 8 spp, after the denoiser: bus body /
 car05 body / car05 windows 1.73 / 1.82 / 2.24 % with the reservoir, 1.69 / 1.45 / 2.03 % with
-this draw, 1.02 / 1.32 / 1.56 % without the glossy choice (at the glare group's spp; at the demo's 4 x
-glare spp, with this draw, car02 body 5.16 -> 2.61 % and car05's windows' mean within 1 %, but
-with it on the suite's kernel-reuse test failed on the tunnel (an order dependence, not found
-yet), so it stays off there).
+this draw, 1.02 / 1.32 / 1.56 % without the glossy choice (at the glare group's spp). At the
+demo's 4 x glare spp, against a reference made with the choice, car02's body reads the same on
+or off (5.24 / 5.15 %) at 1.15x the CPU, so it stays off in the tunnel (README, "Render noise").
 The estimate divides by ``p'_j``, which is at least ``G p_j > 0`` wherever the spatial choice
 could pick ``j``, so it stays unbiased. Multiple importance sampling uses ``p'_j`` on both
 strategies (Veach 1997, 9.2, power heuristic): the light estimate's own ``p'_j``, and for a
