@@ -110,3 +110,68 @@ def test_glossy_selection_keeps_the_mean_of_each_emitter_alone(alpha):
         comb = float(np.hypot(se_on, se_ref))
         assert comb <= 0.004, comb
         assert abs(mean[m].mean() / rm - 1) <= min(3 * comb, 0.01), (mean[m].mean() / rm, comb)
+
+
+def strip_floor(only: str | None = None) -> SceneDescription:
+    """The glossy floor (alpha 0.05) mirroring the far lamp of :func:`glossy_floor`, beside a
+    long ceiling strip (16 x 0.1 m along the view, 3 m to the side, 5 m up: a tunnel's
+    luminaire row) that gives nearly all of the floor's illuminance. The strip's bounding
+    sphere (radius 8 m, 12 m away) holds the highlight's mirror direction, although the strip
+    itself lies 10-15 degrees from it."""
+    desc = SceneDescription(scene="test", max_depth=2, glossy_selection=True)
+    desc.camera = CameraPose(np.array([0.0, 0.0, 1.5]), np.array([1.0, 0.0, -0.15]),
+                             np.array([0.0, 0.0, 1.0]), 40.0)
+    v, f, _ = G.quad([(0, -10, 0), (40, -10, 0), (40, 10, 0), (0, 10, 0)])
+    desc.add_part(Part("floor", v, f, Material("plastic", (0.015, 0.017, 0.02), alpha=0.05),
+                       stuff="road"))
+    c = np.array([60.0, 0.0, 6.0])
+    v, f = G.disk(0.06, c, np.array([12.0, 0.0, 0.0]) - c)
+    desc.add_part(Part("far_lamp", v, f, Material(),
+                       emission=Emission("glare", 1e6, "D65") if only in (None, "far_lamp")
+                       else None))
+    v, f, _ = G.quad([(14, 2.95, 5), (14, 3.05, 5), (30, 3.05, 5), (30, 2.95, 5)])
+    desc.add_part(Part("strip", v, f, Material(),
+                       emission=Emission("glare", 3e4, "D65") if only in (None, "strip")
+                       else None))
+    return desc
+
+
+def test_a_long_strip_is_weighted_by_its_box_not_its_bounding_cone(monkeypatch):
+    """On the floor of :func:`strip_floor` (16 spp, no denoiser), the glossy choice with the
+    strip's BSDF weight taken at the point of its box nearest the mirror ray
+    (``glossy.BOX_BOUND``) has at most half the noise of the same choice with the weight
+    taken over its bounding cone (which holds the mirror direction, so the strip keeps its
+    spatial share and the far lamp's highlight stays a firefly), on the highlight (the
+    pixels where the far lamp gives more than half of the light, from Mitsuba's path
+    integrator with each emitter alone)."""
+    from simgen.render import glossy as GL
+
+    v = select_variant()
+    kw = dict(denoiser="none", groups_to_render=("glare",))
+    alone = {e: _lum(render_description(strip_floor(e), W, H, 256, 7, 0, v,
+                                        light_sampling="global", **kw))
+             for e in ("far_lamp", "strip")}
+    fr = render_description(strip_floor(), W, H, 16, 1, 0, v, **kw)
+    names = np.array(fr.part_names + ["<none>"])[fr.part_index]
+    high = interior(names == "floor") & (alone["far_lamp"] > alone["strip"])
+    assert high.sum() >= 30
+    runs = {}
+    for box in (True, False):
+        monkeypatch.setattr(GL, "BOX_BOUND", box)
+        runs[box] = [_lum(render_description(strip_floor(), W, H, 16, s, 0, v, **kw))
+                     for s in (1, 2)]
+    n_box, n_cone = _noise(*runs[True], high), _noise(*runs[False], high)
+    assert n_box <= 0.5 * n_cone, (n_box, n_cone)
+    # and the mean stays the emitters' sum (the weight is any q_j >= 0: unbiased)
+    ref = alone["far_lamp"] + alone["strip"]
+    monkeypatch.setattr(GL, "BOX_BOUND", True)
+    on = [_lum(render_description(strip_floor(), W, H, 64, s, 0, v, **kw)) for s in (3, 4)]
+    mean = 0.5 * (on[0] + on[1])
+    for m in (interior(names == "floor"), high):
+        rm = ref[m].mean()
+        se_on = np.std(0.5 * (on[0][m] - on[1][m]), ddof=1) / np.sqrt(m.sum()) / rm
+        se_ref = np.std(ref[m] - mean[m], ddof=1) / np.sqrt(m.sum()) / rm
+        comb = float(np.hypot(se_on, se_ref))
+        print(n_box, n_cone, high.sum(), comb, mean[m].mean() / rm - 1)
+        assert comb <= 0.01, comb
+        assert abs(mean[m].mean() / rm - 1) <= max(3 * comb, 0.005), (mean[m].mean() / rm, comb)

@@ -63,6 +63,9 @@ import numpy as np
 #: share chosen, not tuned: it bounds the weight ``1 / p'_j`` by ``1 / (G p_j)``, 4x the spatial
 #: choice's)
 DEFENSIVE = 0.25
+#: the BSDF weight of a planar area emitter taken towards the nearest point of its box to the
+#: mirror ray (where that ray meets the emitter's plane) instead of its bounding cone
+BOX_BOUND = True
 
 
 def buffers(mi, table: dict, on, npad: int, f, u, eps_g: np.ndarray, kinds: tuple) -> dict:
@@ -95,11 +98,15 @@ def buffers(mi, table: dict, on, npad: int, f, u, eps_g: np.ndarray, kinds: tupl
     axis[:n] = np.where(facing[:, None], table["axis"] / np.maximum(axn, 1e-12)[:, None], 0.0)
     cos_cut = np.full(npad, -2.0, np.float32)
     cos_cut[:n] = np.where(table["kind"] == spot, np.cos(table["cutoff"]), -2.0)
+    # a planar area emitter's box (its half extents; 0: no box, the bounding cone only)
+    half = np.zeros((npad, 3), np.float32)
+    if BOX_BOUND and "half" in table:
+        half[:n] = np.where(((table["kind"] == area) & (axn > 0.9))[:, None], table["half"], 0.0)
     return {"on_idx": u(np.pad(on_idx, (0, npad - len(on_idx)))),
             "n_on": dr.opaque(mi.UInt32, len(on_idx)),
             "centre": [f(cen[:, k]) for k in range(3)], "not_env": f(not_env),
             "radius": f(radius), "eps_g": f(gsh), "axis": [f(axis[:, k]) for k in range(3)],
-            "cos_cut": f(cos_cut)}
+            "cos_cut": f(cos_cut), "half": [f(half[:, k]) for k in range(3)]}
 
 
 def weight(integ, si, bsdf, ctx, row, j, active):
@@ -132,6 +139,15 @@ def weight(integ, si, bsdf, ctx, row, j, active):
     tn = dr.norm(t)
     d = dr.select(cos_a >= cos_e, mirror,
                   dr.select(tn > 1e-7, cos_e * d + sin_e * t / tn, d))
+    # a planar emitter: the point of its box where the mirror ray meets its plane, clamped
+    # to the box (the mirror direction itself where the ray hits the emitter)
+    hb = mi.Vector3f(*(dr.gather(mi.Float, a, j, active) for a in lt["half"]))
+    den = dr.dot(mirror, ax)
+    tp = dr.dot(c - si.p, ax) / dr.select(dr.abs(den) > 1e-6, den, 1.0)
+    boxed = (dr.squared_norm(hb) > 0) & (dr.abs(den) > 1e-6) & (tp > 0)
+    x = dr.clip(si.p + tp * mirror, c - hb, c + hb)
+    dx = x - si.p
+    d = dr.select(boxed & (dr.squared_norm(dx) > 1e-12), dr.normalize(dx), d)
     f = mi.unpolarized_spectrum(bsdf.eval(ctx, si, si.to_local(d), active))
     b = dr.sum(f, axis=0) * side * dr.gather(mi.Float, lt["not_env"], j, active)
     # the cell's illuminance share w_j / sum_k w_k: p_j without its EPS g_j part

@@ -157,17 +157,18 @@ def emitter_table(scene, desc: SceneDescription, params) -> dict:
             mean_rel = float(np.mean(em.texture)) if em.texture is not None else 1.0
             row = (KIND_AREA, 0.5 * (lo + hi), max(float(np.sum((0.5 * (hi - lo)) ** 2)),
                                                    1e-6),
-                   em.luminance_cd_m2 * mean_rel * area, normal, np.pi)
+                   em.luminance_cd_m2 * mean_rel * area, normal, np.pi, 0.5 * (hi - lo))
             sw_key = f"{key}.emitter.sampling_weight"
         elif key in spots:
             s = spots[key]
             d = np.asarray(s.direction, float)
             row = (KIND_SPOT, np.asarray(s.position, float), SPOT_RADIUS_M ** 2,
-                   float(s.intensity_cd), d / np.linalg.norm(d), float(np.radians(s.cutoff_deg)))
+                   float(s.intensity_cd), d / np.linalg.norm(d), float(np.radians(s.cutoff_deg)),
+                   np.zeros(3))
             sw_key = f"{key}.sampling_weight"
         elif key in envs:
             row = (KIND_ENV, np.zeros(3), 1.0, float(np.pi * envs[key].luminance_cd_m2),
-                   np.zeros(3), np.pi)
+                   np.zeros(3), np.pi, np.zeros(3))
             sw_key = f"{key}.sampling_weight"
         else:
             raise InputError(f"light sampling: emitter {key!r} is not in the scene description")
@@ -182,7 +183,10 @@ def emitter_table(scene, desc: SceneDescription, params) -> dict:
         "intensity": np.array([r[4] for r in rows], np.float64),
         "axis": np.array([r[5] for r in rows], np.float64).reshape(-1, 3),
         "cutoff": np.array([r[6] for r in rows], np.float64),
-        "sampling_weight": np.array([r[7] for r in rows], np.float64),
+        "sampling_weight": np.array([r[8] for r in rows], np.float64),
+        # an area emitter's axis-aligned half extents (m; 0 for the others): the glossy
+        # choice's box (simgen.render.glossy.weight)
+        "half": np.array([r[7] for r in rows], np.float64).reshape(-1, 3),
         "bounds": (np.asarray(bb.min, float).ravel(), np.asarray(bb.max, float).ravel()),
     }
 
