@@ -88,8 +88,11 @@ def _render(desc, w, h, spp, seed, variant, denoiser, light_sampling, part_filte
         kw["adaptive_spp"] = adaptive_spp
     if glare_factor != 1.0:
         kw["group_spp_factor"] = {"glare": glare_factor}
-    if glossy_selection is not None:
-        kw["glossy_selection"] = glossy_selection
+    if glossy_selection is not None:   # as the recipe's render.glossy_selection would: in the
+        # groups of lights.GLOSSY_SELECTION (the renderer's override would set every group)
+        import dataclasses
+
+        desc = dataclasses.replace(desc, glossy_selection=bool(glossy_selection))
     return render_description(desc, w, h, spp, seed, 0, variant, **kw)
 
 
@@ -238,9 +241,12 @@ def main(argv=None) -> int:
     gsel = ap.add_mutually_exclusive_group()
     gsel.add_argument("--no-glossy-selection", action="store_true",
                       help="without the BSDF-weighted emitter choice at glossy vertices (the "
-                      "renders only; the reference keeps the scene's default)")
+                      "renders only, as the recipe's render.glossy_selection = false; the "
+                      "reference keeps the scene's default)")
     gsel.add_argument("--glossy-selection", action="store_true",
-                      help="with it in every scene (the renders only)")
+                      help="with it in every scene (the renders only, as the recipe's "
+                      "render.glossy_selection = true: in the groups of "
+                      "simgen.render.lights.GLOSSY_SELECTION)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
     w, h = (int(x) for x in a.size.lower().split("x"))
