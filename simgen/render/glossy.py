@@ -13,8 +13,8 @@ nearly all the variance: per pixel 208 % of the mean, the windows' region mean 2
 whole part's level then moves with the few picks.
 
 So at a vertex whose BSDF has a glossy lobe (``GlossyReflection``; in the light groups of
-``lights.GLOSSY_SELECTION``, in scenes with ``render.glossy_selection`` on: the night road; in
-the tunnel it is off, README "Render noise") the emitter is
+``lights.GLOSSY_SELECTION``, in scenes with ``render.glossy_selection`` on: both demo scenes,
+README "Render noise") the emitter is
 drawn from a defensive mixture (Hesterberg 1995, "Weighted average importance sampling and
 defensive mixture distributions", Technometrics 37(2)) of the spatial choice and a
 BSDF-weighted one:
@@ -41,8 +41,18 @@ step) was tried first: it scatters each emitter's share of ``u`` over many small
 loses that stratification. Tunnel, forced on, 400x225, 8 spp, after the denoiser: bus body /
 car05 body / car05 windows 1.73 / 1.82 / 2.24 % with the reservoir, 1.69 / 1.45 / 2.03 % with
 this draw, 1.02 / 1.32 / 1.56 % without the glossy choice (at the glare group's spp). At the
-demo's 4 x glare spp, against a reference made with the choice, car02's body reads the same on
-or off (5.24 / 5.15 %) at 1.15x the CPU, so it stays off in the tunnel (README, "Render noise").
+demo's 4 x glare spp, in the glare group only (as the recipe sets it), the tunnel's car02
+body goes 5.16 -> 2.62 % and car05's windows 1.68 -> 1.25 % (README, "Render noise"; the
+earlier "same on or off" had the choice forced on in the ambient group too, where it raised
+car05's windows' ambient noise 3.4 -> 9.3 % before the denoiser).
+**Box bound** (``BOX_BOUND``): for a planar area emitter ``b_j`` is taken instead towards the
+point of its axis-aligned box nearest the mirror ray, where that ray meets the emitter's plane
+(clamped to the box; the mirror direction itself where the ray hits the emitter), else over
+the cone. A long strip (a luminaire row) has a bounding sphere that holds many mirror
+directions its strip is far from, and the cone gave it its whole spatial share there
+(``tests/test_glossy_light_selection.py``: a 16 m strip beside a mirrored far lamp, noise on the
+highlight 2.36 -> 0.09); on the demo scenes' compact luminaires it changes nothing measurable.
+Any ``q_j >= 0`` keeps the estimate unbiased (below).
 The estimate divides by ``p'_j``, which is at least ``G p_j > 0`` wherever the spatial choice
 could pick ``j``, so it stays unbiased. Multiple importance sampling uses ``p'_j`` on both
 strategies (Veach 1997, 9.2, power heuristic): the light estimate's own ``p'_j``, and for a
