@@ -48,7 +48,10 @@ Usage: ``python benchmarks/render_noise.py [--scenes tunnel,night_road] [--size 
 [--spp 8] [--reference spatial|path] [--ref-spp 36] [--ref-seeds 8] [--path-spp 256]
 [--light-sampling spatial|global] [--denoiser auto|oidn|none] [--no-part-filter]
 [--adaptive-spp 0.5] [--glare-spp-factor 1,2,3,4] [--no-glossy-selection | --glossy-selection]
-[--min-pixels 100] [--json]``.
+[--min-pixels 100] [--pairs 1] [--json]``. ``--pairs K``: K independent pairs of renders
+(seeds 1 ... 2K) instead of one; the noise, the mean and the interval are pooled over them
+(:func:`simgen.render.regions.noise_interval` on the K stacked pairs: the (pair, tile) cells
+resampled), ``flat_noise_first_pair`` keeps the first pair's number.
 """
 
 from __future__ import annotations
@@ -137,8 +140,9 @@ def measure(scene: str, w: int, h: int, spp: int, ref_spp: int, light_sampling: 
             denoiser: str, cache: Path, min_pixels: int, part_filter: bool = True,
             ref_kind: str = "spatial", ref_seeds: int = 8, path_spp: int = 256,
             adaptive_spp: float = 0.0, glare_factors=(1.0,),
-            glossy_selection: bool | None = None) -> list:
-    """One result per glare-spp factor (module docstring), the renders interleaved."""
+            glossy_selection: bool | None = None, pairs: int = 1) -> list:
+    """One result per glare-spp factor (module docstring), the renders interleaved;
+    ``pairs`` independent pairs of renders (seeds 1 ... 2 * pairs)."""
     v = select_variant()
     desc = build_scene(scene, 0, 0)
     for gf in glare_factors:  # warm-up: kernel compilation
@@ -146,7 +150,7 @@ def measure(scene: str, w: int, h: int, spp: int, ref_spp: int, light_sampling: 
                 glossy_selection)
     runs = {gf: {"frames": [], "groups": [], "secs": [], "cpu": [], "meta": None}
             for gf in glare_factors}
-    for s in (1, 2):
+    for s in range(1, 2 * int(pairs) + 1):
         for gf in glare_factors:
             r = runs[gf]
             t0, c0 = time.perf_counter(), time.process_time()
@@ -173,7 +177,8 @@ def measure(scene: str, w: int, h: int, spp: int, ref_spp: int, light_sampling: 
 def _result(scene, w, h, spp, ref_kind, ref_spp, ref_seeds, path_spp, light_sampling,
             denoiser, part_filter, adaptive_spp, gf, run, ref, ys, ybar, names, path,
             min_pixels, glossy_selection=None) -> dict:
-    Ya, Yb = run["frames"]
+    fa, fb = np.stack(run["frames"][0::2]), np.stack(run["frames"][1::2])   # K pairs
+    Ya, Yb = fa[0], fb[0]
     groups = run["groups"]
     parts = {}
     for p in sorted(set(ref["names"])):
@@ -183,20 +188,22 @@ def _result(scene, w, h, spp, ref_kind, ref_spp, ref_seeds, path_spp, light_samp
             continue
         row = {"pixels": int(m.sum()), "flat_pixels": int(f.sum()),
                "luminance_cd_m2": float(ybar[m].mean())}
-        for tag, q in (("", m), ("flat_", f)):
-            mean = 0.5 * (Ya[q] + Yb[q]).mean()
-            row[tag + "noise"] = float(np.sqrt(np.mean((Ya[q] - Yb[q]) ** 2) / 2) / mean)
+        for tag, q in (("", m), ("flat_", f)):   # pooled over the pairs (one pair: as before)
+            mean = 0.5 * (fa[:, q] + fb[:, q]).mean()
+            row[tag + "noise"] = float(np.sqrt(np.mean((fa[:, q] - fb[:, q]) ** 2) / 2) / mean)
             row[tag + "mean"] = float(mean / ybar[q].mean() - 1)
-        _, lo, hi = RG.noise_interval(Ya, Yb, f)
+        _, lo, hi = RG.noise_interval(fa, fb, f)
         row["flat_noise_ci95"] = [None if not np.isfinite(x) else x for x in (lo, hi)]
         rm, se = RG.reference_stats(ys, f)
         row["flat_ref_se"] = None if not np.isfinite(se) else se
         row["flat_noise_ok"] = bool(row["flat_noise"] <= RG.MAX_NOISE)
         tot = 0.5 * (Ya[f] + Yb[f]).mean()
+        if len(fa) > 1:   # the first pair's noise alone (the one-pair benchmark's number)
+            row["flat_noise_first_pair"] = float(np.sqrt(np.mean((Ya[f] - Yb[f]) ** 2) / 2) / tot)
         for g in ("glare", "ambient"):   # each group's share: its difference over the total
             ga, gb = groups[0][g][f], groups[1][g][f]
             row[f"flat_noise_{g}"] = float(np.sqrt(np.mean((ga - gb) ** 2) / 2) / tot)
-        row["flat_mean_ok"] = RG.judge_mean(0.5 * (Ya[f] + Yb[f]).mean(), rm, se)
+        row["flat_mean_ok"] = RG.judge_mean(0.5 * (fa[:, f] + fb[:, f]).mean(), rm, se)
         if ref_kind == "spatial":
             row["flat_path_mean"], row["flat_path_se"] = _path_check(path["Y"], ybar, f)
         parts[p] = row
@@ -205,7 +212,7 @@ def _result(scene, w, h, spp, ref_kind, ref_spp, ref_seeds, path_spp, light_samp
             "ref_seeds": ref_seeds if ref_kind == "spatial" else 1, "path_spp": path_spp,
             "light_sampling": light_sampling, "denoiser": denoiser, "part_filter": part_filter,
             "adaptive_spp": adaptive_spp, "glare_spp_factor": gf,
-            "glossy_selection": glossy_selection,
+            "glossy_selection": glossy_selection, "pairs": len(fa),
             "group_spp": (run["meta"] or {}).get("group_spp"),
             "render_s_per_frame": float(np.mean(run["secs"])), "render_cpu_s_per_frame":
             float(np.mean(run["cpu"])), "render_cpu_s": [float(c) for c in run["cpu"]],
@@ -247,8 +254,13 @@ def main(argv=None) -> int:
                       help="with it in every scene (the renders only, as the recipe's "
                       "render.glossy_selection = true: in the groups of "
                       "simgen.render.lights.GLOSSY_SELECTION)")
+    ap.add_argument("--pairs", type=int, default=1,
+                    help="independent pairs of renders (seeds 1 ... 2K): noise, mean and the "
+                    "interval pooled over them (regions.noise_interval on the stacks)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
+    if a.pairs < 1:
+        ap.error(f"--pairs: must be >= 1, got {a.pairs}")
     w, h = (int(x) for x in a.size.lower().split("x"))
     factors = tuple(float(x) for x in a.glare_spp_factor.split(","))
     gs = False if a.no_glossy_selection else True if a.glossy_selection else None
@@ -260,7 +272,7 @@ def main(argv=None) -> int:
     res = [r for s in a.scenes.split(",")
            for r in measure(s, w, h, a.spp, a.ref_spp, a.light_sampling, a.denoiser, a.cache,
                             a.min_pixels, not a.no_part_filter, a.reference, a.ref_seeds,
-                            a.path_spp, a.adaptive_spp, factors, gs)]
+                            a.path_spp, a.adaptive_spp, factors, gs, a.pairs)]
     if a.json:
         print(json.dumps(res, indent=1))
         return 0
@@ -272,7 +284,8 @@ def main(argv=None) -> int:
               f"denoiser {r['denoiser']}, part filter {'on' if r['part_filter'] else 'off'}, "
               f"adaptive spp {r['adaptive_spp']}, glare spp x{r['glare_spp_factor']:g} "
               f"(group spp {r['group_spp']}), glossy selection "
-              f"{ {False: 'off', True: 'on', None: 'default'}[r['glossy_selection']]}: "
+              f"{ {False: 'off', True: 'on', None: 'default'}[r['glossy_selection']]}, "
+              f"{r['pairs']} pair(s) of renders: "
               f"{r['render_s_per_frame']:.2f} s/frame "
               f"({r['render_cpu_s_per_frame']:.2f} CPU s: "
               f"{' / '.join(f'{c:.2f}' for c in r['render_cpu_s'])}) (reference {ref})")

@@ -598,3 +598,37 @@ def test_noise_interval_covers_the_true_noise_also_when_pixels_are_correlated():
     one[:4, :4] = True
     est, lo, hi = RG.noise_interval(ya, yb, one)
     assert np.isfinite(est) and np.isnan(lo) and np.isnan(hi)
+
+
+def test_noise_interval_pools_independent_pairs_of_renders():
+    """Independent data (no renderer): a small region (16 x 12 px, 6 tiles: like a car body at
+    the demo size) with firefly-like noise per render (1.5 % Gaussian plus, with probability
+    0.02, a +25 % outlier: relative noise sqrt(0.015^2 + 0.25^2 * 0.02 * 0.98) = 3.81 %).
+    Given K = 4 pairs stacked, the estimate is the pooled statistic (written here), the 95 %
+    interval over the (pair, tile) cells covers the true noise in at least 80 % of 40 seeded
+    trials, and its median width is at most 0.75 of one pair's (measured: 36 / 40 covered, one
+    pair's interval 31 / 40; width ratio 0.69); the stacks must agree in shape."""
+    rng = np.random.default_rng(5)
+    m = np.zeros((24, 32), bool)
+    m[4:16, 8:24] = True
+    p, a, g = 0.02, 0.25, 0.015
+    true = np.sqrt(g ** 2 + a ** 2 * p * (1 - p))
+
+    def renders(k):
+        e = g * rng.standard_normal((2, k) + m.shape) + a * (rng.random((2, k) + m.shape) < p)
+        return 2.0 * (1 + e[0] - a * p), 2.0 * (1 + e[1] - a * p)
+
+    hits, widths = 0, []
+    for t in range(40):
+        ya, yb = renders(4)
+        est, lo, hi = RG.noise_interval(ya, yb, m, n_boot=500, seed=t)
+        d2 = np.mean([np.mean((x[m] - y[m]) ** 2) / 2 for x, y in zip(ya, yb)])
+        sm = np.mean([np.mean((x[m] + y[m]) / 2) for x, y in zip(ya, yb)])
+        assert est == pytest.approx(np.sqrt(d2) / sm, rel=1e-9)
+        hits += lo <= true <= hi
+        _, lo1, hi1 = RG.noise_interval(ya[0], yb[0], m, n_boot=500, seed=t)
+        widths.append((hi - lo) / (hi1 - lo1))
+    assert hits >= 0.8 * 40, hits
+    assert np.median(widths) <= 0.75, np.median(widths)
+    with pytest.raises(ValueError, match="renders"):
+        RG.noise_interval(ya, yb[:2], m)

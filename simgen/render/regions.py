@@ -94,16 +94,30 @@ def noise_interval(ya: np.ndarray, yb: np.ndarray, mask: np.ndarray,
     bootstrap for spatially dependent data: Kuensch, *The jackknife and the bootstrap for
     general stationary observations*, Ann. Statist. 17(3), 1989), each tile carrying its
     masked pixels' sums. Fewer than 2 tiles, or an empty mask: the estimate alone, with
-    (nan, nan): no interval from nothing."""
+    (nan, nan): no interval from nothing.
+
+    ``ya`` and ``yb`` may also be K x H x W stacks: K independent pairs of renders (each
+    render its own seed). The statistic is then pooled over the pairs, ``sqrt(mean_k,p (ya -
+    yb)^2 / 2) / mean_k,p (ya + yb) / 2``, and the bootstrap resamples the (pair, tile) cells,
+    which are independent across pairs: more pairs narrow the interval where a few tiles of one
+    pair dominate (a firefly that OIDN keeps)."""
     m = np.asarray(mask, bool)
     if not m.any():
         return float("nan"), float("nan"), float("nan")
-    ya, yb = np.asarray(ya, np.float64)[m], np.asarray(yb, np.float64)[m]
+    ya, yb = np.asarray(ya, np.float64), np.asarray(yb, np.float64)
+    if ya.ndim == 2:
+        ya, yb = ya[None], yb[None]
+    if ya.shape != yb.shape or ya.shape[1:] != m.shape:
+        raise ValueError(f"noise_interval: renders {ya.shape} / {yb.shape}, mask {m.shape}")
+    k = ya.shape[0]
+    ya, yb = ya[:, m].ravel(), yb[:, m].ravel()   # pair-major
     d2, s = (ya - yb) ** 2 / 2, (ya + yb) / 2
     est = float(np.sqrt(d2.mean()) / s.mean()) if s.mean() > 0 else float("nan")
     yy, xx = np.nonzero(m)
     tile = (yy // block) * (m.shape[1] // block + 1) + xx // block
     _, inv = np.unique(tile, return_inverse=True)
+    nt = int(inv.max()) + 1
+    inv = (np.arange(k)[:, None] * nt + inv[None]).ravel()   # (pair, tile) cells
     n = np.bincount(inv).astype(np.float64)
     if len(n) < 2 or not np.isfinite(est):
         return est, float("nan"), float("nan")
