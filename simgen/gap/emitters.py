@@ -56,6 +56,7 @@ MAX_SHARED_DIRS = 6  # ... at most this many directions
 SHARP_PEAKS = 4  # centre sharpness: the sum of this many highest peaks
 REGION_MIN_DIAM_PX = 3.0  # a clipped region this wide (equivalent diameter) or more is also ...
 MAX_REGIONS = 4  # ... an extended emitter (the largest this many): its spikes are its shape's
+WIDE_KEEP = 4.16  # a median window this many FWHM wide keeps a Gaussian bar (part_window)
 RIDGE_MAX_PX = 21  # the thin part's median window grows to twice the widest such region, to this
 LINE_OWNERS = False  # hand a line through two sources to the one it brightens towards (off:
 #   52-pair loss, README) ...
@@ -154,6 +155,14 @@ def _median(e: np.ndarray, size: int) -> np.ndarray:
     small = cv2.resize(e.astype(np.float32), (w2, h2), interpolation=cv2.INTER_AREA)
     med = median_filter(small, size=(size // 2) | 1, mode="nearest")
     return cv2.resize(med, (W, H), interpolation=cv2.INTER_LINEAR)
+
+
+def part_window(width_px: float, ridge_px: int = RIDGE_PX) -> int:
+    """The median window (odd, at least ``ridge_px``) whose :func:`thin_part` keeps a bar of
+    Gaussian cross-section of FWHM ``width_px``: a square median of side ``L`` centred on a
+    straight bar returns its profile at ``L / 4`` across (half the window lies nearer its
+    axis), at most 5 % of the peak when ``L / 4 >= 2.45 sigma``, ``L >= 4.16 FWHM``."""
+    return max(int(ridge_px), int(np.ceil(WIDE_KEEP * width_px)) | 1)
 
 
 def ridge(excess: np.ndarray, use: np.ndarray, ridge_px: int = RIDGE_PX) -> np.ndarray:

@@ -85,9 +85,12 @@ with it: held out 0.32, with the rule 0.59; but over the 52 shared pairs it lost
 gained elsewhere, ``starburst`` 27 -> 26, 6 pairs down, 4 up, 2026-12-22, README.) Width
 and fall-off on the grid ``WIDTHS_PX`` x ``FALLOFFS``, by BIC. Then each kept spike's offset
 across its line (``REFINE_OFFSET_PX``) and, for a free spike, its direction (``REFINE_DEG``) are refined,
-and the width, the fall-off (``FINE_WIDTHS_PX`` x ``FINE_FALLOFFS``) and one common scale
-(``SCALES``) are chosen on the fit tiles' log gap. Last, backward elimination on that log
-gap: a spike stays only while removing it would raise the log gap of the fit tiles (the
+and the width, the fall-off (``FINE_WIDTHS_PX`` + ``WIDE_WIDTHS_PX`` x ``FINE_FALLOFFS``) and
+one common scale (``SCALES``) are chosen on the fit tiles' log gap; a wide width's amplitudes are
+fitted on the part that keeps it (the excess less its median over
+:func:`simgen.gap.emitters.part_window`): a spike is the source convolved with the diffraction
+pattern (Goodman sec. 6.1), as wide as a lamp's unclipped halo. Last, backward elimination on
+that log gap: a spike stays only while removing it would raise the log gap of the fit tiles (the
 linear fit of the thin part can take a line the log gap does not want); the least useful
 goes first. (Requiring a rise on each of
 the two halves of the fit tiles dropped true rays of the test's streaks.)
@@ -127,6 +130,7 @@ from simgen.gap.emitters import (
     extended_regions,
     find_emitters,
     line_owners,
+    part_window,
     ridge,
     ridge_window,
     thin_part,
@@ -153,6 +157,7 @@ MAX_SPIKES_TOTAL = 40  # at most this many spikes in all
 MIN_SUPPORT_PX = 1  # a spike is seen on at least this many fit pixels within its FWHM
 FINE_WIDTHS_PX = (0.6, 0.8, 1.0, 1.2, 1.5, 2.0)  # then width and fall-off on a finer grid
 FINE_FALLOFFS = (0.0, 0.5, 1.0, 1.5, 2.0)
+WIDE_WIDTHS_PX = (3.0, 4.5, 6.0, 8.0)  # wide bars (the 2 px bound was chosen on 5 of 7 bar pairs)
 REFINE_DEG = np.linspace(-1.0, 1.0, 9)  # a kept spike's direction refined over these offsets
 REFINE_OFFSET_PX = np.linspace(-2.0, 2.0, 17)  # ... and its line shifted across by these
 LINE_DETECT = True  # add the thin-line directions of simgen.gap.lines to the candidates
@@ -399,6 +404,15 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
         return np.array([q[halves].sum(), q[~halves].sum()])
 
     cands = tuple(cols)
+    mids = {rpx: thin}
+
+    def target(wd):
+        """The excess less its median over :func:`part_window` (rows x 3): a spike of FWHM
+        ``wd`` survives it whole (the thin part for the narrow widths)."""
+        win = part_window(wd, rpx)
+        if win not in mids:
+            mids[win] = thin_part(excess, detect, win)[ys, xs]
+        return mids[win]
 
     def one_pass(barred):
         """Selection, refinement, fine grid and elimination with the columns ``barred`` out;
@@ -475,12 +489,13 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
         proj_on = [_projection(*cl[j]) for j in on]
         core_on = core[on]
         fine = None
-        for wd in FINE_WIDTHS_PX:
+        for wd in FINE_WIDTHS_PX + WIDE_WIDTHS_PX:
+            yw = target(wd).mean(axis=1) * w if wd in WIDE_WIDTHS_PX else y
             for fo in FINE_FALLOFFS:
                 Bf = np.stack([_profile(al, ac, wd, fo, pj, c0)
                                for (al, ac), pj, c0 in zip(geo_on, proj_on, core_on)],
                               axis=1) * w[:, None]
-                a_f = _nnls_tall(Bf, y)
+                a_f = _nnls_tall(Bf, yw)
                 # judged on the fit pixels' log gap, the score of the diagnosis
                 add = (Bf @ a_f / w)[:, None] * colour[None, :]
                 for k in SCALES:  # and one common scale (the linearised fit's bias)
@@ -535,7 +550,8 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
                                                          "g_cur"))
     # the chromatic form (spikes stretched with wavelength, simgen.gap.streaks_chroma) when it
     # wins on the fit tiles' log gap by more than its one extra parameter's BIC penalty
-    chroma = fit_chromatic(geo_on, proj_on, core_on, a_on, width, fall, w, thin, lr, s0, sat,
+    chroma = fit_chromatic(geo_on, proj_on, core_on, a_on, width, fall, w,
+                           target(width) if width in WIDE_WIDTHS_PX else thin, lr, s0, sat,
                            halves, g_cur, max(H, W))
     if chroma is not None:
         colour = np.asarray(chroma["gains"]) / max(float(np.mean(chroma["gains"])), 1e-30)

@@ -1,0 +1,128 @@
+"""Wide, soft spikes of the photo-pair starburst (:data:`simgen.gap.streaks.WIDE_WIDTHS_PX`):
+bars of a Gaussian cross-section 6-7 px wide (FWHM) from a lamp of 5 px, drawn by code written
+here (not through :mod:`simgen.camera.effects` or :mod:`simgen.gap.spikes`), are wider than
+the thin part keeps (the excess less its 5 px median) and must still be explained by the
+starburst fitted on the part that keeps them; a smooth veil round the lamp must not be
+explained by it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import write_phone_pair
+
+from simgen.gap.pairs import diagnose_pair
+
+H, W, TILE = 160, 240, 16
+LAMP = (72.3, 104.6)  # a clipped lamp of radius 2.5 px on a fit tile
+
+
+def _bar(cy, cx, deg, amp, fwhm, fall=0.5, r0=3.0):
+    """One soft bar from ``(cy, cx)`` in direction ``deg`` (from +x towards +y): a Gaussian
+    cross-section of FWHM ``fwhm`` px, ``amp * (max(along, r0) / r0) ** -fall`` along it,
+    nothing behind the origin."""
+    yy, xx = np.mgrid[:H, :W].astype(np.float64)
+    t = np.deg2rad(deg)
+    along = (xx - cx) * np.cos(t) + (yy - cy) * np.sin(t)
+    across = -(xx - cx) * np.sin(t) + (yy - cy) * np.cos(t)
+    s = fwhm / 2.3548
+    return np.where(along > 0, amp * np.exp(-0.5 * (across / s) ** 2)
+                    * (np.maximum(along, r0) / r0) ** -fall, 0.0)
+
+
+def _bars(fwhm, cy=LAMP[0], cx=LAMP[1]):
+    return (_bar(cy, cx, 30.0, 0.05, fwhm) + _bar(cy, cx, 200.0, 0.04, fwhm)
+            + _bar(cy, cx, 290.0, 0.03, fwhm))
+
+
+def _direct(add, seed=4):
+    """Fit :func:`simgen.gap.streaks.fit_source_spikes` to a smooth background plus ``add``
+    and noise of 0.002 round the lamp on the fit tiles (a checkerboard of ``TILE`` px);
+    returns the fit and the held-out share of ``add`` its field explains."""
+    from simgen.gap.streaks import fit_source_spikes
+
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[:H, :W].astype(np.float64)
+    lamp = np.hypot(yy - LAMP[0], xx - LAMP[1]) <= 2.5
+    sim0 = np.repeat((0.05 + 0.02 * np.sin(xx / 23.0) * np.cos(yy / 17.0))[:, :, None], 3, 2)
+    real = sim0 + add[:, :, None] + rng.normal(0.0, 0.002, sim0.shape)
+    real[lamp] = sim0[lamp] = 1.0
+    fit = ((yy // TILE + xx // TILE) % 2 == 0) & ~lamp
+    m = fit_source_spikes(real, sim0, np.repeat(fit[:, :, None], 3, 2), lamp, TILE)
+    test = ~fit & ~lamp
+    got = np.zeros((H, W)) if m is None else m["field"].mean(axis=2)
+    return m, float(1.0 - ((add - got)[test] ** 2).sum() / (add[test] ** 2).sum())
+
+
+def test_wide_soft_bars_are_fitted_wide(monkeypatch):
+    """Three bars of FWHM 7 px (peak 0.03-0.05) from the lamp: the fit takes all three
+    directions to 2 degrees with a width of 4.5-8 px and explains at least 0.97 of their
+    held-out light; without the wide widths (the rule before) the width stops at the thin
+    grid's 2 px and it explains less (measured 2026-12-22: 0.995 against 0.85)."""
+    import simgen.gap.streaks as streaks
+
+    add = _bars(7.0)
+    m, share = _direct(add)
+    got = np.array([a for s in m["spikes"] for a in s["angles_deg"]])
+    for deg in (30.0, 200.0, 290.0):
+        assert np.min(np.abs((got - deg + 180) % 360 - 180)) <= 2.0, (deg, got)
+    assert 4.5 <= m["width_px"] <= 8.0, m["width_px"]
+    assert share >= 0.97, share
+    monkeypatch.setattr(streaks, "WIDE_WIDTHS_PX", ())
+    m0, share0 = _direct(add)
+    assert m0["width_px"] <= 2.0
+    assert share0 < share - 0.05, (share0, share)
+
+
+def test_thin_rays_stay_thin():
+    """Rays of FWHM 1.2 px keep a width of the thin grid (at most 2 px): the wide part is an
+    option of the fine grid, chosen on the fit tiles' log gap, not a default."""
+    add = _bars(1.2)
+    m, share = _direct(add)
+    assert m["width_px"] <= 2.0, m["width_px"]
+    assert share >= 0.9, share
+
+
+def _scene():
+    """A dim room with a clipped round lamp of radius 2.5 px (linear, H x W x 3)."""
+    rng = np.random.default_rng(11)
+    yy, xx = np.mgrid[:H, :W].astype(np.float64)
+    base = 0.04 + 0.03 * np.sin(xx / 31.0 + 0.5) * np.cos(yy / 19.0) + 0.02 * (yy / H)
+    tex = rng.normal(0.0, 1.0, (H, W))
+    import cv2
+
+    tex = cv2.GaussianBlur(tex.astype(np.float32), (0, 0), 2.0).astype(np.float64)
+    base = base * (1.0 + 0.15 * tex / tex.std())
+    clear = np.repeat(np.clip(base, 0.005, None)[:, :, None], 3, 2) * np.array([1.0, 0.95,
+                                                                                  0.85])
+    lamp = np.hypot(yy - LAMP[0], xx - LAMP[1]) <= 2.5
+    clear[lamp] = 1.0
+    return clear
+
+
+@pytest.mark.slow
+def test_soft_wide_bars_in_a_photo_pair_are_starburst(tmp_path):
+    """A photo pair (both shots with their own noise, 8-bit sRGB) whose flare shot adds three
+    soft bars of FWHM 6 px from the lamp: ``starburst`` is in the verdict with a held-out
+    explained share of at least 0.8."""
+    clear = _scene()
+    flare = clear + 2.0 * _bars(6.0)[:, :, None] * np.array([1.0, 1.0, 0.9])
+    fl, cl = write_phone_pair(tmp_path, flare, clear)
+    _, rep = diagnose_pair(fl, cl, W, ("starburst", "extra_glare", "ghosts"))
+    v = rep["verdict"]
+    assert "starburst" in v["effects"] and v["explained_test"] >= 0.8, v["text"]
+
+
+@pytest.mark.slow
+def test_a_smooth_veil_is_not_explained_by_starburst(tmp_path):
+    """A smooth veil round the lamp (a Gaussian of sigma 25 px, peak 0.1, written here; glare,
+    not spikes): the wide spikes must not be named the explanation."""
+    clear = _scene()
+    yy, xx = np.mgrid[:H, :W].astype(np.float64)
+    veil = 0.1 * np.exp(-0.5 * ((yy - LAMP[0]) ** 2 + (xx - LAMP[1]) ** 2) / 25.0 ** 2)
+    fl, cl = write_phone_pair(tmp_path, clear + veil[:, :, None], clear)
+    _, rep = diagnose_pair(fl, cl, W, ("starburst", "extra_glare", "ghosts"))
+    v = rep["verdict"]
+    assert not (v["kind"] == "explained" and v["effects"][:1] == ["starburst"]), v["text"]
+    sb = next(r for r in rep["candidates"] if r["effect"] == "starburst")
+    assert sb["explained_test"] < 0.8, sb["explained_test"]
