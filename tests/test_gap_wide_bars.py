@@ -54,6 +54,24 @@ def _direct(add, seed=4):
     return m, float(1.0 - ((add - got)[test] ** 2).sum() / (add[test] ** 2).sum())
 
 
+@pytest.mark.parametrize("fwhm", [3.0, 4.5, 6.0, 8.0])
+def test_the_wide_part_keeps_a_wide_bar(fwhm):
+    """The excess less its median over :func:`simgen.gap.emitters.part_window` keeps a bar of
+    that FWHM (at least 85 % of its peak on its axis, away from its ends; measured 2026-12-22
+    0.90-0.96: above 5 px the median is taken on the image binned 2 x 2), the thin part (5 px
+    median) does not (under 60 %; measured 0.07-0.39)."""
+    from simgen.gap.emitters import RIDGE_PX, part_window, thin_part
+
+    bar = _bar(LAMP[0], 20.0, 0.0, 1.0, fwhm, fall=0.0)  # horizontal, from x = 20
+    use = np.ones((H, W), bool)
+    axis = (int(round(LAMP[0])), slice(80, 200))
+    keep = thin_part(bar, use, part_window(fwhm))[axis].min()
+    thin = thin_part(bar, use, RIDGE_PX)[axis].max()
+    peak = bar[axis].max()
+    assert keep >= 0.85 * peak, (keep, peak)
+    assert thin < 0.6 * peak, (thin, peak)
+
+
 def test_wide_soft_bars_are_fitted_wide(monkeypatch):
     """Three bars of FWHM 7 px (peak 0.03-0.05) from the lamp: the fit takes all three
     directions to 2 degrees with a width of 4.5-8 px and explains at least 0.97 of their
@@ -104,7 +122,9 @@ def _scene():
 def test_soft_wide_bars_in_a_photo_pair_are_starburst(tmp_path):
     """A photo pair (both shots with their own noise, 8-bit sRGB) whose flare shot adds three
     soft bars of FWHM 6 px from the lamp: ``starburst`` is in the verdict with a held-out
-    explained share of at least 0.8."""
+    explained share of at least 0.8. (A guard of the whole path: the rule before passes it too,
+    measured 2026-12-22 1.14 against 1.18 with the wide widths, width 2.0 against 4.5 px;
+    :func:`test_wide_soft_bars_are_fitted_wide` is the one that tells them apart.)"""
     clear = _scene()
     flare = clear + 2.0 * _bars(6.0)[:, :, None] * np.array([1.0, 1.0, 0.9])
     fl, cl = write_phone_pair(tmp_path, flare, clear)
@@ -116,7 +136,8 @@ def test_soft_wide_bars_in_a_photo_pair_are_starburst(tmp_path):
 @pytest.mark.slow
 def test_a_smooth_veil_is_not_explained_by_starburst(tmp_path):
     """A smooth veil round the lamp (a Gaussian of sigma 25 px, peak 0.1, written here; glare,
-    not spikes): the wide spikes must not be named the explanation."""
+    not spikes): the wide spikes must not be named the explanation (measured 2026-12-22:
+    ``explained by ghosts + extra_glare``, the starburst alone 0.18, 0.05 before)."""
     clear = _scene()
     yy, xx = np.mgrid[:H, :W].astype(np.float64)
     veil = 0.1 * np.exp(-0.5 * ((yy - LAMP[0]) ** 2 + (xx - LAMP[1]) ** 2) / 25.0 ** 2)
