@@ -160,8 +160,9 @@ def _median(e: np.ndarray, size: int) -> np.ndarray:
 def part_window(width_px: float, ridge_px: int = RIDGE_PX) -> int:
     """The median window (odd, at least ``ridge_px``) whose :func:`thin_part` keeps a bar of
     Gaussian cross-section of FWHM ``width_px``: a square median of side ``L`` centred on a
-    straight bar returns its profile at ``L / 4`` across (half the window lies nearer its
-    axis), at most 5 % of the peak when ``L / 4 >= 2.45 sigma``, ``L >= 4.16 FWHM``."""
+    straight bar along a side returns its profile at ``L / 4`` across (half the window lies
+    nearer its axis), at most 5 % of the peak when ``L / 4 >= 2.45 sigma``, ``L >= 4.16
+    FWHM`` (measured on bars of 3-8 px, ``tests/test_gap_wide_bars.py``: 90-96 % kept)."""
     return max(int(ridge_px), int(np.ceil(WIDE_KEEP * width_px)) | 1)
 
 
