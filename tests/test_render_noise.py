@@ -136,7 +136,7 @@ def test_tunnel_defaults_and_sources_keep_their_luminance():
     a, b, names = d["a"], d["b"], d["names"]
     assert a.meta["denoise"]["method"] == "oidn"
     assert a.meta["denoise"]["light_sampling"] == "spatial"
-    assert a.meta["denoise"]["light_samples"] == {"glare": 4, "ambient": 1}
+    assert a.meta["denoise"]["light_samples"] == {"glare": 4, "ambient": 4}
     assert a.meta["denoise"]["part_filter"] == DN.PART_FILTER
     # the glare group's direct and indirect light denoised apart (DN.denoise_split)
     assert a.meta["denoise"]["direct_split"] == {"glare": True, "ambient": False}

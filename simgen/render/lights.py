@@ -43,8 +43,8 @@ sampling"): stratified pixel and light samples, which cut the anti-aliasing nois
 and shadow edges. ``tests/test_render_noise.py`` checks the means against the built-in ``path``
 (independent sampler, global emitter choice) at high spp.
 
-Light samples: each path vertex takes ``n`` next-event estimates (``LIGHT_SAMPLES``: 4 in the
-``glare`` group, 1 in ``ambient``), each with its own emitter choice and point on the emitter,
+Light samples: each path vertex takes ``n`` next-event estimates (``LIGHT_SAMPLES``: 4 in each
+group), each with its own emitter choice and point on the emitter,
 averaged. Multiple importance sampling counts them as ``n`` samples of the light strategy
 against the one BSDF sample (Veach 1997, 9.2.2, the power heuristic with ``n_i p_i``): the
 light estimate's weight is ``(n p_j p_e)^2 / ((n p_j p_e)^2 + p_bsdf^2)`` and a BSDF-sampled
@@ -54,9 +54,16 @@ camera ray, no BSDF sampling, no further bounces), and the direct light from man
 is where the noise is: at 400x225, 8 spp, the glare group's four estimates cut the noise left
 by the denoiser on the night road's flat road from 2.1 to 1.5 % (16 spp: 1.4 %) and on the
 tunnel's ceiling from 3.2 to 2.4 % (16 spp: 2.8 %), for 17-19 % more CPU time per frame
-(16 spp: 1.85 times, without the denoiser). The ``ambient`` group (sky, moon, fill) keeps
-one: with one, its noise was at most 0.45 % of the luminance on the flat roads, verges, lane
-markings, treelines, walls and ceiling (the glare group's: 1.2-3.6 %).
+(16 spp: 1.85 times, without the denoiser). The ``ambient`` group took one while it held
+the sky, moon and fill only (its noise then at most 0.45 % of the luminance on the flat roads,
+verges, lane markings, treelines, walls and ceiling). It also holds the ego car's two low
+beams (spots whose patterns give each point its own ratio of the two: with one estimate per
+vertex each sample is a coin toss between them), the tail lamps and the signals: on the night
+road's oncoming car, lit by the ego beams, the ambient group's noise after the denoiser was
+3.39 % of the luminance (the glare group's 1.37 %), in the beam-lit band. With 4 estimates
+(400x225, 8 spp, glare x4, four pairs of renders): that car's body 3.36 -> 2.41 %, the
+tunnel's car05 windows 1.49 -> 1.21 %, no other region worse than its interval, every judged
+mean within 1 %, for +6 / +8 % CPU per frame (night road / tunnel; README "Render noise").
 
 Glossy vertices: where the BSDF has a glossy lobe, ``p_j`` (in the estimate and in both MIS
 weights) is replaced by a defensive mixture of it and a BSDF-weighted choice
@@ -96,7 +103,7 @@ KIND_AREA, KIND_SPOT, KIND_ENV = 0, 1, 2
 #: fewest columns of the per-cell selection tables (:func:`padded_count`)
 MIN_TABLE_COLUMNS = 8
 #: next-event estimates per path vertex, per light group (module docstring, "Light samples")
-LIGHT_SAMPLES = {"glare": 4, "ambient": 1, "all": 4}
+LIGHT_SAMPLES = {"glare": 4, "ambient": 4, "all": 4}
 #: the BSDF-weighted emitter choice at glossy vertices (:mod:`simgen.render.glossy`): the light
 #: groups that take it in a scene that turns it on (``SceneDescription.glossy_selection``)
 GLOSSY_SELECTION = {"glare": True, "ambient": False, "all": True}
