@@ -7,7 +7,8 @@ explained share (once the tone nuisance and scene changes are set aside) and sce
         [--lines | --no-lines] [--stack | --no-stack] [--second-split | --no-second-split] [--blind-only]
         [--reentry | --no-reentry]
         [--bright-sources N] [--line-owners | --no-line-owners]
-        [--frame-lines | --no-frame-lines] [--only 20.jpg,44.jpg]
+        [--frame-lines | --no-frame-lines] [--wide-select | --no-wide-select]
+        [--per-spike-width | --no-per-spike-width] [--only 20.jpg,44.jpg]
 """
 
 from __future__ import annotations
@@ -44,6 +45,10 @@ SWITCHES = (
     ("line-owners", "emitters", "LINE_OWNERS", "hand a candidate line through two sources to "
      "the one it brightens towards (simgen.gap.emitters.LINE_OWNERS)",
      "without (the rule before)"),
+    ("wide-select", "streaks", "WIDE_SELECT", "wide candidates also selected on the part of the "
+     "excess that keeps them (streaks.WIDE_SELECT; off by default)", "on the thin part only (the default)"),
+    ("per-spike-width", "streaks", "PER_SPIKE_WIDTH", "each kept spike may take its own width "
+     "(streaks.PER_SPIKE_WIDTH, the default)", "one width for all spikes (the rule before)"),
     ("frame-lines", "lines", "FRAME_LINES", "add an emitter for each straight line of the frame "
      "that no candidate covers (simgen.gap.lines.FRAME_LINES; off by default)",
      "without them (the default)"),

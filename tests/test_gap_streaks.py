@@ -408,8 +408,9 @@ def test_a_line_pushed_out_by_an_eliminated_spike_comes_back(monkeypatch):
     monkeypatch.setattr(streaks, "_select", lambda *a: picks.append(select(*a)) or picks[-1])
     share0, kept0 = fit_lines(False)
     # at fall-off 0 (the lines' own) on both grid widths the spike from behind (column 2)
-    # joins and the 0-degree line (column 0) does not
-    flat = picks[:: len(streaks.FALLOFFS)]
+    # joins and the 0-degree line (column 0) does not (the thin part's selections come first,
+    # then those of the wide part, streaks.WIDE_SELECT_PX)
+    flat = picks[: len(streaks.WIDTHS_PX) * len(streaks.FALLOFFS)][:: len(streaks.FALLOFFS)]
     assert streaks.FALLOFFS[0] == 0.0 and len(flat) == len(streaks.WIDTHS_PX)
     assert all(p[2] > 0 and p[0] == 0 for p in flat), picks
     assert share0 <= 0.1, (share0, kept0)

@@ -101,6 +101,33 @@ def test_thin_rays_stay_thin():
     assert share >= 0.9, share
 
 
+def test_thin_rays_and_a_wide_bar_take_their_own_widths(monkeypatch):
+    """One soft bar of FWHM 7 px and two rays of 1.2 px from the same lamp, drawn here: with a
+    width per spike (:data:`simgen.gap.streaks.PER_SPIKE_WIDTH`) the bar's spike is fitted
+    4.5-8 px wide and every spike on a ray at most 2 px, and more of their held-out light is
+    explained than with one width for all (measured 2026-12-22: 0.986 against 0.893, one width
+    of 6 px)."""
+    import simgen.gap.streaks as streaks
+
+    add = (_bar(*LAMP, 30.0, 0.05, 7.0) + _bar(*LAMP, 200.0, 0.04, 1.2)
+           + _bar(*LAMP, 290.0, 0.03, 1.2))
+    monkeypatch.setattr(streaks, "PER_SPIKE_WIDTH", True)
+    m, share = _direct(add)
+    got = [(a, w) for s in m["spikes"] for a, w in zip(s["angles_deg"], s["widths_px"])]
+
+    def near(a, deg):
+        return abs((a - deg + 180.0) % 360.0 - 180.0) <= 2.0
+
+    bar = [w for a, w in got if near(a, 30.0)]
+    rays = [w for a, w in got if near(a, 200.0) or near(a, 290.0)]
+    assert bar and all(4.5 <= w <= 8.0 for w in bar), got
+    assert len(rays) >= 2 and all(w <= 2.0 for w in rays), got
+    assert share >= 0.95, share
+    monkeypatch.setattr(streaks, "PER_SPIKE_WIDTH", False)
+    _, share1 = _direct(add)
+    assert share1 < share - 0.03, (share1, share)
+
+
 def _scene():
     """A dim room with a clipped round lamp of radius 2.5 px (linear, H x W x 3)."""
     rng = np.random.default_rng(11)

@@ -89,7 +89,12 @@ and the width, the fall-off (``FINE_WIDTHS_PX`` + ``WIDE_WIDTHS_PX`` x ``FINE_FA
 one common scale (``SCALES``) are chosen on the fit tiles' log gap; a wide width's amplitudes are
 fitted on the part that keeps it (the excess less its median over
 :func:`simgen.gap.emitters.part_window`): a spike is the source convolved with the diffraction
-pattern (Goodman sec. 6.1), as wide as a lamp's unclipped halo. Last, backward elimination on
+pattern (Goodman sec. 6.1), as wide as a lamp's unclipped halo. With ``WIDE_SELECT`` the
+candidates are also selected on the part that keeps a spike of ``WIDE_SELECT_PX`` (less the
+thin part's choice; the same BIC and splits, and a line on either split), and with
+``PER_SPIKE_WIDTH`` each kept spike may then take its own width of that grid, one parameter
+more, by BIC on the fit tiles' log gap (:mod:`simgen.gap.spike_widths`: a glint's thin ray and
+a big lamp's bar in one fit). Last, backward elimination on
 that log gap: a spike stays only while removing it would raise the log gap of the fit tiles (the
 linear fit of the thin part can take a line the log gap does not want); the least useful
 goes first. (Requiring a rise on each of
@@ -136,9 +141,9 @@ from simgen.gap.emitters import (
     thin_part,
 )
 from simgen.gap.lines import add_frame_lines, add_line_directions
+from simgen.gap.spike_widths import per_spike_widths, shifted_projection, spike_grid, wide_selection
 from simgen.gap.spikes import (
     CUT_SIGMA,
-    R_CORE_PX,
     SCALES,
     _cross,
     _geometry,
@@ -158,6 +163,9 @@ MIN_SUPPORT_PX = 1  # a spike is seen on at least this many fit pixels within it
 FINE_WIDTHS_PX = (0.6, 0.8, 1.0, 1.2, 1.5, 2.0)  # then width and fall-off on a finer grid
 FINE_FALLOFFS = (0.0, 0.5, 1.0, 1.5, 2.0)
 WIDE_WIDTHS_PX = (3.0, 4.5, 6.0, 8.0)  # wide bars (the 2 px bound was chosen on 5 of 7 bar pairs)
+WIDE_SELECT = False  # wide candidates also selected on the part that keeps them (off: README) ...
+WIDE_SELECT_PX = (6.0,)  # ... at these widths
+PER_SPIKE_WIDTH = True  # each kept spike may take its own width (spike_widths.per_spike_widths)
 REFINE_DEG = np.linspace(-1.0, 1.0, 9)  # a kept spike's direction refined over these offsets
 REFINE_OFFSET_PX = np.linspace(-2.0, 2.0, 17)  # ... and its line shifted across by these
 LINE_DETECT = True  # add the thin-line directions of simgen.gap.lines to the candidates
@@ -188,7 +196,8 @@ def fit_halves(ys: np.ndarray, xs: np.ndarray, tile_px: int) -> tuple[np.ndarray
 
 def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support,
             seg: np.ndarray | None = None, halves_b: np.ndarray | None = None,
-            barred: np.ndarray | None = None, pre: dict | None = None) -> np.ndarray:
+            barred: np.ndarray | None = None, pre: dict | None = None,
+            trim_n: int = TRIM_SEGMENTS, line_only: bool = False) -> np.ndarray:
     """Greedy non-negative forward selection of the columns of ``B`` (weighted basis, CSC,
     rows sorted in each column) for ``y``: the column with the largest drop of the squared
     residual joins while that drop exceeds ``penalty`` (per column) *and* a quarter of it on
@@ -206,7 +215,9 @@ def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support,
     detector's, :mod:`simgen.gap.lines`); with ``BLIND_ONLY`` only where split ``a`` is blind
     to it: a line of its drop ``g`` (per half ``a^2 |b_h|^2``) would lower it on ``a``'s
     smaller half by at most a quarter of the penalty, ``g min_h |b_h|^2 / |b|^2 <= penalty /
-    4``. Returns the amplitudes (0 for columns left out).
+    4``. With ``line_only`` (the wide part's selection, :mod:`simgen.gap.spike_widths`) the
+    trimmed rule (without the ``trim_n`` largest segments) holds on either split. Returns the
+    amplitudes (0 for columns left out).
 
     ``pre``: a dict kept with ``B`` (and its ``halves``, ``seg``, ``halves_b``) across calls:
     the sums that do not depend on ``y`` (per column and half ``|b|^2``, per segment, the Gram
@@ -254,14 +265,15 @@ def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support,
             cs = np.bincount(key, weights=B.data * r[B.indices], minlength=k * ns).reshape(k, ns)
             a = np.clip(cs.sum(axis=1) / (n2s.sum(axis=1) + 1e-30), 0.0, None)
             gs = 2.0 * a[:, None] * cs - (a * a)[:, None] * n2s  # per segment; sum: the drop
-            trim = np.sort(gs, axis=1)[:, : max(ns - TRIM_SEGMENTS, 0)].sum(axis=1)
+            trim = np.sort(gs, axis=1)[:, : max(ns - trim_n, 0)].sum(axis=1)
             # split a is blind to the column only where a line of its drop would lower the
             # residual by under a quarter of the penalty on a's smaller half (too few of its
             # pixels there); where a line could pass a and the column does not, a has seen
             # that it is not a line, and b does not overrule it
             if BLIND_ONLY:
                 on_b &= g * n2a.min(axis=1) / n2a.sum(axis=1) <= 0.25 * penalty
-            shape = shape | (on_b & (trim > SEG_SHARE * penalty))
+            line = trim > SEG_SHARE * penalty
+            shape = (shape | on_b) & line if line_only else shape | (on_b & line)
         ok = (g > penalty) & shape & (support >= MIN_SUPPORT_PX)
         ok[active] = False
         if barred is not None:
@@ -280,68 +292,6 @@ def _select(B: np.ndarray, y: np.ndarray, halves: np.ndarray, penalty, support,
     return amp
 
 
-def _spike_grid(ys: np.ndarray, xs: np.ndarray, w: np.ndarray, cols: list, n: int):
-    """Per candidate column of ``cols`` its ``core`` (the flat inner radius) and, over
-    ``WIDTHS_PX`` x ``FALLOFFS``, the weighted sparse basis of the selection (:func:`_select`):
-    ``(core, [(width, fall-off, B, support, segments, {})])`` (the dict: :func:`_select`'s
-    per-basis sums, filled on first use). It depends on the emitters, the fit pixels and the
-    weights only (not on the excess), so :func:`fit_source_spikes` reuses it across the fits
-    of one pair (``cache``)."""
-    from scipy import sparse
-
-    geo = [_geometry(ys.astype(float), xs.astype(float), e["centre"][0], e["centre"][1], a)
-           for e, a in cols]
-    # no extrapolation towards the source: a spike is flat from its emitter out to the nearest
-    # fit pixel that sees it (within its FWHM at the wider grid width), never brighter inside
-    # the basis is sparse: per column, the pixels ahead of its emitter (for a point emitter,
-    # within the cut of the widest grid width) are the only ones it can light
-    s_max = WIDTHS_PX[-1] / 2.3548
-    core, near = [], []
-    for (al, ac), (e, a) in zip(geo, cols):
-        pj = _projection(e, a)
-        ok = al > 0
-        if pj is None:
-            ok &= np.abs(ac) < CUT_SIGMA * s_max
-        idx = np.flatnonzero(ok)
-        seen = _cross(ac[idx], s_max, pj) >= 0.5
-        core.append(max(R_CORE_PX, float(al[idx][seen].min())) if seen.any() else R_CORE_PX)
-        near.append((idx, pj))
-    core = np.array(core)
-    k_all = len(cols)
-    grid = []  # (width, fall-off, weighted basis, support) over WIDTHS_PX x FALLOFFS
-    for width in WIDTHS_PX:
-        s = width / 2.3548
-        rows, vals, cnt, logal, segs = [], [], [], [], []
-        for j, ((al, ac), (idx, pj)) in enumerate(zip(geo, near)):
-            v = _cross(ac[idx], s, pj)
-            nz = v != 0
-            rows.append(idx[nz])
-            vals.append(v[nz])
-            cnt.append(int(nz.sum()))
-            logal.append(np.log(np.maximum(al[idx[nz]], core[j])))
-            segs.append((al[idx[nz]] // SEG_PX).astype(np.int64))
-        rows, vals, logal, segs = (np.concatenate(x) if x else np.zeros(0)
-                                   for x in (rows, vals, logal, segs))
-        segs = segs.astype(np.int64)
-        rows = rows.astype(np.int64)
-        indptr = np.concatenate([[0], np.cumsum(cnt)]).astype(np.int64)
-        support = np.bincount(np.repeat(np.arange(k_all), cnt), weights=vals >= 0.5,
-                              minlength=k_all)
-        for fall in FALLOFFS:
-            B = sparse.csc_matrix((vals * (np.exp(-fall * logal) * w[rows]), rows, indptr),
-                                  shape=(n, k_all))
-            grid.append((width, fall, B, support, segs, {}))
-    return core, grid
-
-
-def _shifted_projection(e: dict, theta: float, cy: float, cx: float):
-    """:func:`_projection` of ``e``'s pixels about the shifted origin ``(cy, cx)``."""
-    if e.get("pixels") is None:
-        return None
-    py, px = e["pixels"]
-    return _geometry(py, px, cy, cx, theta)[1]
-
-
 def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sources: np.ndarray,
                       tile_px: int, sat: float = 1.0, detect: np.ndarray | None = None,
                       emitters: list | None = None, cache: dict | None = None) -> dict | None:
@@ -349,7 +299,8 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     fit pixels ``fit`` (H x W x 3, bool; directions found on ``detect``, H x W, default the
     same pixels, unless ``emitters`` (:func:`find_emitters`) are given); ``None`` when no spike
     is kept; ``cache``: a dict kept across the fits of one pair (the selection's basis,
-    :func:`_spike_grid`, reused while the emitters, fit pixels and weights are the same). Returns
+    :func:`simgen.gap.spike_widths.spike_grid`, reused while the emitters, fit pixels and
+    weights are the same). Returns
     ``field`` (H x W x 3, what the spikes add), ``spikes`` (per emitter:
     centre, angles in degrees, amplitudes), ``width_px``, ``falloff``, ``colour``,
     ``n_spikes``, ``n_candidates``, ``n_params`` and ``emitters``."""
@@ -387,11 +338,13 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     hit = None if cache is None else cache.get("spike_grid")
     if hit is not None and hit[0] is ems and np.array_equal(hit[1], use) and \
             np.array_equal(hit[2], w):
-        core, grid = hit[3]
+        core, grid, wgrid = hit[3]
     else:
-        core, grid = _spike_grid(ys, xs, w, cols, n)
+        core, grid = spike_grid(ys, xs, w, cols, n, WIDTHS_PX, FALLOFFS, SEG_PX)
+        wgrid = spike_grid(ys, xs, w, cols, n, WIDE_SELECT_PX, FALLOFFS, SEG_PX, core)[1] \
+            if WIDE_SELECT and WIDE_SELECT_PX else []
         if cache is not None:  # the emitters, fit pixels and weights: the same in every fit
-            cache["spike_grid"] = (ems, use, w, (core, grid))
+            cache["spike_grid"] = (ems, use, w, (core, grid, wgrid))
     k_all = len(cols)
     lr = np.log(np.clip(real[ys, xs], 1e-12, None))
     s0 = sim0[ys, xs]
@@ -429,10 +382,19 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
                 yc = thin * w[:, None]
                 colour = np.clip((yc * f[:, None]).sum(0) / ((f * f).sum() + 1e-30), 0, None)
                 colour = colour / colour.mean() if colour.mean() > 0 else np.ones(3)
-                best = (bic, width, fall, amp, colour)
-        if best is None:
+                best = (bic, width, fall, amp, colour, f)
+        if best is None and not wgrid:
             return None
-        _, width, fall, amp, colour = best
+        if best is None:  # none on the thin part: the wide part's alone, one colour for now
+            best = (0.0, WIDTHS_PX[-1], FALLOFFS[0], np.zeros(k_all), np.ones(3), np.zeros(n))
+        _, width, fall, amp, colour, f = best
+        # wide candidates on the part that keeps them, less the thin spikes (spike_widths)
+        wide = wide_selection(_select, wgrid, lambda wd: target(wd).mean(axis=1) * w - f,
+                              penalty, sig, halves, halves_b, barred | (amp > 0), n) \
+            if wgrid else np.zeros(k_all)
+        amp = np.where(amp > 0, amp, wide)
+        if not (amp > 0).any():
+            return None
         # refine each kept spike's direction and offset (a line one pixel off its streak
         # explains little of it), one spike at a time against the others, then the amplitudes
         on = np.flatnonzero(amp > 0)
@@ -441,12 +403,14 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
             cy = e["centre"][0] + off * np.cos(a)
             cx = e["centre"][1] - off * np.sin(a)
             al, ac = _geometry(ysf, xsf, cy, cx, a)
-            return _profile(al, ac, width, fall, _shifted_projection(e, a, cy, cx), c0) * w
+            return _profile(al, ac, width, fall, shifted_projection(e, a, cy, cx), c0) * w
 
         cl = list(cands)  # refined per pass; the candidates stay as found
         B = np.stack([column(cl[j][0], cl[j][1], 0.0, core[j]) for j in on], axis=1)
-        a_on = amp[on].copy()
+        a_on = np.where(wide[on] > 0, 0.0, amp[on])  # the wide ones are not refined here
         for i, j in enumerate(on):
+            if wide[j] > 0:
+                continue
             r = y - B @ a_on + B[:, i] * a_on[i]
             e, a = cl[j]
             bestg, bestc = -1.0, None
@@ -503,11 +467,17 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
                     if fine is None or g < fine[0]:
                         fine = (g, wd, fo, a_f * k)
         _, width, fall, a_on = fine
+        wds = np.full(len(on), float(width))
+        if PER_SPIKE_WIDTH:  # each spike its own width, by BIC on the log gap (spike_widths)
+            wds, a_on = per_spike_widths(
+                geo_on, proj_on, core_on, a_on, width, fall, colour, w,
+                lambda wd: target(wd).mean(axis=1) * w if wd in WIDE_WIDTHS_PX else y, lr, s0,
+                sat, halves, FINE_WIDTHS_PX + WIDE_WIDTHS_PX, BIC_FACTOR * np.log(n) * fine[0] / n)
         # backward elimination on the fit pixels' log gap, the diagnosis's score: a spike
         # stays only while it lowers it (the linear fit of the thin part can take a line that
         # the log gap does not want); the spike of least worth goes first
-        Bk = np.stack([_profile(al, ac, width, fall, pj, c0)
-                       for (al, ac), pj, c0 in zip(geo_on, proj_on, core_on)],
+        Bk = np.stack([_profile(al, ac, wd, fall, pj, c0)
+                       for (al, ac), pj, c0, wd in zip(geo_on, proj_on, core_on, wds)],
                       axis=1) * a_on[None, :]
         keep = a_on > 0
         g_cur = log_gap(Bk, keep, colour)
@@ -523,7 +493,7 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
             keep[i] = False
             g_cur = log_gap(Bk, keep, colour)
         return {"on": on, "keep": keep, "cols": cl, "a_on": np.where(keep, a_on, 0.0),
-                "width": width, "fall": fall, "colour": colour, "geo_on": geo_on,
+                "width": width, "wds": wds, "fall": fall, "colour": colour, "geo_on": geo_on,
                 "proj_on": proj_on, "core_on": core_on, "g_cur": g_cur, "gap": float(g_cur.sum())}
 
     # stepwise with re-entry (REENTRY, module docstring): the columns the elimination dropped
@@ -546,19 +516,20 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     res = min(passes, key=lambda p: p["gap"])
     on, cols, a_on, width, fall, colour = (res[k] for k in ("on", "cols", "a_on", "width",
                                                              "fall", "colour"))
-    geo_on, proj_on, core_on, g_cur = (res[k] for k in ("geo_on", "proj_on", "core_on",
-                                                         "g_cur"))
+    geo_on, proj_on, core_on, g_cur, wds = (res[k] for k in ("geo_on", "proj_on", "core_on",
+                                                              "g_cur", "wds"))
     # the chromatic form (spikes stretched with wavelength, simgen.gap.streaks_chroma) when it
     # wins on the fit tiles' log gap by more than its one extra parameter's BIC penalty
-    chroma = fit_chromatic(geo_on, proj_on, core_on, a_on, width, fall, w,
-                           target(width) if width in WIDE_WIDTHS_PX else thin, lr, s0, sat,
+    chroma = fit_chromatic(geo_on, proj_on, core_on, a_on, wds, fall, w,
+                           target(wds.max()) if wds.max() in WIDE_WIDTHS_PX else thin, lr, s0,
+                           sat,
                            halves, g_cur, max(H, W))
     if chroma is not None:
         colour = np.asarray(chroma["gains"]) / max(float(np.mean(chroma["gains"])), 1e-30)
         a_on = np.asarray(chroma["amps"]) * float(np.mean(chroma["gains"]))
         fall = chroma["falloff"]
-    amp = np.zeros(len(cols))
-    amp[on] = a_on
+    amp, wd_all = np.zeros(len(cols)), np.full(len(cols), float(width))
+    amp[on], wd_all[on] = a_on, wds
     sc = chroma["scales"] if chroma else [1.0, 1.0, 1.0]
     ext = chroma["extent_px"] if chroma and chroma["form"] else None
     field = np.zeros((H, W, 3))
@@ -566,17 +537,18 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     n_free = n_shared = 0
     dirs_used = set()
     for e in ems:
-        ang, a_s, cen = [], [], []
+        ang, a_s, cen, wdl = [], [], [], []
         for a0 in e["angles"]:
             if amp[i] > 0:
                 (cy, cx), a = cols[i][0]["centre"], cols[i][1]
                 for c in range(3):
                     field[:, :, c] += amp[i] * colour[c] * spike_basis(
-                        (H, W), cy, cx, a, width * sc[c], fall, _projection(*cols[i]),
+                        (H, W), cy, cx, a, wd_all[i] * sc[c], fall, _projection(*cols[i]),
                         core[i], (ext, sc[c]))
                 ang.append(float(np.degrees(a)) % 360.0)
                 a_s.append(float(amp[i]))
                 cen.append([float(cy), float(cx)])
+                wdl.append(float(wd_all[i]))
                 if e["kind"] != "shared":
                     n_free += 1
                 else:
@@ -585,7 +557,7 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
             i += 1
         if ang:
             spikes.append({"centre": e["centre"], "kind": e["kind"], "angles_deg": ang,
-                           "amplitudes": a_s, "origins": cen})
+                           "amplitudes": a_s, "origins": cen, "widths_px": wdl})
     n_spk = int((amp > 0).sum())
     return {"field": field, "spikes": spikes,
             "width_px": float(width), "falloff": float(fall),
@@ -596,5 +568,6 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
             # 3 per free spike, 2 per spike on a shared direction, 1 per shared direction
             # used, 2 colour ratios, the width and the fall-off (+ the chromatic form's)
             "n_params": 3 * n_free + 2 * n_shared + len(dirs_used) + 4
+            + int((wd_all[amp > 0] != width).sum())  # a spike's own width: 1 more
             + (chroma["n_extra"] if chroma else 0),
             "emitters": ems}

@@ -37,14 +37,19 @@ WAVELENGTH_NM = (610.0, 540.0, 465.0)  # effective R, G, B (the default sensor p
 EXTENTS = (0.05, 0.1, 0.2, 0.4, 0.8)  # the green spike's 1/e length, shares of max(H, W)
 
 
+def _per_spike(width, amps) -> np.ndarray:
+    """The spikes' widths: one for all (a number) or one per spike."""
+    return np.broadcast_to(np.asarray(width, float), (len(amps),))
+
+
 def channel_fields(geo, proj, core, amps, width, fall, extent=None, scales=(1.0, 1.0, 1.0)):
     """Per channel (n x 3): the sum of the spikes ``amps`` with geometry ``geo`` (along,
-    across), width stretched by ``scales`` and times :func:`envelope` (``extent``)."""
+    across), width (one, or one per spike) stretched by ``scales`` and times :func:`envelope` (``extent``)."""
     out = np.zeros((geo[0][0].shape[0], 3)) if geo else np.zeros((0, 3))
     for c, s in enumerate(scales):
-        for (al, ac), pj, c0, amp in zip(geo, proj, core, amps):
+        for (al, ac), pj, c0, amp, wd in zip(geo, proj, core, amps, _per_spike(width, amps)):
             if amp > 0:
-                out[:, c] += amp * _profile(al, ac, width * s, fall, pj, c0) * \
+                out[:, c] += amp * _profile(al, ac, wd * s, fall, pj, c0) * \
                     envelope(al, extent, s)
     return out
 
@@ -85,7 +90,7 @@ def fit_chromatic(geo, proj, core, amps, width, fall, w, thin, lr, s0, sat, halv
                  "scales": [1.0, 1.0, 1.0], "log_gap": [float(x) for x in mono[0]],
                  "wavelength_nm": list(WAVELENGTH_NM)}
     sc = tuple(lam / WAVELENGTH_NM[1] for lam in WAVELENGTH_NM)
-    on = np.flatnonzero(amps > 0)
+    on, wds = np.flatnonzero(amps > 0), _per_spike(width, amps)
     colour = np.asarray(mono[1]) / max(float(np.mean(mono[1])), 1e-30)
     y3 = (thin * w[:, None]).ravel()
     best = None
@@ -93,7 +98,7 @@ def fit_chromatic(geo, proj, core, amps, width, fall, w, thin, lr, s0, sat, halv
     # amplitudes (NNLS on the weighted thin part of all three channels)
     for fo in sorted({fall, 0.5 * fall, 0.0}):
         # per kept spike and channel: the stretched spike without its envelope
-        base = [[_profile(geo[i][0], geo[i][1], width * s, fo, proj[i], core[i]) for s in sc]
+        base = [[_profile(geo[i][0], geo[i][1], wds[i] * s, fo, proj[i], core[i]) for s in sc]
                 for i in on]
         for ext in EXTENTS:
             cols = np.stack([np.stack([base[j][c] * envelope(geo[i][0], ext * size_px, sc[c])
