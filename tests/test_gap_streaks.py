@@ -204,7 +204,8 @@ def test_a_ring_is_not_explained_by_starburst(tmp_path):
 # 0.552 (the stacked lines' gain on 68.jpg does not survive the second split); the re-entry
 # after the elimination (streaks.REENTRY) and the bright sources' free emitters
 # (emitters.BRIGHT_SOURCES), each alone (2026-12-22): 7 and 0.552; both with the wide spikes
-# (streaks.WIDE_WIDTHS_PX, 2026-12-22, from the 52-pair run): 7 and 0.556. Of the issue's acceptance over
+# (streaks.WIDE_WIDTHS_PX, 2026-12-22, from the 52-pair run): 7 and 0.556; with a width per spike
+# (streaks.PER_SPIKE_WIDTH, 2026-12-22, from the 52-pair run): 7 and 0.570. Of the issue's acceptance over
 # all 52 the 75 % is NOT met and the median 0.5 is (README's per-pair table); these assert what
 # is reached on the 13, less a margin of 0.01 for the median.
 SHARED_STARBURST = 7
