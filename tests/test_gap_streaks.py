@@ -204,7 +204,8 @@ def test_a_ring_is_not_explained_by_starburst(tmp_path):
 # 0.552 (the stacked lines' gain on 68.jpg does not survive the second split); the re-entry
 # after the elimination (streaks.REENTRY) and the bright sources' free emitters
 # (emitters.BRIGHT_SOURCES), each alone (2026-12-22): 7 and 0.552; both with the wide spikes
-# (streaks.WIDE_WIDTHS_PX, 2026-12-22, from the 52-pair run): 7 and 0.556. Of the issue's acceptance over
+# (streaks.WIDE_WIDTHS_PX, 2026-12-22, from the 52-pair run): 7 and 0.556; with a width per spike
+# (streaks.PER_SPIKE_WIDTH, 2026-12-22, from the 52-pair run): 7 and 0.570. Of the issue's acceptance over
 # all 52 the 75 % is NOT met and the median 0.5 is (README's per-pair table); these assert what
 # is reached on the 13, less a margin of 0.01 for the median.
 SHARED_STARBURST = 7
@@ -408,8 +409,9 @@ def test_a_line_pushed_out_by_an_eliminated_spike_comes_back(monkeypatch):
     monkeypatch.setattr(streaks, "_select", lambda *a: picks.append(select(*a)) or picks[-1])
     share0, kept0 = fit_lines(False)
     # at fall-off 0 (the lines' own) on both grid widths the spike from behind (column 2)
-    # joins and the 0-degree line (column 0) does not
-    flat = picks[:: len(streaks.FALLOFFS)]
+    # joins and the 0-degree line (column 0) does not (the thin part's selections come first,
+    # then those of the wide part, streaks.WIDE_SELECT_PX)
+    flat = picks[: len(streaks.WIDTHS_PX) * len(streaks.FALLOFFS)][:: len(streaks.FALLOFFS)]
     assert streaks.FALLOFFS[0] == 0.0 and len(flat) == len(streaks.WIDTHS_PX)
     assert all(p[2] > 0 and p[0] == 0 for p in flat), picks
     assert share0 <= 0.1, (share0, kept0)
