@@ -69,6 +69,42 @@ def line_clutter(rng: np.random.Generator, shape: tuple, sigma: float, blur: flo
     return t.astype(np.float64)
 
 
+def soft_ray(shape: tuple, cy: float, cx: float, deg: float, amp: float, fwhm: float = 1.2,
+             fall: float = 0.5, r0: float = 2.0) -> np.ndarray:
+    """One streak drawn for the gap tests (independent of :mod:`simgen.gap.spikes`): from
+    ``(cy, cx)`` in direction ``deg`` (from +x towards +y), a Gaussian cross-section of FWHM
+    ``fwhm`` px, ``amp * (max(along, r0) / r0) ** -fall`` along it, nothing behind the origin."""
+    yy, xx = np.mgrid[: shape[0], : shape[1]].astype(np.float64)
+    t = np.deg2rad(deg)
+    along = (xx - cx) * np.cos(t) + (yy - cy) * np.sin(t)
+    across = -(xx - cx) * np.sin(t) + (yy - cy) * np.cos(t)
+    s = fwhm / 2.3548
+    return np.where(along > 0, amp * np.exp(-0.5 * (across / s) ** 2)
+                    * (np.maximum(along, r0) / r0) ** -fall, 0.0)
+
+
+def fit_spikes_direct(add: np.ndarray, lamp_yx: tuple, tile: int, seed: int = 4) -> tuple:
+    """Fit the photo-pair starburst (:func:`simgen.gap.streaks.fit_source_spikes`) to a smooth
+    background plus ``add`` (H x W) and noise of 0.002, with a clipped lamp of radius 2.5 px at
+    ``lamp_yx``, on the fit tiles (a checkerboard of ``tile`` px tiles); returns the fit (or
+    None) and the held-out share of ``add`` that its field explains, ``1 - SSE / sum(add^2)``
+    on the held-out tiles."""
+    from simgen.gap.streaks import fit_source_spikes
+
+    rng = np.random.default_rng(seed)
+    H, W = add.shape
+    yy, xx = np.mgrid[:H, :W].astype(np.float64)
+    lamp = np.hypot(yy - lamp_yx[0], xx - lamp_yx[1]) <= 2.5
+    sim0 = np.repeat((0.05 + 0.02 * np.sin(xx / 23.0) * np.cos(yy / 17.0))[:, :, None], 3, 2)
+    real = sim0 + add[:, :, None] + rng.normal(0.0, 0.002, sim0.shape)
+    real[lamp] = sim0[lamp] = 1.0
+    fit = ((yy // tile + xx // tile) % 2 == 0) & ~lamp
+    m = fit_source_spikes(real, sim0, np.repeat(fit[:, :, None], 3, 2), lamp, tile)
+    test = ~fit & ~lamp
+    got = np.zeros((H, W)) if m is None else m["field"].mean(axis=2)
+    return m, float(1.0 - ((add - got)[test] ** 2).sum() / (add[test] ** 2).sum())
+
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     """A fresh, fixed-seed generator per test."""

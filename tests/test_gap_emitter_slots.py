@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import soft_ray
 
 H, W, TILE = 160, 240, 16
 LAMP = (60.4, 170.7)  # a clipped lamp of radius 3 px (the 5th largest region) ...
@@ -18,18 +19,6 @@ RAYS = [(118.0, 0.06), (205.0, 0.05), (300.0, 0.04)]  # ... its streaks: directi
 BLOBS = [(25.0, 40.0), (30.0, 120.0), (135.0, 60.0), (140.0, 200.0)]  # radius 4, no streaks
 EDGE_Y = 112.0  # a thin edge (peak 0.08, x < 160) with glints of 1-2 px along it, 9 px apart
 GLINT_ON_RAY = (113.0, 142.0)  # the glint on the extension of the lamp's 118-degree streak
-
-
-def _ray(cy, cx, deg, amp, fwhm=1.2, fall=0.5):
-    """One thin ray from ``(cy, cx)``: Gaussian cross-section of FWHM ``fwhm`` px, intensity
-    ``amp * (max(along, 2) / 2) ** -fall`` along it, nothing behind the origin."""
-    yy, xx = np.mgrid[:H, :W].astype(np.float64)
-    t = np.deg2rad(deg)
-    along = (xx - cx) * np.cos(t) + (yy - cy) * np.sin(t)
-    across = -(xx - cx) * np.sin(t) + (yy - cy) * np.cos(t)
-    s = fwhm / 2.3548
-    return np.where(along > 0, amp * np.exp(-0.5 * (across / s) ** 2)
-                    * (np.maximum(along, 2.0) / 2.0) ** -fall, 0.0)
 
 
 _FITS: dict = {}
@@ -65,7 +54,7 @@ def _fit_now():
     for gx in np.arange(10.0, 150.0, 9.0):
         src |= (np.abs(yy - EDGE_Y) <= 0.5) & (np.abs(xx - gx) <= 0.5 + gx % 2)
     edge = 0.08 * np.exp(-0.5 * ((yy - EDGE_Y - 0.3) / 0.6) ** 2) * (xx < 160)
-    streak = sum(_ray(*LAMP, d, a) for d, a in RAYS)
+    streak = sum(soft_ray((H, W), *LAMP, d, a) for d, a in RAYS)
     sim0 = np.repeat((0.05 + 0.02 * np.sin(xx / 23.0) * np.cos(yy / 17.0))[:, :, None], 3, 2)
     real = sim0 + (edge + streak)[:, :, None] + rng.normal(0.0, 0.002, sim0.shape)
     real[src] = sim0[src] = 1.0

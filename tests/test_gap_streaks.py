@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import write_phone_pair
+from conftest import fit_spikes_direct, soft_ray, write_phone_pair
 from scipy import ndimage
 
 from simgen.gap.emitters import find_emitters, ridge
@@ -22,18 +22,6 @@ W, H = 240, 160
 # (dy, dx, pixels), and its rays: direction (degrees, from +x towards +y), peak amplitude
 STREAKS = [((1.3, -0.8), [(12.0, 0.2), (97.0, 0.08), (203.0, 0.14), (281.0, 0.05)]),
            ((-0.6, 1.1), [(40.0, 0.12), (143.0, 0.06), (318.0, 0.1)])]
-
-
-def _ray(shape, cy, cx, deg, amp, fwhm=1.2, fall=0.5):
-    """One thin ray from ``(cy, cx)``: Gaussian cross-section of FWHM ``fwhm`` px, intensity
-    ``amp * (max(along, 2) / 2) ** -fall`` along it, nothing behind the origin."""
-    yy, xx = np.mgrid[: shape[0], : shape[1]].astype(np.float64)
-    t = np.deg2rad(deg)
-    along = (xx - cx) * np.cos(t) + (yy - cy) * np.sin(t)
-    across = -(xx - cx) * np.sin(t) + (yy - cy) * np.cos(t)
-    s = fwhm / 2.3548
-    return np.where(along > 0, amp * np.exp(-0.5 * (across / s) ** 2)
-                    * (np.maximum(along, 2.0) / 2.0) ** -fall, 0.0)
 
 
 def _scene():
@@ -55,7 +43,7 @@ def streak_pair(tmp_path_factory):
     for (cy, cx), ((oy, ox), rays) in zip(cents, STREAKS):
         origins.append((cy + oy, cx + ox))
         for deg, amp in rays:
-            add += _ray((H, W), cy + oy, cx + ox, deg, amp)
+            add += soft_ray((H, W), cy + oy, cx + ox, deg, amp)
     # slightly warm streaks (their colour is fitted)
     flare = clear + add[:, :, None] * np.array([1.1, 1.0, 0.85])
     return write_phone_pair(tmp_path_factory.mktemp("streaks"), flare, clear), origins
@@ -122,7 +110,7 @@ def test_chromatic_streaks_take_the_chromatic_form(tmp_path, monkeypatch):
             along = (xx - cx - ox) * np.cos(t) + (yy - cy - oy) * np.sin(t)
             for c in range(3):
                 s = lam[c] / lam[1]
-                flare[:, :, c] += 2.0 * _ray((H, W), cy + oy, cx + ox, deg, amp, 1.2 * s) * \
+                flare[:, :, c] += 2.0 * soft_ray((H, W), cy + oy, cx + ox, deg, amp, 1.2 * s) * \
                     np.exp(-np.clip(along, 0, None) / (30.0 * s))
     (fl, cl) = write_phone_pair(tmp_path, flare, clear)
 
@@ -235,26 +223,6 @@ TILE = 16
 LAMP = (72.3, 104.6)  # a clipped lamp of radius 2.5 px on a fit tile
 
 
-def _direct(add, seed=4):
-    """Fit the photo-pair starburst (:func:`simgen.gap.streaks.fit_source_spikes`) to a smooth
-    background plus ``add`` (H x W) and noise of 0.002 around the lamp ``LAMP`` on the fit
-    tiles (the checkerboard of ``TILE`` px tiles); returns the fit (or None) and the held-out
-    share of ``add`` that its field explains, ``1 - SSE / sum(add^2)`` on the held-out tiles."""
-    from simgen.gap.streaks import fit_source_spikes
-
-    rng = np.random.default_rng(seed)
-    yy, xx = np.mgrid[:H, :W].astype(np.float64)
-    lamp = np.hypot(yy - LAMP[0], xx - LAMP[1]) <= 2.5
-    sim0 = np.repeat((0.05 + 0.02 * np.sin(xx / 23.0) * np.cos(yy / 17.0))[:, :, None], 3, 2)
-    real = sim0 + add[:, :, None] + rng.normal(0.0, 0.002, sim0.shape)
-    real[lamp] = sim0[lamp] = 1.0
-    fit = ((yy // TILE + xx // TILE) % 2 == 0) & ~lamp
-    m = fit_source_spikes(real, sim0, np.repeat(fit[:, :, None], 3, 2), lamp, TILE)
-    test = ~fit & ~lamp
-    got = np.zeros((H, W)) if m is None else m["field"].mean(axis=2)
-    return m, float(1.0 - ((add - got)[test] ** 2).sum() / (add[test] ** 2).sum())
-
-
 def _line_shares(deg, cy, cx, length=100.0):
     """Per split of :func:`simgen.gap.streaks.fit_halves`: the smaller share of a line's fit
     pixels (within 1 px of a ray of ``length`` from ``(cy, cx)``) on one half."""
@@ -285,13 +253,13 @@ def test_a_diagonal_spike_is_kept(monkeypatch):
     lost (measured 2026-12-22: 0.987 against 0.917)."""
     import simgen.gap.streaks as streaks
 
-    add = (_ray((H, W), *LAMP, 45.0, 0.06) + _ray((H, W), *LAMP, 160.0, 0.05))
-    m, share = _direct(add)
+    add = (soft_ray((H, W), *LAMP, 45.0, 0.06) + soft_ray((H, W), *LAMP, 160.0, 0.05))
+    m, share = fit_spikes_direct(add, LAMP, TILE)
     got = np.array([a for s in m["spikes"] for a in s["angles_deg"]])
     assert np.min(np.abs((got - 45.0 + 180) % 360 - 180)) <= 2.0, got
     assert share >= 0.95, share
     monkeypatch.setattr(streaks, "SECOND_SPLIT", False)
-    m0, share0 = _direct(add)
+    m0, share0 = fit_spikes_direct(add, LAMP, TILE)
     got0 = np.array([a for s in m0["spikes"] for a in s["angles_deg"]])
     assert np.min(np.abs((got0 - 45.0 + 180) % 360 - 180)) > 2.0, got0
     assert share0 < share - 0.03, (share0, share)
@@ -305,7 +273,7 @@ def test_a_blob_beside_a_lamp_is_not_a_spike(by, bx):
     most a quarter of its held-out light."""
     yy, xx = np.mgrid[:H, :W].astype(np.float64)
     blob = 0.08 * np.exp(-0.5 * (np.hypot(yy - by, xx - bx) / 3.0) ** 2)
-    _, share = _direct(blob)
+    _, share = fit_spikes_direct(blob, LAMP, TILE)
     assert share <= 0.25, share
 
 

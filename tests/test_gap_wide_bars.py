@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import write_phone_pair
+from conftest import fit_spikes_direct, soft_ray, write_phone_pair
 
 from simgen.gap.pairs import diagnose_pair
 
@@ -17,41 +17,14 @@ H, W, TILE = 160, 240, 16
 LAMP = (72.3, 104.6)  # a clipped lamp of radius 2.5 px on a fit tile
 
 
-def _bar(cy, cx, deg, amp, fwhm, fall=0.5, r0=3.0):
-    """One soft bar from ``(cy, cx)`` in direction ``deg`` (from +x towards +y): a Gaussian
-    cross-section of FWHM ``fwhm`` px, ``amp * (max(along, r0) / r0) ** -fall`` along it,
-    nothing behind the origin."""
-    yy, xx = np.mgrid[:H, :W].astype(np.float64)
-    t = np.deg2rad(deg)
-    along = (xx - cx) * np.cos(t) + (yy - cy) * np.sin(t)
-    across = -(xx - cx) * np.sin(t) + (yy - cy) * np.cos(t)
-    s = fwhm / 2.3548
-    return np.where(along > 0, amp * np.exp(-0.5 * (across / s) ** 2)
-                    * (np.maximum(along, r0) / r0) ** -fall, 0.0)
+def _bar(cy, cx, deg, amp, fwhm, fall=0.5):
+    """One soft bar (:func:`conftest.soft_ray` with its flat core out to 3 px)."""
+    return soft_ray((H, W), cy, cx, deg, amp, fwhm, fall, r0=3.0)
 
 
 def _bars(fwhm, cy=LAMP[0], cx=LAMP[1]):
     return (_bar(cy, cx, 30.0, 0.05, fwhm) + _bar(cy, cx, 200.0, 0.04, fwhm)
             + _bar(cy, cx, 290.0, 0.03, fwhm))
-
-
-def _direct(add, seed=4):
-    """Fit :func:`simgen.gap.streaks.fit_source_spikes` to a smooth background plus ``add``
-    and noise of 0.002 round the lamp on the fit tiles (a checkerboard of ``TILE`` px);
-    returns the fit and the held-out share of ``add`` its field explains."""
-    from simgen.gap.streaks import fit_source_spikes
-
-    rng = np.random.default_rng(seed)
-    yy, xx = np.mgrid[:H, :W].astype(np.float64)
-    lamp = np.hypot(yy - LAMP[0], xx - LAMP[1]) <= 2.5
-    sim0 = np.repeat((0.05 + 0.02 * np.sin(xx / 23.0) * np.cos(yy / 17.0))[:, :, None], 3, 2)
-    real = sim0 + add[:, :, None] + rng.normal(0.0, 0.002, sim0.shape)
-    real[lamp] = sim0[lamp] = 1.0
-    fit = ((yy // TILE + xx // TILE) % 2 == 0) & ~lamp
-    m = fit_source_spikes(real, sim0, np.repeat(fit[:, :, None], 3, 2), lamp, TILE)
-    test = ~fit & ~lamp
-    got = np.zeros((H, W)) if m is None else m["field"].mean(axis=2)
-    return m, float(1.0 - ((add - got)[test] ** 2).sum() / (add[test] ** 2).sum())
 
 
 @pytest.mark.parametrize("fwhm", [3.0, 4.5, 6.0, 8.0])
@@ -80,14 +53,14 @@ def test_wide_soft_bars_are_fitted_wide(monkeypatch):
     import simgen.gap.streaks as streaks
 
     add = _bars(7.0)
-    m, share = _direct(add)
+    m, share = fit_spikes_direct(add, LAMP, TILE)
     got = np.array([a for s in m["spikes"] for a in s["angles_deg"]])
     for deg in (30.0, 200.0, 290.0):
         assert np.min(np.abs((got - deg + 180) % 360 - 180)) <= 2.0, (deg, got)
     assert 4.5 <= m["width_px"] <= 8.0, m["width_px"]
     assert share >= 0.97, share
     monkeypatch.setattr(streaks, "WIDE_WIDTHS_PX", ())
-    m0, share0 = _direct(add)
+    m0, share0 = fit_spikes_direct(add, LAMP, TILE)
     assert m0["width_px"] <= 2.0
     assert share0 < share - 0.05, (share0, share)
 
@@ -96,7 +69,7 @@ def test_thin_rays_stay_thin():
     """Rays of FWHM 1.2 px keep a width of the thin grid (at most 2 px): the wide part is an
     option of the fine grid, chosen on the fit tiles' log gap, not a default."""
     add = _bars(1.2)
-    m, share = _direct(add)
+    m, share = fit_spikes_direct(add, LAMP, TILE)
     assert m["width_px"] <= 2.0, m["width_px"]
     assert share >= 0.9, share
 
@@ -112,7 +85,7 @@ def test_thin_rays_and_a_wide_bar_take_their_own_widths(monkeypatch):
     add = (_bar(*LAMP, 30.0, 0.05, 7.0) + _bar(*LAMP, 200.0, 0.04, 1.2)
            + _bar(*LAMP, 290.0, 0.03, 1.2))
     monkeypatch.setattr(streaks, "PER_SPIKE_WIDTH", True)
-    m, share = _direct(add)
+    m, share = fit_spikes_direct(add, LAMP, TILE)
     got = [(a, w) for s in m["spikes"] for a, w in zip(s["angles_deg"], s["widths_px"])]
 
     def near(a, deg):
@@ -124,7 +97,7 @@ def test_thin_rays_and_a_wide_bar_take_their_own_widths(monkeypatch):
     assert len(rays) >= 2 and all(w <= 2.0 for w in rays), got
     assert share >= 0.95, share
     monkeypatch.setattr(streaks, "PER_SPIKE_WIDTH", False)
-    _, share1 = _direct(add)
+    _, share1 = fit_spikes_direct(add, LAMP, TILE)
     assert share1 < share - 0.03, (share1, share)
 
 

@@ -367,6 +367,11 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
             mids[win] = thin_part(excess, detect, win)[ys, xs]
         return mids[win]
 
+    def target_y(wd):
+        """The weighted selection target for width ``wd``: ``y`` (the thin part) for the narrow
+        widths, the part that keeps it (:func:`target`) for the wide ones."""
+        return target(wd).mean(axis=1) * w if wd in WIDE_WIDTHS_PX else y
+
     def one_pass(barred):
         """Selection, refinement, fine grid and elimination with the columns ``barred`` out;
         ``None`` when the selection keeps none."""
@@ -454,7 +459,7 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
         core_on = core[on]
         fine = None
         for wd in FINE_WIDTHS_PX + WIDE_WIDTHS_PX:
-            yw = target(wd).mean(axis=1) * w if wd in WIDE_WIDTHS_PX else y
+            yw = target_y(wd)
             for fo in FINE_FALLOFFS:
                 Bf = np.stack([_profile(al, ac, wd, fo, pj, c0)
                                for (al, ac), pj, c0 in zip(geo_on, proj_on, core_on)],
@@ -470,9 +475,8 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
         wds = np.full(len(on), float(width))
         if PER_SPIKE_WIDTH:  # each spike its own width, by BIC on the log gap (spike_widths)
             wds, a_on = per_spike_widths(
-                geo_on, proj_on, core_on, a_on, width, fall, colour, w,
-                lambda wd: target(wd).mean(axis=1) * w if wd in WIDE_WIDTHS_PX else y, lr, s0,
-                sat, halves, FINE_WIDTHS_PX + WIDE_WIDTHS_PX, BIC_FACTOR * np.log(n) * fine[0] / n)
+                geo_on, proj_on, core_on, a_on, width, fall, colour, w, target_y, lr, s0, sat,
+                halves, FINE_WIDTHS_PX + WIDE_WIDTHS_PX, BIC_FACTOR * np.log(n) * fine[0] / n)
         # backward elimination on the fit pixels' log gap, the diagnosis's score: a spike
         # stays only while it lowers it (the linear fit of the thin part can take a line that
         # the log gap does not want); the spike of least worth goes first
@@ -522,8 +526,7 @@ def fit_source_spikes(real: np.ndarray, sim0: np.ndarray, fit: np.ndarray, sourc
     # wins on the fit tiles' log gap by more than its one extra parameter's BIC penalty
     chroma = fit_chromatic(geo_on, proj_on, core_on, a_on, wds, fall, w,
                            target(wds.max()) if wds.max() in WIDE_WIDTHS_PX else thin, lr, s0,
-                           sat,
-                           halves, g_cur, max(H, W))
+                           sat, halves, g_cur, max(H, W))
     if chroma is not None:
         colour = np.asarray(chroma["gains"]) / max(float(np.mean(chroma["gains"])), 1e-30)
         a_on = np.asarray(chroma["amps"]) * float(np.mean(chroma["gains"]))
