@@ -44,6 +44,7 @@ from simgen.camera.effects import EFFECTS, resolve
 from simgen.camera.model import Camera
 from simgen.errors import InputError
 from simgen.gap.combo import grow_combination
+from simgen.gap.crossfit import CrossFit
 from simgen.gap.fitcache import FitCache
 from simgen.gap.floor import NoiseFloor
 from simgen.gap.where import localise, structure
@@ -176,14 +177,15 @@ class GapProblem(FitCache, NoiseFloor):
         return self.mask if name == "all" else self.mask & self.tile_split(name)
 
     def tile_split(self, name: str) -> np.ndarray:
-        """H x W x 1 bool: the ``"fit"`` tiles (a checkerboard of ``tile_px`` tiles) or the
-        held-out ``"test"`` tiles, whatever their validity (all True for ``"all"``)."""
+        """H x W x 1 bool: the ``"fit"`` tiles (a checkerboard of ``tile_px`` tiles; the
+        other colour where ``split_phase`` is 1, :mod:`simgen.gap.crossfit`) or the held-out
+        ``"test"`` tiles, whatever their validity (all True for ``"all"``)."""
         H, W = self.mask.shape[:2]
         if name == "all":
             return np.ones((H, W, 1), bool)
         t = self.tile_px
         yy, xx = np.mgrid[:H, :W]
-        fit = ((yy // t + xx // t) % 2 == 0)[:, :, None]
+        fit = ((yy // t + xx // t + self.split_phase) % 2 == 0)[:, :, None]
         if name not in ("fit", "test"):
             raise ValueError(name)
         return fit if name == "fit" else ~fit
@@ -249,6 +251,8 @@ class GapProblem(FitCache, NoiseFloor):
         return {}, set(_FIXED.get(name, ()))
 
     fit_sweeps, fit_grid = 3, 9
+    split_phase = 0  # which colour of the checkerboard is fitted (tile_split)
+    CROSS_FIT = False  # score with both folds (simgen.gap.crossfit; photo pairs)
     best_sim = None  # set by diagnose(): the simulation with the best explanation added
 
     def _fit_samples(self) -> np.ndarray:
@@ -442,28 +446,29 @@ class GapProblem(FitCache, NoiseFloor):
             if c not in EFFECTS:
                 raise InputError(f"gap: candidate effect {c!r} unknown "
                                  f"(one of {', '.join(sorted(EFFECTS))})")
+        s = CrossFit(self) if self.CROSS_FIT else self  # who fits and scores
         g0 = self.gap(self.base_sim)
         floor = self.noise_floor()
         excess = g0**2 - floor**2
-        test0 = self.excess_test(self.base_sim)
+        test0 = s.excess_test(self.base_sim)
         ranked, cameras, sims = [], {}, {}
         if test0["significant"] or not combine:
-            for c, r in zip(cands, self._map_fits(self.fit_effect, cands)):
+            for c, r in zip(cands, s._map_fits(s.fit_effect, cands)):
                 cameras[c] = r.pop("camera")
                 sim = r.pop("sim", None)
                 if sim is None:
-                    sim = self.simulate(cameras[c])
+                    sim = s.simulate(cameras[c])
                 sims[c] = sim
-                self.measure_floor(cameras[c], sim)
-                r.setdefault("gap_test", self.gap(sim, "test"))
+                s.measure_floor(cameras[c], sim)
+                r.setdefault("gap_test", s.gap(sim, "test"))
                 r["shrink"] = 1.0 - r["gap_after"] / g0 if g0 > 0 else 0.0
                 r["explained"] = float(1.0 - (r["gap_after"] ** 2 - self.noise_floor("all", sim)
                                               ** 2) / excess) if excess > 0 else 0.0
-                r["explained_test"] = self.explained_share(sim, "test")
+                r["explained_test"] = s.explained_share(sim, "test")
                 ranked.append(r)
         ranked.sort(key=lambda r: (-r["explained_test"], r["gap_after"]))
         best = ranked[0] if ranked else None
-        combo, final_sim = grow_combination(self, ranked, cameras, sims, g0, combine)
+        combo, final_sim = grow_combination(s, ranked, cameras, sims, g0, combine)
         report = {
             "gap_before": g0,
             "noise_floor": floor,
@@ -474,6 +479,7 @@ class GapProblem(FitCache, NoiseFloor):
             "where_before": self.localise(self.base_sim),
             "candidates": ranked,
             "best": best,
+            "cross_fit": bool(self.CROSS_FIT),
             "combination": combo,
         }
         # the simulation with the best explanation added: simulated once, kept for reports
@@ -481,7 +487,7 @@ class GapProblem(FitCache, NoiseFloor):
         if best is not None:
             report["where_after"] = self.localise(self.best_sim)
             report["where_remaining"] = self.localise(final_sim)
-            report["excess_test_after"] = self.excess_test(final_sim)
+            report["excess_test_after"] = s.excess_test(final_sim)
         report["structure"] = self.structure(final_sim)
         report["verdict"] = verdict(report)
         return report

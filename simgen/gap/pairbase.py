@@ -106,6 +106,7 @@ class PairGapProblem(GapProblem):
     # combination refits revisit them), up to this many bytes per cache
     OPT_CACHE_BYTES = 128 * 2**20
     FIT_THREADS = 2  # the candidates' independent fits in two threads (GapProblem._map_fits)
+    CROSS_FIT = True  # each fit made on both colours of the tiles (simgen.gap.crossfit)
 
     def __init__(self, flare_linear: np.ndarray, clear_linear: np.ndarray, snr_floor: float = 3.0,
                  jpeg_noise_codes: float = 1.0, edge_quantile: float = 0.7,

@@ -442,10 +442,7 @@ class RobustPairGapProblem(PairGapProblem):
         # the directions are found on the fit tiles' unclipped pixels, edges included (a
         # streak crossing an edge of the clear shot is still a line); amplitudes on the
         # valid fit samples
-        H, W = self.mask.shape[:2]
-        t = self.tile_px
-        yy, xx = np.mgrid[:H, :W]
-        detect = ((yy // t + xx // t) % 2 == 0) & ~self.sources & ~self.scene_change & \
+        detect = self.tile_split("fit")[:, :, 0] & ~self.sources & ~self.scene_change & \
             (self.real.max(axis=2) < CLIP) & (self.radiance.min(axis=2) > 1e-3)
         # the emitters and their directions are found once (on the first residual: its thin
         # part, which another effect's smooth light does not change) and reused in combinations
