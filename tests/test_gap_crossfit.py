@@ -103,11 +103,18 @@ def test_a_fold_never_sees_its_held_out_pixels(loaded, effect):
         assert again[k] == pytest.approx(v, rel=1e-9, abs=1e-12), k
 
 
-def test_the_score_does_not_depend_on_which_colour_is_fit(loaded):
-    """Cross-fitted, the diagnosis is the same with the colours swapped; one split alone
-    differs between them on this pair (the defect cross-fitting removes)."""
-    reps = {(ph, cross): _problem(loaded, ph, cross).diagnose(["starburst", "extra_glare"])
-            for ph in (0, 1) for cross in (True, False)}
+@pytest.mark.parametrize("polar", [True, False])
+def test_the_score_does_not_depend_on_which_colour_is_fit(loaded, polar):
+    """Cross-fitted, the diagnosis is the same with the colours swapped, on the polar tiles
+    (the photo pairs' default) and on the checkerboard. One split alone: on the checkerboard
+    the colour decides (the rays' bright starts lie on one colour; measured 0.65 against
+    0.03); on the polar tiles either colour finds the rays (measured 0.82 and 1.05)."""
+    reps = {}
+    for ph in (0, 1):
+        for cross in (True, False):
+            p = _problem(loaded, ph, cross)
+            p.POLAR_SPLIT = polar
+            reps[(ph, cross)] = p.diagnose(["starburst", "extra_glare"])
     a, b = reps[(0, True)], reps[(1, True)]
     assert a["verdict"]["kind"] == b["verdict"]["kind"]
     assert a["verdict"]["explained_test"] == pytest.approx(b["verdict"]["explained_test"],
@@ -117,6 +124,8 @@ def test_the_score_does_not_depend_on_which_colour_is_fit(loaded):
     assert ea == pytest.approx(eb, abs=1e-9)
     one = [{r["effect"]: r["explained_test"] for r in reps[(ph, False)]["candidates"]}
            for ph in (0, 1)]
-    # one split: the rays' bright starts lie on one colour, and the colour decides (measured
-    # 0.65 against 0.03)
-    assert abs(one[0]["starburst"] - one[1]["starburst"]) > 0.3, one
+    if polar:
+        assert min(o["starburst"] for o in one) >= 0.7, one
+        assert ea["starburst"] >= 0.8 and "starburst" in a["verdict"]["effects"], ea
+    else:
+        assert abs(one[0]["starburst"] - one[1]["starburst"]) > 0.3, one

@@ -61,8 +61,9 @@ class CrossFit:
     problem."""
 
     def __init__(self, prob):
-        for k in ("_opt_cache", "_post_cache"):  # the optics caches: shared by both folds
-            prob.__dict__.setdefault(k, {})
+        prob.__dict__.setdefault("_opt_cache", {})  # the optics caches: shared by both folds
+        if prob.OPT_CACHE_BYTES is not None:
+            prob.__dict__.setdefault("_post_cache", {})
         prob.noise_sq()  # the floor: the same for both folds
         other = copy.copy(prob)
         other.split_phase = 1 - prob.split_phase
@@ -73,6 +74,12 @@ class CrossFit:
 
     def __getattr__(self, name):
         return getattr(self.folds[0], name)
+
+    @staticmethod
+    def _map_fits(fn, items) -> list:
+        """In turn: the threads (``FIT_THREADS``) run each fit's two folds (:meth:`fit_effect`),
+        which cost about the same, instead of the candidates, of which ``starburst`` costs most."""
+        return [fn(x) for x in items]
 
     @staticmethod
     def _fold_base(base, k):
@@ -88,8 +95,9 @@ class CrossFit:
         """The effect fitted in both folds (each on its own fit tiles); the result of fold 0
         with the composite simulation (``sim``), both folds' parameters and cameras, and the
         scores of the composite (``gap_test`` over all valid pixels, held out everywhere)."""
-        rs = [f.fit_effect(name, sweeps, grid, base=self._fold_base(base, k))
-              for k, f in enumerate(self.folds)]
+        rs = self.folds[0]._map_fits(
+            lambda k: self.folds[k].fit_effect(name, sweeps, grid, base=self._fold_base(base, k)),
+            [0, 1])
         for f, r in zip(self.folds, rs):
             if r.get("sim") is None:
                 r["sim"] = f.simulate(r["camera"])

@@ -107,6 +107,7 @@ class PairGapProblem(GapProblem):
     OPT_CACHE_BYTES = 128 * 2**20
     FIT_THREADS = 2  # the candidates' independent fits in two threads (GapProblem._map_fits)
     CROSS_FIT = True  # each fit made on both colours of the tiles (simgen.gap.crossfit)
+    POLAR_SPLIT = True  # the tiles polar about the sources (simgen.gap.polar)
 
     def __init__(self, flare_linear: np.ndarray, clear_linear: np.ndarray, snr_floor: float = 3.0,
                  jpeg_noise_codes: float = 1.0, edge_quantile: float = 0.7,
@@ -136,6 +137,28 @@ class PairGapProblem(GapProblem):
 
     def simulate(self, camera: Camera) -> np.ndarray:
         return np.clip(self.optical(camera), 0.0, self.sat)
+
+    def _polar(self) -> tuple:
+        """:func:`simgen.gap.polar.polar_tiles` of the current sources (cached)."""
+        from simgen.gap.polar import polar_tiles
+
+        hit = self.__dict__.get("_polar_of")
+        if hit is None or hit[0] is not self.sources:
+            hit = self._polar_of = (self.sources, *polar_tiles(self.sources))
+        return hit[1], hit[2]
+
+    def tiles(self) -> np.ndarray:
+        """With ``POLAR_SPLIT``: the polar tiles about the sources (:mod:`simgen.gap.polar`)."""
+        return self._polar()[0] if self.POLAR_SPLIT else super().tiles()
+
+    def tile_split(self, name: str) -> np.ndarray:
+        """With ``POLAR_SPLIT``: the colours of the polar tiles (:mod:`simgen.gap.polar`)."""
+        if not self.POLAR_SPLIT or name == "all":
+            return super().tile_split(name)
+        if name not in ("fit", "test"):
+            raise ValueError(name)
+        fit = ((self._polar()[1] + self.split_phase) % 2 == 0)[:, :, None]
+        return fit if name == "fit" else ~fit
 
     def noise_draws(self) -> list:
         """Noisy "flare shots" of the simulator: quantisation and JPEG noise in code values
