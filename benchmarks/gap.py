@@ -9,7 +9,8 @@ real photo pair, each with a same-run baseline.
   ``../shared/data/real/flare7kpp_fork_pairs`` (skipped when absent) at ``--pair-width``, with
   the robust steps of :mod:`simgen.gap.photo` (the default); baselines in the same run: loading
   and registering the pair alone (``load_register_s``) and the plain path without the robust
-  steps (``plain_s``, ``robust=False``).
+  steps (``plain_s``, ``robust=False``), and the robust path scored on one split instead of
+  cross-fitted (``one_split_s``, ``ratio_to_one_split``; :mod:`simgen.gap.crossfit`).
 
 Targets: capture <= 60 s, pair <= 10 s on 2 cores (``seconds``: wall; ``cpu_s``: the CPU time
 of this process over the same span, which other jobs on the machine inflate less;
@@ -71,11 +72,15 @@ def bench_pair(width: int) -> dict | None:
     diagnose_pair(flare, clear, width, cands, robust=False)
     plain = time.perf_counter() - t0
     t0, c0 = time.perf_counter(), time.process_time()
+    diagnose_pair(flare, clear, width, cands, cross_fit=False)
+    one, one_cpu = time.perf_counter() - t0, time.process_time() - c0
+    t0, c0 = time.perf_counter(), time.process_time()
     _, rep = diagnose_pair(flare, clear, width, cands)
     dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     return {"pair": str(flare.name), "width": width, "seconds": dt, "cpu_s": cpu,
             "load_average": os.getloadavg()[0], "load_register_s": base,
             "ratio_to_loading": dt / base, "plain_s": plain, "ratio_to_plain": dt / plain,
+            "one_split_s": one, "one_split_cpu_s": one_cpu, "ratio_to_one_split": dt / one,
             "verdict": rep["verdict"]["text"], "target_s": 10.0, "met": dt <= 10.0}
 
 

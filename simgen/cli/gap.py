@@ -218,6 +218,13 @@ def register_pair(g) -> None:
     p.add_argument("--plain", action="store_true",
                    help="skip the tone-curve, local-tone, scene-change and measured-floor steps "
                    "(simgen.gap.photo): registration and one exposure ratio only")
+    p.add_argument("--one-split", action="store_true",
+                   help="fit on one colour of the tiles and score on the other, instead of "
+                   "cross-fitting both (simgen.gap.crossfit): about 2.6x faster, but the "
+                   "verdict then depends on which colour is fitted")
+    p.add_argument("--checkerboard", action="store_true",
+                   help="square tiles instead of the polar tiles about the sources "
+                   "(simgen.gap.polar)")
     p.add_argument("--out", help="report directory")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run_pair)
@@ -228,7 +235,8 @@ def run_pair(args) -> int:
     from simgen.gap.report import write_pair_report
 
     cands = [c.strip() for c in args.candidates.split(",") if c.strip()]
-    prob, rep = diagnose_pair(args.flare, args.clear, args.width, cands, robust=not args.plain)
+    prob, rep = diagnose_pair(args.flare, args.clear, args.width, cands, robust=not args.plain,
+                              cross_fit=not args.one_split, polar=not args.checkerboard)
     if args.out:
         write_pair_report(args.out, prob, rep, args.flare, args.clear)
     if args.json:

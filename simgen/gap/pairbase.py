@@ -98,6 +98,14 @@ def edge_gradient(clear_linear: np.ndarray) -> np.ndarray:
     return cv2.dilate(grad, np.ones((3, 3), np.uint8))
 
 
+def _split_options(prob, cross_fit: bool | None, polar: bool | None) -> None:
+    """Set a pair problem's split (``None``: leave the class default)."""
+    if cross_fit is not None:
+        prob.CROSS_FIT = bool(cross_fit)
+    if polar is not None:
+        prob.POLAR_SPLIT = bool(polar)
+
+
 class PairGapProblem(GapProblem):
     """:class:`GapProblem` for an LDR photo pair (see the module docstring)."""
 

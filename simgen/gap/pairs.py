@@ -11,7 +11,14 @@ import csv
 from pathlib import Path
 
 from simgen.errors import InputError
-from simgen.gap.pairbase import CLIP, SOURCE_LEVEL, PairGapProblem, _generic_profile, load_pair
+from simgen.gap.pairbase import (
+    CLIP,
+    SOURCE_LEVEL,
+    PairGapProblem,
+    _generic_profile,
+    _split_options,
+    load_pair,
+)
 
 __all__ = ["CLIP", "SOURCE_LEVEL", "PairGapProblem", "_generic_profile", "load_pair",
            "read_pairs", "diagnose_pair"]
@@ -31,22 +38,28 @@ def read_pairs(directory) -> list[tuple[Path, Path]]:
 
 
 def diagnose_pair(flare_path, clear_path, width: int = 200, candidates=("starburst",),
-                  robust: bool = True) -> tuple[PairGapProblem, dict]:
+                  robust: bool = True, cross_fit: bool | None = None,
+                  polar: bool | None = None) -> tuple[PairGapProblem, dict]:
     """Load and diagnose one photo pair at ``width`` pixels (at least 64); returns the problem and
     :meth:`GapProblem.diagnose`'s report with ``flare``, ``clear``, ``preprocessing`` (what the
     loading did) and ``spikes`` (:meth:`PairGapProblem.spike_directions`) added.
 
     ``robust`` (default): registration, tone-curve nuisance, scene change and the measured
     processing floor of :mod:`simgen.gap.photo` first (the report gains ``tone`` and
-    ``scene_change``); ``robust=False``: the plain :func:`load_pair` and :class:`PairGapProblem`."""
+    ``scene_change``); ``robust=False``: the plain :func:`load_pair` and :class:`PairGapProblem`.
+    ``cross_fit``: every fit on both colours of the tiles, each pixel scored by the fold that did
+    not see it (:mod:`simgen.gap.crossfit`; False: one split, about 2.6x faster); ``polar``: the
+    tiles polar about the sources (:mod:`simgen.gap.polar`; False: the square checkerboard);
+    ``None``: the problem class's default (both on)."""
     if width < 64:
         raise InputError(f"--width {width}: at least 64")
     if robust:
         from simgen.gap.photo import diagnose_pair_robust
 
-        return diagnose_pair_robust(flare_path, clear_path, width, candidates)
+        return diagnose_pair_robust(flare_path, clear_path, width, candidates, cross_fit, polar)
     F, C, info = load_pair(flare_path, clear_path, width)
     prob = PairGapProblem(F, C)
+    _split_options(prob, cross_fit, polar)
     rep = prob.diagnose(list(candidates))
     rep.update(flare=str(flare_path), clear=str(clear_path), preprocessing=info,
                spikes=prob.spike_directions())

@@ -553,12 +553,16 @@ def _spike_key(params: dict) -> tuple:
 
 
 def diagnose_pair_robust(flare_path, clear_path, width: int = 200,
-                         candidates=("starburst", "extra_glare", "ghosts")):
+                         candidates=("starburst", "extra_glare", "ghosts"), cross_fit: bool | None = None,
+                         polar: bool | None = None):
     """:func:`simgen.gap.pairs.diagnose_pair` after steps 1-5 of the module docstring; the report
     gains ``tone`` (the fitted curve), ``scene_change`` (also inside ``verdict``) and
     ``preprocessing`` (registration and sources)."""
     F, C, sources, info = load_pair_robust(flare_path, clear_path, width)
     prob = RobustPairGapProblem(F, C, sources, misreg_tiles=MISREG_TILES)
+    from simgen.gap.pairbase import _split_options
+
+    _split_options(prob, cross_fit, polar)
     rep = prob.diagnose(list(candidates))
     sc = prob.scene_change_report()
     info["exposure_ratio"] = prob.exposure_ratio
