@@ -177,9 +177,8 @@ class GapProblem(FitCache, NoiseFloor):
         return self.mask if name == "all" else self.mask & self.tile_split(name)
 
     def tile_split(self, name: str) -> np.ndarray:
-        """H x W x 1 bool: the ``"fit"`` tiles (a checkerboard of ``tile_px`` tiles; the
-        other colour where ``split_phase`` is 1, :mod:`simgen.gap.crossfit`) or the held-out
-        ``"test"`` tiles, whatever their validity (all True for ``"all"``)."""
+        """H x W x 1 bool: the ``"fit"`` tiles (a checkerboard of ``tile_px`` tiles; the other
+        colour if ``split_phase`` is 1) or the ``"test"`` tiles, valid or not (``"all"``: all)."""
         H, W = self.mask.shape[:2]
         if name == "all":
             return np.ones((H, W, 1), bool)
