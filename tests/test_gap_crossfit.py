@@ -129,3 +129,20 @@ def test_the_score_does_not_depend_on_which_colour_is_fit(loaded, polar):
         assert ea["starburst"] >= 0.8 and "starburst" in a["verdict"]["effects"], ea
     else:
         assert abs(one[0]["starburst"] - one[1]["starburst"]) > 0.3, one
+
+
+def test_cli_flags_choose_the_split(tmp_path, capsys):
+    """``gap pair`` cross-fits on the polar tiles by default; ``--one-split --checkerboard``
+    is the earlier scoring (no folds in the report)."""
+    import json
+
+    from simgen.cli import main
+
+    flare, clear = _write_pair(tmp_path)
+    reps = []
+    for extra in ([], ["--one-split", "--checkerboard"]):
+        assert main(["gap", "pair", str(flare), str(clear), "--width", "200", "--candidates",
+                     "extra_glare", "--json", *extra]) == 0
+        reps.append(json.loads(capsys.readouterr().out))
+    assert reps[0]["cross_fit"] is True and "folds" in reps[0]["candidates"][0]
+    assert reps[1]["cross_fit"] is False and "folds" not in reps[1]["candidates"][0]
