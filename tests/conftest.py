@@ -34,17 +34,18 @@ def generate_and_kill_after_first_frame(recipe, out: Path, env=None) -> subproce
     return proc
 
 
-def write_phone_pair(d: Path, flare: np.ndarray, clear: np.ndarray, seed: int = 3) -> list:
+def write_phone_pair(d: Path, flare: np.ndarray, clear: np.ndarray, seed: int = 3,
+                     noise_codes: float = 1.5) -> list:
     """Both shots of a photo pair (linear HxWx3 in 0..1) as 8-bit sRGB PNGs ``flare.png`` and
-    ``clear.png`` in ``d``, each with its own noise of 1.5 code values (two exposures of a
-    phone: noise and processing differ). Returns the two paths."""
+    ``clear.png`` in ``d``, each with its own noise of ``noise_codes`` code values (two
+    exposures of a phone: noise and processing differ). Returns the two paths."""
     from simgen.camera.transfer import encode, quantise
     from simgen.io.png import write_png
 
     rng = np.random.default_rng(seed)
     paths = []
     for name, img in (("flare.png", flare), ("clear.png", clear)):
-        e = encode(np.clip(img, 0, 1), "srgb") + rng.normal(0.0, 1.5 / 255, img.shape)
+        e = encode(np.clip(img, 0, 1), "srgb") + rng.normal(0.0, noise_codes / 255, img.shape)
         write_png(d / name, quantise(np.clip(e, 0, 1), 8))
         paths.append(d / name)
     return paths

@@ -7,12 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import soft_ray
+from conftest import soft_ray, write_phone_pair
 
-from simgen.camera.transfer import encode, quantise
 from simgen.gap.crossfit import CrossFit, FoldParams
 from simgen.gap.photo import RobustPairGapProblem, load_pair_robust
-from simgen.io.png import write_png
 from simgen.render.analytic import night_scene
 
 AMP = 0.3  # the rays' peak (linear, against lamps at 1 and a scene of 0.01-0.2)
@@ -33,13 +31,7 @@ def _write_pair(d, amp: float = AMP) -> list:
     add = sum(soft_ray(src.shape, cy, cx, a, amp, fwhm=1.5, fall=0.6) for a in (40, 130, 220, 310))
     lg = np.log(np.clip(clear + add[:, :, None], 1e-6, None))
     flare = np.exp(lg + 0.05 * np.tanh((lg + 2.5) / 1.5)) * 0.95
-    rng = np.random.default_rng(7)
-    paths = []
-    for name, img in (("flare.png", flare), ("clear.png", clear)):
-        code = encode(np.clip(img, 0, 1), "srgb") + rng.normal(0.0, 0.4 / 255, img.shape)
-        write_png(d / name, quantise(np.clip(code, 0, 1), 8))
-        paths.append(d / name)
-    return paths
+    return write_phone_pair(d, flare, clear, seed=7, noise_codes=0.4)
 
 
 @pytest.fixture(scope="module")

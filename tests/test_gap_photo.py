@@ -8,6 +8,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from conftest import write_phone_pair
 
 from simgen.camera.transfer import encode, quantise
 from simgen.errors import InputError
@@ -217,12 +218,7 @@ def test_a_white_balance_change_alone_is_not_starburst(tmp_path):
     clear = np.clip(rad, 0, None)
     gains = np.array([1.12, 1.0, 0.85])  # the flare shot cooler, as in a phone's auto WB
     flare = _tone(clear * gains[None, None, :])
-    rng = np.random.default_rng(3)
-    paths = []
-    for name, img in (("flare.png", flare), ("clear.png", clear)):
-        code = encode(np.clip(img, 0, 1), "srgb") + rng.normal(0.0, 0.5 / 255, img.shape)
-        write_png(tmp_path / name, quantise(np.clip(code, 0, 1), 8))
-        paths.append(tmp_path / name)
+    paths = write_phone_pair(tmp_path, flare, clear, seed=3, noise_codes=0.5)
     prob, rep = diagnose_pair(paths[0], paths[1], 240, ("starburst", "extra_glare"))
     x = np.full((1, 1, 3), 0.05)
     ratio = prob.tone(x)[0, 0] / prob.tone(x)[0, 0, 1]

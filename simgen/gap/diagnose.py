@@ -87,17 +87,14 @@ class GapProblem(FitCache, NoiseFloor):
         self.camera = camera
         self.exposure_ms = float(exposure_ms)
         self.snr_floor = snr_floor
-        s = camera.profile.sensor
-        self.sat = s.saturation_dn
-        base = self.simulate(camera)
-        self.base_sim = base
+        self.sat = camera.profile.sensor.saturation_dn
+        self.base_sim = base = self.simulate(camera)
         self.mask = self._valid(base)
         if self.mask.sum() < 100:
             raise InputError(f"gap: only {int(self.mask.sum())} valid pixels (unsaturated, above "
                              "the noise floor); use another exposure")
         # bright sources: saturated in the real capture
-        src = (self.real >= 0.98 * self.sat).any(axis=2)
-        self.sources = src
+        self.sources = (self.real >= 0.98 * self.sat).any(axis=2)
 
     # -- simulation (cached optics) -----------------------------------------------------------
     def optical(self, camera: Camera) -> np.ndarray:
@@ -166,28 +163,31 @@ class GapProblem(FitCache, NoiseFloor):
 
     def tiles(self) -> np.ndarray:
         """H x W tile index of the interleaved tiles (``tile_px`` square)."""
-        H, W = self.mask.shape[:2]
-        t = self.tile_px
-        yy, xx = np.mgrid[:H, :W]
-        return (yy // t) * ((W + t - 1) // t) + xx // t
+        ty, tx = self._tile_rc()
+        return ty * (int(tx.max()) + 1) + tx
+
+    def _tile_rc(self) -> tuple:
+        yy, xx = np.mgrid[: self.mask.shape[0], : self.mask.shape[1]]
+        return yy // self.tile_px, xx // self.tile_px
 
     def part(self, name: str = "all") -> np.ndarray:
         """Valid samples of ``"all"`` pixels, the ``"fit"`` tiles (a checkerboard of
         ``tile_px`` tiles) or the held-out ``"test"`` tiles."""
         return self.mask if name == "all" else self.mask & self.tile_split(name)
 
+    def tile_colour(self) -> np.ndarray:
+        """H x W, 0 or 1: the colour of each pixel's tile (here a checkerboard)."""
+        ty, tx = self._tile_rc()
+        return (ty + tx) % 2
+
     def tile_split(self, name: str) -> np.ndarray:
-        """H x W x 1 bool: the ``"fit"`` tiles (a checkerboard of ``tile_px`` tiles; the other
-        colour if ``split_phase`` is 1) or the ``"test"`` tiles, valid or not (``"all"``: all)."""
-        H, W = self.mask.shape[:2]
-        if name == "all":
-            return np.ones((H, W, 1), bool)
-        t = self.tile_px
-        yy, xx = np.mgrid[:H, :W]
-        fit = ((yy // t + xx // t + self.split_phase) % 2 == 0)[:, :, None]
-        if name not in ("fit", "test"):
+        """H x W x 1 bool: the ``"fit"`` tiles (:meth:`tile_colour` equal to ``split_phase``)
+        or the ``"test"`` tiles, valid or not (``"all"``: all)."""
+        if name not in ("all", "fit", "test"):
             raise ValueError(name)
-        return fit if name == "fit" else ~fit
+        fit = np.ones(self.mask.shape[:2], bool) if name == "all" else \
+            self.tile_colour() == self.split_phase
+        return (~fit if name == "test" else fit)[:, :, None]
 
     @property
     def log_real(self) -> np.ndarray:

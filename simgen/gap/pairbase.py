@@ -159,14 +159,9 @@ class PairGapProblem(GapProblem):
         """With ``POLAR_SPLIT``: the polar tiles about the sources (:mod:`simgen.gap.polar`)."""
         return self._polar()[0] if self.POLAR_SPLIT else super().tiles()
 
-    def tile_split(self, name: str) -> np.ndarray:
+    def tile_colour(self) -> np.ndarray:
         """With ``POLAR_SPLIT``: the colours of the polar tiles (:mod:`simgen.gap.polar`)."""
-        if not self.POLAR_SPLIT or name == "all":
-            return super().tile_split(name)
-        if name not in ("fit", "test"):
-            raise ValueError(name)
-        fit = ((self._polar()[1] + self.split_phase) % 2 == 0)[:, :, None]
-        return fit if name == "fit" else ~fit
+        return self._polar()[1] if self.POLAR_SPLIT else super().tile_colour()
 
     def noise_draws(self) -> list:
         """Noisy "flare shots" of the simulator: quantisation and JPEG noise in code values

@@ -83,7 +83,7 @@ import numpy as np
 from simgen.camera.model import Camera
 from simgen.camera.transfer import decode
 from simgen.errors import InputError
-from simgen.gap.pairbase import CLIP, SOURCE_LEVEL, PairGapProblem, edge_gradient
+from simgen.gap.pairbase import CLIP, SOURCE_LEVEL, PairGapProblem, _split_options, edge_gradient
 from simgen.io.png import read_png
 
 TONE_KNOTS = 8  # segments of the piecewise-linear log-log tone curve
@@ -560,8 +560,6 @@ def diagnose_pair_robust(flare_path, clear_path, width: int = 200,
     ``preprocessing`` (registration and sources)."""
     F, C, sources, info = load_pair_robust(flare_path, clear_path, width)
     prob = RobustPairGapProblem(F, C, sources, misreg_tiles=MISREG_TILES)
-    from simgen.gap.pairbase import _split_options
-
     _split_options(prob, cross_fit, polar)
     rep = prob.diagnose(list(candidates))
     sc = prob.scene_change_report()
